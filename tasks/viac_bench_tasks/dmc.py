@@ -1,0 +1,78 @@
+"""`dmc`: the paper's 12 DeepMind Control tasks, and `dmc-easy`: five quicker ones. Through shimmy.
+
+No action repeat; 1000-step episodes that always end in truncation (the dm_control time limit bootstraps:
+its discount at the last step is 1). Normalizer [0, 1000]: every DMC reward lies in [0, 1] per step (Tassa
+et al. 2018). Budgets (`paper`): 3M env steps, an evaluation every 5000 steps, 20 seeds, as in the VIAC
+paper (Oren et al., arXiv 2406.01423) and its code; 10 evaluation episodes.
+"""
+
+from __future__ import annotations
+
+from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+from viac_bench_tasks._builders import dmc_env
+
+_NORM = Normalizer(0.0, 1000.0, "DMC: per-step reward in [0, 1] over 1000 steps (Tassa et al. 2018)")
+
+
+def _task(name: str) -> TaskSpec:
+    return TaskSpec(
+        family="dmc",
+        name=name,
+        version=1,
+        upstream_id=f"dm_control/{name}-v0",
+        builder=dmc_env,
+        horizon=1000,
+        normalizer=_NORM,
+        requires=("dm_control", "shimmy"),
+        install="pip install 'viac-bench-tasks[dmc]'",
+    )
+
+
+PAPER_TASKS = tuple(
+    _task(n)
+    for n in (
+        "hopper-stand",
+        "hopper-hop",
+        "humanoid-stand",
+        "humanoid-walk",
+        "humanoid-run",
+        "fish-swim",
+        "acrobot-swingup",
+        "quadruped-walk",
+        "quadruped-run",
+        "walker-walk",
+        "walker-run",
+        "cheetah-run",
+    )
+)
+_CHEETAH = PAPER_TASKS[-1]
+EASY_TASKS = tuple(_task(n) for n in ("cartpole-swingup", "reacher-easy", "ball_in_cup-catch", "finger-spin")) + (
+    _CHEETAH,
+)
+
+_PRESETS = {
+    "paper": Budget(3_000_000, 5_000, 10, 20),
+    "quick": Budget(300_000, 10_000, 5, 5),
+    "smoke": Budget(2_000, 1_000, 1, 2, learning_starts=500),
+}
+_SOURCE = "Oren et al. (arXiv 2406.01423) and its code: 3M steps, evaluation every 5000 steps, 20 seeds"
+
+SUITE = Suite(
+    name="dmc",
+    description="DeepMind Control: the 12 tasks of the VIAC paper",
+    tasks=PAPER_TASKS,
+    presets=_PRESETS,
+    presets_source=_SOURCE,
+)
+
+EASY_SUITE = Suite(
+    name="dmc-easy",
+    description="DeepMind Control: five tasks that learn quickly",
+    tasks=EASY_TASKS,
+    presets={
+        "paper": Budget(500_000, 5_000, 10, 10),
+        "quick": Budget(50_000, 5_000, 5, 5),
+        "smoke": _PRESETS["smoke"],
+    },
+    presets_source="chosen here: a sixth of the paper's DMC budget, for a cheaper comparison",
+)

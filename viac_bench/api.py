@@ -1,0 +1,259 @@
+"""The contracts every plugin implements: tasks and suites (here), agents and operators (their issue).
+
+This module is the ground floor: plugins import it, it imports no plugin and no env family. gymnasium
+itself is imported only when an env is made, so loading every suite to list its tasks stays cheap.
+
+A suite is registered under the entry-point group ``viac_bench.tasks``; the entry point's value is a
+`Suite` (or a zero-argument callable returning one) whose name equals the entry point's name::
+
+    [project.entry-points."viac_bench.tasks"]
+    my-suite = "my_package.suite:SUITE"
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, Literal
+
+from viac_bench.errors import UnknownNameError, UsageError
+
+if TYPE_CHECKING:
+    import gymnasium
+
+#: The budget presets every suite declares.
+PRESETS: tuple[str, ...] = ("paper", "quick", "smoke")
+
+#: The comparison a suite runs when no agents are named: the paper's baselines and its two headline operators.
+DEFAULT_AGENTS: tuple[str, ...] = ("td3", "td3+expectile", "td3+bon:n=64", "sac", "sac+expectile")
+
+#: Tags with a meaning to the framework. Others are free-form.
+SPARSE, GOAL_CONDITIONED, MULTIAGENT = "sparse", "goal-conditioned", "multiagent"
+
+Metric = Literal["return", "success"]
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+_FAMILY = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
+
+
+def _frozen(mapping: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    return MappingProxyType(dict(mapping or {}))
+
+
+@dataclass(frozen=True)
+class Normalizer:
+    """An affine map of a task's score so that `low` -> 0 and `high` -> 1.
+
+    Fixed per task, so a leaderboard's normalized score does not move when an agent is added (the paper's
+    own normalization, min-max over the agents in the table, does). `source` says where the numbers come from.
+    """
+
+    low: float
+    high: float
+    source: str
+
+    def __post_init__(self) -> None:
+        if not self.high > self.low:
+            raise ValueError(f"normalizer needs high > low, got low={self.low} high={self.high}")
+
+    def __call__(self, score: float) -> float:
+        return (score - self.low) / (self.high - self.low)
+
+
+#: Success-rate tasks: the score already lies in [0, 1].
+SUCCESS_RATE = Normalizer(0.0, 1.0, "success rate, in [0, 1] by definition")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How long one run trains and how it is evaluated."""
+
+    steps: int
+    """Environment steps of training."""
+    eval_every: int
+    """Evaluate the deterministic policy every this many env steps (and once at the end)."""
+    eval_episodes: int
+    """Episodes per evaluation, on an env separate from the training env."""
+    seeds: int
+    """How many seeds the preset runs (0 .. seeds-1 unless told otherwise)."""
+    learning_starts: int | None = None
+    """Random-action steps before the first update; None keeps the agent's own default."""
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "eval_every", "eval_episodes", "seeds"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"Budget.{name} must be > 0, got {getattr(self, name)}")
+        if self.learning_starts is not None and self.learning_starts < 0:
+            raise ValueError(f"Budget.learning_starts must be >= 0, got {self.learning_starts}")
+
+
+EnvBuilder = Callable[["TaskSpec", int], "gymnasium.Env"]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One task: how to build it, how long its episodes are, how it is scored.
+
+    `builder(spec, seed)` returns the *upstream* env (heavy imports go inside it, never at module level);
+    `make(seed)` wraps it into the standard interface of `viac_bench.envs.TaskEnv`: a flat float32 Box
+    observation, actions in [-1, 1], `terminated` and `truncated` kept apart, `info["success"]` when the
+    task has success, and a first `reset()` seeded by `seed`. Multi-agent tasks (PettingZoo parallel envs)
+    plug in the same way: their builder returns one centralized gymnasium env (concatenated observations and
+    actions) and the spec carries the `multiagent` tag.
+
+    The id is `family/name-vN`. N is this spec's version: bump it whenever a change to the spec (kwargs,
+    wrapping, horizon, success) could change results, so stored results never mix two meanings of one id.
+    """
+
+    family: str
+    """The id's prefix: the upstream family (`dmc`, `robotics`, `metaworld`, `mujoco`, `classic`, ...)."""
+    name: str
+    """Short name, unique inside a suite: `cheetah-run`, `FetchPush`, `reach`."""
+    version: int
+    upstream_id: str
+    """The upstream env id, e.g. `dm_control/cheetah-run-v0` or `FetchPush-v4`."""
+    builder: EnvBuilder
+    horizon: int
+    """Steps after which an episode is truncated (time limit)."""
+    normalizer: Normalizer
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+    """Keyword arguments the builder passes upstream (e.g. `continuing_task=False`)."""
+    success_key: str | None = None
+    """The upstream info key that signals success (`is_success`, `success`); None if the task has none."""
+    metric: Metric = "return"
+    """What the leaderboard scores: the episode return, or the success rate (success at any step)."""
+    tags: frozenset[str] = frozenset()
+    requires: tuple[str, ...] = ()
+    """Import names that `make` needs (checked without importing them, for `viac-bench list`)."""
+    install: str = ""
+    """What to install when a requirement is missing, e.g. `pip install 'viac-bench-tasks[dmc]'`."""
+    budgets: Mapping[str, Budget] = field(default_factory=dict)
+    """Per-task overrides of the suite's presets (e.g. a task whose literature budget differs)."""
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not _FAMILY.match(self.family):
+            raise ValueError(f"task family {self.family!r} must be lower-case letters, digits, '-' or '_'")
+        if not _NAME.match(self.name) or re.search(r"-v\d+$", self.name):
+            raise ValueError(f"task name {self.name!r} must be a plain name without a -vN suffix")
+        if self.version < 1:
+            raise ValueError(f"task version must be >= 1, got {self.version}")
+        if self.horizon < 1:
+            raise ValueError(f"task horizon must be >= 1, got {self.horizon}")
+        if self.metric == "success" and self.success_key is None:
+            raise ValueError(f"task {self.id}: metric 'success' needs a success_key")
+        if self.metric not in ("return", "success"):
+            raise ValueError(f"task {self.id}: metric must be 'return' or 'success', got {self.metric!r}")
+        object.__setattr__(self, "kwargs", _frozen(self.kwargs))
+        object.__setattr__(self, "budgets", _frozen(self.budgets))
+        object.__setattr__(self, "tags", frozenset(self.tags))
+        unknown = set(self.budgets) - set(PRESETS)
+        if unknown:
+            raise ValueError(f"task {self.id}: unknown presets {sorted(unknown)}; valid: {', '.join(PRESETS)}")
+
+    def __hash__(self) -> int:
+        return hash((self.id, self.upstream_id))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # MappingProxyType does not pickle; workers (process pool, Ray) receive specs by value.
+        return (_rebuild_task, (self._fields(),))
+
+    def _fields(self) -> dict[str, Any]:
+        out = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        out["kwargs"], out["budgets"] = dict(self.kwargs), dict(self.budgets)
+        return out
+
+    @property
+    def id(self) -> str:
+        return f"{self.family}/{self.name}-v{self.version}"
+
+    @property
+    def has_success(self) -> bool:
+        return self.success_key is not None
+
+    @property
+    def goal_conditioned(self) -> bool:
+        return GOAL_CONDITIONED in self.tags
+
+    def missing_requirements(self) -> list[str]:
+        """The import names in `requires` that are not installed (found without importing them)."""
+        return [m for m in self.requires if importlib.util.find_spec(m.split(".")[0]) is None]
+
+    def make(self, seed: int) -> gymnasium.Env:
+        """Build the task's env in the standard interface; its first `reset()` is seeded with `seed`."""
+        missing = self.missing_requirements()
+        if missing:
+            hint = f"; install: {self.install}" if self.install else ""
+            raise UsageError(f"task {self.id} needs {', '.join(missing)}, which is not installed{hint}")
+        from viac_bench.envs import TaskEnv
+
+        return TaskEnv(self.builder(self, seed), self, seed)
+
+
+def _rebuild_task(fields: dict[str, Any]) -> TaskSpec:
+    return TaskSpec(**fields)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A named set of tasks with budget presets and a default comparison of agents."""
+
+    name: str
+    description: str
+    tasks: tuple[TaskSpec, ...]
+    presets: Mapping[str, Budget]
+    """`paper`, `quick` and `smoke` at least; tasks may override them (`TaskSpec.budgets`)."""
+    presets_source: str
+    """Where the `paper` budgets come from (paper, code, or 'chosen here' with the reason)."""
+    default_agents: tuple[str, ...] = DEFAULT_AGENTS
+    default_preset: str = "paper"
+    tags: frozenset[str] = frozenset()
+
+    def __post_init__(self) -> None:
+        if not _NAME.match(self.name):
+            raise ValueError(f"suite name {self.name!r} must be letters, digits, '-', '_' or '.'")
+        object.__setattr__(self, "tasks", tuple(self.tasks))
+        object.__setattr__(self, "presets", _frozen(self.presets))
+        missing = [p for p in PRESETS if p not in self.presets]
+        if missing:
+            raise ValueError(f"suite {self.name!r} lacks the presets {missing}")
+        if self.default_preset not in self.presets:
+            raise ValueError(f"suite {self.name!r}: default preset {self.default_preset!r} is not declared")
+        names = [t.name for t in self.tasks]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise ValueError(f"suite {self.name!r} has two tasks named {dupes}")
+        if not self.tasks:
+            raise ValueError(f"suite {self.name!r} has no tasks")
+
+    def __hash__(self) -> int:
+        return hash(self.name)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        fields = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        fields["presets"] = dict(self.presets)
+        return (_rebuild_suite, (fields,))
+
+    def task(self, name: str) -> TaskSpec:
+        """A task by its full id, its short name, `name-vN`, or its upstream env id."""
+        for t in self.tasks:
+            if name in (t.id, t.name, f"{t.name}-v{t.version}", t.upstream_id):
+                return t
+        raise UnknownNameError(f"task in suite {self.name!r}", name, [t.name for t in self.tasks])
+
+    def budget(self, preset: str, task: TaskSpec | str | None = None) -> Budget:
+        """The budget of `preset` for `task` (its own override when it has one)."""
+        if preset not in self.presets:
+            raise UnknownNameError("preset", preset, self.presets)
+        if task is not None:
+            spec = self.task(task) if isinstance(task, str) else task
+            if preset in spec.budgets:
+                return spec.budgets[preset]
+        return self.presets[preset]
+
+
+def _rebuild_suite(fields: dict[str, Any]) -> Suite:
+    return Suite(**fields)

@@ -1,0 +1,218 @@
+"""The `viac-bench` command line.
+
+Every error a user can cause is one line on stderr and exit status 2, never a traceback. Commands are small
+functions registered in `COMMANDS`; each gets the parsed namespace and returns an exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.metadata as md
+import json
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
+
+import viac_bench
+from viac_bench import registry
+from viac_bench.errors import UsageError, ViacError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad flag is one line (not the usage block) and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(2)
+
+
+def _version_text() -> str:
+    lines = [f"viac-bench {viac_bench.__version__} (python {sys.version.split()[0]})"]
+    plugins: dict[str, str] = {}
+    for group in registry.GROUPS.values():
+        for ep in md.entry_points(group=group):
+            if ep.dist is not None:
+                plugins[ep.dist.name] = ep.dist.version
+    lines += [f"  plugin {name} {version}" for name, version in sorted(plugins.items())]
+    return "\n".join(lines)
+
+
+# --- output helpers -------------------------------------------------------------------------------
+
+
+def render_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
+    """A plain aligned text table (stable in logs and pipes, unlike a width-dependent rich table)."""
+    cells = [[str(r.get(c, "")) for c in columns] for r in rows]
+    widths = [max([len(c)] + [len(row[i]) for row in cells]) for i, c in enumerate(columns)]
+    fmt = lambda vals: "  ".join(v.ljust(w) for v, w in zip(vals, widths, strict=True)).rstrip()  # noqa: E731
+    out = [fmt(list(columns)), fmt(["-" * w for w in widths])]
+    out += [fmt(row) for row in cells]
+    return "\n".join(out)
+
+
+def _emit(rows: list[dict[str, Any]], columns: Sequence[str], fmt: str) -> None:
+    if fmt == "json":
+        print(json.dumps(rows, indent=2, default=str))
+    else:
+        print(render_table(rows, columns) if rows else "(none)")
+
+
+def _warn(msg: str) -> None:
+    sys.stderr.write(f"viac-bench: warning: {msg}\n")
+
+
+# --- list -----------------------------------------------------------------------------------------
+
+
+def _import_status(modules: Sequence[str], check: bool, install: str) -> str:
+    """'ok', or what is missing and how to install it. With `check`, really import (slower, catches breakage)."""
+    import importlib.util
+
+    for m in modules:
+        if importlib.util.find_spec(m.split(".")[0]) is None:
+            return f"missing {m}" + (f": {install}" if install else "")
+        if check:
+            try:
+                importlib.import_module(m)
+            except Exception as exc:  # noqa: BLE001 - report any import failure as a status
+                return f"broken {m}: {type(exc).__name__}: {exc}"
+    return "ok"
+
+
+def _doc_line(obj: Any) -> str:
+    doc = getattr(obj, "description", None) or (obj.__doc__ or "")
+    return doc.strip().splitlines()[0] if doc.strip() else ""
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    what: str = args.what
+    if what in ("agents", "operators"):
+        reg = registry.agents if what == "agents" else registry.operators
+        if args.suite:
+            raise UsageError(f"--suite applies to 'list suites' and 'list tasks', not to 'list {what}'")
+        loaded, failed = reg.load_all()
+        rows = []
+        for name in reg.names():
+            p = reg.entry(name).provider
+            status = "ok" if name in loaded else f"error: {failed[name]}"
+            rows.append(
+                {
+                    "name": name,
+                    "package": p.package,
+                    "version": p.version,
+                    "status": status,
+                    "description": _doc_line(loaded[name]) if name in loaded else "",
+                }
+            )
+        _emit(rows, ("name", "package", "version", "status", "description"), args.format)
+        return 0
+
+    loaded, failed = registry.suites.load_all()
+    for name, exc in failed.items():
+        _warn(str(exc))
+    if args.suite is not None:
+        registry.suites.entry(args.suite)  # unknown -> error with the valid names
+        if args.suite in failed:
+            raise failed[args.suite]
+        loaded = {args.suite: loaded[args.suite]}
+
+    if what == "suites":
+        rows = []
+        for name in registry.suites.names():
+            if args.suite is not None and name != args.suite:
+                continue
+            p = registry.suites.entry(name).provider
+            suite = loaded.get(name)
+            rows.append(
+                {
+                    "name": name,
+                    "tasks": len(suite.tasks) if suite else "",
+                    "package": p.package,
+                    "version": p.version,
+                    "status": _suite_status(suite, args.check) if suite else f"error: {failed[name]}",
+                    "description": suite.description if suite else "",
+                }
+            )
+        _emit(rows, ("name", "tasks", "package", "version", "status", "description"), args.format)
+        return 0
+
+    # tasks
+    specs, owners = registry.task_index()
+    rows = []
+    for tid, spec in specs.items():
+        suites = [s for s in owners[tid] if s in loaded]
+        if not suites:
+            continue
+        p = registry.suites.entry(suites[0]).provider
+        rows.append(
+            {
+                "id": tid,
+                "suites": ",".join(suites),
+                "upstream": spec.upstream_id,
+                "horizon": spec.horizon,
+                "metric": spec.metric,
+                "success": spec.success_key or "",
+                "tags": ",".join(sorted(spec.tags)),
+                "package": p.package,
+                "version": p.version,
+                "status": _import_status(spec.requires, args.check, spec.install),
+            }
+        )
+    _emit(rows, ("id", "suites", "upstream", "horizon", "metric", "tags", "package", "status"), args.format)
+    return 0
+
+
+def _suite_status(suite: Any, check: bool) -> str:
+    statuses = {_import_status(t.requires, check, t.install) for t in suite.tasks}
+    bad = sorted(s for s in statuses if s != "ok")
+    return bad[0] if bad else "ok"
+
+
+# --- parser ---------------------------------------------------------------------------------------
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {"list": _cmd_list}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="viac-bench",
+        description="Benchmark value-improved actor-critic agents: list what is registered, run, compare.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=_version_text())
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser(
+        "list",
+        help="list registered suites, tasks, agents or operators",
+        description="List what is registered, from which package and version, and whether it can run here.",
+    )
+    p.add_argument("what", choices=("suites", "tasks", "agents", "operators"))
+    p.add_argument("--suite", help="only this suite (for suites and tasks)")
+    p.add_argument("--format", choices=("table", "json"), default="table")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="import each dependency for real (slower; finds installed-but-broken packages)",
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return COMMANDS[args.command](args)
+    except ViacError as exc:  # UsageError and registry errors alike: one line, exit 2
+        sys.stderr.write(f"viac-bench: error: {exc}\n")
+        return 2
+    except BrokenPipeError:  # `viac-bench list tasks | head`
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,110 @@
+"""The standard env interface every task is wrapped into (one wrapper, so a step pays one layer).
+
+- observation: a flat float32 Box. Goal-conditioned Dict observations become `observation` followed by
+  `desired_goal` (the goal is the last `goal_dim` entries, `goal_slice`), and both goals are kept in
+  `info["achieved_goal"]` / `info["desired_goal"]` at every reset and step for hindsight relabeling, with
+  `compute_reward(achieved, desired, info)` delegating to the upstream env (vectorized where it is).
+  Other Dict observations are concatenated in the order of the observation space's keys.
+- action: Box(-1, 1); clipped there, then mapped affinely onto the upstream bounds (DMC quadruped's are uneven).
+- `terminated` and `truncated` are passed through apart; never merged into a `done`.
+- `info["success"]` (bool) at every reset and step when the task has a success signal.
+- the first `reset()` without a seed uses the seed the env was made with; action and observation spaces are
+  seeded too, so `make(seed)` alone fixes everything the env draws.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import numpy as np
+
+if TYPE_CHECKING:
+    from viac_bench.api import TaskSpec
+
+_GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+
+class TaskEnv(gym.Wrapper):
+    """Wraps an upstream env into the standard interface described in the module docstring."""
+
+    def __init__(self, env: gym.Env, spec: TaskSpec, seed: int) -> None:
+        super().__init__(env)
+        self.task = spec
+        self._seed = int(seed)
+        self._reset_once = False
+
+        space = env.observation_space
+        self._keys: tuple[str, ...] | None = None
+        self.goal_dim = 0
+        if isinstance(space, gym.spaces.Dict):
+            if all(k in space.spaces for k in _GOAL_KEYS):
+                self._keys = ("observation", "desired_goal")
+                self.goal_dim = int(np.prod(space["desired_goal"].shape))
+            else:
+                self._keys = tuple(space.spaces)
+            parts = [space[k] for k in self._keys]
+            if not all(isinstance(p, gym.spaces.Box) for p in parts):
+                raise TypeError(f"task {spec.id}: every observation part must be a Box, got {space}")
+            size = sum(int(np.prod(p.shape)) for p in parts)
+        elif isinstance(space, gym.spaces.Box):
+            size = int(np.prod(space.shape))
+        else:
+            raise TypeError(f"task {spec.id}: unsupported observation space {space}")
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32, seed=self._seed)
+
+        act = env.action_space
+        if not isinstance(act, gym.spaces.Box) or len(act.shape) != 1:
+            raise TypeError(f"task {spec.id}: needs a flat Box action space, got {act}")
+        if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
+            raise TypeError(f"task {spec.id}: action bounds must be finite, got {act}")
+        self._low = act.low.astype(np.float64)
+        self._half_range = (act.high.astype(np.float64) - self._low) / 2.0
+        self._rescale = not (np.all(act.low == -1.0) and np.all(act.high == 1.0))
+        self._act_dtype = act.dtype
+        self.action_space = gym.spaces.Box(-1.0, 1.0, act.shape, np.float32, seed=self._seed)
+        self._success_key = spec.success_key
+
+    @property
+    def goal_slice(self) -> slice | None:
+        """Where the desired goal sits in the flat observation (None for tasks without goals)."""
+        n = self.observation_space.shape[0]
+        return slice(n - self.goal_dim, n) if self.goal_dim else None
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        """The upstream goal-conditioned reward (batched over leading axes where upstream supports it)."""
+        if not self.goal_dim:
+            raise TypeError(f"task {self.task.id} is not goal-conditioned")
+        return self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info)
+
+    def _flat(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
+        if self._keys is None:
+            return np.asarray(obs, dtype=np.float32).reshape(-1)
+        if self.goal_dim:
+            info["achieved_goal"] = np.asarray(obs["achieved_goal"], dtype=np.float32).reshape(-1)
+            info["desired_goal"] = np.asarray(obs["desired_goal"], dtype=np.float32).reshape(-1)
+        return np.concatenate([np.asarray(obs[k], dtype=np.float32).reshape(-1) for k in self._keys])
+
+    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
+        info = dict(info)
+        if self._success_key is not None:
+            info["success"] = bool(info.get(self._success_key, False))
+        return info
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is None and not self._reset_once:
+            seed = self._seed
+        self._reset_once = True
+        obs, info = self.env.reset(seed=seed, options=options)
+        info = self._info(info)
+        return self._flat(obs, info), info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(self.action_space.shape), -1.0, 1.0)
+        if self._rescale:
+            a = self._low + (a + 1.0) * self._half_range
+        obs, reward, terminated, truncated, info = self.env.step(a.astype(self._act_dtype, copy=False))
+        info = self._info(info)
+        return self._flat(obs, info), float(reward), bool(terminated), bool(truncated), info
