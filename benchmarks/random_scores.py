@@ -41,7 +41,10 @@ def main() -> None:
     ids = args.tasks or [t for t, s in specs.items() if "random_scores.py" in s.normalizer.source]
     for tid in ids:
         mean, sem = random_return(tid, args.episodes)
-        print(f"{tid:40s} random return {mean:10.3f} +- {sem:.3f}  (normalizer low now {specs[tid].normalizer.low})")
+        print(
+            f"{tid:40s} random return {mean:10.3f} +- {sem:.3f}"
+            f"  (normalizer low now {specs[tid].normalizer.low})"
+        )
 
 
 if __name__ == "__main__":

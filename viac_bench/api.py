@@ -152,7 +152,9 @@ class TaskSpec:
         object.__setattr__(self, "tags", frozenset(self.tags))
         unknown = set(self.budgets) - set(PRESETS)
         if unknown:
-            raise ValueError(f"task {self.id}: unknown presets {sorted(unknown)}; valid: {', '.join(PRESETS)}")
+            raise ValueError(
+                f"task {self.id}: unknown presets {sorted(unknown)}; valid: {', '.join(PRESETS)}"
+            )
 
     def __hash__(self) -> int:
         return hash((self.id, self.upstream_id))

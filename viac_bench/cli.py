@@ -7,7 +7,6 @@ functions registered in `COMMANDS`; each gets the parsed namespace and returns a
 from __future__ import annotations
 
 import argparse
-import importlib
 import importlib.metadata as md
 import json
 import sys
@@ -66,7 +65,9 @@ def _warn(msg: str) -> None:
 
 
 def _import_status(modules: Sequence[str], check: bool, install: str) -> str:
-    """'ok', or what is missing and how to install it. With `check`, really import (slower, catches breakage)."""
+    """'ok', or what is missing and how to install it.
+
+    With `check`, really import (slower, but catches an installed-but-broken package)."""
     import importlib.util
 
     for m in modules:
@@ -109,7 +110,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
         return 0
 
     loaded, failed = registry.suites.load_all()
-    for name, exc in failed.items():
+    for exc in failed.values():
         _warn(str(exc))
     if args.suite is not None:
         registry.suites.entry(args.suite)  # unknown -> error with the valid names

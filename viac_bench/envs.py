@@ -5,7 +5,8 @@
   `info["achieved_goal"]` / `info["desired_goal"]` at every reset and step for hindsight relabeling, with
   `compute_reward(achieved, desired, info)` delegating to the upstream env (vectorized where it is).
   Other Dict observations are concatenated in the order of the observation space's keys.
-- action: Box(-1, 1); clipped there, then mapped affinely onto the upstream bounds (DMC quadruped's are uneven).
+- action: Box(-1, 1); clipped there, then mapped affinely onto the upstream bounds (DMC quadruped's are
+  uneven).
 - `terminated` and `truncated` are passed through apart; never merged into a `done`.
 - `info["success"]` (bool) at every reset and step when the task has a success signal.
 - the first `reset()` without a seed uses the seed the env was made with; action and observation spaces are
@@ -85,10 +86,19 @@ class TaskEnv(gym.Wrapper):
             info["desired_goal"] = np.asarray(obs["desired_goal"], dtype=np.float32).reshape(-1)
         return np.concatenate([np.asarray(obs[k], dtype=np.float32).reshape(-1) for k in self._keys])
 
-    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
+    def _info(self, info: dict[str, Any], stepped: bool) -> dict[str, Any]:
         info = dict(info)
-        if self._success_key is not None:
-            info["success"] = bool(info.get(self._success_key, False))
+        key = self._success_key
+        if key is not None:
+            if key in info:
+                info["success"] = bool(info[key])
+            elif stepped:  # never report a silent "no success" for a signal the env does not give
+                raise RuntimeError(
+                    f"task {self.task.id} declares success key {key!r}, but the env's step info lacks it "
+                    f"(keys: {', '.join(sorted(info)) or 'none'})"
+                )
+            else:  # most envs report success only once they have stepped
+                info["success"] = False
         return info
 
     def reset(
@@ -98,7 +108,7 @@ class TaskEnv(gym.Wrapper):
             seed = self._seed
         self._reset_once = True
         obs, info = self.env.reset(seed=seed, options=options)
-        info = self._info(info)
+        info = self._info(info, stepped=False)
         return self._flat(obs, info), info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -106,5 +116,5 @@ class TaskEnv(gym.Wrapper):
         if self._rescale:
             a = self._low + (a + 1.0) * self._half_range
         obs, reward, terminated, truncated, info = self.env.step(a.astype(self._act_dtype, copy=False))
-        info = self._info(info)
+        info = self._info(info, stepped=True)
         return self._flat(obs, info), float(reward), bool(terminated), bool(truncated), info

@@ -1,4 +1,4 @@
-"""Errors a user or a plugin author sees. Each message is one line that names the bad value and the choices."""
+"""Errors a user or a plugin author sees. Each message is one line naming the bad value and the choices."""
 
 from __future__ import annotations
 

@@ -69,7 +69,9 @@ class Registry(Generic[T]):
         return self._entries
 
     @staticmethod
-    def _add(entries: dict[str, Entry[T]], name: str, prov: Provider, loader: Callable[[], Any] | None) -> None:
+    def _add(
+        entries: dict[str, Entry[T]], name: str, prov: Provider, loader: Callable[[], Any] | None
+    ) -> None:
         if name in entries:
             if prov not in entries[name].providers:
                 entries[name].providers.append(prov)
@@ -206,13 +208,11 @@ def get_task(name: str, suite: str | None = None) -> Any:
     specs, _ = task_index()
     if name in specs:
         return specs[name]
-    matches = {
-        t.id: t
-        for t in specs.values()
-        if name in (t.name, f"{t.name}-v{t.version}", t.upstream_id)
-    }
+    matches = {t.id: t for t in specs.values() if name in (t.name, f"{t.name}-v{t.version}", t.upstream_id)}
     if len(matches) == 1:
         return next(iter(matches.values()))
     if len(matches) > 1:
-        raise UsageError(f"task name {name!r} is ambiguous: {', '.join(sorted(matches))}; give a full id or a suite")
+        raise UsageError(
+            f"task name {name!r} is ambiguous: {', '.join(sorted(matches))}; give a full id or a suite"
+        )
     raise UnknownNameError("task", name, specs)

@@ -33,7 +33,9 @@ def _rollout(spec: TaskSpec, seed: int, steps: int) -> tuple[list[np.ndarray], A
     return out, env
 
 
-def check_task(spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20, horizon: bool = True) -> None:
+def check_task(
+    spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20, horizon: bool = True
+) -> None:
     """Check that `spec.make(seed)` keeps every promise of the task interface (viac_bench.envs).
 
     Makes the env, resets it, takes `steps` random steps (including the action bounds -1 and +1), checks
@@ -41,9 +43,19 @@ def check_task(spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20
     the same first `compare` observations under the same actions, another seed differs) and, with `horizon`,
     that one episode ends no later than the declared horizon and by truncation exactly at it.
     """
-    import gymnasium as gym
-
     problems: list[str] = []
+    try:
+        _check_task(spec, seed, steps, compare, horizon, problems)
+    except Exception as exc:  # noqa: BLE001 - a crash is one more broken promise, reported with the others
+        problems.append(f"raised {type(exc).__name__}: {exc}")
+    if problems:
+        raise ConformanceError(f"task {spec.id} breaks the task interface:\n  " + "\n  ".join(problems))
+
+
+def _check_task(
+    spec: TaskSpec, seed: int, steps: int, compare: int, horizon: bool, problems: list[str]
+) -> None:
+    import gymnasium as gym
 
     def expect(cond: bool, msg: str) -> None:
         if not cond:
@@ -65,15 +77,20 @@ def check_task(spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20
 
     def check_obs(obs: Any, where: str) -> None:
         ok = isinstance(obs, np.ndarray) and obs.dtype == np.float32 and obs.shape == obs_space.shape
-        expect(ok, f"{where}: observation must be float32 {obs_space.shape}, got {type(obs).__name__} "
-               f"{getattr(obs, 'dtype', '')} {getattr(obs, 'shape', '')}")
+        expect(
+            ok,
+            f"{where}: observation must be float32 {obs_space.shape}, got {type(obs).__name__} "
+            f"{getattr(obs, 'dtype', '')} {getattr(obs, 'shape', '')}",
+        )
         if ok:
             expect(bool(np.all(np.isfinite(obs))), f"{where}: observation has non-finite values")
 
     def check_info(info: dict[str, Any], where: str) -> None:
         if spec.has_success:
-            expect(isinstance(info.get("success"), bool), f"{where}: info['success'] must be a bool, "
-                   f"got {info.get('success')!r}")
+            expect(
+                isinstance(info.get("success"), bool),
+                f"{where}: info['success'] must be a bool, got {info.get('success')!r}",
+            )
         if spec.goal_conditioned:
             for key in ("achieved_goal", "desired_goal"):
                 expect(isinstance(info.get(key), np.ndarray), f"{where}: info[{key!r}] missing")
@@ -96,11 +113,15 @@ def check_task(spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20
         check_obs(obs, where)
         check_info(info, where)
         expect(isinstance(reward, float) and np.isfinite(reward), f"{where}: reward must be a finite float")
-        expect(isinstance(terminated, bool) and isinstance(truncated, bool),
-               f"{where}: terminated and truncated must be bools")
+        expect(
+            isinstance(terminated, bool) and isinstance(truncated, bool),
+            f"{where}: terminated and truncated must be bools",
+        )
         if spec.goal_conditioned and "achieved_goal" in info:
             r = env.compute_reward(info["achieved_goal"], info["desired_goal"], info)
-            expect(np.isclose(float(r), reward), f"{where}: compute_reward gives {float(r)}, step gave {reward}")
+            expect(
+                np.isclose(float(r), reward), f"{where}: compute_reward gives {float(r)}, step gave {reward}"
+            )
         if terminated or truncated:
             obs, info = env.reset()
             check_obs(obs, f"reset after {where}")
@@ -128,9 +149,6 @@ def check_task(spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20
         if truncated and not terminated:
             expect(t == spec.horizon, f"truncated at step {t}, but the declared horizon is {spec.horizon}")
         env.close()
-
-    if problems:
-        raise ConformanceError(f"task {spec.id} breaks the task interface:\n  " + "\n  ".join(problems))
 
 
 def check_suite(suite: Suite, **kwargs: Any) -> None:

@@ -50,4 +50,6 @@ def metaworld_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
 
     gym.register_envs(metaworld)
     # upstream_id is the Meta-World env name (e.g. `reach-v3`); MT1 applies its own 500-step time limit.
-    return gym.make("Meta-World/MT1", env_name=spec.upstream_id, seed=seed, disable_env_checker=True, **spec.kwargs)
+    return gym.make(
+        "Meta-World/MT1", env_name=spec.upstream_id, seed=seed, disable_env_checker=True, **spec.kwargs
+    )

@@ -71,5 +71,7 @@ SUITE = Suite(
         "quick": Budget(100_000, 5_000, 5, 5, learning_starts=1_000),
         "smoke": Budget(2_000, 1_000, 2, 2, learning_starts=500),
     },
-    presets_source="rl-baselines3-zoo td3.yml (Pendulum, MountainCarContinuous); Fujimoto et al. 2018 (pendulums)",
+    presets_source=(
+        "rl-baselines3-zoo td3.yml (Pendulum, MountainCarContinuous); Fujimoto et al. 2018 (pendulums)"
+    ),
 )

@@ -46,9 +46,9 @@ PAPER_TASKS = tuple(
     )
 )
 _CHEETAH = PAPER_TASKS[-1]
-EASY_TASKS = tuple(_task(n) for n in ("cartpole-swingup", "reacher-easy", "ball_in_cup-catch", "finger-spin")) + (
-    _CHEETAH,
-)
+EASY_TASKS = tuple(
+    _task(n) for n in ("cartpole-swingup", "reacher-easy", "ball_in_cup-catch", "finger-spin")
+) + (_CHEETAH,)
 
 _PRESETS = {
     "paper": Budget(3_000_000, 5_000, 10, 20),

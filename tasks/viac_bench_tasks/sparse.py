@@ -5,7 +5,8 @@ step of an evaluation episode), normalized in [0, 1] by definition.
 
 - Fetch (FetchReach/Push/Slide/PickAndPlace-v4) and HandReach-v3: 50-step episodes, reward -1 until the goal
   is reached, success = `info["is_success"]`; goal-conditioned (observation + desired goal; HER applies).
-- PointMaze_UMaze-v3, PointMaze_Medium-v3, AntMaze_UMaze-v5: reward 1 at the goal, success = `info["success"]`.
+- PointMaze_UMaze-v3, PointMaze_Medium-v3, AntMaze_UMaze-v5: reward 1 at the goal,
+  success = `info["success"]`.
   These run with `continuing_task=False`: an episode *terminates* on reaching the goal. Reaching the goal is
   then an absorbing state (the critic does not bootstrap past it), the return equals success, and success at
   any step is well defined. Fixed for version 1 of these tasks; changing it means a new version.

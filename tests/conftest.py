@@ -1,0 +1,54 @@
+"""Shared test helpers. Tests use the real installed distributions and their entry points."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def cli(
+    *args: str, cwd: Path | None = None, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """Run the real `viac-bench` console script of this environment."""
+    exe = Path(sys.executable).with_name("viac-bench")
+    return subprocess.run(
+        [str(exe), *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=300, check=False
+    )
+
+
+def make_distribution(
+    root: Path, name: str, version: str, entry_points: str, modules: dict[str, str]
+) -> Path:
+    """Write a real (unpacked, importable) distribution under `root`: a *.dist-info with METADATA and
+    entry_points.txt, and its modules. Putting `root` on sys.path / PYTHONPATH installs it."""
+    info = root / f"{name.replace('-', '_')}-{version}.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n")
+    (info / "entry_points.txt").write_text(textwrap.dedent(entry_points))
+    for rel, source in modules.items():
+        path = root / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(textwrap.dedent(source))
+    return root
+
+
+@pytest.fixture
+def plugin_env(tmp_path: Path):
+    """Returns a function that installs a throwaway distribution and gives the env for a subprocess."""
+
+    def install(name: str, version: str, entry_points: str, modules: dict[str, str]) -> dict[str, str]:
+        root = make_distribution(tmp_path / name, name, version, entry_points, modules)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), env.get("PYTHONPATH", "")]))
+        return env
+
+    return install

@@ -1,0 +1,99 @@
+"""The three distributions install only their own import names: never a top-level `tasks` or `agents`."""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+from conftest import REPO
+
+DISTS = {
+    "viac-bench": "viac_bench",
+    "viac-bench-tasks": "viac_bench_tasks",
+    "viac-bench-agents": "viac_bench_agents",
+}
+
+
+@pytest.mark.parametrize("name", ["tasks", "agents"])
+def test_generic_names_are_not_importable_after_install(name: str, tmp_path: Path) -> None:
+    # From a neutral directory: inside the repo, the folders tasks/ and agents/ would be namespace packages.
+    proc = subprocess.run(
+        [sys.executable, "-c", f"import {name}"], capture_output=True, text=True, cwd=tmp_path, check=False
+    )
+    assert proc.returncode != 0
+    assert f"No module named '{name}'" in proc.stderr
+
+
+def test_our_import_names_resolve_to_the_repository(tmp_path: Path) -> None:
+    code = "import viac_bench, viac_bench_tasks, viac_bench_agents; print(viac_bench_tasks.__file__)"
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=True
+    )
+    assert Path(proc.stdout.strip()).is_relative_to(REPO / "tasks" / "viac_bench_tasks")
+
+
+def test_distributions_are_installed_with_matching_versions() -> None:
+    import viac_bench_agents
+    import viac_bench_tasks
+
+    import viac_bench
+
+    assert md.version("viac-bench") == viac_bench.__version__
+    assert md.version("viac-bench-tasks") == viac_bench_tasks.__version__
+    assert md.version("viac-bench-agents") == viac_bench_agents.__version__
+
+
+def test_plugin_folders_hold_no_init() -> None:
+    assert not (REPO / "tasks" / "__init__.py").exists()
+    assert not (REPO / "agents" / "__init__.py").exists()
+
+
+@pytest.mark.parametrize("dist", sorted(DISTS))
+def test_built_wheel_contains_only_its_own_package(dist: str, tmp_path: Path) -> None:
+    source = {"viac-bench": REPO, "viac-bench-tasks": REPO / "tasks", "viac-bench-agents": REPO / "agents"}[
+        dist
+    ]
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(source),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob(f"{dist.replace('-', '_')}-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+    assert tops == {DISTS[dist]}
+    if dist == "viac-bench-tasks":  # the built-in suites register through entry points
+        (ep_file,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
+        assert "[viac_bench.tasks]" in zipfile.ZipFile(wheel).read(ep_file).decode()
+
+
+def test_ci_runs_the_readme_test_command() -> None:
+    readme = (REPO / "README.md").read_text()
+    lines = readme.splitlines()
+    marker = lines.index("<!-- test-command -->")
+    assert lines[marker + 1].startswith("```")
+    command = lines[marker + 2]
+    assert "pytest" in command and "scripts/setup.sh" in command
+    proc = subprocess.run(
+        ["sed", "-n", "/<!-- test-command -->/{n;n;p;q}", "README.md"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
+    assert proc.stdout.strip() == command  # the very line .ci/run evaluates
+    assert "sed -n '/<!-- test-command -->/{n;n;p;q}' README.md" in (REPO / ".ci" / "run").read_text()

@@ -1,0 +1,145 @@
+"""Every registered task keeps the task interface; the conformance check itself catches broken tasks."""
+
+from __future__ import annotations
+
+import pickle
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from viac_bench_tasks._builders import gym_env
+
+from viac_bench import registry
+from viac_bench.api import Normalizer, TaskSpec
+from viac_bench.testing import ConformanceError, check_task
+
+SPECS, OWNERS = registry.task_index()
+HEAVY_FAMILIES = {"metaworld"}  # about 4 s per task (MT1 builds 50 goal variations at every make)
+
+
+def _param(tid: str) -> Any:
+    marks = [pytest.mark.heavy] if SPECS[tid].family in HEAVY_FAMILIES else []
+    return pytest.param(tid, marks=marks, id=tid)
+
+
+@pytest.mark.parametrize("task_id", [_param(t) for t in SPECS])
+def test_every_registered_task_conforms(task_id: str) -> None:
+    check_task(SPECS[task_id], seed=0, steps=50, compare=20)
+
+
+def test_suites_have_the_promised_tasks() -> None:
+    dmc = {t.name for t in registry.get_suite("dmc").tasks}
+    assert dmc == {
+        "hopper-stand",
+        "hopper-hop",
+        "humanoid-stand",
+        "humanoid-walk",
+        "humanoid-run",
+        "fish-swim",
+        "acrobot-swingup",
+        "quadruped-walk",
+        "quadruped-run",
+        "walker-walk",
+        "walker-run",
+        "cheetah-run",
+    }
+    assert len(registry.get_suite("sparse").tasks) >= 12
+    assert len(registry.get_suite("metaworld").tasks) == 10
+
+
+@pytest.mark.parametrize("suite_name", registry.suites.names())
+def test_every_suite_declares_budgets_and_normalizers(suite_name: str) -> None:
+    suite = registry.get_suite(suite_name)
+    for task in suite.tasks:
+        paper, quick, smoke = (suite.budget(p, task) for p in ("paper", "quick", "smoke"))
+        assert smoke.steps <= 10_000, "smoke must stay a few thousand steps"
+        assert quick.steps <= paper.steps
+        assert task.normalizer.source
+        if task.metric == "success":
+            assert (task.normalizer.low, task.normalizer.high) == (0.0, 1.0)
+    assert suite.presets_source
+
+
+@pytest.mark.parametrize(
+    "task_id", [t for t, s in SPECS.items() if s.family in ("dmc", "robotics", "metaworld")]
+)
+def test_declared_horizon_matches_upstream(task_id: str) -> None:
+    spec = SPECS[task_id]
+    if spec.family == "dmc":
+        assert spec.horizon == 1000  # dm_control's 20 s at 0.02 s per control step, no action repeat
+        return
+    if spec.family == "metaworld":
+        assert spec.horizon == 500
+        return
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    assert gym.spec(spec.upstream_id).max_episode_steps == spec.horizon
+
+
+def test_specs_pickle_for_workers() -> None:
+    for spec in SPECS.values():
+        clone = pickle.loads(pickle.dumps(spec))
+        assert clone == spec and clone.id == spec.id
+    suite = pickle.loads(pickle.dumps(registry.get_suite("sparse")))
+    assert suite == registry.get_suite("sparse")
+
+
+# --- the check can fail: broken tasks are caught ------------------------------------------------------
+
+
+class _IgnoresSeeds(gym.Wrapper):
+    """A broken env: every reset draws a fresh seed, whatever it is given."""
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        return self.env.reset(seed=int(np.random.SeedSequence().generate_state(1)[0]), options=options)
+
+
+def _unseeded_pendulum(spec: TaskSpec, seed: int) -> gym.Env:
+    return _IgnoresSeeds(gym_env(spec, seed))
+
+
+def _long_pendulum(spec: TaskSpec, seed: int) -> gym.Env:
+    return gym.make("Pendulum-v1", max_episode_steps=spec.horizon + 10, disable_env_checker=True)
+
+
+def _short_pendulum(spec: TaskSpec, seed: int) -> gym.Env:
+    return gym.make("Pendulum-v1", max_episode_steps=spec.horizon - 10, disable_env_checker=True)
+
+
+def _broken(builder: Any, **kw: Any) -> TaskSpec:
+    return TaskSpec(
+        family="test",
+        name="Pendulum",
+        version=1,
+        upstream_id="Pendulum-v1",
+        builder=builder,
+        horizon=kw.pop("horizon", 200),
+        normalizer=Normalizer(-1.0, 0.0, "test"),
+        **kw,
+    )
+
+
+def test_check_catches_an_env_that_ignores_its_seed() -> None:
+    with pytest.raises(ConformanceError, match="seed 0 twice gave different observations"):
+        check_task(_broken(_unseeded_pendulum))
+
+
+@pytest.mark.parametrize(
+    ("builder", "message"),
+    [
+        (_long_pendulum, "no episode end within the declared horizon 200"),
+        (_short_pendulum, "truncated at step 190, but the declared horizon is 200"),
+    ],
+)
+def test_check_catches_a_wrong_horizon(builder: Any, message: str) -> None:
+    with pytest.raises(ConformanceError, match=message):
+        check_task(_broken(builder))
+
+
+def test_check_catches_a_missing_success_signal() -> None:
+    with pytest.raises(
+        ConformanceError, match="declares success key 'is_success', but the env's step info lacks it"
+    ):
+        check_task(_broken(gym_env, success_key="is_success"), horizon=False)
