@@ -18,7 +18,7 @@ def _json(*args: str) -> list[dict]:
 
 def test_list_suites_shows_the_built_ins_with_their_package() -> None:
     rows = {r["name"]: r for r in _json("list", "suites")}
-    assert {"classic", "mujoco", "dmc", "dmc-easy", "sparse", "metaworld"} <= set(rows)
+    assert {"classic", "mujoco", "dmc", "dmc-easy", "sparse", "metaworld", "multiagent"} <= set(rows)
     for name in ("classic", "dmc", "sparse", "metaworld"):
         assert rows[name]["package"] == "viac-bench-tasks" and rows[name]["status"] == "ok"
     assert rows["dmc"]["tasks"] == 12

@@ -76,3 +76,31 @@ def test_make_with_a_missing_requirement_says_what_to_install() -> None:
         UsageError, match=r"needs not_a_real_module_xyz.*pip install 'viac-bench-tasks\[dmc\]'"
     ):
         spec.make(0)
+
+
+def test_centralized_multiagent_env_concatenates_agents_in_order() -> None:
+    from pettingzoo.sisl import multiwalker_v9
+
+    env = registry.get_task("pettingzoo/multiwalker-v1").make(0)
+    raw = multiwalker_v9.parallel_env(max_cycles=500)
+    obs, _ = env.reset()
+    raw_obs, _ = raw.reset(seed=0)
+    agents = raw.possible_agents
+    np.testing.assert_array_equal(obs, np.concatenate([raw_obs[a] for a in agents]))
+    assert env.action_space.shape == (4 * len(agents),)
+    action = np.linspace(-1, 1, env.action_space.shape[0]).astype(np.float32)
+    obs, reward, terminated, truncated, info = env.step(action)
+    raw_obs, raw_rewards, _, _, _ = raw.step({a: action[4 * i : 4 * i + 4] for i, a in enumerate(agents)})
+    np.testing.assert_array_equal(obs, np.concatenate([raw_obs[a] for a in agents]))
+    assert reward == pytest.approx(np.mean([raw_rewards[a] for a in agents]))
+    assert set(info["agents"]) == set(agents)
+
+
+def test_centralized_env_maps_unit_actions_onto_mpe_bounds() -> None:
+    # MPE's continuous actions live in [0, 1]: the standard wrapper maps -1 -> 0 and +1 -> 1.
+    env = registry.get_task("pettingzoo/simple_spread-v1").make(0)
+    inner = env.env
+    assert np.all(inner.action_space.low == 0.0) and np.all(inner.action_space.high == 1.0)
+    assert np.all(env.action_space.low == -1.0)
+    env.reset()
+    env.step(-np.ones(env.action_space.shape, np.float32))  # the lowest legal action is accepted

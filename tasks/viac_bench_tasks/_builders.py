@@ -53,3 +53,17 @@ def metaworld_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
     return gym.make(
         "Meta-World/MT1", env_name=spec.upstream_id, seed=seed, disable_env_checker=True, **spec.kwargs
     )
+
+
+def pettingzoo_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
+    """A PettingZoo parallel env under one centralized controller (`viac_bench.envs.CentralizedParallelEnv`).
+
+    `upstream_id` is the env's module (e.g. `pettingzoo.sisl.multiwalker_v9`); the env applies its own
+    `max_cycles` time limit, set from the spec's horizon.
+    """
+    import importlib
+
+    from viac_bench.envs import CentralizedParallelEnv
+
+    module = importlib.import_module(spec.upstream_id)
+    return CentralizedParallelEnv(module.parallel_env(max_cycles=spec.horizon, **spec.kwargs))
