@@ -1,0 +1,129 @@
+"""The SQLite store: schema versions and migrations, idempotent evaluations, refusal of bad paths."""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from viac_bench.errors import UsageError
+from viac_bench.provenance import provenance
+from viac_bench.store import SCHEMA_VERSION, Store
+
+
+def _declare(store: Store, key: str = "k1", seed: int = 0) -> None:
+    store.upsert_run(
+        key=key,
+        suite="classic",
+        task_id="classic/Pendulum-v1",
+        task_version=1,
+        agent="td3",
+        config={"lr": 3e-4},
+        seed=seed,
+        budget={"steps": 2000, "eval_every": 1000, "eval_episodes": 2},
+        provenance=provenance(),
+    )
+
+
+def _evaluate(store: Store, key: str, step: int, ret: float) -> None:
+    store.add_evaluation(key, step=step, updates=step, wall_s=1.0, returns=[ret, ret + 2], lengths=[200, 200])
+
+
+def test_new_store_is_wal_sqlite_at_the_current_schema(tmp_path: Path) -> None:
+    path = tmp_path / "sub" / "results.db"
+    with Store(path) as store:
+        assert store.schema_version == SCHEMA_VERSION
+        assert store.integrity_check() == "ok"
+    db = sqlite3.connect(path)
+    assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")} >= {
+        "runs",
+        "evaluations",
+        "train_metrics",
+    }
+
+
+def test_evaluations_are_replaced_never_duplicated(tmp_path: Path) -> None:
+    with Store(tmp_path / "r.db") as store:
+        _declare(store)
+        _evaluate(store, "k1", 1000, -500.0)
+        _evaluate(store, "k1", 2000, -300.0)
+        _evaluate(store, "k1", 2000, -250.0)  # the resumed run redoes step 2000
+        rows = store.evaluations("k1")
+        assert [r["step"] for r in rows] == [1000, 2000]
+        assert rows[1]["return_mean"] == -249.0 and rows[1]["return_std"] == 1.0
+        assert (
+            rows[1]["task"] == "classic/Pendulum-v1"
+            and rows[1]["agent"] == "td3"
+            and rows[1]["episodes"] == 2
+        )
+
+
+def test_truncate_after_drops_only_later_records(tmp_path: Path) -> None:
+    with Store(tmp_path / "r.db") as store:
+        _declare(store)
+        for step in (1000, 2000, 3000):
+            _evaluate(store, "k1", step, float(step))
+            store.add_train_metrics("k1", step, {"critic_loss": 1.0, "alpha": float("nan")})
+        assert store.truncate_after("k1", 2000) == 1
+        assert [r["step"] for r in store.evaluations("k1")] == [1000, 2000]
+        assert [s for s, _ in store.train_metrics("k1")] == [1000, 2000]
+        assert store.train_metrics("k1")[0][1] == {"alpha": None, "critic_loss": 1.0}  # NaN stored as null
+
+
+def test_run_lifecycle_and_upsert_keeps_history(tmp_path: Path) -> None:
+    with Store(tmp_path / "r.db") as store:
+        _declare(store)
+        store.mark_running("k1", node="host-a")
+        _evaluate(store, "k1", 1000, 1.0)
+        store.finish_run("k1", "failed", error="PhysicsError: bad", error_step=1500)
+        _declare(store)  # planning the same run again changes nothing stored
+        run = store.run("k1")
+        assert run is not None and run.status == "failed" and run.error_step == 1500 and run.attempts == 1
+        assert run.provenance["packages"]["viac-bench"]
+        assert len(store.evaluations("k1")) == 1
+        store.reset_run("k1")
+        assert store.run("k1").status == "pending" and store.evaluations("k1") == []
+        with pytest.raises(ValueError, match="unknown status 'done'"):
+            store.finish_run("k1", "done")
+
+
+def test_a_newer_schema_is_refused_and_left_untouched(tmp_path: Path) -> None:
+    path = tmp_path / "r.db"
+    Store(path).close()
+    db = sqlite3.connect(path)
+    db.execute(f"PRAGMA user_version={SCHEMA_VERSION + 1}")
+    db.close()
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    with pytest.raises(UsageError, match=f"schema version {SCHEMA_VERSION + 1}, newer than"):
+        Store(path)
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+
+
+def test_an_older_schema_is_migrated(tmp_path: Path) -> None:
+    path = tmp_path / "r.db"
+    sqlite3.connect(path).execute("PRAGMA user_version=0").connection.close()  # an empty, version-0 store
+    with Store(path) as store:
+        assert store.schema_version == SCHEMA_VERSION
+        _declare(store)
+
+
+def test_a_file_that_is_not_sqlite_is_refused_and_left_untouched(tmp_path: Path) -> None:
+    path = tmp_path / "notes.txt"
+    path.write_text("my precious notes\n")
+    with pytest.raises(UsageError, match="is not a SQLite store"):
+        Store(path)
+    assert path.read_text() == "my precious notes\n"
+
+
+def test_directory_and_unwritable_paths_are_usage_errors(tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="is a directory"):
+        Store(tmp_path)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(UsageError, match="cannot create the store's folder"):
+        Store(blocker / "results.db")
+    with pytest.raises(UsageError, match="no store at"):
+        Store(tmp_path / "missing.db", create=False)
