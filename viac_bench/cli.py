@@ -172,18 +172,8 @@ def _suite_status(suite: Any, check: bool) -> str:
 
 # --- parser ---------------------------------------------------------------------------------------
 
-COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {"list": _cmd_list}
 
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="viac-bench",
-        description="Benchmark value-improved actor-critic agents: list what is registered, run, compare.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("--version", action="version", version=_version_text())
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-
+def configure_list(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "list",
         help="list registered suites, tasks, agents or operators",
@@ -197,6 +187,24 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="import each dependency for real (slower; finds installed-but-broken packages)",
     )
+    p.set_defaults(func=_cmd_list)
+
+
+# Each command lives in its own module with a `configure(subparsers)` that adds its parser and sets
+# `func` (the command: namespace -> exit status). Modules import their heavy dependencies inside `func`.
+CONFIGURES: tuple[Callable[[argparse._SubParsersAction], None], ...] = (configure_list,)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="viac-bench",
+        description="Benchmark value-improved actor-critic agents: list what is registered, run, compare.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=_version_text())
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for configure in CONFIGURES:
+        configure(sub)
     return parser
 
 
@@ -207,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return COMMANDS[args.command](args)
+        return int(args.func(args))
     except ViacError as exc:  # UsageError and registry errors alike: one line, exit 2
         sys.stderr.write(f"viac-bench: error: {exc}\n")
         return 2
