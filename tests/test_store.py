@@ -127,3 +127,57 @@ def test_directory_and_unwritable_paths_are_usage_errors(tmp_path: Path) -> None
         Store(blocker / "results.db")
     with pytest.raises(UsageError, match="no store at"):
         Store(tmp_path / "missing.db", create=False)
+
+
+def test_results_and_status_commands_read_the_store(tmp_path: Path) -> None:
+    import csv
+    import io
+    import json
+
+    from conftest import cli
+
+    path = tmp_path / "r.db"
+    with Store(path) as store:
+        _declare(store, "k1", seed=0)
+        _declare(store, "k2", seed=1)
+        _evaluate(store, "k1", 1000, -500.0)
+        _evaluate(store, "k1", 2000, -300.0)
+        store.set_progress("k1", 2000, 12.5)
+        store.finish_run("k1", "completed")
+        store.finish_run("k2", "failed", error="FloatingPointError: critic loss is nan", error_step=700)
+
+    proc = cli("results", "--store", str(path))
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader(io.StringIO(proc.stdout)))
+    assert [(r["seed"], r["step"], r["return_mean"]) for r in rows] == [
+        ("0", "1000", "-499.0"),
+        ("0", "2000", "-299.0"),
+    ]
+    for column in (
+        "run_key",
+        "suite",
+        "task",
+        "agent",
+        "return_std",
+        "success_rate",
+        "q_bias",
+        "updates",
+        "wall_s",
+    ):
+        assert column in rows[0]
+    as_json = json.loads(cli("results", "--store", str(path), "--format", "json").stdout)
+    assert as_json[1]["return_mean"] == -299.0 and as_json[1]["success_rate"] is None
+
+    status = json.loads(cli("status", "--store", str(path), "--format", "json").stdout)
+    assert status["counts"]["completed"] == 1 and status["counts"]["failed"] == 1
+    table = cli("status", "--store", str(path)).stdout
+    assert "2 runs: 0 pending, 0 running, 1 completed, 1 failed, 0 interrupted" in table
+    assert "step 700: FloatingPointError: critic loss is nan" in table
+
+
+def test_results_on_a_missing_store_is_one_line(tmp_path: Path) -> None:
+    from conftest import cli
+
+    proc = cli("results", "--store", str(tmp_path / "nope.db"))
+    assert proc.returncode == 2 and "no store at" in proc.stderr and len(proc.stderr.splitlines()) == 1
+    assert not (tmp_path / "nope.db").exists()

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 import viac_bench
-from viac_bench import registry
+from viac_bench import cli_results, registry
 from viac_bench.errors import UsageError, ViacError
 
 
@@ -192,7 +192,7 @@ def configure_list(sub: argparse._SubParsersAction) -> None:
 
 # Each command lives in its own module with a `configure(subparsers)` that adds its parser and sets
 # `func` (the command: namespace -> exit status). Modules import their heavy dependencies inside `func`.
-CONFIGURES: tuple[Callable[[argparse._SubParsersAction], None], ...] = (configure_list,)
+CONFIGURES: tuple[Callable[[argparse._SubParsersAction], None], ...] = (configure_list, cli_results.configure)
 
 
 def build_parser() -> argparse.ArgumentParser:
