@@ -1,0 +1,207 @@
+"""`viac-bench run`: a suite x agents x seeds, stored, resumable, on local workers (or another executor).
+
+Every flag is validated before any run starts or anything stored changes; a bad one is one line, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import fcntl
+import importlib
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from viac_bench import registry
+from viac_bench.api import PRESETS, Budget, Suite, TaskSpec
+from viac_bench.errors import UsageError
+from viac_bench.store import DEFAULT_STORE, Store
+
+
+def _positive(name: str, value: int | None) -> None:
+    if value is not None and value <= 0:
+        raise UsageError(f"{name} must be > 0, got {value}")
+
+
+def parse_seeds(seeds: int | None, seed_list: str | None, default: int) -> list[int]:
+    if seeds is not None and seed_list is not None:
+        raise UsageError("give --seeds N or --seed-list, not both")
+    if seed_list is not None:
+        try:
+            out = [int(s) for s in seed_list.split(",") if s.strip()]
+        except ValueError as exc:
+            raise UsageError(f"--seed-list {seed_list!r} must be comma-separated integers, e.g. 0,1,2") from exc
+        if not out:
+            raise UsageError("--seed-list is empty; e.g. --seed-list 0,1,2")
+        if len(set(out)) != len(out):
+            raise UsageError(f"--seed-list {seed_list!r} repeats a seed")
+    else:
+        n = default if seeds is None else seeds
+        if n <= 0:
+            raise UsageError(f"--seeds must be > 0, got {n}")
+        out = list(range(n))
+    bad = [s for s in out if s < 0]
+    if bad:
+        raise UsageError(f"seeds must be >= 0, got {bad[0]}")
+    return out
+
+
+@dataclasses.dataclass
+class Plan:
+    suite: Suite
+    tasks: list[TaskSpec]
+    agents: list[Any]
+    seeds: list[int]
+    preset: str
+    overrides: dict[str, int]
+
+    def budget_for(self, task: TaskSpec) -> Budget:
+        return dataclasses.replace(self.suite.budget(self.preset, task), **self.overrides)
+
+
+def make_plan(args: argparse.Namespace) -> Plan:
+    """Validate every flag (nothing is run or stored yet) and resolve names."""
+    from viac_bench import agentspec
+
+    suite = registry.get_suite(args.suite)
+    preset = args.preset or suite.default_preset
+    if preset not in suite.presets:
+        raise UsageError(f"unknown preset {preset!r}; valid: {', '.join(suite.presets)}")
+    tasks = [suite.task(t) for t in args.tasks] if args.tasks else list(suite.tasks)
+    if len({t.id for t in tasks}) != len(tasks):
+        raise UsageError("--tasks names one task twice")
+    for t in tasks:
+        missing = t.missing_requirements()
+        if missing:
+            raise UsageError(f"task {t.id} needs {', '.join(missing)}, which is not installed; install: {t.install}")
+    agents = [agentspec.parse(a) for a in (args.agents or suite.default_agents)]
+    canon = [a.canonical for a in agents]
+    dupes = sorted({c for c in canon if canon.count(c) > 1})
+    if dupes:
+        raise UsageError(f"--agents names {dupes[0]!r} twice (as canonical specs)")
+    for name in ("steps", "eval_every", "eval_episodes"):
+        _positive("--" + name.replace("_", "-"), getattr(args, name))
+    overrides = {k: getattr(args, k) for k in ("steps", "eval_every", "eval_episodes") if getattr(args, k)}
+    default_seeds = suite.presets[preset].seeds
+    seeds = parse_seeds(args.seeds, args.seed_list, default_seeds)
+    return Plan(suite, tasks, agents, seeds, preset, overrides)
+
+
+@contextmanager
+def store_lock(path: Path) -> Iterator[None]:
+    """One driver per store: a second `viac-bench run` on the same store is refused, not interleaved."""
+    lock = path.with_name(path.name + ".lock")
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            raise UsageError(f"another viac-bench run (pid {other}) is using the store {str(path)!r}") from exc
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _executor(name: str, workers: int) -> Any:
+    from viac_bench.executors import EXECUTORS
+
+    if name not in EXECUTORS:
+        raise UsageError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
+    module, cls = EXECUTORS[name].split(":")
+    return getattr(importlib.import_module(module), cls)(workers=workers)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from viac_bench import runner
+    from viac_bench.progress import make_reporter, probe_eta
+
+    plan = make_plan(args)
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    store_path = Path(args.store)
+    specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for)
+    with Store(store_path) as store, store_lock(store_path):
+        cores = os.cpu_count() or 1
+        done = {s.key for s in specs if (r := store.run(s.key)) is not None and r.status == "completed"}
+        todo = [s for s in specs if args.force or s.key not in done]
+        workers = args.workers or max(1, min(cores, len(todo)))
+        threads = args.torch_threads or max(1, cores // workers)
+        checkpoint_dir = Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
+        options = runner.RunOptions(
+            checkpoint_dir=checkpoint_dir,
+            checkpoint_every=args.checkpoint_every,
+            torch_threads=threads,
+            keep_checkpoints=args.keep_checkpoints,
+        )
+        executor = _executor(args.executor, workers)
+        total_steps = sum(s.budget.steps for s in specs)
+        eta = probe_eta(todo, workers, threads) if todo and not args.no_probe else None
+        print(
+            f"plan: {len(specs)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
+            f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "
+            f"{len(done)} already complete{' (rerun: --force)' if args.force and done else ''}, "
+            f"{len(todo)} to run on {workers} {args.executor} worker(s) x {threads} torch thread(s)"
+            + (f"; ETA {eta}" if eta else ""),
+            flush=True,
+        )
+        reporter = make_reporter(todo, interval=args.log_every, stream=sys.stdout)
+        t0 = time.time()
+        try:
+            summary = runner.drive(specs, store, executor, options, force=args.force, reporter=reporter)
+        finally:
+            reporter.close()
+        _print_summary(summary, specs, time.time() - t0)
+        return 0 if summary.ok else 1
+
+
+def _print_summary(summary: Any, specs: Sequence[Any], seconds: float) -> None:
+    labels = {s.key: s.label for s in specs}
+    print(
+        f"summary: {len(summary.completed)} completed, {len(summary.failed)} failed, "
+        f"{len(summary.interrupted)} interrupted, {len(summary.skipped)} skipped (already complete) "
+        f"in {seconds:.0f} s"
+    )
+    for key, error in summary.failed.items():
+        print(f"  failed {key} ({labels[key]}): {error}")
+    for key in summary.interrupted:
+        print(f"  interrupted {key} ({labels[key]}): resumes at the next `viac-bench run`")
+
+
+def configure(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run a suite x agents x seeds into the store (resumes what is unfinished)",
+        description=(
+            "Run every (task, agent, seed) of a suite, storing every evaluation. Completed runs are skipped "
+            "(--force reruns them); unfinished ones resume from their last checkpoint."
+        ),
+    )
+    p.add_argument("--suite", required=True, help="suite name (see `viac-bench list suites`)")
+    p.add_argument("--tasks", nargs="+", metavar="TASK", help="only these tasks (id or short name)")
+    p.add_argument("--agents", nargs="+", metavar="SPEC", help="agent specs (default: the suite's comparison)")
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seeds", type=int, metavar="N", help="seeds 0..N-1 (default: the preset's)")
+    seeds.add_argument("--seed-list", metavar="S,S,...", help="these seeds, e.g. 0,1,5")
+    p.add_argument("--preset", choices=PRESETS, help="budget preset (default: the suite's, paper)")
+    p.add_argument("--steps", type=int, metavar="N", help="env steps per run (overrides the preset)")
+    p.add_argument("--eval-every", type=int, metavar="N", help="env steps between evaluations")
+    p.add_argument("--eval-episodes", type=int, metavar="K", help="episodes per evaluation")
+    p.add_argument("--workers", type=int, metavar="W", help="parallel runs (default: min(cores, runs))")
+    p.add_argument("--torch-threads", type=int, metavar="T", help="torch threads per worker (default: cores/W)")
+    p.add_argument("--executor", default="local", help="where runs execute (default: local)")
+    p.add_argument("--store", default=str(DEFAULT_STORE), help=f"results file (default {DEFAULT_STORE})")
+    p.add_argument("--checkpoint-dir", help="checkpoint folder (default: checkpoints/ beside the store)")
+    p.add_argument("--checkpoint-every", type=int, metavar="N", help="env steps between checkpoints")
+    p.add_argument("--keep-checkpoints", action="store_true", help="keep completed runs' last checkpoints")
+    p.add_argument("--force", action="store_true", help="rerun completed runs (their results are replaced)")
+    p.add_argument("--no-probe", action="store_true", help="skip the timing probe behind the ETA")
+    p.add_argument("--log-every", type=float, default=30.0, metavar="S", help="seconds between log lines (non-TTY)")
+    p.set_defaults(func=_cmd_run)

@@ -1,0 +1,470 @@
+"""The runner: a grid of RunSpecs, the worker side of one run (checkpoints, resume, failure isolation), and
+the driver that alone writes the store.
+
+    specs = grid(suite, tasks, agents, seeds, budget_for)      # plain product, each with a stable key
+    summary = drive(specs, store, LocalExecutor(workers=2), options)
+
+Data flows one way: specs go down to workers, `Event`s come back up; only the driver writes the store.
+Executors (local process pool, Ray) differ only in where `execute_run` runs; it is the same function.
+
+Resume: a worker checkpoints the whole run state (agent, optimizers, replay buffer, counters, RNGs) at
+evaluation steps, atomically. A run that starts from a checkpoint at step C reports it (`Started.resumed_from`)
+and the driver drops what the store holds after C before anything new arrives, so evaluations are replaced,
+never duplicated, and those up to C are kept. The training env restarts a fresh episode on resume (env
+internals are not snapshotted); the worker logs that it did.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import platform
+import random
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from viac_bench.api import Budget, TaskSpec
+
+CHECKPOINT_FORMAT = 1
+
+#: A |value| above this in a training metric (e.g. a critic loss) marks the run as diverged.
+DIVERGENCE_LIMIT = 1e10
+
+
+# --- the plan ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: a task, an agent (canonical spec and its resolved config), a seed and a budget."""
+
+    suite: str
+    task: TaskSpec
+    agent: str
+    config: dict[str, Any]
+    seed: int
+    budget: Budget
+
+    @property
+    def key(self) -> str:
+        """Stable across processes and sessions: a hash of everything that determines the run's results."""
+        return run_key(self.task, self.agent, self.config, self.seed, self.budget)
+
+    @property
+    def label(self) -> str:
+        return f"{self.task.id} {self.agent} seed {self.seed}"
+
+    def budget_json(self) -> dict[str, Any]:
+        return _budget_fields(self.budget)
+
+
+def _budget_fields(budget: Budget) -> dict[str, Any]:
+    out = dataclasses.asdict(budget)
+    out.pop("seeds")  # how many seeds a preset runs is not part of one run
+    return out
+
+
+def run_key(task: TaskSpec, agent: str, config: dict[str, Any], seed: int, budget: Budget) -> str:
+    payload = {
+        "task": task.id,
+        "upstream": task.upstream_id,
+        "agent": agent,
+        "config": config,
+        "seed": seed,
+        "budget": _budget_fields(budget),
+    }
+    blob = json.dumps(payload, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def grid(
+    suite: str,
+    tasks: Sequence[TaskSpec],
+    agents: Sequence[Any],
+    seeds: Sequence[int],
+    budget_for: Callable[[TaskSpec], Budget],
+) -> list[RunSpec]:
+    """The plain product task x agent x seed. `agents` are parsed specs (`viac_bench.agentspec.AgentSpec`)."""
+    return [
+        RunSpec(suite, task, agent.canonical, agent.resolved(), seed, budget_for(task))
+        for task in tasks
+        for agent in agents
+        for seed in seeds
+    ]
+
+
+# --- events (worker -> driver) -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Started:
+    key: str
+    node: str
+    resumed_from: int
+    """Env step of the checkpoint the run continues from (0 for a fresh start)."""
+    provenance: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Evaluated:
+    key: str
+    record: Any  # viac_bench.loop.EvalRecord
+    wall_s: float
+    """Training wall seconds of the run so far, across resumes."""
+
+
+@dataclass(frozen=True)
+class Trained:
+    key: str
+    record: Any  # viac_bench.loop.TrainRecord
+    wall_s: float
+
+
+@dataclass(frozen=True)
+class Checkpointed:
+    key: str
+    step: int
+
+
+@dataclass(frozen=True)
+class Log:
+    key: str
+    message: str
+
+
+@dataclass(frozen=True)
+class Finished:
+    key: str
+    status: str
+    """completed, failed or interrupted."""
+    error: str | None = None
+    error_step: int | None = None
+
+
+Event = Started | Evaluated | Trained | Checkpointed | Log | Finished
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How runs execute (not part of a run's identity: changing these never changes a run key)."""
+
+    checkpoint_dir: Path
+    checkpoint_every: int | None = None
+    """Env steps between checkpoints (at evaluation steps); None: `default_checkpoint_every`."""
+    torch_threads: int = 1
+    train_every: int = 1_000
+    """Env steps between training-metric records (and progress reports)."""
+    keep_checkpoints: bool = False
+    """Keep a completed run's last checkpoint (it holds the replay buffer: often large)."""
+    device: str | None = None
+
+
+def default_checkpoint_every(budget: Budget) -> int:
+    """Every evaluation, or every k-th one so that a run writes at most about 20 checkpoints."""
+    evals = max(1, math.ceil(budget.steps / budget.eval_every))
+    return budget.eval_every * max(1, math.ceil(evals / 20))
+
+
+def checkpoint_path(checkpoint_dir: Path, key: str) -> Path:
+    return Path(checkpoint_dir) / f"{key}.pt"
+
+
+# --- checkpoints -----------------------------------------------------------------------------------------
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    """Write atomically: a temporary file in the same folder, fsync, rename, fsync the folder."""
+    import torch
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        torch.save(payload, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def load_checkpoint(path: Path) -> dict[str, Any] | None:
+    """The checkpoint at `path`, loaded safely (`weights_only=True`), or None if there is none."""
+    import torch
+
+    if not path.exists():
+        return None
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    if payload.get("format") != CHECKPOINT_FORMAT:
+        raise RuntimeError(f"checkpoint {path} has format {payload.get('format')}, expected {CHECKPOINT_FORMAT}")
+    return payload
+
+
+def _global_rng_state() -> dict[str, Any]:
+    import numpy as np
+    import torch
+
+    py = random.getstate()
+    np_state = np.random.get_state()
+    return {
+        "python": [py[0], list(py[1]), py[2]],
+        "numpy": [np_state[0], torch.from_numpy(np_state[1].copy()), *np_state[2:]],
+        "torch": torch.get_rng_state(),
+    }
+
+
+def _set_global_rng_state(state: dict[str, Any]) -> None:
+    import numpy as np
+    import torch
+
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    name, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((name, keys.numpy(), pos, has_gauss, cached))
+    torch.set_rng_state(state["torch"])
+
+
+def _seed_globals(seed: int) -> None:
+    import numpy as np
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+# --- the worker side of one run ---------------------------------------------------------------------------
+
+
+class DivergedError(FloatingPointError):
+    """A NaN, an inf or an absurdly large value in a loss or an evaluation."""
+
+
+def _check_finite(values: dict[str, float], where: str) -> None:
+    for name, v in values.items():
+        if v is None:
+            continue
+        if not math.isfinite(v):
+            raise DivergedError(f"{name} is {v} ({where})")
+        if abs(v) > DIVERGENCE_LIMIT:
+            raise DivergedError(f"{name} diverged to {v:.3g} ({where}; limit {DIVERGENCE_LIMIT:.0e})")
+
+
+def execute_run(
+    spec: RunSpec,
+    options: RunOptions,
+    emit: Callable[[Event], None],
+    should_stop: Callable[[], bool] = lambda: False,
+) -> None:
+    """Run (or resume) one run, reporting through `emit`. Never raises for a run's own failure: an env
+    exception, a NaN/inf or a diverged value becomes `Finished(failed)` with the error and the env step."""
+    import torch
+
+    from viac_bench import loop
+    from viac_bench.provenance import provenance
+
+    torch.set_num_threads(max(1, options.torch_threads))
+    key, budget = spec.key, spec.budget
+    path = checkpoint_path(options.checkpoint_dir, key)
+    every = options.checkpoint_every or default_checkpoint_every(budget)
+    state = None
+    step = 0
+    try:
+        state = loop.new_state(spec.task, spec.agent, spec.seed, budget)
+        ckpt = load_checkpoint(path)
+        wall0 = 0.0
+        if ckpt is not None:
+            state.load_state_dict(ckpt["run"])
+            _set_global_rng_state(ckpt["globals"])
+            wall0 = float(ckpt["wall_s"])
+        else:
+            _seed_globals(spec.seed)
+        step = state.step
+        emit(Started(key, platform.node(), step, provenance(options.torch_threads, options.device)))
+        if ckpt is not None:
+            emit(Log(key, f"resumed from the checkpoint at step {step}; the training env starts a fresh episode"))
+
+        def checkpoint(wall_s: float) -> None:
+            payload = {
+                "format": CHECKPOINT_FORMAT,
+                "key": key,
+                "step": state.step,
+                "wall_s": wall_s,
+                "run": state.state_dict(),
+                "globals": _global_rng_state(),
+            }
+            save_checkpoint(path, payload)
+            emit(Checkpointed(key, state.step))
+
+        wall = wall0
+        for record in loop.run_one(
+            spec.task, spec.agent, spec.seed, budget, train_every=options.train_every, state=state
+        ):
+            step = record.step
+            wall = wall0 + record.wall_s
+            if isinstance(record, loop.EvalRecord):
+                _check_finite({"evaluation return": record.mean_return, "q_bias": record.q_bias}, f"step {step}")
+                emit(Evaluated(key, record, wall))
+                if step % every == 0 and step < budget.steps:
+                    checkpoint(wall)
+            else:
+                _check_finite(record.metrics, f"training, step {step}")
+                emit(Trained(key, record, wall))
+                if should_stop() and step < budget.steps:
+                    checkpoint(wall)
+                    emit(Finished(key, "interrupted", "stopped by the user", step))
+                    return
+        if options.keep_checkpoints:
+            checkpoint(wall)
+        else:
+            path.unlink(missing_ok=True)
+        emit(Finished(key, "completed"))
+    except Exception as exc:  # noqa: BLE001 - one run's failure never takes the others down
+        at = state.step if state is not None else step
+        emit(Finished(key, "failed", f"{type(exc).__name__}: {exc}", at))
+
+
+# --- executors ------------------------------------------------------------------------------------------
+
+
+class Executor(Protocol):
+    """Runs RunSpecs somewhere and streams their events back to the driver, in any order across runs and
+    in order within a run. Every run handed to `run` ends with exactly one `Finished` event."""
+
+    def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]: ...
+
+    def cancel(self) -> None:
+        """Ask every active run to checkpoint and stop (Ctrl-C); `run` keeps yielding until they have."""
+        ...
+
+
+# --- the driver -------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Summary:
+    completed: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    interrupted: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    stop_requested: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.interrupted
+
+
+class Reporter(Protocol):
+    """Shows progress (rich bars on a terminal, plain lines in logs); never writes the store."""
+
+    def event(self, spec: RunSpec, event: Event) -> None: ...
+
+    def message(self, text: str) -> None: ...
+
+
+def drive(
+    specs: Sequence[RunSpec],
+    store: Any,
+    executor: Executor,
+    options: RunOptions,
+    *,
+    force: bool = False,
+    reporter: Reporter | None = None,
+) -> Summary:
+    """Record the plan, run what is not complete (everything with `force`), and store what comes back."""
+    summary = Summary()
+    by_key = {s.key: s for s in specs}
+    for s in specs:
+        store.upsert_run(
+            key=s.key,
+            suite=s.suite,
+            task_id=s.task.id,
+            task_version=s.task.version,
+            agent=s.agent,
+            config=s.config,
+            seed=s.seed,
+            budget=s.budget_json(),
+        )
+    todo = []
+    for s in specs:
+        row = store.run(s.key)
+        if row is not None and row.status == "completed" and not force:
+            summary.skipped.append(s.key)
+            continue
+        if force:
+            store.reset_run(s.key)
+            checkpoint_path(options.checkpoint_dir, s.key).unlink(missing_ok=True)
+        todo.append(s)
+
+    pending = {s.key for s in todo}
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        if summary.stop_requested:  # a second Ctrl-C: abort now
+            raise KeyboardInterrupt
+        summary.stop_requested = True
+        executor.cancel()
+        if reporter is not None:
+            reporter.message("stopping: active runs checkpoint and stop (Ctrl-C again to abort)")
+
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_sigint) if in_main else None
+    try:
+        for event in executor.run(todo, options):
+            _record(store, by_key[event.key], event, summary)
+            if isinstance(event, Finished):
+                pending.discard(event.key)
+            if reporter is not None:
+                reporter.event(by_key[event.key], event)
+    finally:
+        if in_main:
+            signal.signal(signal.SIGINT, previous)
+        for key in pending:  # never started, or lost without a word: resumable next time
+            store.finish_run(key, "interrupted", error="the driver stopped before the run finished")
+            summary.interrupted.append(key)
+    return summary
+
+
+def _record(store: Any, spec: RunSpec, event: Event, summary: Summary) -> None:
+    key = spec.key
+    if isinstance(event, Started):
+        store.truncate_after(key, event.resumed_from)
+        store.mark_running(key, node=event.node, provenance=event.provenance)
+    elif isinstance(event, Evaluated):
+        r = event.record
+        store.add_evaluation(
+            key,
+            step=r.step,
+            updates=r.updates,
+            wall_s=event.wall_s,
+            returns=r.returns,
+            lengths=r.lengths,
+            successes=r.successes,
+            q_bias=r.q_bias,
+        )
+        store.set_progress(key, r.step, event.wall_s)
+    elif isinstance(event, Trained):
+        r = event.record
+        metrics = dict(r.metrics)
+        metrics["steps_per_s"] = r.steps_per_s
+        metrics["updates"] = r.updates
+        if r.recent_return is not None:
+            metrics["train_return"] = r.recent_return
+        store.add_train_metrics(key, r.step, metrics)
+        store.set_progress(key, r.step, event.wall_s)
+    elif isinstance(event, Finished):
+        store.finish_run(key, event.status, error=event.error, error_step=event.error_step)
+        if event.status == "completed":
+            summary.completed.append(key)
+        elif event.status == "failed":
+            summary.failed[key] = f"step {event.error_step}: {event.error}"
+        else:
+            summary.interrupted.append(key)
