@@ -17,7 +17,7 @@ import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
 from viac_bench.errors import UnknownNameError, UsageError
 
@@ -257,3 +257,182 @@ class Suite:
 
 def _rebuild_suite(fields: dict[str, Any]) -> Suite:
     return Suite(**fields)
+
+
+# --- agents and operators -------------------------------------------------------------------------
+#
+# An algorithm (group ``viac_bench.agents``) and an operator (group ``viac_bench.operators``) are registered as
+# `AgentPlugin` / `OperatorPlugin` values; `viac_bench.agentspec` combines one of each from a spec string such
+# as ``td3+bon:n=16`` and builds the agent. torch is imported only by the plugins, never here.
+
+if TYPE_CHECKING:
+    import numpy as np
+    import torch
+
+    from viac_bench.buffer import Batch
+
+
+def check_range(
+    owner: str,
+    name: str,
+    value: float,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    """Raise a one-line `UsageError` unless `low <= value <= high` (`<` on an open side).
+
+    For hyperparameter dataclasses' ``__post_init__``, so each range is declared once, next to its field.
+    """
+    ok = True
+    if low is not None:
+        ok = ok and (value > low if low_open else value >= low)
+    if high is not None:
+        ok = ok and (value < high if high_open else value <= high)
+    if not ok:
+        if low is not None and high is not None:
+            rng = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+            where = f"must lie in {rng}"
+        elif low is not None:
+            where = f"must be {'>' if low_open else '>='} {low:g}"
+        else:
+            where = f"must be {'<' if high_open else '<='} {high:g}"
+        raise UsageError(f"{owner}: {name}={value!r} is out of range: {name} {where}")
+
+
+class AgentConfig(Protocol):
+    """The hyperparameters the env loop reads from every agent's (frozen dataclass) config."""
+
+    gamma: float
+    """Discount; also used for the Monte-Carlo returns of the overestimation bias."""
+    batch_size: int
+    buffer_size: int
+    learning_starts: int
+    """Env steps with uniform random actions before the first update."""
+    replay_ratio: float
+    """Gradient updates per env step (fractional or > 1: the paper's compute-matched baseline)."""
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the env loop and the contract checks (`viac_bench.testing.check_agent`) use of an agent.
+
+    Observations are flat float32 arrays and actions lie in [-1, 1] (the task interface of viac_bench.envs).
+    """
+
+    config: AgentConfig
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """One action [act_dim] (float32, in [-1, 1]) for one observation [obs_dim]; `explore` adds the
+        algorithm's exploration (TD3: Gaussian noise; SAC: a policy sample), otherwise deterministic."""
+        ...
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient update. Metrics: `critic_loss`, `target_mean` (mean TD target), `bootstrap_mean`
+        (mean next-state value the operator proposed), `actor_loss` on updates that step the actor, and
+        `alpha` for entropy-regularized agents."""
+        ...
+
+    def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """The agent's value estimate Q(s, a) [N] for N observations [N, obs_dim] and actions [N, act_dim]."""
+        ...
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a restored agent needs to continue exactly: networks, targets, optimizers, operator
+        state, counters and RNG (tensors and plain Python values only: `torch.load(weights_only=True)`)."""
+        ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+class ValueModel(Protocol):
+    """What an agent offers its operator: the pieces a critic target is built from.
+
+    Shapes: `next_obs` [B, obs_dim]; n candidate actions [n, B, act_dim]; twin critics stacked on axis 0.
+    """
+
+    def target_actions(
+        self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """n actions per state from the target policy ([n, B, act_dim]) and their log-probabilities ([n, B],
+        None for deterministic policies). TD3: the target actor plus clipped target noise; SAC: samples of
+        the current policy. `policy` replaces the policy's parameters (`pg` passes its improved copy)."""
+        ...
+
+    def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Target critics: [2, *lead] for obs [*lead, obs_dim] and actions [*lead, act_dim]."""
+        ...
+
+    def soft_value(self, q: torch.Tensor, logp: torch.Tensor | None) -> torch.Tensor:
+        """The bootstrap value of an action from its critic value: q - alpha * logp (SAC) or q (TD3)."""
+        ...
+
+    def renoise(self, action: torch.Tensor) -> torch.Tensor:
+        """Re-perturb a chosen target action (TD3: fresh clipped target noise; SAC: unchanged)."""
+        ...
+
+    def improvement_params(self) -> list[torch.Tensor]:
+        """The policy parameters a policy-improvement operator starts from (TD3: target actor; SAC: actor)."""
+        ...
+
+    def improvement_optimizer(self) -> torch.optim.Optimizer:
+        """The acting actor's optimizer, whose state a policy-improvement operator copies (never steps)."""
+        ...
+
+    def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
+        """Scalar loss whose descent improves `policy` against the target critic Q1' on states `obs`:
+        TD3 -Q1'(s, pi(s)); SAC alpha * log pi(a|s) - Q1'(s, a), a ~ pi(s) reparameterized."""
+        ...
+
+
+@runtime_checkable
+class Operator(Protocol):
+    """The one place where the critic target differs between an algorithm and its value-improved variant.
+
+    An agent's update reads, at one marked place::
+
+        next_value = operator.next_value(model, batch)               # the operator hook
+        target = td_target(batch.reward, batch.terminated, gamma, next_value)
+        critic_loss = operator.critic_loss(target - q)               # q: [2, B] twin critics
+    """
+
+    def setup(self, model: ValueModel) -> None:
+        """Called once when the agent is built (stateful operators allocate what they keep here)."""
+        ...
+
+    def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
+        """The bootstrap value of each next state [B] (no gradient flows out of it)."""
+        ...
+
+    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
+        """Scalar loss from the TD errors (target - prediction) of every critic, [n_critics, B]."""
+        ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+@dataclass(frozen=True)
+class AgentPlugin:
+    """What an entry point in group ``viac_bench.agents`` gives: an algorithm, its config and its builder."""
+
+    name: str
+    config: type
+    """A frozen dataclass of hyperparameters, every field with a default; `__post_init__` checks ranges."""
+    build: Callable[[int, int, Any, Operator, int], Agent]
+    """`build(obs_dim, act_dim, config, operator, seed)`; the agent calls `operator.setup(agent)`."""
+    description: str
+
+
+@dataclass(frozen=True)
+class OperatorPlugin:
+    """What an entry point in group ``viac_bench.operators`` gives: an operator, its config and its builder."""
+
+    name: str
+    config: type
+    """A frozen dataclass of the operator's options, every field with a default (may have no fields)."""
+    build: Callable[[Any], Operator]
+    description: str

@@ -69,7 +69,9 @@ class Registry(Generic[T]):
         return self._entries
 
     @staticmethod
-    def _add(entries: dict[str, Entry[T]], name: str, prov: Provider, loader: Callable[[], Any] | None) -> None:
+    def _add(
+        entries: dict[str, Entry[T]], name: str, prov: Provider, loader: Callable[[], Any] | None
+    ) -> None:
         if name in entries:
             if prov not in entries[name].providers:
                 entries[name].providers.append(prov)
@@ -157,15 +159,40 @@ def _check_suite(name: str, obj: Any) -> Any:
     return obj
 
 
-def _check_any(name: str, obj: Any) -> Any:
-    # Agents and operators are validated by their own contract (viac_bench.testing) once it exists;
-    # here they only have to load.
-    return obj
+def _check_plugin(kind: str, cls_name: str) -> Callable[[str, Any], Any]:
+    """A validator: the entry point gives a `viac_bench.api.<cls_name>` named like the entry point, whose config
+    is a frozen dataclass with a default for every field (so a bare name such as `td3` is a complete spec)."""
+
+    def check(name: str, obj: Any) -> Any:
+        import dataclasses
+
+        from viac_bench import api
+
+        cls = getattr(api, cls_name)
+        if not isinstance(obj, cls):
+            raise TypeError(f"entry point must give a viac_bench.api.{cls_name}, got {type(obj).__name__}")
+        if obj.name != name:
+            raise TypeError(f"entry point {name!r} gives a {kind} named {obj.name!r}; the two must match")
+        cfg = obj.config
+        if not (dataclasses.is_dataclass(cfg) and cfg.__dataclass_params__.frozen):  # type: ignore[attr-defined]
+            raise TypeError(f"{kind} {name!r}: config must be a frozen dataclass, got {cfg!r}")
+        missing = [
+            f.name
+            for f in dataclasses.fields(cfg)
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        ]
+        if missing:
+            raise TypeError(f"{kind} {name!r}: config fields without a default: {missing}")
+        return obj
+
+    return check
 
 
 suites: Registry[Any] = Registry(GROUPS["tasks"], "suite", _check_suite)
-agents: Registry[Any] = Registry(GROUPS["agents"], "agent", _check_any)
-operators: Registry[Any] = Registry(GROUPS["operators"], "operator", _check_any)
+agents: Registry[Any] = Registry(GROUPS["agents"], "agent", _check_plugin("agent", "AgentPlugin"))
+operators: Registry[Any] = Registry(
+    GROUPS["operators"], "operator", _check_plugin("operator", "OperatorPlugin")
+)
 
 
 def get_suite(name: str) -> Any:
@@ -206,13 +233,11 @@ def get_task(name: str, suite: str | None = None) -> Any:
     specs, _ = task_index()
     if name in specs:
         return specs[name]
-    matches = {
-        t.id: t
-        for t in specs.values()
-        if name in (t.name, f"{t.name}-v{t.version}", t.upstream_id)
-    }
+    matches = {t.id: t for t in specs.values() if name in (t.name, f"{t.name}-v{t.version}", t.upstream_id)}
     if len(matches) == 1:
         return next(iter(matches.values()))
     if len(matches) > 1:
-        raise UsageError(f"task name {name!r} is ambiguous: {', '.join(sorted(matches))}; give a full id or a suite")
+        raise UsageError(
+            f"task name {name!r} is ambiguous: {', '.join(sorted(matches))}; give a full id or a suite"
+        )
     raise UnknownNameError("task", name, specs)

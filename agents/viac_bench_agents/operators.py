@@ -1,0 +1,239 @@
+"""The value-improvement operators: how the critic target's next-state value and the critic loss are built.
+
+Each works with every algorithm through the `viac_bench.api.ValueModel` the agent offers (TD3 and SAC
+alike). Definitions follow the VIAC paper (arXiv 2406.01423); where its public code differs, the code's
+variant is an option named in the docstring.
+
+- `none`: the algorithm's own target: one target-policy action at s', min of the twin target critics (SAC:
+  minus alpha * log-prob); mean squared TD error.
+- `expectile(tau)`: the same target, both critics trained with the expectile loss (tau > 0.5 leans up).
+- `bon(n)`: best of n target-policy actions at s'.
+- `pg(k)`: k Adam steps of policy improvement on a copy of the policy, then the target from the copy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from viac_bench.api import OperatorPlugin, ValueModel, check_range
+from viac_bench.buffer import Batch
+from viac_bench.targets import expectile_loss
+
+
+def default_next_value(
+    model: ValueModel, next_obs: torch.Tensor, policy: list[torch.Tensor] | None = None
+) -> torch.Tensor:
+    """V(s') from one fresh target-policy action: soft_value(min(Q1', Q2')(s', a'), log pi(a'|s')), [B]."""
+    action, logp = model.target_actions(next_obs, 1, policy)
+    q = model.target_q(next_obs.unsqueeze(0), action).min(dim=0).values
+    return model.soft_value(q, logp)[0]
+
+
+def mse_loss(td_error: torch.Tensor) -> torch.Tensor:
+    """Sum over critics of the mean squared TD error (Fujimoto's TD3: mse(Q1) + mse(Q2))."""
+    return td_error.square().mean(dim=-1).sum()
+
+
+class _Stateless:
+    def setup(self, model: ValueModel) -> None:
+        pass
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
+
+
+# --- none -----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NoneConfig:
+    """The plain algorithm has no operator options."""
+
+
+class NoOperator(_Stateless):
+    """The algorithm's own critic target and mean squared error."""
+
+    def __init__(self, config: NoneConfig) -> None:
+        self.config = config
+
+    @torch.no_grad()
+    def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
+        return default_next_value(model, batch.next_obs)
+
+    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
+        return mse_loss(td_error)
+
+
+# --- expectile ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ExpectileConfig:
+    tau: float = 0.75
+    """Expectile of the target the critics fit; in (0, 1); 0.5 is the plain (halved) MSE."""
+
+    def __post_init__(self) -> None:
+        check_range("expectile", "tau", self.tau, 0.0, 1.0, low_open=True, high_open=True)
+
+
+class Expectile(_Stateless):
+    """Both critics trained with the expectile loss on the algorithm's own target (a fresh target-policy
+    action at s': TD3 with target noise, SAC a sample of the current policy). Summed over the two critics."""
+
+    def __init__(self, config: ExpectileConfig) -> None:
+        self.config = config
+
+    @torch.no_grad()
+    def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
+        return default_next_value(model, batch.next_obs)
+
+    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
+        return sum(expectile_loss(td_error[i], self.config.tau) for i in range(td_error.shape[0]))  # type: ignore[return-value]
+
+
+# --- best of n ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BonConfig:
+    n: int = 64
+    """Candidate target-policy actions per next state (the paper reports 64)."""
+    resample: bool = False
+    """The public code's variant: re-noise the best candidate (TD3: fresh clipped target noise) and bootstrap
+    from that action instead of from the best candidate's value (the paper's definition)."""
+
+    def __post_init__(self) -> None:
+        check_range("bon", "n", self.n, 1)
+
+
+class BestOfN(_Stateless):
+    """Best of n: n target-policy actions at s' (TD3: target actor + clipped noise; SAC: policy samples),
+    min(Q1', Q2') on each, bootstrap from the candidate with the largest min-Q. For SAC the bootstrap is
+    that candidate's soft value, min-Q minus alpha * its log-probability. With `resample` the chosen action
+    is re-noised and its min-Q (soft value) at the new action is the bootstrap."""
+
+    def __init__(self, config: BonConfig) -> None:
+        self.config = config
+
+    @torch.no_grad()
+    def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
+        s = batch.next_obs
+        actions, logp = model.target_actions(s, self.config.n)  # [n, B, A], [n, B] | None
+        q = model.target_q(s.unsqueeze(0), actions).min(dim=0).values  # [n, B]
+        best = q.argmax(dim=0)  # [B]
+        cols = torch.arange(s.shape[0])
+        if self.config.resample:
+            a = model.renoise(actions[best, cols])  # [B, A]
+            q_a = model.target_q(s, a).min(dim=0).values
+            return model.soft_value(q_a, None if logp is None else logp[best, cols])
+        return model.soft_value(q[best, cols], None if logp is None else logp[best, cols])
+
+    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
+        return mse_loss(td_error)
+
+
+# --- policy gradient ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PgConfig:
+    k: int = 1
+    """Adam steps taken by the policy copy on each update's batch."""
+
+    def __post_init__(self) -> None:
+        check_range("pg", "k", self.k, 1)
+
+
+class PolicyGradient:
+    """Policy improvement inside the target: copy the policy the target is built from (TD3: the target actor;
+    SAC: the actor) and the acting actor's Adam state, take k Adam steps of `model.improvement_loss` (TD3:
+    -Q1'(s, pi_copy(s)); SAC: alpha log pi_copy - Q1') on the batch's states s, then build the target at s'
+    from the copy (TD3: plus target noise). The acting actor and its optimizer are never touched: the copy
+    and its optimizer are this operator's own, re-seeded from the agent's at every update."""
+
+    def __init__(self, config: PgConfig) -> None:
+        self.config = config
+        self._copy: list[torch.Tensor] = []
+        self._opt: torch.optim.Adam | None = None
+
+    def setup(self, model: ValueModel) -> None:
+        # The acting optimizer's parameters must be listed in the order of `improvement_params()`: the i-th
+        # state entry belongs to the i-th policy parameter.
+        src = model.improvement_params()
+        self._copy = [p.detach().clone().requires_grad_(True) for p in src]
+        group = model.improvement_optimizer().param_groups[0]
+        self._opt = torch.optim.Adam(
+            self._copy, lr=group["lr"], betas=group["betas"], eps=group["eps"], fused=bool(group.get("fused"))
+        )
+        self._src = src
+        self._acting = model.improvement_optimizer()
+        acting = self._acting.param_groups[0]["params"]
+        if [tuple(p.shape) for p in acting] != [tuple(p.shape) for p in src]:
+            raise TypeError("pg: the actor optimizer's parameters do not line up with improvement_params()")
+
+    def _reseed(self) -> None:
+        """Copy the policy's weights and the acting optimizer's per-parameter state into the copy."""
+        assert self._opt is not None
+        with torch.no_grad():
+            torch._foreach_copy_(self._copy, [p.detach() for p in self._src])
+        acting_params = self._acting.param_groups[0]["params"]
+        for mine, theirs in zip(self._copy, acting_params, strict=True):
+            st = self._acting.state.get(theirs)
+            if not st:
+                self._opt.state.pop(mine, None)
+                continue
+            mst = self._opt.state.get(mine)
+            if not mst:
+                self._opt.state[mine] = {k: v.clone() for k, v in st.items()}
+            else:
+                for key, v in st.items():
+                    mst[key].copy_(v)
+
+    def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
+        assert self._opt is not None, "PolicyGradient.setup was not called"
+        self._reseed()
+        with torch.enable_grad():
+            for _ in range(self.config.k):
+                loss = model.improvement_loss(self._copy, batch.obs)
+                self._opt.zero_grad(set_to_none=True)
+                loss.backward()
+                self._opt.step()
+        with torch.no_grad():
+            return default_next_value(model, batch.next_obs, [p.detach() for p in self._copy])
+
+    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
+        return mse_loss(td_error)
+
+    def state_dict(self) -> dict[str, Any]:
+        # The copy is rebuilt from the agent at every update, so nothing carries over between updates;
+        # the state is saved anyway so a checkpoint is a complete picture.
+        assert self._opt is not None
+        return {"copy": [p.detach().clone() for p in self._copy], "optimizer": _clone(self._opt.state_dict())}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        assert self._opt is not None
+        with torch.no_grad():
+            torch._foreach_copy_(self._copy, list(state["copy"]))
+        self._opt.load_state_dict(_clone(state["optimizer"]))
+
+
+def _clone(state: dict[str, Any]) -> dict[str, Any]:
+    import copy
+
+    return copy.deepcopy(state)
+
+
+NONE = OperatorPlugin("none", NoneConfig, NoOperator, "the algorithm's own target and MSE critic loss")
+EXPECTILE = OperatorPlugin(
+    "expectile", ExpectileConfig, Expectile, "expectile critic loss (tau=0.75): VI-TD3 / VI-SAC"
+)
+BON = OperatorPlugin("bon", BonConfig, BestOfN, "bootstrap from the best of n target-policy actions (n=64)")
+PG = OperatorPlugin(
+    "pg", PgConfig, PolicyGradient, "k Adam steps of policy improvement on a copy in the target"
+)

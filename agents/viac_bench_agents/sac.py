@@ -1,0 +1,198 @@
+"""SAC (Haarnoja et al. 2018, with automatic temperature) with a pluggable value-improvement operator.
+
+Read top to bottom: config, networks, the squashed Gaussian policy, acting, the pieces the operator builds
+the target from, the update (in Stable-Baselines3's order: temperature, critics, actor, targets), and
+checkpointing. The critic target is the marked `td_target` line in `update`; the operator hook is the line
+above it. Its soft next-state value includes -alpha * log pi for every operator (for `bon`, the soft value
+of the selected action). With `expectile` this is the paper's VI-SAC; `bon` and `pg` on SAC are new here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from viac_bench.api import AgentPlugin, Operator, check_range
+from viac_bench.buffer import Batch
+from viac_bench.targets import polyak_update, td_target
+from viac_bench_agents.config import OffPolicyConfig
+from viac_bench_agents.nets import (
+    EnsembleMLP,
+    TwinCritic,
+    adam,
+    as_batch,
+    batched_mlp,
+    clone_tree,
+    frozen_copy,
+    load_optimizer_state,
+    optimizer_state,
+)
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as in SB3 and the SAC authors' code
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+@dataclass(frozen=True)
+class SACConfig(OffPolicyConfig):
+    alpha_init: float = 1.0
+    """Initial entropy temperature (SB3's and CleanRL's 1.0)."""
+    autotune: bool = True
+    """Learn the temperature so the policy's entropy tracks `target_entropy`; False keeps alpha_init."""
+    target_entropy: float | None = None
+    """Entropy the temperature aims at; None means -act_dim (-|A|)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_range("sac", "alpha_init", self.alpha_init, 0.0, low_open=True)
+
+
+class SAC:
+    """Twin soft critics, a tanh-squashed Gaussian actor, a learned temperature; targets move every update."""
+
+    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, operator: Operator, seed: int) -> None:
+        self.config, self.operator = config, operator
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.gen = torch.Generator().manual_seed(int(seed))
+        self.actor = EnsembleMLP(1, [obs_dim, *config.hidden, 2 * act_dim], self.gen)  # mean | log_std
+        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, self.gen)
+        self.critic_target = frozen_copy(self.critic)
+        self.log_alpha = torch.tensor(math.log(config.alpha_init), requires_grad=True)
+        self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
+        self.actor_opt = adam(self.actor.params(), config.lr)
+        self.critic_opt = adam(self.critic.net.params(), config.lr)
+        self.alpha_opt = adam([self.log_alpha], config.lr)
+        self.alpha = self.log_alpha.detach().exp()  # the temperature this update uses (before its own step)
+        self.updates = 0
+        operator.setup(self)
+
+    # --- the policy ------------------------------------------------------------------------------
+    def _gaussian(self, params: list[torch.Tensor], obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = batched_mlp(params, obs.unsqueeze(0))[0].chunk(2, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def _sample(
+        self, params: list[torch.Tensor], obs: torch.Tensor, n: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterized sample a = tanh(mean + std * eps) and its log-probability; [(n,) *lead, A], [(n,) *lead]."""
+        mean, log_std = self._gaussian(params, obs)
+        shape = mean.shape if n is None else (n, *mean.shape)
+        eps = torch.randn(shape, generator=self.gen)
+        u = mean + log_std.exp() * eps
+        # log N(u; mean, std) - log|d tanh(u)/du|, the latter as 2 (log 2 - u - softplus(-2u)) (stable form)
+        logp = (-0.5 * eps.square() - log_std - _HALF_LOG_2PI).sum(-1)
+        logp = logp - (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
+        return torch.tanh(u), logp
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        x = as_batch(obs)
+        if explore:
+            return self._sample(self.actor.params(), x)[0].numpy()
+        return torch.tanh(self._gaussian(self.actor.params(), x)[0]).numpy()
+
+    @torch.no_grad()
+    def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """min(Q1, Q2)(s, a), without the entropy bonus."""
+        return self.critic(as_batch(obs), as_batch(action)).min(dim=0).values.numpy()
+
+    # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
+    def target_actions(
+        self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._sample(self.actor.params() if policy is None else policy, next_obs, n)
+
+    def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.critic_target(obs, action)
+
+    def soft_value(self, q: torch.Tensor, logp: torch.Tensor | None) -> torch.Tensor:
+        return q if logp is None else q - self.alpha * logp
+
+    def renoise(self, action: torch.Tensor) -> torch.Tensor:
+        return action  # candidates are already policy samples; SAC has no separate target noise
+
+    def improvement_params(self) -> list[torch.Tensor]:
+        return self.actor.params()  # SAC has no target actor
+
+    def improvement_optimizer(self) -> torch.optim.Optimizer:
+        return self.actor_opt
+
+    def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
+        a, logp = self._sample(policy, obs)
+        return (self.alpha * logp - self.critic_target.q1(obs, a)).mean()
+
+    # --- learning ----------------------------------------------------------------------------------
+    def update(self, batch: Batch) -> dict[str, float]:
+        cfg = self.config
+        self.updates += 1
+
+        self.alpha = self.log_alpha.detach().exp()
+        a_pi, logp_pi = self._sample(self.actor.params(), batch.obs)
+        metrics = {"alpha": self.alpha.item()}
+        if cfg.autotune:
+            alpha_loss = -(self.log_alpha * (logp_pi.detach() + self.target_entropy)).mean()
+            self.alpha_opt.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_opt.step()
+            metrics["alpha_loss"] = alpha_loss.item()
+
+        next_value = self.operator.next_value(self, batch).detach()  # operator hook: soft V(s')
+        target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
+        q = self.critic(batch.obs, batch.action)  # [2, B]
+        critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        # The updated critics, read through detached weights: no gradient for critic weights here.
+        q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
+        actor_loss = (self.alpha * logp_pi - q_pi).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        polyak_update(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.polyak)
+
+        metrics.update(
+            critic_loss=critic_loss.item(),
+            actor_loss=actor_loss.item(),
+            target_mean=target.mean().item(),
+            bootstrap_mean=next_value.mean().item(),
+            q_mean=q.detach().mean().item(),
+            entropy=-logp_pi.detach().mean().item(),
+        )
+        return metrics
+
+    # --- checkpointing ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "nets": {k: clone_tree(getattr(self, k).state_dict()) for k in _NETS},
+            "log_alpha": self.log_alpha.detach().clone(),
+            "optimizers": {k: optimizer_state(getattr(self, k)) for k in _OPTS},
+            "operator": clone_tree(self.operator.state_dict()),
+            "updates": self.updates,
+            "rng": self.gen.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for k in _NETS:
+            getattr(self, k).load_state_dict(state["nets"][k])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        for k in _OPTS:
+            load_optimizer_state(getattr(self, k), state["optimizers"][k])
+        self.operator.load_state_dict(state["operator"])
+        self.updates = int(state["updates"])
+        self.gen.set_state(state["rng"])
+        self.alpha = self.log_alpha.detach().exp()
+
+
+_NETS = ("actor", "critic", "critic_target")
+_OPTS = ("actor_opt", "critic_opt", "alpha_opt")
+
+PLUGIN = AgentPlugin(
+    "sac", SACConfig, SAC, "SAC (Haarnoja et al. 2018): twin soft critics, learned temperature"
+)

@@ -1,0 +1,228 @@
+"""Agent spec strings: an algorithm, an operator, and overrides of both, with one canonical spelling.
+
+Grammar (whitespace ignored)::
+
+    SPEC      := ALGORITHM [":" OVERRIDES] ["+" OPERATOR [":" OVERRIDES]]
+    OVERRIDES := KEY "=" VALUE ("," KEY "=" VALUE)*
+
+e.g. ``td3``, ``td3+expectile:tau=0.9``, ``td3:lr=0.001+bon:n=16``, ``sac+pg:k=2``. Aliases name an algorithm
+and an operator at once: ``vi-td3`` = ``td3+expectile``, ``vi-sac`` = ``sac+expectile`` (an alias's overrides
+go to whichever of the two declares the key).
+
+The canonical string is the agent's name in every table: overrides sorted by key, values equal to the default
+left out, values normalized through their type (``lr=1e-3`` and ``lr=0.001`` both print ``lr=0.001``; floats
+as Python's shortest round-trip repr, tuples as ``256x256``, booleans as ``true``/``false``), and the
+``none`` operator left out. Equal configurations therefore give equal strings whatever the input order.
+
+Algorithms and operators are found only through `viac_bench.registry` (this module knows no plugin by name);
+their configs are the plugins' frozen dataclasses, whose `__post_init__` holds the range checks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any
+
+from viac_bench import registry
+from viac_bench.errors import UnknownNameError, UsageError, unknown_name_message
+
+#: Names that stand for an algorithm and an operator together (the paper's names for its headline agents).
+ALIASES: dict[str, tuple[str, str]] = {"vi-td3": ("td3", "expectile"), "vi-sac": ("sac", "expectile")}
+
+#: The operator a spec without "+OPERATOR" gets; left out of canonical strings.
+DEFAULT_OPERATOR = "none"
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """A parsed, validated agent spec."""
+
+    algorithm: str
+    config: Any
+    """The algorithm's frozen hyperparameter dataclass, overrides applied."""
+    operator: str
+    operator_config: Any
+
+    @property
+    def canonical(self) -> str:
+        text = self.algorithm + _overrides_text(self.config)
+        if self.operator != DEFAULT_OPERATOR or _overrides_text(self.operator_config):
+            text += "+" + self.operator + _overrides_text(self.operator_config)
+        return text
+
+    def __str__(self) -> str:
+        return self.canonical
+
+    def resolved(self) -> dict[str, Any]:
+        """The canonical spec and every hyperparameter, defaults included (JSON-ready)."""
+        return {
+            "spec": self.canonical,
+            "algorithm": self.algorithm,
+            "operator": self.operator,
+            "algorithm_config": {f.name: _json(getattr(self.config, f.name)) for f in _fields(self.config)},
+            "operator_config": {
+                f.name: _json(getattr(self.operator_config, f.name)) for f in _fields(self.operator_config)
+            },
+        }
+
+    def build(self, obs_dim: int, act_dim: int, seed: int) -> Any:
+        """The agent (a `viac_bench.api.Agent`) for observations [obs_dim] and actions [act_dim]."""
+        algo = registry.agents.get(self.algorithm)
+        op = registry.operators.get(self.operator)
+        return algo.build(obs_dim, act_dim, self.config, op.build(self.operator_config), seed)
+
+
+def parse(spec: str) -> AgentSpec:
+    """Parse and validate `spec`; a bad spec raises `UsageError` (one line naming the value and the choices)."""
+    text = "".join(str(spec).split())
+    if not text:
+        raise UsageError("empty agent spec; expected e.g. 'td3', 'td3+expectile:tau=0.9', 'sac+bon:n=16'")
+    parts = text.split("+")
+    if len(parts) > 2:
+        raise UsageError(f"agent spec {spec!r} names more than one operator; expected ALGORITHM[+OPERATOR]")
+    algo_name, algo_over = _split(parts[0], spec)
+    op_name, op_over = _split(parts[1], spec) if len(parts) == 2 else (DEFAULT_OPERATOR, {})
+
+    if algo_name in ALIASES:
+        if len(parts) == 2:
+            a, o = ALIASES[algo_name]
+            raise UsageError(
+                f"agent spec {spec!r}: alias {algo_name!r} already means {a}+{o}; write {a}+{op_name}"
+            )
+        algo_name, op_name = ALIASES[algo_name]
+        algo_fields = {f.name for f in _fields(_plugin("algorithm", algo_name).config)}
+        op_over = {k: v for k, v in algo_over.items() if k not in algo_fields}
+        algo_over = {k: v for k, v in algo_over.items() if k in algo_fields}
+
+    algo = _plugin("algorithm", algo_name)
+    op = _plugin("operator", op_name)
+    return AgentSpec(
+        algo_name,
+        _make(algo.config, algo_over, algo_name, spec),
+        op_name,
+        _make(op.config, op_over, op_name, spec),
+    )
+
+
+def canonical(spec: str) -> str:
+    """The canonical string of `spec` (see the module docstring)."""
+    return parse(spec).canonical
+
+
+# --- helpers --------------------------------------------------------------------------------------
+
+
+def _plugin(kind: str, name: str) -> Any:
+    reg = registry.agents if kind == "algorithm" else registry.operators
+    if name not in reg:
+        valid = reg.names() + (sorted(ALIASES) if kind == "algorithm" else [])
+        raise UnknownNameError(kind, name, valid)
+    return reg.get(name)
+
+
+def _split(part: str, spec: str) -> tuple[str, dict[str, str]]:
+    name, _, rest = part.partition(":")
+    if not name:
+        raise UsageError(f"agent spec {spec!r}: missing a name before ':' or around '+'")
+    overrides: dict[str, str] = {}
+    if ":" in part and not rest:
+        raise UsageError(f"agent spec {spec!r}: ':' after {name!r} must be followed by KEY=VALUE")
+    for item in rest.split(",") if rest else []:
+        key, eq, value = item.partition("=")
+        if not eq or not key or not value:
+            raise UsageError(f"agent spec {spec!r}: {item!r} is not KEY=VALUE")
+        if key in overrides:
+            raise UsageError(f"agent spec {spec!r}: {name} option {key!r} is given twice")
+        overrides[key] = value
+    return name, overrides
+
+
+def _fields(config: Any) -> tuple[dataclasses.Field[Any], ...]:
+    return dataclasses.fields(config)
+
+
+def _make(cls: type, overrides: dict[str, str], owner: str, spec: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    values: dict[str, Any] = {}
+    for key, raw in overrides.items():
+        if key not in names:
+            what = f"{owner} option"
+            raise UsageError(
+                unknown_name_message(what, key, names) if names else f"{owner} takes no options, got {key!r}"
+            )
+        values[key] = _parse_value(hints[key], raw, f"{owner} option {key}")
+    return cls(**values)
+
+
+def _parse_value(tp: Any, raw: str, where: str) -> Any:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if type(None) in args and raw.lower() == "none":
+            return None
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) == 1:
+            return _parse_value(inner[0], raw, where)
+    if origin is typing.Literal:
+        for choice in args:
+            if str(choice) == raw:
+                return choice
+        raise UsageError(f"{where}={raw!r} is not one of {', '.join(map(str, args))}")
+    if tp is bool:
+        low = raw.lower()
+        if low in ("true", "yes", "1"):
+            return True
+        if low in ("false", "no", "0"):
+            return False
+        raise UsageError(f"{where}={raw!r} is not a boolean (true or false)")
+    if tp is int:
+        try:
+            return int(raw)
+        except ValueError:
+            pass
+        try:
+            f = float(raw)
+        except ValueError:
+            f = float("nan")
+        if f.is_integer():
+            return int(f)
+        raise UsageError(f"{where}={raw!r} is not an integer")
+    if tp is float:
+        try:
+            return float(raw)
+        except ValueError:
+            raise UsageError(f"{where}={raw!r} is not a number") from None
+    if origin is tuple and args and args[-1] is Ellipsis:
+        return tuple(_parse_value(args[0], v, where) for v in raw.split("x"))
+    if tp is str:
+        return raw
+    raise UsageError(f"{where}: values of type {tp} cannot be given in a spec string")
+
+
+def _format_value(value: Any) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, tuple):
+        return "x".join(_format_value(v) for v in value)
+    return str(value)
+
+
+def _overrides_text(config: Any) -> str:
+    default = type(config)()
+    items = [
+        f"{f.name}={_format_value(getattr(config, f.name))}"
+        for f in sorted(_fields(config), key=lambda f: f.name)
+        if getattr(config, f.name) != getattr(default, f.name)
+    ]
+    return ":" + ",".join(items) if items else ""
+
+
+def _json(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value

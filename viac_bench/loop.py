@@ -1,0 +1,256 @@
+"""The single-run loop: one task, one agent spec, one seed, one budget -> a stream of records.
+
+    for record in run_one(task, "td3+expectile", seed=0, budget=Budget(20_000, 1_000, 10, 1)):
+        ...  # EvalRecord every `eval_every` env steps and at the end; TrainRecord every `train_every`
+
+Protocol (DESIGN.md sections 1 and 3):
+- uniform random actions for the first `learning_starts` env steps (the budget's, else the agent's), then the
+  agent's exploring action; every transition is stored with `terminated` and `truncated` apart, so a
+  time-limit truncation still bootstraps;
+- from step `learning_starts` on, gradient updates at the agent's replay ratio: after env step t the run has
+  done floor((t + 1 - learning_starts) * replay_ratio) updates in all (exact for fractional ratios);
+- an evaluation runs K episodes of the deterministic policy on its own env (made with a seed apart from
+  training's), episode k of every evaluation reset with the same seed, so evaluations differ only by the
+  agent. Per episode: return, length and success (at any step, where the task has success). The
+  overestimation bias is the mean over all evaluation states of Q(s_t, a_t) minus the discounted
+  Monte-Carlo return from s_t within the episode (the VIAC code's Q-bias; at a time-limit truncation the
+  return is cut off, which biases it towards overestimation near the end of long episodes alike for all agents).
+
+The loop's state (`RunState`: agent, buffer, counters, the action RNG) is an explicit object, so a runner can
+snapshot it with `RunState.state_dict()` between records and continue from `run_one(..., state=...)`. A
+resumed run restarts the training episode that was in progress (envs are not snapshotted); the episode in the
+buffer is then cut short without a terminal flag, as by a time limit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from viac_bench.api import Agent, Budget, TaskSpec
+from viac_bench.buffer import ReplayBuffer
+
+#: Evaluation envs are seeded apart from training envs.
+EVAL_SEED_OFFSET = 1_000_000
+
+
+def eval_reset_seed(seed: int, episode: int) -> int:
+    """The reset seed of evaluation episode `episode` of a run with seed `seed` (the same at every evaluation)."""
+    return EVAL_SEED_OFFSET + 1000 * seed + episode
+
+
+@dataclass(frozen=True)
+class EvalRecord:
+    """One evaluation of the deterministic policy."""
+
+    step: int
+    """Env steps of training done when the evaluation ran."""
+    updates: int
+    returns: list[float]
+    lengths: list[int]
+    successes: list[bool] | None
+    """Success at any step of each episode; None when the task has no success signal."""
+    q_bias: float
+    """Mean over evaluation states of Q(s, a) - discounted Monte-Carlo return from s."""
+    wall_s: float
+    """Seconds since the run (this call of run_one) started."""
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def success_rate(self) -> float | None:
+        return None if self.successes is None else float(np.mean(self.successes))
+
+
+@dataclass(frozen=True)
+class TrainRecord:
+    """Training progress: means of the update metrics since the previous TrainRecord."""
+
+    step: int
+    updates: int
+    episodes: int
+    metrics: dict[str, float]
+    recent_return: float | None
+    """Mean return of the training episodes finished since the previous TrainRecord (None if none)."""
+    steps_per_s: float
+    """Env steps per wall-clock second since the previous TrainRecord."""
+    wall_s: float
+
+
+Record = EvalRecord | TrainRecord
+
+
+@dataclass
+class RunState:
+    """Everything of a run that changes as it goes (a runner checkpoints this)."""
+
+    agent: Agent
+    buffer: ReplayBuffer
+    rng: np.random.Generator
+    """Draws the random actions before learning starts."""
+    step: int = 0
+    updates: int = 0
+    episodes: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "agent": self.agent.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "step": self.step,
+            "updates": self.updates,
+            "episodes": self.episodes,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.rng.bit_generator.state = state["rng"]
+        self.step, self.updates, self.episodes = (
+            int(state["step"]),
+            int(state["updates"]),
+            int(state["episodes"]),
+        )
+
+
+def new_state(task: TaskSpec, agent_spec: str, seed: int, budget: Budget) -> RunState:
+    """A fresh run: the agent built from its spec with `seed`, an empty buffer sized for the budget."""
+    from viac_bench import agentspec
+
+    obs_dim, act_dim = _dims(task, seed)
+    agent = agentspec.parse(agent_spec).build(obs_dim, act_dim, seed)
+    capacity = min(agent.config.buffer_size, budget.steps)
+    return RunState(agent, ReplayBuffer(obs_dim, act_dim, capacity, seed=seed), np.random.default_rng(seed))
+
+
+def _dims(task: TaskSpec, seed: int) -> tuple[int, int]:
+    env = task.make(seed)
+    dims = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+    env.close()
+    return dims
+
+
+def run_one(
+    task: TaskSpec,
+    agent_spec: str,
+    seed: int,
+    budget: Budget,
+    *,
+    train_every: int = 1_000,
+    state: RunState | None = None,
+) -> Iterator[Record]:
+    """Train `agent_spec` on `task` for `budget.steps` env steps, yielding records (see the module docstring).
+
+    `state` continues a run (from `new_state` and `RunState.load_state_dict`); otherwise a fresh one starts.
+    """
+    st = state if state is not None else new_state(task, agent_spec, seed, budget)
+    agent, buffer, cfg = st.agent, st.buffer, st.agent.config
+    learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
+    env = task.make(seed)
+    eval_env = task.make(eval_reset_seed(seed, 0))
+    t_start = time.perf_counter()
+    t_last, step_last = t_start, st.step
+    sums: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    finished: list[float] = []
+
+    obs, _ = env.reset(seed=None if st.step == 0 else seed + st.step)
+    ep_return = 0.0
+    while st.step < budget.steps:
+        t = st.step
+        if t < learning_starts:
+            action = st.rng.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32)
+        else:
+            action = agent.act(obs, explore=True)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        buffer.add(obs, action, reward, next_obs, terminated, truncated)
+        ep_return += reward
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+            st.episodes += 1
+            finished.append(ep_return)
+            ep_return = 0.0
+        st.step += 1
+
+        if t >= learning_starts:
+            due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
+            while st.updates < due:
+                for k, v in agent.update(buffer.sample(cfg.batch_size)).items():
+                    sums[k] = sums.get(k, 0.0) + v
+                    counts[k] = counts.get(k, 0) + 1
+                st.updates += 1
+
+        if st.step % train_every == 0 or st.step == budget.steps:
+            now = time.perf_counter()
+            yield TrainRecord(
+                step=st.step,
+                updates=st.updates,
+                episodes=st.episodes,
+                metrics={k: sums[k] / counts[k] for k in sums},
+                recent_return=float(np.mean(finished)) if finished else None,
+                steps_per_s=(st.step - step_last) / max(now - t_last, 1e-9),
+                wall_s=now - t_start,
+            )
+            t_last, step_last = now, st.step
+            sums, counts, finished = {}, {}, []
+        if st.step % budget.eval_every == 0 or st.step == budget.steps:
+            yield evaluate(
+                task, agent, eval_env, seed, budget.eval_episodes, st, time.perf_counter() - t_start
+            )
+    env.close()
+    eval_env.close()
+
+
+def evaluate(
+    task: TaskSpec, agent: Agent, env: Any, seed: int, episodes: int, st: RunState, wall_s: float
+) -> EvalRecord:
+    """K deterministic episodes on `env`; returns, lengths, success and the overestimation bias."""
+    gamma = agent.config.gamma
+    returns, lengths, successes, biases = [], [], [], []
+    for k in range(episodes):
+        obs, info = env.reset(seed=eval_reset_seed(seed, k))
+        states, actions, rewards = [], [], []
+        success = bool(info.get("success", False))
+        done = False
+        while not done:
+            action = agent.act(obs, explore=False)
+            states.append(obs)
+            actions.append(action)
+            obs, reward, terminated, truncated, info = env.step(action)
+            rewards.append(reward)
+            success = success or bool(info.get("success", False))
+            done = terminated or truncated
+        mc = discounted_returns(np.asarray(rewards, dtype=np.float64), gamma)
+        q = agent.q_value(np.stack(states), np.stack(actions)).astype(np.float64)
+        biases.append(q - mc)
+        returns.append(float(np.sum(rewards)))
+        lengths.append(len(rewards))
+        successes.append(success)
+    return EvalRecord(
+        step=st.step,
+        updates=st.updates,
+        returns=returns,
+        lengths=lengths,
+        successes=successes if task.has_success else None,
+        q_bias=float(np.mean(np.concatenate(biases))),
+        wall_s=wall_s,
+    )
+
+
+def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """G_t = r_t + gamma * G_{t+1}, with G = 0 after the last reward."""
+    out = np.empty_like(rewards)
+    g = 0.0
+    for i in range(len(rewards) - 1, -1, -1):
+        g = rewards[i] + gamma * g
+        out[i] = g
+    return out

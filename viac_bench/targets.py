@@ -1,0 +1,40 @@
+"""The critic-target math every agent shares: one TD target, one Polyak update, one expectile loss.
+
+Ground floor for plugins (imports torch, nothing else of viac-bench). Each function is small on purpose: the
+critic target of any agent can be read off one call of `td_target`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+
+def td_target(
+    reward: torch.Tensor, terminated: torch.Tensor, gamma: float, next_value: torch.Tensor
+) -> torch.Tensor:
+    """The one-step TD target ``reward + gamma * (1 - terminated) * next_value``.
+
+    `terminated` (0/1 floats) means the MDP ended: no value after it. A time-limit truncation is not a
+    termination: the state after it still has a value, so `truncated` never enters here (and is never merged
+    with `terminated` into a `done`). Shapes broadcast; all three tensors are usually [B].
+    """
+    return reward + gamma * (1.0 - terminated) * next_value
+
+
+@torch.no_grad()
+def polyak_update(target: Sequence[torch.Tensor], source: Sequence[torch.Tensor], rate: float) -> None:
+    """In place, ``target <- (1 - rate) * target + rate * source`` for every pair (one foreach kernel)."""
+    torch._foreach_lerp_(list(target), list(source), rate)
+
+
+def expectile_loss(td_error: torch.Tensor, tau: float) -> torch.Tensor:
+    """Mean expectile loss ``|tau - 1[td_error < 0]| * td_error**2`` (td_error = target - prediction).
+
+    The weight is `tau` where the target lies above the prediction and `1 - tau` where below, so tau > 0.5
+    fits an upper expectile of the target distribution (the VIAC paper's value-improvement by expectile,
+    tau = 0.75). tau = 0.5 gives half the mean squared error.
+    """
+    weight = torch.where(td_error > 0, tau, 1.0 - tau)
+    return (weight * td_error.square()).mean()
