@@ -76,7 +76,7 @@ class AgentSpec:
 
 
 def parse(spec: str) -> AgentSpec:
-    """Parse and validate `spec`; a bad spec raises `UsageError` (one line naming the value and the choices)."""
+    """Parse and validate `spec`; a bad spec raises `UsageError` (one line naming the value and choices)."""
     text = "".join(str(spec).split())
     if not text:
         raise UsageError("empty agent spec; expected e.g. 'td3', 'td3+expectile:tau=0.9', 'sac+bon:n=16'")

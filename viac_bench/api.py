@@ -261,9 +261,9 @@ def _rebuild_suite(fields: dict[str, Any]) -> Suite:
 
 # --- agents and operators -------------------------------------------------------------------------
 #
-# An algorithm (group ``viac_bench.agents``) and an operator (group ``viac_bench.operators``) are registered as
-# `AgentPlugin` / `OperatorPlugin` values; `viac_bench.agentspec` combines one of each from a spec string such
-# as ``td3+bon:n=16`` and builds the agent. torch is imported only by the plugins, never here.
+# An algorithm (group ``viac_bench.agents``) and an operator (group ``viac_bench.operators``) are registered
+# as `AgentPlugin` / `OperatorPlugin` values; `viac_bench.agentspec` combines one of each from a spec
+# string such as ``td3+bon:n=16`` and builds the agent. torch is imported only by the plugins, never here.
 
 if TYPE_CHECKING:
     import numpy as np
@@ -429,7 +429,7 @@ class AgentPlugin:
 
 @dataclass(frozen=True)
 class OperatorPlugin:
-    """What an entry point in group ``viac_bench.operators`` gives: an operator, its config and its builder."""
+    """What an entry point in group ``viac_bench.operators`` gives: an operator, its config, its builder."""
 
     name: str
     config: type

@@ -169,9 +169,32 @@ def _suite_status(suite: Any, check: bool) -> str:
     return bad[0] if bad else "ok"
 
 
+# --- agent ----------------------------------------------------------------------------------------
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    from viac_bench import agentspec
+
+    resolved = agentspec.parse(args.spec).resolved()
+    if args.format == "json":
+        print(json.dumps(resolved, indent=2))
+        return 0
+    print(f"spec       {resolved['spec']}")
+    print(f"algorithm  {resolved['algorithm']}")
+    print(f"operator   {resolved['operator']}")
+    rows = [
+        {"option": f"{resolved[part]}.{k}", "value": json.dumps(v)}
+        for part in ("algorithm", "operator")
+        for k, v in resolved[f"{part}_config"].items()
+    ]
+    print()
+    print(render_table(rows, ("option", "value")))
+    return 0
+
+
 # --- parser ---------------------------------------------------------------------------------------
 
-COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {"list": _cmd_list}
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {"list": _cmd_list, "agent": _cmd_agent}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -196,6 +219,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="import each dependency for real (slower; finds installed-but-broken packages)",
     )
+
+    p = sub.add_parser(
+        "agent",
+        help="resolve an agent spec: its canonical name and every hyperparameter",
+        description="Parse an agent spec such as 'td3', 'vi-td3', 'td3+bon:n=16' or 'sac:lr=1e-3+pg:k=2' and "
+        "print its canonical string (the agent's name in every table) and all resolved hyperparameters.",
+    )
+    p.add_argument("spec", help="ALGORITHM[:KEY=VALUE,...][+OPERATOR[:KEY=VALUE,...]], or vi-td3 / vi-sac")
+    p.add_argument("--format", choices=("table", "json"), default="table")
     return parser
 
 

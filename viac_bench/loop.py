@@ -14,7 +14,7 @@ Protocol (DESIGN.md sections 1 and 3):
   agent. Per episode: return, length and success (at any step, where the task has success). The
   overestimation bias is the mean over all evaluation states of Q(s_t, a_t) minus the discounted
   Monte-Carlo return from s_t within the episode (the VIAC code's Q-bias; at a time-limit truncation the
-  return is cut off, which biases it towards overestimation near the end of long episodes alike for all agents).
+  return is cut off, which biases it towards overestimation near the end of an episode alike for all agents).
 
 The loop's state (`RunState`: agent, buffer, counters, the action RNG) is an explicit object, so a runner can
 snapshot it with `RunState.state_dict()` between records and continue from `run_one(..., state=...)`. A
@@ -40,7 +40,7 @@ EVAL_SEED_OFFSET = 1_000_000
 
 
 def eval_reset_seed(seed: int, episode: int) -> int:
-    """The reset seed of evaluation episode `episode` of a run with seed `seed` (the same at every evaluation)."""
+    """The reset seed of evaluation episode `episode` of a run with seed `seed` (the same every time)."""
     return EVAL_SEED_OFFSET + 1000 * seed + episode
 
 

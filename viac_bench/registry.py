@@ -160,8 +160,8 @@ def _check_suite(name: str, obj: Any) -> Any:
 
 
 def _check_plugin(kind: str, cls_name: str) -> Callable[[str, Any], Any]:
-    """A validator: the entry point gives a `viac_bench.api.<cls_name>` named like the entry point, whose config
-    is a frozen dataclass with a default for every field (so a bare name such as `td3` is a complete spec)."""
+    """A validator: the entry point gives a `viac_bench.api.<cls_name>` named like the entry point, whose
+    config is a frozen dataclass with a default for every field (so a bare name like `td3` is a full spec)."""
 
     def check(name: str, obj: Any) -> Any:
         import dataclasses

@@ -1,7 +1,9 @@
-"""Conformance checks a plugin author runs on their own tasks (agents and operators join with their issue).
+"""Conformance checks a plugin author runs on their own tasks, agents and operators.
 
-    from viac_bench.testing import check_task
+    from viac_bench.testing import check_task, check_agent, check_operator
     check_task(MY_SUITE.task("my-task"))
+    check_agent("my-algo+expectile")     # any registered algorithm, any operator
+    check_operator("my-operator")        # with every registered algorithm
 
 Each check raises `ConformanceError` listing every broken promise it found, not only the first.
 """
@@ -139,3 +141,136 @@ def check_suite(suite: Suite, **kwargs: Any) -> None:
         for preset in suite.presets:
             suite.budget(preset, t)
         check_task(t, **kwargs)
+
+
+# --- agents and operators -------------------------------------------------------------------------
+
+REQUIRED_METRICS = ("critic_loss", "target_mean", "bootstrap_mean")
+
+
+def random_batch(obs_dim: int, act_dim: int, size: int, generator: Any) -> Any:
+    """A `viac_bench.buffer.Batch` of random transitions (about 10% terminated, 10% truncated)."""
+    import torch
+
+    from viac_bench.buffer import Batch
+
+    g = generator
+    return Batch(
+        obs=torch.randn(size, obs_dim, generator=g),
+        action=torch.rand(size, act_dim, generator=g) * 2 - 1,
+        reward=torch.randn(size, generator=g),
+        next_obs=torch.randn(size, obs_dim, generator=g),
+        terminated=(torch.rand(size, generator=g) < 0.1).float(),
+        truncated=(torch.rand(size, generator=g) < 0.1).float(),
+    )
+
+
+def check_agent(
+    spec: str, obs_dim: int = 5, act_dim: int = 2, seed: int = 0, batch_size: int = 32, updates: int = 10
+) -> None:
+    """Check that the agent of `spec` keeps the contract of `viac_bench.api.Agent`.
+
+    Builds it for small random observations, then checks: `act` gives float32 [act_dim] actions in [-1, 1],
+    deterministic acting is repeatable; `update` returns finite floats including the required metrics (and
+    `actor_loss` within `updates` updates); `q_value` gives [N]; the same seed builds the same agent; and the
+    state_dict round trip is exact: an agent restored (through `torch.save` and
+    `torch.load(weights_only=True)`) into a differently seeded instance makes the same next `updates` updates,
+    metrics, actions and values as the agent that was never saved.
+    """
+    import io
+
+    import torch
+
+    from viac_bench import agentspec
+    from viac_bench.api import Agent
+
+    problems: list[str] = []
+
+    def expect(cond: bool, msg: str) -> None:
+        if not cond:
+            problems.append(msg)
+
+    parsed = agentspec.parse(spec)
+    spec = parsed.canonical
+    # small networks and batches keep the check fast; the contract does not depend on sizes
+    agent = parsed.build(obs_dim, act_dim, seed)
+    expect(isinstance(agent, Agent), f"{type(agent).__name__} does not implement viac_bench.api.Agent")
+    for attr in ("gamma", "batch_size", "buffer_size", "learning_starts", "replay_ratio"):
+        expect(hasattr(agent.config, attr), f"agent.config has no {attr!r}")
+
+    rng = np.random.default_rng(seed)
+    obs = rng.standard_normal(obs_dim).astype(np.float32)
+    for explore in (False, True):
+        a = agent.act(obs, explore=explore)
+        ok = isinstance(a, np.ndarray) and a.shape == (act_dim,) and a.dtype == np.float32
+        expect(
+            ok,
+            f"act(explore={explore}) must give float32 [{act_dim}], got {getattr(a, 'dtype', type(a))} "
+            f"{getattr(a, 'shape', '')}",
+        )
+        if ok:
+            expect(bool(np.all((a >= -1) & (a <= 1))), f"act(explore={explore}) left [-1, 1]: {a}")
+    expect(
+        np.array_equal(agent.act(obs, False), agent.act(obs, False)), "deterministic act is not repeatable"
+    )
+    same = parsed.build(obs_dim, act_dim, seed)
+    expect(
+        np.array_equal(agent.act(obs, False), same.act(obs, False)), "the same seed built a different agent"
+    )
+
+    gen = torch.Generator().manual_seed(seed)
+    batches = [random_batch(obs_dim, act_dim, batch_size, gen) for _ in range(2 * updates)]
+    seen: set[str] = set()
+    for i, b in enumerate(batches[:updates]):
+        m = agent.update(b)
+        seen |= set(m)
+        missing = [k for k in REQUIRED_METRICS if k not in m]
+        expect(not missing, f"update {i}: metrics lack {missing}")
+        bad = {k: v for k, v in m.items() if not (isinstance(v, float) and np.isfinite(v))}
+        expect(not bad, f"update {i}: metrics must be finite floats, got {bad}")
+    expect("actor_loss" in seen, f"no update among the first {updates} reported actor_loss")
+
+    q = agent.q_value(
+        rng.standard_normal((7, obs_dim)).astype(np.float32),
+        rng.uniform(-1, 1, (7, act_dim)).astype(np.float32),
+    )
+    expect(
+        isinstance(q, np.ndarray) and q.shape == (7,), f"q_value must give [N], got {getattr(q, 'shape', q)}"
+    )
+
+    buf = io.BytesIO()
+    torch.save(agent.state_dict(), buf)
+    buf.seek(0)
+    restored = parsed.build(obs_dim, act_dim, seed + 1)
+    restored.load_state_dict(torch.load(buf, weights_only=True))
+    for i, b in enumerate(batches[updates:]):
+        m1, m2 = agent.update(b), restored.update(b)
+        if m1 != m2:
+            expect(False, f"after load_state_dict, update {i} differs: {m1} vs {m2}")
+            break
+    for explore in (False, True):
+        expect(
+            np.array_equal(agent.act(obs, explore), restored.act(obs, explore)),
+            f"after load_state_dict and {updates} updates, act(explore={explore}) differs",
+        )
+    qo = rng.standard_normal((7, obs_dim)).astype(np.float32)
+    qa = rng.uniform(-1, 1, (7, act_dim)).astype(np.float32)
+    expect(
+        np.array_equal(agent.q_value(qo, qa), restored.q_value(qo, qa)),
+        "after load_state_dict q_value differs",
+    )
+
+    if problems:
+        raise ConformanceError(f"agent {spec} breaks the agent contract:\n  " + "\n  ".join(problems))
+
+
+def check_operator(name: str, **kwargs: Any) -> None:
+    """`check_agent` for operator `name` (its default options) with every registered algorithm."""
+    from viac_bench import registry
+    from viac_bench.api import OperatorPlugin
+
+    plugin = registry.operators.get(name)
+    if not isinstance(plugin, OperatorPlugin):
+        raise ConformanceError(f"operator {name}: entry point must give a viac_bench.api.OperatorPlugin")
+    for algo in registry.agents.names():
+        check_agent(f"{algo}+{name}", **kwargs)

@@ -20,7 +20,7 @@ from torch import nn
 
 
 class EnsembleMLP(nn.Module):
-    """E MLPs `in -> hidden... -> out` with ReLU between layers; input [E or 1, *lead, in] -> [E, *lead, out]."""
+    """E MLPs `in -> hidden... -> out`, ReLU between layers: input [E or 1, *lead, in] -> [E, *lead, out]."""
 
     def __init__(self, members: int, sizes: Sequence[int], generator: torch.Generator) -> None:
         super().__init__()
@@ -48,7 +48,7 @@ class EnsembleMLP(nn.Module):
 
 
 def batched_mlp(params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-    """Evaluate E MLPs given as [w0, b0, w1, b1, ...] (w [E, in, out], b [E, 1, out]) on x [E or 1, *lead, in]."""
+    """E MLPs given as [w0, b0, w1, b1, ...] (w [E, in, out], b [E, 1, out]) on x [E or 1, *lead, in]."""
     members = params[0].shape[0]
     lead = x.shape[1:-1]
     h = x.reshape(x.shape[0], -1, x.shape[-1])
@@ -63,7 +63,7 @@ def batched_mlp(params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor
 
 
 class TwinCritic(nn.Module):
-    """Two Q-networks Q_i(s, a) as one E=2 ensemble: returns [2, *lead] for obs [*lead, o] and actions [*lead, a]."""
+    """Two Q-networks as one E=2 ensemble: [2, *lead] for obs [*lead, o] and actions [*lead, a]."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], generator: torch.Generator) -> None:
         super().__init__()

@@ -78,7 +78,7 @@ class SAC:
     def _sample(
         self, params: list[torch.Tensor], obs: torch.Tensor, n: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A reparameterized sample a = tanh(mean + std * eps) and its log-probability; [(n,) *lead, A], [(n,) *lead]."""
+        """A reparameterized sample tanh(mean + std * eps) and its log-prob: [(n,) *lead, A], [(n,) *lead]."""
         mean, log_std = self._gaussian(params, obs)
         shape = mean.shape if n is None else (n, *mean.shape)
         eps = torch.randn(shape, generator=self.gen)

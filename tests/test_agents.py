@@ -1,0 +1,68 @@
+"""Every registered (algorithm, operator) pair: the agent contract, and a short run through run_one."""
+
+import numpy as np
+import pytest
+
+from viac_bench import registry
+from viac_bench.api import Budget
+from viac_bench.loop import EvalRecord, TrainRecord, discounted_returns, run_one
+from viac_bench.testing import check_agent, check_operator
+
+PAIRS = [(a, o) for a in registry.agents.names() for o in registry.operators.names()]
+
+
+@pytest.mark.parametrize(("algo", "op"), PAIRS)
+def test_pair_keeps_the_agent_contract(algo, op):
+    check_agent(f"{algo}:hidden=32x32+{op}", updates=10)
+
+
+def test_check_operator_runs_every_algorithm():
+    check_operator("expectile", batch_size=8, updates=4)
+
+
+@pytest.mark.parametrize(("algo", "op"), PAIRS)
+def test_pair_runs_pendulum_through_run_one(algo, op):
+    task = registry.get_task("classic/Pendulum-v1")
+    spec = f"{algo}:hidden=64x64,batch_size=64+{op}"
+    records = list(
+        run_one(task, spec, seed=0, budget=Budget(300, 200, 2, 1, learning_starts=150), train_every=100)
+    )
+    evals = [r for r in records if isinstance(r, EvalRecord)]
+    trains = [r for r in records if isinstance(r, TrainRecord)]
+    assert [e.step for e in evals] == [200, 300]
+    assert evals[-1].updates == 150
+    assert len(evals[-1].returns) == 2 and evals[-1].lengths == [200, 200]
+    assert evals[-1].successes is None and np.isfinite(evals[-1].q_bias)
+    assert np.isfinite(evals[-1].mean_return)
+    assert trains[-1].step == 300 and np.isfinite(trains[-1].metrics["critic_loss"])
+
+
+def test_replay_ratio_is_exact_for_fractions():
+    task = registry.get_task("classic/Pendulum-v1")
+    spec = "td3:hidden=16x16,batch_size=8,replay_ratio=0.5"
+    last = [
+        r
+        for r in run_one(task, spec, 0, Budget(120, 120, 1, 1, learning_starts=20))
+        if isinstance(r, EvalRecord)
+    ]
+    assert last[-1].updates == 50
+    spec = "td3:hidden=16x16,batch_size=8,replay_ratio=3"
+    last = [
+        r
+        for r in run_one(task, spec, 0, Budget(30, 30, 1, 1, learning_starts=20))
+        if isinstance(r, EvalRecord)
+    ]
+    assert last[-1].updates == 30
+
+
+def test_runs_are_reproducible():
+    task = registry.get_task("classic/Pendulum-v1")
+    spec = "sac:hidden=16x16,batch_size=8"
+    budget = Budget(250, 250, 1, 1, learning_starts=100)
+    a = [r for r in run_one(task, spec, 3, budget) if isinstance(r, EvalRecord)][-1]
+    b = [r for r in run_one(task, spec, 3, budget) if isinstance(r, EvalRecord)][-1]
+    assert a.returns == b.returns and a.q_bias == b.q_bias
+
+
+def test_discounted_returns():
+    assert discounted_returns(np.array([1.0, 2.0, 4.0]), 0.5).tolist() == [3.0, 4.0, 4.0]

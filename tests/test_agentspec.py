@@ -1,0 +1,100 @@
+"""Agent spec strings: canonical names, aliases, one-line errors; the `agent` and `list` commands."""
+
+import json
+
+import pytest
+
+from viac_bench import agentspec, registry
+from viac_bench.cli import main
+from viac_bench.errors import UsageError
+
+
+@pytest.mark.parametrize(
+    ("spec", "canonical"),
+    [
+        ("td3", "td3"),
+        ("td3+none", "td3"),
+        ("td3+expectile", "td3+expectile"),
+        ("td3+expectile:tau=0.9", "td3+expectile:tau=0.9"),
+        ("td3+expectile:tau=0.75", "td3+expectile"),
+        ("td3+bon:n=64", "td3+bon"),
+        ("td3+bon:n=16", "td3+bon:n=16"),
+        ("sac+pg:k=2", "sac+pg:k=2"),
+        ("td3:lr=0.001+bon:n=16", "td3:lr=0.001+bon:n=16"),
+        ("td3:lr=1e-3+bon:n=16", "td3:lr=0.001+bon:n=16"),
+        ("td3:lr=0.0003", "td3"),
+        (" td3 : batch_size = 128 , lr = 1e-3 ", "td3:batch_size=128,lr=0.001"),
+        ("td3:lr=1e-3,batch_size=128", "td3:batch_size=128,lr=0.001"),
+        ("td3:buffer_size=1e5", "td3:buffer_size=100000"),
+        ("td3:hidden=400x300", "td3:hidden=400x300"),
+        ("sac:autotune=False,target_entropy=-3", "sac:autotune=false,target_entropy=-3.0"),
+        ("vi-td3", "td3+expectile"),
+        ("vi-sac", "sac+expectile"),
+        ("vi-td3:tau=0.9,lr=1e-3", "td3:lr=0.001+expectile:tau=0.9"),
+        ("td3+bon:resample=true", "td3+bon:resample=true"),
+    ],
+)
+def test_canonical(spec, canonical):
+    assert agentspec.canonical(spec) == canonical
+    assert agentspec.canonical(canonical) == canonical  # a fixed point
+
+
+@pytest.mark.parametrize(
+    ("spec", "words"),
+    [
+        ("td3+expectile:tau=1.5", ["tau=1.5", "(0, 1)"]),
+        ("td3+expectile:tau=0", ["tau=0.0", "(0, 1)"]),
+        ("td3+bon:n=0", ["n=0", ">= 1"]),
+        ("sac+pg:k=0", ["k=0", ">= 1"]),
+        ("td3:lrr=0.1", ["'lrr'", "lr"]),
+        ("td3:lr=abc", ["'abc'", "number"]),
+        ("td3:batch_size=1.5", ["'1.5'", "integer"]),
+        ("td3:lr=-1", ["lr=-1.0", "> 0"]),
+        ("td4", ["'td4'", "td3", "sac"]),
+        ("td3+bonn", ["'bonn'", "bon"]),
+        ("td3+bon+pg", ["more than one operator"]),
+        ("vi-td3+bon", ["vi-td3", "td3+expectile"]),
+        ("td3:lr", ["'lr'", "KEY=VALUE"]),
+        ("", ["empty"]),
+    ],
+)
+def test_bad_specs_raise_one_line(spec, words):
+    with pytest.raises(UsageError) as info:
+        agentspec.parse(spec)
+    msg = str(info.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg
+
+
+def test_resolved_lists_every_hyperparameter():
+    r = agentspec.parse("td3:lr=1e-3+bon:n=16").resolved()
+    assert r["spec"] == "td3:lr=0.001+bon:n=16"
+    assert r["algorithm_config"]["lr"] == 0.001 and r["algorithm_config"]["policy_delay"] == 2
+    assert r["algorithm_config"]["hidden"] == [256, 256]
+    assert r["operator_config"] == {"n": 16, "resample": False}
+
+
+def test_cli_agent(capsys):
+    assert main(["agent", "vi-td3:tau=0.9", "--format", "json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["spec"] == "td3+expectile:tau=0.9" and out["operator_config"]["tau"] == 0.9
+    assert main(["agent", "sac+pg:k=2"]) == 0
+    text = capsys.readouterr().out
+    assert "sac+pg:k=2" in text and "sac.target_entropy" in text and "pg.k" in text
+
+
+@pytest.mark.parametrize("spec", ["td3+expectile:tau=1.5", "nope", "td3:x=1"])
+def test_cli_agent_bad_spec_exits_2_with_one_line(spec, capsys):
+    assert main(["agent", spec]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("viac-bench: error: ") and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(("what", "reg"), [("agents", registry.agents), ("operators", registry.operators)])
+def test_cli_lists_builtins_with_their_package(what, reg, capsys):
+    assert main(["list", what, "--format", "json"]) == 0
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert set(rows) == set(reg.names())
+    for name in ("td3", "sac") if what == "agents" else ("none", "expectile", "bon", "pg"):
+        assert rows[name]["package"] == "viac-bench-agents" and rows[name]["status"] == "ok"

@@ -1,0 +1,161 @@
+"""The operators' and agents' critic targets against directly written formulas, on small tensors."""
+
+import copy
+
+import pytest
+import torch
+
+from viac_bench import agentspec, registry
+from viac_bench.targets import td_target
+from viac_bench.testing import random_batch
+
+OBS, ACT, B = 4, 2, 16
+ALGORITHMS = registry.agents.names()
+
+
+def _agent(spec: str, seed: int = 0):
+    return agentspec.parse(spec).build(OBS, ACT, seed)
+
+
+def _batch(seed: int = 1):
+    return random_batch(OBS, ACT, B, torch.Generator().manual_seed(seed))
+
+
+def _plain_mlp(net, x: torch.Tensor, member: int) -> torch.Tensor:
+    """The MLP written out with plain matmuls, independent of the batched implementation."""
+    n = len(net.weights)
+    for i in range(n):
+        x = x @ net.weights[i][member] + net.biases[i][member][0]
+        if i < n - 1:
+            x = torch.relu(x)
+    return x
+
+
+def _trained(spec: str):
+    """An agent after a few updates, so targets, optimizer states and the temperature are not at init."""
+    agent = _agent(spec)
+    with torch.enable_grad():
+        for i in range(4):
+            agent.update(_batch(100 + i))
+    return agent
+
+
+@torch.no_grad()
+def test_none_equals_a_directly_written_td3_target():
+    agent, batch = _trained("td3"), _batch()
+    state = agent.gen.get_state()
+    ours = td_target(batch.reward, batch.terminated, 0.99, agent.operator.next_value(agent, batch))
+    agent.gen.set_state(state)
+    noise = (torch.randn((1, B, ACT), generator=agent.gen)[0] * 0.2).clamp(-0.5, 0.5)
+    a = (torch.tanh(_plain_mlp(agent.actor_target, batch.next_obs, 0)) + noise).clamp(-1, 1)
+    x = torch.cat([batch.next_obs, a], -1)
+    q = torch.minimum(_plain_mlp(agent.critic_target.net, x, 0), _plain_mlp(agent.critic_target.net, x, 1))[
+        :, 0
+    ]
+    direct = batch.reward + 0.99 * (1 - batch.terminated) * q
+    assert torch.allclose(ours, direct, atol=1e-5)
+
+
+@torch.no_grad()
+def test_none_equals_a_directly_written_sac_target():
+    agent, batch = _trained("sac"), _batch()
+    alpha = agent.log_alpha.exp()
+    agent.alpha = alpha
+    state = agent.gen.get_state()
+    ours = td_target(batch.reward, batch.terminated, 0.99, agent.operator.next_value(agent, batch))
+    agent.gen.set_state(state)
+    mean, log_std = _plain_mlp(agent.actor, batch.next_obs, 0).chunk(2, -1)
+    std = log_std.clamp(-20, 2).exp()
+    u = mean + std * torch.randn((1, B, ACT), generator=agent.gen)[0]
+    a = torch.tanh(u)
+    logp = torch.distributions.Normal(mean, std).log_prob(u).sum(-1) - torch.log(1 - a.square() + 1e-6).sum(
+        -1
+    )
+    x = torch.cat([batch.next_obs, a], -1)
+    q = torch.minimum(_plain_mlp(agent.critic_target.net, x, 0), _plain_mlp(agent.critic_target.net, x, 1))[
+        :, 0
+    ]
+    direct = batch.reward + 0.99 * (1 - batch.terminated) * (q - alpha * logp)
+    assert torch.allclose(ours, direct, atol=1e-3)
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+@torch.no_grad()
+def test_bon_bootstraps_from_the_best_candidate(algo):
+    agent, batch = _trained(f"{algo}+bon:n=7"), _batch()
+    state = agent.gen.get_state()
+    value = agent.operator.next_value(agent, batch)
+    agent.gen.set_state(state)
+    actions, logp = agent.target_actions(batch.next_obs, 7)
+    q = agent.target_q(batch.next_obs.unsqueeze(0), actions).min(dim=0).values  # [7, B]
+    assert actions.shape == (7, B, ACT) and q.shape == (7, B)
+    if logp is None:  # deterministic policy: the paper's max over candidates of min(Q1', Q2')
+        assert torch.allclose(value, q.max(dim=0).values)
+        assert torch.all(value >= q.mean(dim=0) - 1e-6)
+    else:  # SAC: the soft value of the candidate with the largest min-Q
+        best = q.argmax(dim=0)
+        cols = torch.arange(B)
+        assert torch.allclose(value, q[best, cols] - agent.alpha * logp[best, cols])
+
+
+@torch.no_grad()
+def test_bon_of_one_is_the_plain_target():
+    agent, batch = _trained("td3+bon:n=1"), _batch()
+    state = agent.gen.get_state()
+    a = agent.operator.next_value(agent, batch)
+    agent.gen.set_state(state)
+    none = registry.operators.get("none")
+    b = none.build(none.config()).next_value(agent, batch)
+    assert torch.allclose(a, b)
+
+
+def _snapshot(agent):
+    return (
+        [p.detach().clone() for p in agent.actor.parameters()],
+        copy.deepcopy(agent.actor_opt.state_dict()),
+    )
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
+    agent, batch = _trained(f"{algo}+pg:k=5"), _batch()
+    source = [p.detach().clone() for p in agent.improvement_params()]
+    params_before, opt_before = _snapshot(agent)
+    assert opt_before["state"], "the acting optimizer should have stepped already"
+
+    def objective(policy):  # the deterministic part of the improvement objective: Q1'(s, pi(s)) for TD3
+        if algo == "td3":
+            return agent.critic_target.q1(batch.obs, agent._pi(policy, batch.obs)).mean().item()
+        g = agent.gen.get_state()
+        loss = agent.improvement_loss(policy, batch.obs).item()
+        agent.gen.set_state(g)
+        return -loss
+
+    state = agent.gen.get_state()
+    before = objective(source)
+    agent.gen.set_state(state)
+    agent.operator.next_value(agent, batch)
+    agent.gen.set_state(state)
+    after = objective([p.detach() for p in agent.operator._copy])
+    assert after > before
+    params_after, opt_after = _snapshot(agent)
+    assert all(torch.equal(x, y) for x, y in zip(params_before, params_after, strict=True))
+    for k, st in opt_before["state"].items():
+        for name, v in st.items():
+            assert torch.equal(v, opt_after["state"][k][name]), f"actor optimizer state {k}.{name} changed"
+    assert all(torch.equal(x, y) for x, y in zip(source, agent.improvement_params(), strict=True))
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_truncated_bootstraps_terminated_does_not(algo):
+    agent = _agent(algo)
+    b = _batch()
+    ones, zeros = torch.ones(B), torch.zeros(B)
+    ended = type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=ones, truncated=zeros)
+    m = agent.update(ended)
+    assert m["target_mean"] == pytest.approx(b.reward.mean().item(), abs=1e-6)
+    cut = type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=zeros, truncated=ones)
+    m = agent.update(cut)
+    expected = b.reward.mean().item() + 0.99 * m["bootstrap_mean"]
+    assert m["target_mean"] == pytest.approx(expected, abs=1e-5)
+    assert abs(m["bootstrap_mean"]) > 1e-6
