@@ -1,7 +1,7 @@
 """The `viac-bench` command line.
 
-Every error a user can cause is one line on stderr and exit status 2, never a traceback. Commands are small
-functions registered in `COMMANDS`; each gets the parsed namespace and returns an exit status.
+Every error a user can cause is one line on stderr and exit status 2, never a traceback. Each command has
+a `configure(subparsers)` (listed in `CONFIGURES`) that adds its parser and sets `func` (args -> status).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 import viac_bench
-from viac_bench import cli_results, registry
+from viac_bench import cli_results, cli_run, registry
 from viac_bench.errors import UsageError, ViacError
 
 
@@ -170,6 +170,41 @@ def _suite_status(suite: Any, check: bool) -> str:
     return bad[0] if bad else "ok"
 
 
+# --- agent ----------------------------------------------------------------------------------------
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    from viac_bench import agentspec
+
+    resolved = agentspec.parse(args.spec).resolved()
+    if args.format == "json":
+        print(json.dumps(resolved, indent=2))
+        return 0
+    print(f"spec       {resolved['spec']}")
+    print(f"algorithm  {resolved['algorithm']}")
+    print(f"operator   {resolved['operator']}")
+    rows = [
+        {"option": f"{resolved[part]}.{k}", "value": json.dumps(v)}
+        for part in ("algorithm", "operator")
+        for k, v in resolved[f"{part}_config"].items()
+    ]
+    print()
+    print(render_table(rows, ("option", "value")))
+    return 0
+
+
+def configure_agent(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "agent",
+        help="resolve an agent spec: its canonical name and every hyperparameter",
+        description="Parse an agent spec such as 'td3', 'vi-td3', 'td3+bon:n=16' or 'sac:lr=1e-3+pg:k=2' and "
+        "print its canonical string (the agent's name in every table) and all resolved hyperparameters.",
+    )
+    p.add_argument("spec", help="ALGORITHM[:KEY=VALUE,...][+OPERATOR[:KEY=VALUE,...]], or vi-td3 / vi-sac")
+    p.add_argument("--format", choices=("table", "json"), default="table")
+    p.set_defaults(func=_cmd_agent)
+
+
 # --- parser ---------------------------------------------------------------------------------------
 
 
@@ -192,7 +227,12 @@ def configure_list(sub: argparse._SubParsersAction) -> None:
 
 # Each command lives in its own module with a `configure(subparsers)` that adds its parser and sets
 # `func` (the command: namespace -> exit status). Modules import their heavy dependencies inside `func`.
-CONFIGURES: tuple[Callable[[argparse._SubParsersAction], None], ...] = (configure_list, cli_results.configure)
+CONFIGURES: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
+    configure_list,
+    configure_agent,
+    cli_run.configure,
+    cli_results.configure,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

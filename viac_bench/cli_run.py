@@ -35,7 +35,9 @@ def parse_seeds(seeds: int | None, seed_list: str | None, default: int) -> list[
         try:
             out = [int(s) for s in seed_list.split(",") if s.strip()]
         except ValueError as exc:
-            raise UsageError(f"--seed-list {seed_list!r} must be comma-separated integers, e.g. 0,1,2") from exc
+            raise UsageError(
+                f"--seed-list {seed_list!r} must be comma-separated integers, e.g. 0,1,2"
+            ) from exc
         if not out:
             raise UsageError("--seed-list is empty; e.g. --seed-list 0,1,2")
         if len(set(out)) != len(out):
@@ -78,7 +80,9 @@ def make_plan(args: argparse.Namespace) -> Plan:
     for t in tasks:
         missing = t.missing_requirements()
         if missing:
-            raise UsageError(f"task {t.id} needs {', '.join(missing)}, which is not installed; install: {t.install}")
+            raise UsageError(
+                f"task {t.id} needs {', '.join(missing)}, which is not installed; install: {t.install}"
+            )
     agents = [agentspec.parse(a) for a in (args.agents or suite.default_agents)]
     canon = [a.canonical for a in agents]
     dupes = sorted({c for c in canon if canon.count(c) > 1})
@@ -102,7 +106,9 @@ def store_lock(path: Path) -> Iterator[None]:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:
             other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
-            raise UsageError(f"another viac-bench run (pid {other}) is using the store {str(path)!r}") from exc
+            raise UsageError(
+                f"another viac-bench run (pid {other}) is using the store {str(path)!r}"
+            ) from exc
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode(), 0)
         yield
@@ -134,7 +140,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         todo = [s for s in specs if args.force or s.key not in done]
         workers = args.workers or max(1, min(cores, len(todo)))
         threads = args.torch_threads or max(1, cores // workers)
-        checkpoint_dir = Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
+        checkpoint_dir = (
+            Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
+        )
         options = runner.RunOptions(
             checkpoint_dir=checkpoint_dir,
             checkpoint_every=args.checkpoint_every,
@@ -186,7 +194,9 @@ def configure(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--suite", required=True, help="suite name (see `viac-bench list suites`)")
     p.add_argument("--tasks", nargs="+", metavar="TASK", help="only these tasks (id or short name)")
-    p.add_argument("--agents", nargs="+", metavar="SPEC", help="agent specs (default: the suite's comparison)")
+    p.add_argument(
+        "--agents", nargs="+", metavar="SPEC", help="agent specs (default: the suite's comparison)"
+    )
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=int, metavar="N", help="seeds 0..N-1 (default: the preset's)")
     seeds.add_argument("--seed-list", metavar="S,S,...", help="these seeds, e.g. 0,1,5")
@@ -195,7 +205,9 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-every", type=int, metavar="N", help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, metavar="K", help="episodes per evaluation")
     p.add_argument("--workers", type=int, metavar="W", help="parallel runs (default: min(cores, runs))")
-    p.add_argument("--torch-threads", type=int, metavar="T", help="torch threads per worker (default: cores/W)")
+    p.add_argument(
+        "--torch-threads", type=int, metavar="T", help="torch threads per worker (default: cores/W)"
+    )
     p.add_argument("--executor", default="local", help="where runs execute (default: local)")
     p.add_argument("--store", default=str(DEFAULT_STORE), help=f"results file (default {DEFAULT_STORE})")
     p.add_argument("--checkpoint-dir", help="checkpoint folder (default: checkpoints/ beside the store)")
@@ -203,5 +215,7 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--keep-checkpoints", action="store_true", help="keep completed runs' last checkpoints")
     p.add_argument("--force", action="store_true", help="rerun completed runs (their results are replaced)")
     p.add_argument("--no-probe", action="store_true", help="skip the timing probe behind the ETA")
-    p.add_argument("--log-every", type=float, default=30.0, metavar="S", help="seconds between log lines (non-TTY)")
+    p.add_argument(
+        "--log-every", type=float, default=30.0, metavar="S", help="seconds between log lines (non-TTY)"
+    )
     p.set_defaults(func=_cmd_run)

@@ -88,7 +88,7 @@ class LocalExecutor:
 
     @staticmethod
     def _reap(active: dict[str, Any], events: Any) -> Iterator[Event]:
-        """Workers that died without a `Finished` (OOM killer, SIGKILL): drain their last words, then fail them."""
+        """Workers that died without a `Finished` (OOM killer, SIGKILL): drain their events, fail them."""
         dead = [k for k, p in active.items() if not p.is_alive()]
         if not dead:
             return
@@ -106,4 +106,6 @@ class LocalExecutor:
                 proc.join()
                 code = proc.exitcode
                 why = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-                yield Finished(key, "failed", f"worker process died ({why}); resumes from its last checkpoint")
+                yield Finished(
+                    key, "failed", f"worker process died ({why}); resumes from its last checkpoint"
+                )

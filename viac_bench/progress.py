@@ -135,8 +135,12 @@ class RichReporter:
                 self.progress.remove_task(self.bars.pop(key))
             last = st.last_eval.get(key)
             err = f": {event.error}" if event.error else ""
-            self.progress.console.print(f"{event.status} {spec.label} ({_fmt_eval(*last) if last else ''}){err}")
-        self.progress.update(self.overall, completed=st.steps, info=f"{len(st.finished)}/{len(self.specs)} runs")
+            self.progress.console.print(
+                f"{event.status} {spec.label} ({_fmt_eval(*last) if last else ''}){err}"
+            )
+        self.progress.update(
+            self.overall, completed=st.steps, info=f"{len(st.finished)}/{len(self.specs)} runs"
+        )
 
     def close(self) -> None:
         self.progress.stop()
@@ -189,8 +193,14 @@ def probe_eta(specs: Sequence[RunSpec], workers: int, threads: int) -> str:
         buf = ReplayBuffer(obs_dim, act_dim, 1024, seed=0)
         rng = np.random.default_rng(0)
         for _ in range(1024):
-            buf.add(rng.standard_normal(obs_dim), rng.uniform(-1, 1, act_dim), 0.0, rng.standard_normal(obs_dim),
-                    False, False)
+            buf.add(
+                rng.standard_normal(obs_dim),
+                rng.uniform(-1, 1, act_dim),
+                0.0,
+                rng.standard_normal(obs_dim),
+                False,
+                False,
+            )
         batch = agent.config.batch_size
         for _ in range(3):
             agent.update(buf.sample(batch))
@@ -211,5 +221,7 @@ def probe_eta(specs: Sequence[RunSpec], workers: int, threads: int) -> str:
         starts = cfg.learning_starts if s.budget.learning_starts is None else s.budget.learning_starts
         updates = max(0, s.budget.steps - starts) * cfg.replay_ratio
         evals = s.budget.steps // s.budget.eval_every + 1
-        total += s.budget.steps * step + updates * upd + evals * s.budget.eval_episodes * s.task.horizon * step
+        total += (
+            s.budget.steps * step + updates * upd + evals * s.budget.eval_episodes * s.task.horizon * step
+        )
     return _fmt_duration(total / max(1, min(workers, len(specs)))) + " (timing probe)"

@@ -8,10 +8,10 @@ Data flows one way: specs go down to workers, `Event`s come back up; only the dr
 Executors (local process pool, Ray) differ only in where `execute_run` runs; it is the same function.
 
 Resume: a worker checkpoints the whole run state (agent, optimizers, replay buffer, counters, RNGs) at
-evaluation steps, atomically. A run that starts from a checkpoint at step C reports it (`Started.resumed_from`)
-and the driver drops what the store holds after C before anything new arrives, so evaluations are replaced,
-never duplicated, and those up to C are kept. The training env restarts a fresh episode on resume (env
-internals are not snapshotted); the worker logs that it did.
+evaluation steps, atomically. A run that starts from a checkpoint at step C reports it
+(`Started.resumed_from`) and the driver drops what the store holds after C before anything new arrives,
+so evaluations are replaced, never duplicated, and those up to C are kept. The training env restarts a
+fresh episode on resume (env internals are not snapshotted); the worker logs that it did.
 """
 
 from __future__ import annotations
@@ -205,7 +205,9 @@ def load_checkpoint(path: Path) -> dict[str, Any] | None:
         return None
     payload = torch.load(path, map_location="cpu", weights_only=True)
     if payload.get("format") != CHECKPOINT_FORMAT:
-        raise RuntimeError(f"checkpoint {path} has format {payload.get('format')}, expected {CHECKPOINT_FORMAT}")
+        raise RuntimeError(
+            f"checkpoint {path} has format {payload.get('format')}, expected {CHECKPOINT_FORMAT}"
+        )
     return payload
 
 
@@ -291,7 +293,12 @@ def execute_run(
         step = state.step
         emit(Started(key, platform.node(), step, provenance(options.torch_threads, options.device)))
         if ckpt is not None:
-            emit(Log(key, f"resumed from the checkpoint at step {step}; the training env starts a fresh episode"))
+            emit(
+                Log(
+                    key,
+                    f"resumed from the checkpoint at step {step}; the training env starts a fresh episode",
+                )
+            )
 
         def checkpoint(wall_s: float) -> None:
             payload = {
@@ -312,7 +319,9 @@ def execute_run(
             step = record.step
             wall = wall0 + record.wall_s
             if isinstance(record, loop.EvalRecord):
-                _check_finite({"evaluation return": record.mean_return, "q_bias": record.q_bias}, f"step {step}")
+                _check_finite(
+                    {"evaluation return": record.mean_return, "q_bias": record.q_bias}, f"step {step}"
+                )
                 emit(Evaluated(key, record, wall))
                 if step % every == 0 and step < budget.steps:
                     checkpoint(wall)
