@@ -244,7 +244,7 @@ class Suite:
         for t in self.tasks:
             if name in (t.id, t.name, f"{t.name}-v{t.version}", t.upstream_id):
                 return t
-        raise UnknownNameError(f"task in suite {self.name!r}", name, [t.name for t in self.tasks])
+        raise UnknownNameError("task", name, [t.name for t in self.tasks], where=f"in suite {self.name!r}")
 
     def budget(self, preset: str, task: TaskSpec | str | None = None) -> Budget:
         """The budget of `preset` for `task` (its own override when it has one)."""

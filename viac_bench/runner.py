@@ -318,20 +318,25 @@ def execute_run(
         ):
             step = record.step
             wall = wall0 + record.wall_s
-            if isinstance(record, loop.EvalRecord):
+            is_eval = isinstance(record, loop.EvalRecord)
+            if is_eval:
                 _check_finite(
                     {"evaluation return": record.mean_return, "q_bias": record.q_bias}, f"step {step}"
                 )
                 emit(Evaluated(key, record, wall))
-                if step % every == 0 and step < budget.steps:
-                    checkpoint(wall)
             else:
                 _check_finite(record.metrics, f"training, step {step}")
                 emit(Trained(key, record, wall))
-                if should_stop() and step < budget.steps:
-                    checkpoint(wall)
-                    emit(Finished(key, "interrupted", "stopped by the user", step))
-                    return
+            if step >= budget.steps:
+                continue
+            # At an evaluation step the training record comes first: stopping waits for the evaluation,
+            # so a resumed run never skips it.
+            stop = should_stop() and (is_eval or step % budget.eval_every != 0)
+            if stop or (is_eval and step % every == 0):
+                checkpoint(wall)
+            if stop:
+                emit(Finished(key, "interrupted", "stopped by the user", step))
+                return
         if options.keep_checkpoints:
             checkpoint(wall)
         else:

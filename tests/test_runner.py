@@ -1,0 +1,271 @@
+"""The runner end to end with real worker processes, real envs, real SQLite: plan, store, skip, force,
+failure isolation, checkpoints and resume after SIGKILL and Ctrl-C, and bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import random
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import cli
+from faulty_envs import exploding, faulty_task, nan_reward
+
+from viac_bench import agentspec, registry
+from viac_bench.api import Budget
+from viac_bench.executors import LocalExecutor
+from viac_bench.runner import RunOptions, drive, grid, run_key
+from viac_bench.store import SCHEMA_VERSION, Store
+
+TINY = Budget(steps=600, eval_every=300, eval_episodes=1, seeds=1, learning_starts=200)
+PENDULUM = registry.get_task("classic/Pendulum-v1")
+
+
+def _specs(tasks, agents=("td3",), seeds=(0,), budget=TINY):
+    return grid("classic", list(tasks), [agentspec.parse(a) for a in agents], list(seeds), lambda t: budget)
+
+
+def _drive(tmp_path: Path, specs, workers=2, **kw):
+    with Store(tmp_path / "r.db") as store:
+        options = RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1)
+        summary = drive(specs, store, LocalExecutor(workers), options, **kw)
+        return summary, store.runs(), store.evaluations(), store.integrity_check()
+
+
+def test_run_keys_are_stable_and_distinct() -> None:
+    a = _specs([PENDULUM], ("td3", "td3+expectile"), (0, 1))
+    assert len({s.key for s in a}) == 4
+    again = _specs([PENDULUM], ("td3+expectile", "td3"), (1, 0))
+    assert {s.key for s in a} == {s.key for s in again}
+    cfg = agentspec.parse("td3").resolved()
+    assert run_key(PENDULUM, "td3", cfg, 0, TINY) == run_key(
+        PENDULUM, "td3", cfg, 0, dataclasses.replace(TINY, seeds=9)
+    )
+    assert run_key(PENDULUM, "td3", cfg, 0, TINY) != run_key(
+        PENDULUM, "td3", cfg, 0, dataclasses.replace(TINY, steps=601)
+    )
+
+
+def test_eight_runs_on_two_workers_store_every_evaluation(tmp_path: Path) -> None:
+    tasks = [PENDULUM, registry.get_task("classic/MountainCarContinuous-v1")]
+    specs = _specs(tasks, ("td3", "sac"), (0, 1))
+    summary, runs, evals, integrity = _drive(tmp_path, specs)
+    assert summary.ok and len(summary.completed) == 8
+    assert integrity == "ok"
+    assert all(r.status == "completed" and r.progress_step == 600 for r in runs)
+    by_run: dict[str, list[int]] = {}
+    for e in evals:
+        by_run.setdefault(e["run_key"], []).append(e["step"])
+    assert by_run == {s.key: [300, 600] for s in specs}
+    assert all(r.provenance["packages"]["torch"] and r.provenance["torch_threads"] == 1 for r in runs)
+    assert not list((tmp_path / "ckpt").glob("*.pt"))  # completed runs drop their checkpoints
+
+    # A second drive skips everything; --force reruns one and replaces (not duplicates) its rows.
+    summary, _, evals2, _ = _drive(tmp_path, specs)
+    assert len(summary.skipped) == 8 and not summary.completed and evals2 == evals
+    summary, _, evals3, _ = _drive(tmp_path, specs[:1], force=True)
+    assert summary.completed == [specs[0].key]
+    assert len(evals3) == len(evals)
+
+
+@pytest.mark.parametrize(
+    ("builder", "error", "step"),
+    [(exploding, "RuntimeError: PhysicsError: simulation unstable", 299), (nan_reward, "is nan", 600)],
+)
+def test_a_failing_run_is_marked_with_its_error_and_step_and_the_others_go_on(tmp_path, builder, error, step):
+    bad = faulty_task(builder, "Faulty")
+    budget = Budget(steps=1200, eval_every=600, eval_episodes=1, seeds=1, learning_starts=200)
+    specs = _specs([bad, PENDULUM], ("td3",), (0,), budget)
+    summary, runs, evals, _ = _drive(tmp_path, specs)
+    status = {r.task_id: r for r in runs}
+    assert status["classic/Pendulum-v1"].status == "completed"
+    failed = status["test/Faulty-v1"]
+    assert failed.status == "failed" and error in failed.error and failed.error_step == step, failed
+    assert summary.failed and not summary.ok
+
+
+RUN_ARGS = [
+    "--suite",
+    "classic",
+    "--tasks",
+    "Pendulum",
+    "--agents",
+    "td3",
+    "--seeds",
+    "1",
+    "--steps",
+    "2000",
+    "--eval-every",
+    "200",
+    "--eval-episodes",
+    "1",
+    "--workers",
+    "1",
+    "--no-probe",
+]
+
+
+def _eval_steps(db: Path) -> list[int]:
+    con = sqlite3.connect(db)
+    steps = [s for (s,) in con.execute("SELECT step FROM evaluations ORDER BY step")]
+    con.close()
+    return steps
+
+
+def _returns(db: Path) -> list[float]:
+    con = sqlite3.connect(db)
+    out = [r for (r,) in con.execute("SELECT return_mean FROM evaluations ORDER BY step")]
+    con.close()
+    return out
+
+
+def _popen(store: Path) -> subprocess.Popen:
+    exe = Path(sys.executable).with_name("viac-bench")
+    return subprocess.Popen(
+        [str(exe), "run", *RUN_ARGS, "--store", str(store)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_path: Path) -> None:
+    reference = tmp_path / "ref" / "r.db"
+    proc = cli("run", *RUN_ARGS, "--store", str(reference))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    expected = list(range(200, 2001, 200))
+    assert sorted(_eval_steps(reference)) == expected
+
+    store = tmp_path / "killed" / "r.db"
+    rng = random.Random(7)
+    kills = 0
+    for _ in range(4):
+        p = _popen(store)
+        time.sleep(rng.uniform(3.0, 9.0))
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)  # the driver and its workers, at once
+            kills += 1
+        p.wait()
+    assert kills >= 2
+    proc = cli("run", *RUN_ARGS, "--store", str(store))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    with Store(store) as s:
+        steps = [e["step"] for e in s.evaluations()]
+        assert s.integrity_check() == "ok"
+        (run,) = s.runs()
+        assert run.status == "completed"
+    assert steps == expected  # complete, strictly increasing, no duplicates, as long as the uninterrupted run
+    # How close resumed results come to uninterrupted ones: printed for the record (not asserted).
+    print("uninterrupted", [round(x) for x in _returns(reference)])
+    print("resumed      ", [round(x) for x in _returns(store)])
+
+
+def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path) -> None:
+    store = tmp_path / "r.db"
+    p = _popen(store)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list((tmp_path / "checkpoints").glob("*.pt")):
+        time.sleep(0.2)  # wait until the run has checkpointed once, then Ctrl-C
+    os.killpg(p.pid, signal.SIGINT)
+    out, _ = p.communicate(timeout=120)
+    assert p.returncode == 1, out
+    assert "interrupted" in out and "resumes at the next" in out
+    with Store(store) as s:
+        (run,) = s.runs()
+        assert run.status == "interrupted"
+        done = [e["step"] for e in s.evaluations()]
+    assert list((tmp_path / "checkpoints").glob("*.pt"))
+    proc = cli("run", *RUN_ARGS, "--store", str(store))
+    assert proc.returncode == 0, proc.stdout
+    with Store(store) as s:
+        steps = [e["step"] for e in s.evaluations()]
+    assert steps == list(range(200, 2001, 200)) and steps[: len(done)] == done
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--suite", "clasic"], "unknown suite 'clasic'"),
+        (["--suite", "classic", "--tasks", "Pendlum"], "did you mean: Pendulum"),
+        (["--suite", "classic", "--agents", "td4"], "td4"),
+        (["--suite", "classic", "--agents", "td3+expectile:tau=1.5"], "tau"),
+        (["--suite", "classic", "--seed-list", "0,-1"], "seeds must be >= 0, got -1"),
+        (["--suite", "classic", "--seeds", "0"], "--seeds must be > 0"),
+        (["--suite", "classic", "--steps", "0"], "--steps must be > 0, got 0"),
+        (["--suite", "classic", "--eval-episodes", "0"], "--eval-episodes must be > 0"),
+        (["--suite", "classic", "--workers", "0"], "--workers must be >= 1"),
+        (["--suite", "classic", "--preset", "huge"], "invalid choice: 'huge'"),
+    ],
+)
+def test_bad_flags_are_one_line_exit_2_and_touch_nothing(
+    tmp_path: Path, args: list[str], needle: str
+) -> None:
+    store = tmp_path / "r.db"
+    proc = cli("run", *args, "--store", str(store))
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    assert not store.exists()
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_bad_stores_are_refused_and_left_untouched(tmp_path: Path) -> None:
+    notes = tmp_path / "notes.db"
+    notes.write_text("not a database")
+    newer = tmp_path / "newer.db"
+    Store(newer).close()
+    con = sqlite3.connect(newer)
+    con.execute(f"PRAGMA user_version={SCHEMA_VERSION + 5}")
+    con.close()
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    cases = [
+        (notes, "is not a SQLite store"),
+        (newer, "newer than this viac-bench reads"),
+        (blocker / "r.db", "cannot create the store's folder"),
+    ]
+    for path, needle in cases:
+        before = _digest(path) if path.exists() else None
+        proc = cli("run", "--suite", "classic", "--preset", "smoke", "--store", str(path))
+        assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
+        assert (_digest(path) if path.exists() else None) == before
+
+
+def test_a_second_driver_on_the_same_store_is_refused(tmp_path: Path) -> None:
+    store = tmp_path / "r.db"
+    p = _popen(store)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not (tmp_path / "r.db.lock").exists():
+            time.sleep(0.1)
+        time.sleep(1.0)
+        proc = cli("run", *RUN_ARGS, "--store", str(store))
+        assert proc.returncode == 2 and "another viac-bench run" in proc.stderr, proc.stderr
+    finally:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+
+
+def test_results_json_after_a_real_run(tmp_path: Path) -> None:
+    store = tmp_path / "r.db"
+    args = [a if a != "2000" else "400" for a in RUN_ARGS]
+    assert cli("run", *args, "--store", str(store)).returncode == 0
+    rows = json.loads(cli("results", "--store", str(store), "--format", "json").stdout)
+    assert [r["step"] for r in rows] == [200, 400]
+    assert (
+        rows[0]["task"] == "classic/Pendulum-v1"
+        and rows[0]["agent"] == "td3"
+        and rows[0]["q_bias"] is not None
+    )
