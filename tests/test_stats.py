@@ -1,0 +1,114 @@
+"""The leaderboard's statistics on hand-made score matrices; each expected value is worked out in a comment"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from viac_bench import stats
+
+NAN = float("nan")
+
+
+def test_mean_and_sem_use_ddof_1_and_ignore_missing() -> None:
+    # [1, 2, 3, NaN]: mean 2; sample std (ddof=1) = sqrt(((1-2)^2 + 0 + (3-2)^2) / 2) = 1; SEM = 1 / sqrt(3)
+    ms = stats.mean_sem([1.0, 2.0, 3.0, NAN])
+    assert (ms.mean, ms.n) == (2.0, 3)
+    assert ms.sem == pytest.approx(1 / math.sqrt(3))
+    one = stats.mean_sem([5.0])
+    assert one.mean == 5.0 and math.isnan(one.sem) and one.n == 1
+    assert stats.mean_sem([]).n == 0
+
+
+def test_reference_normalization_is_the_fixed_affine_map() -> None:
+    # Pendulum's reference: low -1200, high 0. -600 -> (−600 + 1200) / 1200 = 0.5; 0 -> 1; -1200 -> 0.
+    # A success task: low 0, high 1, identity.
+    maps = [stats.Affine(-1200.0, 0.0, "ref"), stats.Affine(0.0, 1.0, "success")]
+    scores = np.array([[-600.0, 0.25], [0.0, 1.0], [-1200.0, NAN]])
+    out = stats.normalize(scores, maps)
+    np.testing.assert_allclose(out, [[0.5, 0.25], [1.0, 1.0], [0.0, NAN]])
+
+
+def test_paper_normalization_is_min_max_over_all_agents_and_seeds() -> None:
+    # Task 0: all final scores of A and B are {10, 20, 30, 50}: min 10, max 50, range 40.
+    #   A's 20 -> 0.25, 30 -> 0.5; B's 10 -> 0, 50 -> 1.
+    # Task 1: all scores equal (7): no range, NaN.
+    a = np.array([[20.0, 7.0], [30.0, 7.0]])
+    b = np.array([[10.0, 7.0], [50.0, NAN]])
+    maps = stats.minmax_normalizers({"A": a, "B": b})
+    assert (maps[0].low, maps[0].high) == (10.0, 50.0)
+    np.testing.assert_allclose(stats.normalize(a, maps)[:, 0], [0.25, 0.5])
+    np.testing.assert_allclose(stats.normalize(b, maps)[:, 0], [0.0, 1.0])
+    assert np.isnan(stats.normalize(a, maps)[:, 1]).all()
+
+
+def test_iqm_median_mean_and_optimality_gap_by_hand() -> None:
+    # 4 runs x 2 tasks. Task 0: 0.1, 0.2, 0.3, 0.9 (mean 0.375); task 1: 0.5, 0.6, 0.7, 1.2 (mean 0.75).
+    m = np.array([[0.1, 0.5], [0.2, 0.6], [0.3, 0.7], [0.9, 1.2]])
+    # IQM: 8 scores sorted 0.1 0.2 0.3 0.5 0.6 0.7 0.9 1.2; trim 2 from each end: 0.3 0.5 0.6 0.7 = 0.525
+    assert stats.aggregate_iqm(m) == pytest.approx(0.525)
+    # mean of per-task means: (0.375 + 0.75) / 2 = 0.5625; median of two task means is the same
+    assert stats.aggregate_mean(m) == pytest.approx(0.5625)
+    assert stats.aggregate_median(m) == pytest.approx(0.5625)
+    # optimality gap: 1 - mean(min(x, 1)) = 1 - (0.1+0.2+0.3+0.9+0.5+0.6+0.7+1.0) / 8 = 1 - 4.3/8 = 0.4625
+    assert stats.optimality_gap(m) == pytest.approx(0.4625)
+
+
+def test_ragged_matrix_weighs_each_task_equally_and_task_average_uses_complete_rows() -> None:
+    # Task 0 has 3 runs (1, 2, 3: mean 2), task 1 has one (10). The mean of task means is (2 + 10) / 2 = 6,
+    # not the pooled (1 + 2 + 3 + 10) / 4 = 4.
+    m = np.array([[1.0, 10.0], [2.0, NAN], [3.0, NAN]])
+    assert stats.aggregate_mean(m) == pytest.approx(6.0)
+    # Only row 0 is complete: its task average (1 + 10) / 2 = 5.5, n = 1, no SEM.
+    ta = stats.task_averaged(m)
+    assert (ta.mean, ta.n) == (5.5, 1) and math.isnan(ta.sem)
+
+
+def test_bootstrap_intervals_bracket_the_point_and_are_reproducible() -> None:
+    rng = np.random.default_rng(3)
+    m = rng.random((5, 3))
+    first = stats.aggregate_intervals(m, seed=1, resamples=500)
+    again = stats.aggregate_intervals(m, seed=1, resamples=500)
+    assert first == again
+    for est in first.values():
+        assert est.low <= est.value <= est.high
+    # a constant matrix: every resample is the same, the interval collapses on the point
+    flat = stats.aggregate_intervals(np.full((3, 2), 0.4), resamples=200)["iqm"]
+    assert flat.low == pytest.approx(0.4) and flat.high == pytest.approx(0.4)
+    # one run per task: nothing to resample, no interval
+    single = stats.aggregate_intervals(np.array([[0.2, 0.4]]))["mean"]
+    assert single.value == pytest.approx(0.3) and math.isnan(single.low)
+
+
+def test_probability_of_improvement_is_mann_whitney_u_over_pairs() -> None:
+    # task 0: X = 1, 2, 3 vs Y = 2, 2, 0. Pairs X > Y: 1>0; 2>0; 3>2,3>2,3>0 -> 5 wins; ties: 2=2 twice -> 2.
+    #   (5 + 2/2) / 9 = 6/9 = 2/3. task 1: X all beat Y -> 1. Average: (2/3 + 1) / 2 = 5/6.
+    x = np.array([[1.0, 5.0], [2.0, 6.0], [3.0, 7.0]])
+    y = np.array([[2.0, 0.0], [2.0, 1.0], [0.0, 2.0]])
+    est = stats.probability_of_improvement(x, y, resamples=300)
+    assert est.value == pytest.approx(5 / 6)
+    u = scipy.stats.mannwhitneyu(x[:, 0], y[:, 0]).statistic / 9
+    assert u == pytest.approx(2 / 3)
+    assert est.low <= est.value <= est.high <= 1.0
+
+
+def test_welch_test_matches_scipy_and_handles_degenerate_samples() -> None:
+    a, b = [1.0, 2.0, 3.0], [4.0, 5.0, 6.0, 7.0]
+    ref = scipy.stats.ttest_ind(a, b, equal_var=False)
+    w = stats.welch_test(a, b)
+    assert w.t == pytest.approx(ref.statistic) and w.p == pytest.approx(ref.pvalue)
+    assert math.isnan(stats.welch_test([1.0], b).p)
+    assert stats.welch_test([0.0, 0.0], [0.0, 0.0]).p == 1.0
+    assert stats.welch_test([1.0, 1.0], [0.0, 0.0]).p == 0.0
+
+
+def test_performance_profile_and_area_under_curve() -> None:
+    # task 0: 0.1 0.5 0.9, task 1: 0.2 0.6 NaN. tau 0.4: task 0 2/3 above, task 1 1/2: (2/3 + 1/2) / 2 = 7/12
+    m = np.array([[0.1, 0.2], [0.5, 0.6], [0.9, NAN]])
+    np.testing.assert_allclose(stats.performance_profile(m, np.array([0.0, 0.4, 1.0])), [1.0, 7 / 12, 0.0])
+    # success 0 at step 0, 1 at step 10, 1 at step 20: area 5 + 10 = 15 over a span of 20 -> 0.75
+    assert stats.area_under_curve([0, 10, 20], [0.0, 1.0, 1.0]) == pytest.approx(0.75)
+    assert stats.area_under_curve([5], [0.3]) == pytest.approx(0.3)
