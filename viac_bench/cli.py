@@ -16,6 +16,7 @@ from typing import Any, NoReturn
 import viac_bench
 from viac_bench import registry
 from viac_bench.errors import UsageError, ViacError
+from viac_bench.leaderboard.command import configure as leaderboard_configure
 
 
 class _Parser(argparse.ArgumentParser):
@@ -192,7 +193,7 @@ def configure_list(sub: argparse._SubParsersAction) -> None:
 
 # Each command lives in its own module with a `configure(subparsers)` that adds its parser and sets
 # `func` (the command: namespace -> exit status). Modules import their heavy dependencies inside `func`.
-CONFIGURES: tuple[Callable[[argparse._SubParsersAction], None], ...] = (configure_list,)
+CONFIGURES: tuple[Callable[[argparse._SubParsersAction], None], ...] = (configure_list, leaderboard_configure)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -22,6 +22,7 @@ Significance per cell is Welch's t-test (``scipy.stats.ttest_ind(equal_var=False
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -84,7 +85,11 @@ def welch_test(x: Sequence[float] | Array, y: Sequence[float] | Array) -> Welch:
         # Both samples constant: scipy returns NaN (0/0). Equal constants do not differ; unequal ones
         # differ with certainty, which is what a variance shrinking to zero tends to.
         return Welch(0.0, 1.0) if a[0] == b[0] else Welch(float(np.sign(a[0] - b[0]) * np.inf), 0.0)
-    res = scipy.stats.ttest_ind(a, b, equal_var=False)
+    with warnings.catch_warnings():
+        # One constant sample (all seeds at a success rate of 1) is fine for Welch's test, but scipy warns
+        # about "catastrophic cancellation" in its variance; the statistic is still exact.
+        warnings.filterwarnings("ignore", "Precision loss occurred", RuntimeWarning)
+        res = scipy.stats.ttest_ind(a, b, equal_var=False)
     return Welch(float(res.statistic), float(res.pvalue))
 
 

@@ -1,0 +1,300 @@
+"""The leaderboard end to end on stores filled through the real Store API with hand-made runs.
+
+The classic store (answers worked out by hand below):
+
+    agent          Pendulum finals (seeds 0, 1, 2)   MountainCarContinuous finals   Q-bias P / MC   wall s/1k
+    td3            -1000, -900, -800  (mean -900)    50, 60, 70 (mean 60)           10 / 1          2
+    td3+bon:n=64    -400, -300, -200  (mean -300)    52, 58, 71 (mean 60.33)         5 / 3          8
+    td3+bon:n=4     -500, -500, -500                 60, 60, 60                      8 / 1          4
+    td3+expectile   -600, -500 (seeds 0, 1 only)     (none: a ragged grid)           9 / -          3
+
+Each run is evaluated at steps 1000 and 2000; the step-1000 score is the final one minus 100. A failed run of
+td3 seed 3 is stored too and must not count.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import pytest
+from conftest import cli
+
+from viac_bench.leaderboard import build_tables, load, metadata, render
+from viac_bench.leaderboard.data import plain_agent, split_spec
+from viac_bench.leaderboard.plots import make_plots
+from viac_bench.leaderboard.render import html_escape, md_escape
+from viac_bench.leaderboard.tables import Cell, Table, sweep_groups
+from viac_bench.provenance import provenance
+from viac_bench.store import Store
+
+P, MC = "classic/Pendulum-v1", "classic/MountainCarContinuous-v1"
+FINALS = {
+    ("td3", P): [-1000.0, -900.0, -800.0],
+    ("td3", MC): [50.0, 60.0, 70.0],
+    ("td3+bon:n=64", P): [-400.0, -300.0, -200.0],
+    ("td3+bon:n=64", MC): [52.0, 58.0, 71.0],
+    ("td3+bon:n=4", P): [-500.0, -500.0, -500.0],
+    ("td3+bon:n=4", MC): [60.0, 60.0, 60.0],
+    ("td3+expectile", P): [-600.0, -500.0],
+}
+BIAS = {("td3", P): 10.0, ("td3", MC): 1.0, ("td3+bon:n=64", P): 5.0, ("td3+bon:n=64", MC): 3.0}
+BIAS |= {("td3+bon:n=4", P): 8.0, ("td3+bon:n=4", MC): 1.0, ("td3+expectile", P): 9.0}
+WALL_PER_1K = {"td3": 2.0, "td3+bon:n=64": 8.0, "td3+bon:n=4": 4.0, "td3+expectile": 3.0}
+BUDGET = {"steps": 2000, "eval_every": 1000, "eval_episodes": 2}
+
+
+def declare(store: Store, suite: str, task: str, agent: str, seed: int, status: str = "completed") -> str:
+    key = f"{suite}|{task}|{agent}|{seed}"
+    store.upsert_run(
+        key=key,
+        suite=suite,
+        task_id=task,
+        task_version=1,
+        agent=agent,
+        config={},
+        seed=seed,
+        budget=BUDGET,
+        provenance=provenance(),
+    )
+    store.mark_running(key)
+    store.finish_run(key, status)
+    return key
+
+
+def fill_classic(path: Path) -> Path:
+    with Store(path) as store:
+        for (agent, task), finals in FINALS.items():
+            for seed, final in enumerate(finals):
+                key = declare(store, "classic", task, agent, seed)
+                for step, ret in ((1000, final - 100), (2000, final)):
+                    store.add_evaluation(
+                        key,
+                        step=step,
+                        updates=step,
+                        wall_s=WALL_PER_1K[agent] * step / 1000,
+                        returns=[ret - 1, ret + 1],  # mean ret
+                        lengths=[200, 200],
+                        q_bias=BIAS[agent, task],
+                    )
+        failed = declare(store, "classic", P, "td3", 3, status="failed")
+        store.add_evaluation(failed, step=1000, updates=1000, wall_s=1, returns=[0.0], lengths=[200])
+    return path
+
+
+@pytest.fixture(scope="module")
+def classic_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return fill_classic(tmp_path_factory.mktemp("lb") / "results.db")
+
+
+def table(tables: list[Table], key: str) -> Table:
+    return next(t for t in tables if t.key == key)
+
+
+def record(t: Table, **match: object) -> dict:
+    return next(r for r in t.records if all(r.get(k) == v for k, v in match.items()))
+
+
+def test_agent_specs_and_default_baselines() -> None:
+    assert split_spec("td3:lr=0.001+bon:n=16") == ("td3:lr=0.001", ["bon:n=16"])
+    assert plain_agent("td3+bon:n=64") == "td3" and plain_agent("td3:lr=0.001+bon:n=16") == "td3:lr=0.001"
+    assert plain_agent("sac") is None
+    groups = sweep_groups(["td3", "td3+bon:n=64", "td3+bon:n=4", "td3+expectile", "sac+bon:n=2"])
+    assert groups == [("td3", "bon", "n", [("4", "td3+bon:n=4"), ("64", "td3+bon:n=64")])]
+
+
+def test_final_performance_marks_best_and_bolds_significant_cells(classic_store: Path) -> None:
+    board = load(classic_store)
+    assert board.excluded == {"failed": 1}
+    t = table(build_tables(board), "final")
+    # Pendulum: bon -300 vs td3 -900, SD 100 each, n 3: t = 600 / sqrt(2 * 100^2 / 3) = 7.35, p ~ 0.002 < 0.05
+    bon_p = record(t, agent="td3+bon:n=64", task=P)
+    assert bon_p["mean"] == -300.0 and bon_p["significant"] and bon_p["best"] and bon_p["p_value"] < 0.01
+    # MountainCar: 60.33 vs 60 with SDs near 10: far from significant; 60.33 is still the best mean
+    bon_mc = record(t, agent="td3+bon:n=64", task=MC)
+    assert not bon_mc["significant"] and bon_mc["best"] and bon_mc["p_value"] > 0.5
+    # the baseline itself is never tested; SEM of -1000, -900, -800 is 100 / sqrt(3)
+    td3 = record(t, agent="td3", task=P)
+    assert (
+        td3["baseline"] is None and td3["p_value"] is None and td3["sem"] == pytest.approx(100 / math.sqrt(3))
+    )
+    row = next(r for r in t.rows if r[0].text == "td3+bon:n=64")
+    assert row[1].bold and row[1].best and not row[2].bold
+    # the ragged cell shows its n; the missing one a dash
+    exp = next(r for r in t.rows if r[0].text == "td3+expectile")
+    assert exp[1].text == "-550.0 \u00b1 50.0 (n=2)" and exp[2].text == "\u2014"
+
+
+def test_paper_normalization_by_hand_and_the_ragged_agent_is_flagged(classic_store: Path) -> None:
+    t = table(build_tables(load(classic_store, normalize="paper")), "normalized")
+    # Pendulum min -1000, max -200 (range 800); MountainCar min 50, max 71 (range 21).
+    # td3 per seed: (0 + 0)/2, (0.125 + 10/21)/2, (0.25 + 20/21)/2 -> mean (0.125 + 10/21) / 2
+    td3 = record(t, agent="td3")
+    assert td3["mean"] == pytest.approx((0.125 + 10 / 21) / 2) and td3["n"] == 3 and td3["flag"] == ""
+    # bon:n=64: Pendulum 0.75, 0.875, 1 (mean 0.875); MountainCar 2/21, 8/21, 21/21 (mean 31/63)
+    assert record(t, agent="td3+bon:n=64")["mean"] == pytest.approx((0.875 + 31 / 63) / 2)
+    # expectile ran Pendulum only: its mean is over that task (0.5, 0.625) and it is flagged
+    exp = record(t, agent="td3+expectile")
+    assert exp["mean"] == pytest.approx(0.5625) and exp["tasks"] == 1 and MC in exp["flag"]
+    assert [r["agent"] for r in t.records][0] == "td3+bon:n=64"  # sorted best first
+
+
+def test_reference_normalization_and_last_k(classic_store: Path) -> None:
+    # Pendulum reference: low -1233.66, high 0; MountainCar: low -33.25, high 90.
+    ref = lambda x, lo, hi: (x - lo) / (hi - lo)  # noqa: E731
+    t = table(build_tables(load(classic_store)), "normalized")
+    want = (ref(-900, -1233.66, 0) + ref(60, -33.25, 90)) / 2  # 0.2705 and 0.7566 -> 0.5135
+    assert record(t, agent="td3")["mean"] == pytest.approx(want)
+    # last 2 evaluations: each seed's mean of (final - 100, final) = final - 50
+    t2 = table(build_tables(load(classic_store, last_k=2)), "final")
+    assert record(t2, agent="td3", task=P)["mean"] == pytest.approx(-950.0)
+
+
+def test_aggregates_bias_compute_and_sweeps(classic_store: Path) -> None:
+    tables = build_tables(load(classic_store, normalize="paper"))
+    agg = record(table(tables, "aggregates"), agent="td3+bon:n=64")
+    assert agg["iqm_low"] <= agg["iqm"] <= agg["iqm_high"]
+    # P(bon > td3): Pendulum all 9 pairs won: 1; MountainCar: 52>50; 58>50; 71>50,60,70: 5/9; (1 + 5/9)/2
+    assert agg["p_improvement"] == pytest.approx((1 + 5 / 9) / 2) and agg["baseline"] == "td3"
+    gain = table(tables, "gain_vs_bias")
+    # Pendulum: bon:n=64 gains 0.875 - 0.125 = 0.75 with bias 5 - 10 = -5: the best without a bias increase
+    assert record(gain, agent="td3+bon:n=64", task=P)["best_without_bias_increase"]
+    assert record(gain, agent="td3+bon:n=64", task=MC)["bias_increased"] is True
+    cost = record(table(tables, "compute"), agent="td3+bon:n=64")
+    assert cost["updates_per_1k"] == pytest.approx(1000) and cost["wall_s_rel"] == pytest.approx(4.0)
+    sweep = table(tables, "sweeps")
+    assert [r["value"] for r in sweep.records] == ["4", "64"]
+    assert table(tables, "success").notes == ["No task in this selection defines success."]
+
+
+def test_success_rate_and_area_under_the_success_curve(tmp_path: Path) -> None:
+    task = "robotics/FetchReach-v1"
+    with Store(tmp_path / "s.db") as store:
+        for seed in (0, 1):
+            key = declare(store, "sparse", task, "td3", seed)
+            # success rate 0 at step 1000, 0.5 at 2000: final 0.5; area (0 + 0.5) / 2 * 1000 / 1000 = 0.25
+            for step, succ in ((1000, [False, False]), (2000, [True, False])):
+                store.add_evaluation(
+                    key,
+                    step=step,
+                    updates=step,
+                    wall_s=1.0,
+                    returns=[-50.0, -50.0],
+                    lengths=[50, 50],
+                    successes=succ,
+                )
+    tables = build_tables(load(tmp_path / "s.db"))
+    s = record(table(tables, "success"), agent="td3")
+    assert s["final"] == pytest.approx(0.5) and s["auc"] == pytest.approx(0.25)
+    # a success-metric task is scored by its success rate, not its return
+    assert record(table(tables, "final"), agent="td3")["mean"] == pytest.approx(0.5)
+
+
+def test_escaping_in_markdown_and_html() -> None:
+    nasty = "a|b<script>`x`\nnext*_"
+    assert md_escape(nasty) == "a\\|b\\<script\\>\\`x\\` next\\*\\_"
+    assert html_escape(nasty) == "a|b&lt;script&gt;`x` next*_"
+    t = Table("final", "2. T", "cap", ["agent", "x"], rows=[[Cell(nasty), Cell("1", bold=True, best=True)]])
+    meta = {"suite": "s<1>", "store": "p|q"}
+    md = render("markdown", [t], meta, [])
+    row = next(line for line in md.splitlines() if line.startswith("| a\\|"))
+    assert row.count("|") - row.count("\\|") == 3 and "**1** \u2605" in row and "<script>" not in md
+    page = render("html", [t], meta, [])
+    assert "<script>" not in page and "&lt;script&gt;" in page and "<b>1</b>" in page
+
+
+def test_exports_parse_back_and_name_their_provenance(classic_store: Path) -> None:
+    board = load(classic_store)
+    tables, meta = build_tables(board), metadata(board)
+    assert meta["seeds"] == [0, 1, 2] and meta["budgets"] == [BUDGET] and "numpy" in meta["packages"]
+    doc = json.loads(render("json", tables, meta, []))
+    assert doc["meta"]["store"] == str(classic_store) and doc["meta"]["runs_counted"] == "completed runs only"
+    keys = [t["key"] for t in doc["tables"]]
+    assert keys == [
+        "normalized",
+        "final",
+        "aggregates",
+        "success",
+        "bias",
+        "gain_vs_bias",
+        "compute",
+        "sweeps",
+    ]
+    rows = list(csv.DictReader(io.StringIO(render("csv", tables, meta, []))))
+    assert {r["table"] for r in rows} >= {"meta", "final", "normalized"}
+    final = [r for r in rows if r["table"] == "final" and r["agent"] == "td3" and r["task"] == P]
+    assert float(final[0]["mean"]) == -900.0
+    assert any(
+        r["field"] == "store" and r["value"] == str(classic_store) for r in rows if r["table"] == "meta"
+    )
+
+
+def test_plots_are_valid_pngs_linked_by_markdown_and_embedded_by_html(
+    classic_store: Path, tmp_path: Path
+) -> None:
+    board = load(classic_store)
+    plots = make_plots(board, tmp_path / "plots")
+    names = [p[0] for p in plots]
+    assert names == [
+        "learning_curves",
+        "aggregate_curve",
+        "performance_profiles",
+        "probability_of_improvement",
+    ]
+    for _, _, png, path in plots:
+        assert path is not None and path.read_bytes() == png and png.startswith(b"\x89PNG\r\n\x1a\n")
+    tables, meta = build_tables(board), metadata(board)
+    md = render("markdown", tables, meta, plots, link_base=tmp_path)
+    assert "](plots/learning_curves.png)" in md
+    page = render("html", tables, meta, plots)
+    assert page.count("data:image/png;base64,") == 4
+
+
+def test_cli_end_to_end(classic_store: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out" / "board.md"
+    proc = cli(
+        "leaderboard", "--store", str(classic_store), "--out", str(out), "--plots", str(tmp_path / "p")
+    )
+    assert proc.returncode == 0, proc.stderr
+    text = out.read_text()
+    for title in (
+        "1. Normalized",
+        "2. Final performance",
+        "3. Robust",
+        "4. Success",
+        "5. Over",
+        "6. Compute",
+    ):
+        assert f"## {title}" in text
+    assert (tmp_path / "p" / "learning_curves.png").exists() and "](../p/learning_curves.png)" in text
+    page = cli("leaderboard", "--store", str(classic_store), "--format", "html", "--normalize", "paper")
+    assert page.returncode == 0 and "<section id='aggregates'>" in page.stdout
+    as_json = cli(
+        "leaderboard", "--store", str(classic_store), "--format", "json", "--baseline", "td3+bon:n=4"
+    )
+    doc = json.loads(as_json.stdout)
+    final = next(t for t in doc["tables"] if t["key"] == "final")
+    assert {r["baseline"] for r in final["records"] if r["agent"] != "td3+bon:n=4"} == {"td3+bon:n=4"}
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--store", "{tmp}/nope.db"], "no store at"),
+        (["--store", "{empty}"], "holds no runs"),
+        (["--store", "{store}", "--suite", "dmc"], "no runs of suite 'dmc'"),
+        (["--store", "{store}", "--baseline", "sac"], "baseline 'sac' has no runs"),
+        (["--store", "{store}", "--last-k", "0"], "--last-k must be >= 1"),
+    ],
+)
+def test_cli_errors_are_one_line_exit_2(
+    classic_store: Path, tmp_path: Path, args: list[str], message: str
+) -> None:
+    empty = tmp_path / "empty.db"
+    Store(empty).close()
+    filled = [a.format(tmp=tmp_path, empty=empty, store=classic_store) for a in args]
+    proc = cli("leaderboard", *filled)
+    assert proc.returncode == 2 and message in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr

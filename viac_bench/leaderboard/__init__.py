@@ -1,0 +1,18 @@
+"""The leaderboard: reads a store, computes the paper's tables and robust statistics, exports and plots.
+
+    board = load("viac-results/results.db", suite="classic")
+    tables = build_tables(board)
+    text = render("markdown", tables, metadata(board), make_plots(board, Path("plots")))
+
+Modules: `data` (store -> `Board` and its score matrices), `tables` (the numbered tables), `render`
+(Markdown, HTML, CSV, JSON), `plots` (PNG through matplotlib's Agg backend), `command` (the CLI).
+The statistics themselves are pure functions in `viac_bench.stats`.
+"""
+
+from __future__ import annotations
+
+from viac_bench.leaderboard.data import Board, load, metadata
+from viac_bench.leaderboard.render import FORMATS, render
+from viac_bench.leaderboard.tables import Table, build_tables
+
+__all__ = ["FORMATS", "Board", "Table", "build_tables", "load", "metadata", "render"]

@@ -1,0 +1,86 @@
+"""`viac-bench leaderboard`: the store's results as the paper's tables, in one of four formats, with plots."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from viac_bench.errors import UsageError
+from viac_bench.store import DEFAULT_STORE
+
+
+def _cmd_leaderboard(args: argparse.Namespace) -> int:
+    from viac_bench.leaderboard import build_tables, load, metadata, render
+    from viac_bench.leaderboard.plots import make_plots
+
+    board = load(
+        args.store,
+        suite=args.suite,
+        normalize=args.normalize,
+        baseline=args.baseline,
+        last_k=args.last_k,
+        all_runs=args.all_runs,
+    )
+    tables = build_tables(board)
+    out = Path(args.out) if args.out else None
+    plots_dir = Path(args.plots) if args.plots else None
+    if plots_dir is not None and plots_dir.exists() and not plots_dir.is_dir():
+        raise UsageError(f"--plots {str(plots_dir)!r} is a file; give a folder")
+    # HTML embeds the plots, so it draws them even without --plots; Markdown links only written files.
+    want_plots = plots_dir is not None or args.format == "html"
+    plots = make_plots(board, plots_dir) if want_plots else []
+    text = render(args.format, tables, metadata(board), plots, link_base=out.parent if out else Path.cwd())
+    if out is None:
+        sys.stdout.write(text)
+    else:
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(text, encoding="utf-8")
+        except OSError as exc:
+            raise UsageError(f"cannot write --out {str(out)!r}: {exc}") from exc
+    return 0
+
+
+def configure(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "leaderboard",
+        help="the paper's tables and robust statistics from a results store",
+        description=(
+            "Read a results store and write the leaderboard: normalized score, final performance per task "
+            "(with Welch's t-test against each agent's baseline), robust aggregates with "
+            "stratified-bootstrap intervals (scipy.stats), success rates, overestimation bias, compute cost "
+            "and sweeps. Only completed runs count unless --all-runs is given."
+        ),
+    )
+    p.add_argument(
+        "--store", default=str(DEFAULT_STORE), help=f"the results store (default: {DEFAULT_STORE})"
+    )
+    p.add_argument("--suite", help="the suite to rank (required when the store holds several)")
+    p.add_argument("--format", choices=("markdown", "csv", "json", "html"), default="markdown")
+    p.add_argument("--out", help="write to this file instead of stdout")
+    p.add_argument(
+        "--normalize",
+        choices=("reference", "paper"),
+        default="reference",
+        help="reference: each task's fixed normalizer (default); paper: min-max over the final scores",
+    )
+    p.add_argument(
+        "--baseline",
+        metavar="SPEC",
+        help="compare every agent with this one (default: the agent without its operators: td3 for td3+bon)",
+    )
+    p.add_argument("--plots", metavar="DIR", help="write the PNG plots here (Markdown links them)")
+    p.add_argument(
+        "--last-k",
+        type=int,
+        default=1,
+        metavar="K",
+        help="final performance = the mean of each seed's last K evaluations (default 1: the last)",
+    )
+    p.add_argument(
+        "--all-runs",
+        action="store_true",
+        help="count runs of every status that have evaluations, not only completed",
+    )
+    p.set_defaults(func=_cmd_leaderboard)

@@ -1,0 +1,321 @@
+"""What the leaderboard reads from a store, and the score matrices it builds from it.
+
+A `Board` holds the runs of one suite (by default only the completed ones), each with its evaluation curve,
+and answers one question in many forms: "this per-run number, as a ``(runs, tasks)`` matrix per agent", the
+array every function of `viac_bench.stats` takes. Rows are seeds (the sorted union of the agent's seeds over
+the tasks), columns the board's tasks, NaN a missing run.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from viac_bench import stats
+from viac_bench.errors import UsageError, ViacError
+from viac_bench.store import RunRow, Store
+
+Array = stats.Array
+Normalize = Literal["reference", "paper"]
+
+
+# --- agent specs ----------------------------------------------------------------------------------
+
+
+def split_spec(spec: str) -> tuple[str, list[str]]:
+    """``'td3:lr=0.001+bon:n=16'`` -> ``('td3:lr=0.001', ['bon:n=16'])``: the algorithm, its operators."""
+    head, *ops = spec.split("+")
+    return head, ops
+
+
+def parse_params(part: str) -> tuple[str, dict[str, str]]:
+    """``'bon:n=16,resample=true'`` -> ``('bon', {'n': '16', 'resample': 'true'})``."""
+    name, _, rest = part.partition(":")
+    params = dict(kv.partition("=")[::2] for kv in rest.split(",") if kv)
+    return name, params
+
+
+def plain_agent(spec: str) -> str | None:
+    """The default baseline: the same algorithm (with its own parameters) and no operator; None if `spec`
+    has no operator (it is a plain agent itself)."""
+    head, ops = split_spec(spec)
+    return head if ops else None
+
+
+def label(run: RunRow) -> str:
+    """The row label of a run: its agent spec. One function, so variants that share a spec but not a
+    configuration (a later issue's ``|her`` for hindsight relabeling) get their own rows by extending it."""
+    return run.agent
+
+
+# --- tasks ----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    """What the leaderboard needs of a task: how it is scored and its fixed reference normalizer."""
+
+    id: str
+    metric: str  # 'return' or 'success'
+    has_success: bool
+    reference: stats.Affine | None  # None: the task is not registered here
+
+
+def task_info(task_id: str, suite: str) -> TaskInfo:
+    from viac_bench import registry
+
+    try:
+        spec = registry.get_task(task_id, suite)
+    except ViacError:
+        try:
+            spec = registry.get_task(task_id)
+        except ViacError:
+            return TaskInfo(task_id, "return", False, None)
+    norm = spec.normalizer
+    return TaskInfo(spec.id, spec.metric, spec.has_success, stats.Affine(norm.low, norm.high, norm.source))
+
+
+def suite_task_order(suite: str) -> list[str]:
+    from viac_bench import registry
+
+    try:
+        return [t.id for t in registry.get_suite(suite).tasks]
+    except ViacError:
+        return []
+
+
+# --- runs -----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One run's evaluations, in step order. Arrays have one entry per evaluation; NaN where not recorded."""
+
+    steps: Array
+    returns: Array
+    success: Array
+    q_bias: Array
+    updates: Array
+    wall_s: Array
+
+    def score(self, metric: str) -> Array:
+        return self.success if metric == "success" else self.returns
+
+
+@dataclass(frozen=True)
+class Run:
+    row: RunRow
+    agent: str
+    curve: Curve
+
+    @property
+    def task(self) -> str:
+        return self.row.task_id
+
+    @property
+    def seed(self) -> int:
+        return self.row.seed
+
+
+def _curve(evals: Sequence[dict[str, Any]]) -> Curve:
+    def col(key: str) -> Array:
+        return np.array([np.nan if e[key] is None else float(e[key]) for e in evals], dtype=float)
+
+    return Curve(
+        steps=col("step"),
+        returns=col("return_mean"),
+        success=col("success_rate"),
+        q_bias=col("q_bias"),
+        updates=col("updates"),
+        wall_s=col("wall_s"),
+    )
+
+
+@dataclass
+class Board:
+    """The runs of one suite and the options the tables share."""
+
+    store: Path
+    suite: str
+    runs: list[Run]
+    tasks: list[str]
+    agents: list[str]
+    info: dict[str, TaskInfo]
+    baselines: dict[str, str | None]
+    """Each agent's baseline (None: none in the store, or the agent is a baseline itself)."""
+    normalize: Normalize
+    last_k: int
+    all_runs: bool = False
+    """Whether runs of every status count (default: only completed runs)."""
+    excluded: dict[str, int] = field(default_factory=dict)
+    """Runs left out, by status."""
+    maps: list[stats.Affine] = field(default_factory=list)
+    """One normalizer per task column (reference, or the paper's min-max over the final scores)."""
+
+    # --- matrices ---------------------------------------------------------------------------------
+    def seeds(self, agent: str) -> list[int]:
+        return sorted({r.seed for r in self.runs if r.agent == agent})
+
+    def matrix(self, agent: str, value: Callable[[Run], float]) -> Array:
+        """``value(run)`` of each run of `agent` as a ``(seeds, tasks)`` array, NaN where no run."""
+        seeds = self.seeds(agent)
+        out = np.full((len(seeds), len(self.tasks)), np.nan)
+        row_of, col_of = {s: i for i, s in enumerate(seeds)}, {t: j for j, t in enumerate(self.tasks)}
+        for r in self.runs:
+            if r.agent == agent:
+                out[row_of[r.seed], col_of[r.task]] = value(r)
+        return out
+
+    def final(self, run: Run, series: Callable[[Curve], Array] | None = None) -> float:
+        """The mean of the last `last_k` evaluations of `series` (default: the task's score) of one run."""
+        values = series(run.curve) if series else run.curve.score(self.info[run.task].metric)
+        tail = values[-self.last_k :]
+        tail = tail[np.isfinite(tail)]
+        return float(tail.mean()) if tail.size else float("nan")
+
+    def finals(self, agent: str) -> Array:
+        return self.matrix(agent, self.final)
+
+    def normalized_finals(self, agent: str) -> Array:
+        return stats.normalize(self.finals(agent), self.maps)
+
+    def missing_tasks(self, agent: str) -> list[str]:
+        present = {r.task for r in self.runs if r.agent == agent}
+        return [t for t in self.tasks if t not in present]
+
+    def max_seeds(self) -> int:
+        return max((len(self.seeds(a)) for a in self.agents), default=0)
+
+
+def load(
+    store_path: str | Path,
+    *,
+    suite: str | None = None,
+    normalize: Normalize = "reference",
+    baseline: str | None = None,
+    last_k: int = 1,
+    all_runs: bool = False,
+) -> Board:
+    """Read a store into a `Board`. Every problem a user can cause is a one-line `UsageError`."""
+    if last_k < 1:
+        raise UsageError(f"--last-k must be >= 1, got {last_k}")
+    path = Path(store_path)
+    with Store(path, create=False) as store:
+        rows = store.runs()
+        evals = store.evaluations()
+    if not rows:
+        raise UsageError(f"the store {str(path)!r} holds no runs; `viac-bench run` fills it")
+    suites = sorted({r.suite for r in rows})
+    if suite is None:
+        if len(suites) > 1:
+            raise UsageError(f"the store holds several suites ({', '.join(suites)}); choose one with --suite")
+        suite = suites[0]
+    elif suite not in suites:
+        raise UsageError(f"the store has no runs of suite {suite!r}; it holds: {', '.join(suites)}")
+    rows = [r for r in rows if r.suite == suite]
+    by_run: dict[str, list[dict[str, Any]]] = {}
+    for e in evals:
+        by_run.setdefault(e["run_key"], []).append(e)
+    excluded: dict[str, int] = {}
+    runs = []
+    for r in rows:
+        if (r.status != "completed" and not all_runs) or r.key not in by_run:
+            why = r.status if r.status != "completed" or all_runs else "completed, no evaluations"
+            excluded[why] = excluded.get(why, 0) + 1
+            continue
+        runs.append(Run(r, label(r), _curve(sorted(by_run[r.key], key=lambda e: e["step"]))))
+    if not runs:
+        what = "runs with evaluations" if all_runs else "completed runs with evaluations"
+        raise UsageError(f"the store {str(path)!r} has no {what} for suite {suite!r}")
+
+    order = suite_task_order(suite)
+    present = {r.task for r in runs}
+    tasks = [t for t in order if t in present] + sorted(present - set(order))
+    info = {t: task_info(t, suite) for t in tasks}
+    agents = sorted({r.agent for r in runs}, key=lambda a: (split_spec(a)[0], a != split_spec(a)[0], a))
+
+    if baseline is not None and baseline not in agents:
+        raise UsageError(f"baseline {baseline!r} has no runs in suite {suite!r}; agents: {', '.join(agents)}")
+
+    def baseline_of(agent: str) -> str | None:
+        base = baseline if baseline is not None else plain_agent(agent)
+        return base if base != agent and base in agents else None
+
+    board = Board(
+        store=path,
+        suite=suite,
+        runs=runs,
+        tasks=tasks,
+        agents=agents,
+        info=info,
+        baselines={a: baseline_of(a) for a in agents},
+        normalize=normalize,
+        last_k=last_k,
+        all_runs=all_runs,
+        excluded=excluded,
+    )
+    if normalize == "paper":
+        board.maps = stats.minmax_normalizers({a: board.finals(a) for a in agents})
+    else:
+        unknown = [t for t in tasks if info[t].reference is None]
+        if unknown:
+            raise UsageError(
+                f"task(s) {', '.join(unknown)} are not registered here, so their reference normalizer is "
+                "unknown: install their plugin or use --normalize paper"
+            )
+        board.maps = [info[t].reference for t in tasks]  # type: ignore[misc]
+    return board
+
+
+# --- provenance -----------------------------------------------------------------------------------
+
+
+def metadata(board: Board) -> dict[str, Any]:
+    """What every export names: its store, budgets, seeds, package versions, hosts, and the options."""
+    versions: dict[str, set[str]] = {}
+    hosts: set[str] = set()
+    for r in board.runs:
+        prov = r.row.provenance or {}
+        for name, v in (prov.get("packages") or {}).items():
+            versions.setdefault(name, set()).add(str(v))
+        if prov.get("host") or prov.get("cpu"):
+            hosts.add(f"{prov.get('host', '?')} ({prov.get('cpu', '?')})")
+    budgets = sorted({json.dumps(r.row.budget, sort_keys=True) for r in board.runs})
+    commits = sorted({str(r.row.provenance.get("git_commit")) for r in board.runs if r.row.provenance})
+    return {
+        "store": str(board.store),
+        "suite": board.suite,
+        "runs": len(board.runs),
+        "runs_counted": "runs of every status that have evaluations"
+        if board.all_runs
+        else "completed runs only",
+        "excluded_runs": dict(sorted(board.excluded.items())),
+        "tasks": list(board.tasks),
+        "agents": list(board.agents),
+        "seeds": sorted({r.seed for r in board.runs}),
+        "budgets": [json.loads(b) for b in budgets],
+        "packages": {k: ", ".join(sorted(v)) for k, v in sorted(versions.items())},
+        "git_commits": commits,
+        "hosts": sorted(hosts),
+        "normalize": board.normalize,
+        "last_k": board.last_k,
+        "baselines": {a: b for a, b in board.baselines.items()},
+        "statistics": (
+            f"scipy {_version('scipy')}: scipy.stats.bootstrap (stratified by task, percentile, "
+            f"{stats.BOOTSTRAP_RESAMPLES} resamples), scipy.stats.ttest_ind(equal_var=False)"
+        ),
+    }
+
+
+def _version(dist: str) -> str:
+    import importlib.metadata as md
+
+    try:
+        return md.version(dist)
+    except md.PackageNotFoundError:
+        return "?"

@@ -1,0 +1,164 @@
+"""The leaderboard's plots, PNG through matplotlib's Agg backend (no display needed, safe in workers).
+
+Each function draws one figure from a `Board` and returns its PNG bytes; `make_plots` writes them to a
+folder (for Markdown to link) or keeps them in memory (for HTML to embed).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from viac_bench import stats
+from viac_bench.leaderboard.data import Board
+from viac_bench.leaderboard.render import Plot
+
+#: Points of the common x axis (fraction of each task's training budget) for the aggregate curve.
+GRID = np.linspace(0.0, 1.0, 21)
+
+
+def _pyplot():  # imported here: `viac-bench` without `leaderboard` never pays for matplotlib
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def _band(ax, x: np.ndarray, rows: np.ndarray, label: str) -> None:
+    """Mean +- SEM over the rows (runs) of `rows` at each x, ignoring NaN."""
+    ms = [stats.mean_sem(rows[:, i]) for i in range(rows.shape[1])]
+    mean = np.array([m.mean for m in ms])
+    sem = np.nan_to_num(np.array([m.sem for m in ms]))
+    (line,) = ax.plot(x, mean, label=label)
+    ax.fill_between(x, mean - sem, mean + sem, color=line.get_color(), alpha=0.2)
+
+
+def learning_curves(board: Board) -> bytes:
+    plt = _pyplot()
+    n = len(board.tasks)
+    cols = min(n, 3)
+    fig, axes = plt.subplots(
+        math.ceil(n / cols), cols, figsize=(5 * cols, 3.6 * math.ceil(n / cols)), squeeze=False
+    )
+    for ax, task in zip(axes.flat, board.tasks, strict=False):
+        metric = board.info[task].metric
+        for a in board.agents:
+            runs = [r for r in board.runs if r.agent == a and r.task == task]
+            if not runs:
+                continue
+            steps = np.array(sorted({s for r in runs for s in r.curve.steps}))
+            rows = np.full((len(runs), steps.size), np.nan)
+            for i, r in enumerate(runs):
+                idx = np.searchsorted(steps, r.curve.steps)
+                rows[i, idx] = r.curve.score(metric)
+            _band(ax, steps, rows, a)
+        ax.set_title(task, fontsize=9)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("success rate" if metric == "success" else "return")
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle("Learning curves (mean \u00b1 SEM over seeds)")
+    return _png(fig)
+
+
+def aggregate_curve(board: Board) -> bytes:
+    """Normalized score against the fraction of each task's budget, averaged over tasks per seed."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for a in board.agents:
+        seeds = board.seeds(a)
+        cube = np.full((len(seeds), len(board.tasks), GRID.size), np.nan)
+        for r in board.runs:
+            if r.agent != a or r.curve.steps.size == 0:
+                continue
+            j = board.tasks.index(r.task)
+            total = float(r.row.budget.get("steps") or r.curve.steps[-1])
+            score = board.maps[j](r.curve.score(board.info[r.task].metric))
+            ok = np.isfinite(score)
+            if ok.any():
+                x = r.curve.steps[ok] / total
+                inside = (x[0] - 1e-9 <= GRID) & (x[-1] + 1e-9 >= GRID)  # no extrapolation
+                cube[seeds.index(r.seed), j] = np.where(inside, np.interp(GRID, x, score[ok]), np.nan)
+        have = [j for j in range(len(board.tasks)) if np.isfinite(cube[:, j]).any()]
+        per_seed = cube[:, have].mean(axis=1)  # NaN unless the seed has every task at that point
+        _band(ax, GRID, per_seed, a)
+    ax.set_xlabel("fraction of the training budget")
+    ax.set_ylabel(f"normalized score ({board.normalize})")
+    ax.set_title("Aggregate normalized score (mean over tasks; \u00b1 SEM over seeds)", fontsize=9)
+    ax.legend(fontsize=7)
+    return _png(fig)
+
+
+def performance_profiles(board: Board) -> bytes:
+    plt = _pyplot()
+    mats = {a: board.normalized_finals(a) for a in board.agents}
+    finite = np.concatenate([m[np.isfinite(m)] for m in mats.values()] or [np.zeros(1)])
+    taus = np.linspace(min(0.0, finite.min()), max(1.0, finite.max()), 101)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for a, m in mats.items():
+        ax.plot(taus, stats.performance_profile(m, taus), label=a)
+    ax.set_xlabel("normalized score \u03c4")
+    ax.set_ylabel("fraction of runs with score > \u03c4")
+    ax.set_title("Performance profiles (final scores)", fontsize=9)
+    ax.legend(fontsize=7)
+    return _png(fig)
+
+
+def improvement_bars(board: Board) -> bytes | None:
+    pairs = [(a, b) for a, b in board.baselines.items() if b is not None]
+    if not pairs:
+        return None
+    plt = _pyplot()
+    ests = [
+        stats.probability_of_improvement(board.normalized_finals(a), board.normalized_finals(b))
+        for a, b in pairs
+    ]
+    fig, ax = plt.subplots(figsize=(6, 0.5 * len(pairs) + 1.5))
+    y = np.arange(len(pairs))
+    val = np.array([e.value for e in ests])
+    err = np.array([[e.value - e.low, e.high - e.value] for e in ests]).T
+    ax.barh(y, val, xerr=np.nan_to_num(err), color="tab:blue", alpha=0.7, capsize=3)
+    ax.axvline(0.5, color="gray", linestyle="--")
+    ax.set_yticks(y, [f"P({a} > {b})" for a, b in pairs], fontsize=7)
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("probability of improvement (95% stratified-bootstrap interval)")
+    return _png(fig)
+
+
+def make_plots(board: Board, folder: Path | None) -> list[Plot]:
+    """Every plot, written as ``folder/<name>.png`` when a folder is given."""
+    made = [
+        ("learning_curves", "Learning curves per task", learning_curves(board)),
+        ("aggregate_curve", "Aggregate normalized score over training", aggregate_curve(board)),
+        ("performance_profiles", "Performance profiles", performance_profiles(board)),
+        (
+            "probability_of_improvement",
+            "Probability of improvement over the baseline",
+            improvement_bars(board),
+        ),
+    ]
+    out: list[Plot] = []
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+    for name, caption, png in made:
+        if png is None:
+            continue
+        path = None
+        if folder is not None:
+            path = folder / f"{name}.png"
+            path.write_bytes(png)
+        out.append((name, caption, png, path))
+    return out

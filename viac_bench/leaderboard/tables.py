@@ -1,0 +1,526 @@
+"""The leaderboard's tables, each computed from a `Board` into display cells and plain records.
+
+A `Table` carries both forms: `rows` of `Cell`s (text, bold, best mark) for Markdown and HTML, and
+`records` (one dict of raw numbers per row of data) for CSV and JSON. Renderers never compute; builders
+never format for one output only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from viac_bench import stats
+from viac_bench.leaderboard.data import Array, Board, Curve, Run, parse_params, split_spec
+
+#: Significance level of the per-cell test against the baseline.
+ALPHA = 0.05
+BEST = "\u2605"  # the best agent of a task
+DASH = "\u2014"
+
+
+@dataclass(frozen=True)
+class Cell:
+    text: str
+    bold: bool = False
+    best: bool = False
+
+
+@dataclass
+class Table:
+    key: str
+    title: str
+    caption: str
+    columns: list[str]
+    rows: list[list[Cell]] = field(default_factory=list)
+    records: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+# --- formatting -----------------------------------------------------------------------------------
+
+
+def num(x: float, digits: int | None = None) -> str:
+    if x is None or not math.isfinite(x):
+        return DASH
+    if digits is None:
+        digits = 1 if abs(x) >= 100 else 2 if abs(x) >= 1 else 3
+    return f"{x:.{digits}f}"
+
+
+def mean_sem_text(ms: stats.MeanSem, full_n: int) -> str:
+    """``mean ± sem``, with ``(n=k)`` when fewer seeds than the table's most (a ragged cell shows its n)."""
+    if ms.n == 0:
+        return DASH
+    digits = 1 if abs(ms.mean) >= 100 else 2 if abs(ms.mean) >= 1 else 3
+    text = num(ms.mean, digits) + (f" \u00b1 {num(ms.sem, digits)}" if math.isfinite(ms.sem) else "")
+    return text + (f" (n={ms.n})" if ms.n < full_n else "")
+
+
+def interval_text(e: stats.Estimate) -> str:
+    if not math.isfinite(e.value):
+        return DASH
+    ci = f" [{num(e.low, 3)}, {num(e.high, 3)}]" if math.isfinite(e.low) else " (no interval: n=1)"
+    return num(e.value, 3) + ci
+
+
+def _r(x: float) -> float | None:
+    """A record value: a float, or None for NaN (JSON has no NaN)."""
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def _norm_caption(board: Board) -> str:
+    if board.normalize == "paper":
+        return (
+            "Normalized per task by min-max over all agents' and seeds' final scores in this table (the "
+            "paper's; it moves when an agent is added)."
+        )
+    return "Normalized per task by its fixed reference normalizer (0 = low, 1 = high; see the task's source)."
+
+
+def _final_caption(board: Board) -> str:
+    k = "the last evaluation" if board.last_k == 1 else f"the mean of the last {board.last_k} evaluations"
+    return f"Final performance: {k} of each seed (success rate on success-metric tasks)."
+
+
+def _aggregate_flag(board: Board, agent: str, rows_left_out: int = 0) -> str:
+    parts = []
+    missing = board.missing_tasks(agent)
+    if missing:
+        parts.append(f"missing {len(missing)} task(s): {', '.join(missing)}")
+    if rows_left_out:
+        parts.append(f"{rows_left_out} seed(s) without every task left out")
+    return "; ".join(parts)
+
+
+# --- 1: normalized score --------------------------------------------------------------------------
+
+
+def normalized_score(board: Board) -> Table:
+    full = board.max_seeds()
+    t = Table(
+        "normalized",
+        "1. Normalized final performance",
+        f"{_final_caption(board)} {_norm_caption(board)} Per seed, the mean over the agent's tasks; then "
+        "mean \u00b1 SEM over seeds. Only seeds with every task count; the flag column says what is missing.",
+        ["agent", "normalized score", "seeds", "tasks", "flag"],
+    )
+    results = []
+    for a in board.agents:
+        m = board.normalized_finals(a)
+        have = [j for j in range(len(board.tasks)) if np.isfinite(m[:, j]).any()]
+        ms = stats.task_averaged(m[:, have])
+        left_out = int(np.isfinite(m).any(axis=1).sum()) - ms.n
+        results.append((a, ms, len(have), _aggregate_flag(board, a, left_out)))
+    results.sort(key=lambda x: -x[1].mean if math.isfinite(x[1].mean) else math.inf)
+    for a, ms, ntasks, flag in results:
+        t.rows.append(
+            [
+                Cell(a),
+                Cell(mean_sem_text(ms, full)),
+                Cell(str(ms.n)),
+                Cell(f"{ntasks}/{len(board.tasks)}"),
+                Cell(flag),
+            ]
+        )
+        t.records.append(
+            {"agent": a, "mean": _r(ms.mean), "sem": _r(ms.sem), "n": ms.n, "tasks": ntasks, "flag": flag}
+        )
+    return t
+
+
+# --- 2: final performance per task ----------------------------------------------------------------
+
+
+def final_performance(board: Board) -> Table:
+    full = board.max_seeds()
+    t = Table(
+        "final",
+        "2. Final performance per task",
+        f"{_final_caption(board)} Mean \u00b1 SEM over seeds; {BEST} marks the best mean of each task; bold: "
+        f"differs from the agent's baseline by Welch's t-test (scipy.stats.ttest_ind, equal_var=False), "
+        f"p < {ALPHA}, uncorrected for multiple comparisons. (n=k): a cell with fewer seeds than the others.",
+        ["agent", *board.tasks],
+    )
+    finals = {a: board.finals(a) for a in board.agents}
+    cells: dict[str, list[Cell]] = {a: [Cell(a)] for a in board.agents}
+    for j, task in enumerate(board.tasks):
+        means = {a: stats.mean_sem(finals[a][:, j]) for a in board.agents}
+        best = max((ms.mean for ms in means.values() if ms.n), default=math.nan)
+        for a in board.agents:
+            ms, base = means[a], board.baselines[a]
+            test = (
+                stats.welch_test(finals[a][:, j], finals[base][:, j])
+                if base
+                else stats.Welch(math.nan, math.nan)
+            )
+            sig = bool(math.isfinite(test.p) and test.p < ALPHA)
+            is_best = bool(ms.n and ms.mean == best)
+            cells[a].append(Cell(mean_sem_text(ms, full), bold=sig, best=is_best))
+            t.records.append(
+                {
+                    "task": task,
+                    "agent": a,
+                    "metric": board.info[task].metric,
+                    "mean": _r(ms.mean),
+                    "sem": _r(ms.sem),
+                    "n": ms.n,
+                    "best": is_best,
+                    "baseline": base,
+                    "p_value": _r(test.p),
+                    "significant": sig,
+                }
+            )
+    t.rows = [cells[a] for a in board.agents]
+    no_base = [a for a, b in board.baselines.items() if b is None and split_spec(a)[1]]
+    if no_base:
+        t.notes.append(f"No baseline in the store for: {', '.join(no_base)} (no test).")
+    return t
+
+
+# --- 3: robust aggregates -------------------------------------------------------------------------
+
+
+def robust_aggregates(board: Board) -> Table:
+    t = Table(
+        "aggregates",
+        "3. Robust aggregates of normalized scores",
+        f"{_norm_caption(board)} IQM, median, mean and optimality gap (gamma = 1, lower is better) with 95% "
+        f"stratified-bootstrap percentile intervals ({stats.BOOTSTRAP_RESAMPLES} resamples, "
+        "scipy.stats.bootstrap, one sample per task), as defined by rliable (Agarwal et al. 2021). "
+        "P(improvement): the probability that a run of the agent beats a run of its baseline on a task "
+        "(Mann-Whitney U / nm), averaged over shared tasks.",
+        ["agent", "IQM", "median", "mean", "optimality gap", "baseline", "P(improvement)", "flag"],
+    )
+    for a in board.agents:
+        m = board.normalized_finals(a)
+        est = stats.aggregate_intervals(m)
+        base = board.baselines[a]
+        poi = (
+            stats.probability_of_improvement(m, board.normalized_finals(base))
+            if base
+            else stats.Estimate(math.nan, math.nan, math.nan)
+        )
+        flag = _aggregate_flag(board, a)
+        t.rows.append(
+            [
+                Cell(a),
+                *(Cell(interval_text(est[k])) for k in stats.AGGREGATES),
+                Cell(base or DASH),
+                Cell(interval_text(poi)),
+                Cell(flag),
+            ]
+        )
+        rec: dict[str, Any] = {"agent": a}
+        for k in stats.AGGREGATES:
+            rec |= {k: _r(est[k].value), f"{k}_low": _r(est[k].low), f"{k}_high": _r(est[k].high)}
+        rec |= {
+            "baseline": base,
+            "p_improvement": _r(poi.value),
+            "p_improvement_low": _r(poi.low),
+            "p_improvement_high": _r(poi.high),
+            "flag": flag,
+        }
+        t.records.append(rec)
+    return t
+
+
+# --- 4: success -----------------------------------------------------------------------------------
+
+
+def _success_auc(run: Run) -> float:
+    c = run.curve
+    ok = np.isfinite(c.success)
+    return stats.area_under_curve(c.steps[ok], c.success[ok]) if ok.any() else math.nan
+
+
+def success(board: Board) -> Table:
+    full = board.max_seeds()
+    t = Table(
+        "success",
+        "4. Success rate",
+        f"Tasks that define success. Final: {_final_caption(board).split(': ', 1)[1]} Area: the trapezoidal "
+        "area under the success-rate curve over the evaluated steps, divided by their span (in [0, 1]). "
+        "Mean \u00b1 SEM over seeds.",
+        ["task", "agent", "final success rate", "area under success curve"],
+    )
+    tasks = [
+        task
+        for task in board.tasks
+        if board.info[task].has_success
+        or any(np.isfinite(r.curve.success).any() for r in board.runs if r.task == task)
+    ]
+    for task in tasks:
+        j = board.tasks.index(task)
+        for a in board.agents:
+            fin = stats.mean_sem(board.matrix(a, lambda r: board.final(r, lambda c: c.success))[:, j])
+            auc = stats.mean_sem(board.matrix(a, _success_auc)[:, j])
+            if fin.n == 0 and auc.n == 0:
+                continue
+            t.rows.append(
+                [Cell(task), Cell(a), Cell(mean_sem_text(fin, full)), Cell(mean_sem_text(auc, full))]
+            )
+            t.records.append(
+                {
+                    "task": task,
+                    "agent": a,
+                    "final": _r(fin.mean),
+                    "final_sem": _r(fin.sem),
+                    "n": fin.n,
+                    "auc": _r(auc.mean),
+                    "auc_sem": _r(auc.sem),
+                }
+            )
+    if not tasks:
+        t.notes.append("No task in this selection defines success.")
+    return t
+
+
+# --- 5: overestimation bias, and gain versus bias --------------------------------------------------
+
+
+def _bias(board: Board) -> Callable[[Run], float]:
+    return lambda r: board.final(r, lambda c: c.q_bias)
+
+
+def bias(board: Board) -> Table:
+    full = board.max_seeds()
+    t = Table(
+        "bias",
+        "5. Overestimation bias at the final evaluations",
+        "Q-estimate minus the Monte-Carlo discounted return at the final evaluation(s) (positive = "
+        "overestimation), mean \u00b1 SEM over seeds.",
+        ["agent", *board.tasks],
+    )
+    for a in board.agents:
+        m = board.matrix(a, _bias(board))
+        row = [Cell(a)]
+        for j, task in enumerate(board.tasks):
+            ms = stats.mean_sem(m[:, j])
+            row.append(Cell(mean_sem_text(ms, full)))
+            t.records.append({"task": task, "agent": a, "bias": _r(ms.mean), "sem": _r(ms.sem), "n": ms.n})
+        t.rows.append(row)
+    if not any(r["n"] for r in t.records):
+        t.notes.append("No run in this selection recorded a Q-bias.")
+    return t
+
+
+def gain_vs_bias(board: Board) -> Table:
+    t = Table(
+        "gain_vs_bias",
+        "5b. Gain versus bias",
+        "Per task: gain = the agent's mean normalized final score minus its baseline's; \u0394 bias = its "
+        f"mean final Q-bias minus the baseline's (signed: > 0 is more overestimation). {BEST}: the largest "
+        "gain on the task among agents whose bias did not increase.",
+        ["task", "agent", "baseline", "gain", "\u0394 bias", "bias increased"],
+    )
+    entries = []
+    for a, base in board.baselines.items():
+        if base is None:
+            continue
+        na, nb = board.normalized_finals(a), board.normalized_finals(base)
+        ba, bb = board.matrix(a, _bias(board)), board.matrix(base, _bias(board))
+        for j, task in enumerate(board.tasks):
+            gain = stats.mean_sem(na[:, j]).mean - stats.mean_sem(nb[:, j]).mean
+            dbias = stats.mean_sem(ba[:, j]).mean - stats.mean_sem(bb[:, j]).mean
+            if math.isfinite(gain):
+                entries.append((task, a, base, gain, dbias))
+    for task in board.tasks:
+        ok = [e for e in entries if e[0] == task and math.isfinite(e[4]) and e[4] <= 0]
+        top = max((e[3] for e in ok), default=math.nan)
+        for e in (e for e in entries if e[0] == task):
+            increased = None if not math.isfinite(e[4]) else bool(e[4] > 0)
+            best = bool(increased is False and e[3] == top)
+            inc_text = DASH if increased is None else ("yes" if increased else "no")
+            t.rows.append(
+                [
+                    Cell(task),
+                    Cell(e[1]),
+                    Cell(e[2]),
+                    Cell(num(e[3], 3), best=best),
+                    Cell(num(e[4])),
+                    Cell(inc_text),
+                ]
+            )
+            t.records.append(
+                {
+                    "task": task,
+                    "agent": e[1],
+                    "baseline": e[2],
+                    "gain": _r(e[3]),
+                    "bias_delta": _r(e[4]),
+                    "bias_increased": increased,
+                    "best_without_bias_increase": best,
+                }
+            )
+    if not entries:
+        t.notes.append("No agent has a baseline in the store.")
+    return t
+
+
+# --- 6: compute cost ------------------------------------------------------------------------------
+
+
+def _per_1k(series: Callable[[Curve], Array]) -> Callable[[Run], float]:
+    """Rate per 1000 env steps of a cumulative series, at the run's last evaluation."""
+
+    def rate(run: Run) -> float:
+        c = run.curve
+        return float(series(c)[-1] / c.steps[-1] * 1000) if c.steps.size and c.steps[-1] > 0 else math.nan
+
+    return rate
+
+
+_COSTS: dict[str, Callable[[Run], float]] = {
+    "updates": _per_1k(lambda c: c.updates),
+    "wall_s": _per_1k(lambda c: c.wall_s),
+}
+
+
+def compute_cost(board: Board) -> Table:
+    t = Table(
+        "compute",
+        "6. Compute cost",
+        "Gradient updates and wall-clock seconds per 1000 env steps at each run's last evaluation, mean over "
+        "the agent's runs. Relative: per task, the agent's mean over its baseline's, averaged over shared "
+        "tasks. Wall time depends on the host (see the hosts above).",
+        ["agent", "updates / 1k steps", "wall s / 1k steps", "baseline", "updates (rel.)", "wall (rel.)"],
+    )
+    mats = {(a, k): board.matrix(a, f) for a in board.agents for k, f in _COSTS.items()}
+
+    def relative(a: str, base: str | None, k: str) -> float:
+        if base is None:
+            return math.nan
+        ratios = [
+            stats.mean_sem(mats[a, k][:, j]).mean / stats.mean_sem(mats[base, k][:, j]).mean
+            for j in range(len(board.tasks))
+        ]
+        ratios = [r for r in ratios if math.isfinite(r)]
+        return float(np.mean(ratios)) if ratios else math.nan
+
+    for a in board.agents:
+        base = board.baselines[a]
+        vals = {k: stats.mean_sem(mats[a, k].ravel()).mean for k in _COSTS}
+        rel = {k: relative(a, base, k) for k in _COSTS}
+        t.rows.append(
+            [
+                Cell(a),
+                Cell(num(vals["updates"], 1)),
+                Cell(num(vals["wall_s"], 2)),
+                Cell(base or DASH),
+                Cell(num(rel["updates"], 2) + ("\u00d7" if math.isfinite(rel["updates"]) else "")),
+                Cell(num(rel["wall_s"], 2) + ("\u00d7" if math.isfinite(rel["wall_s"]) else "")),
+            ]
+        )
+        t.records.append(
+            {
+                "agent": a,
+                "updates_per_1k": _r(vals["updates"]),
+                "wall_s_per_1k": _r(vals["wall_s"]),
+                "baseline": base,
+                "updates_rel": _r(rel["updates"]),
+                "wall_s_rel": _r(rel["wall_s"]),
+            }
+        )
+    return t
+
+
+# --- 7: sweeps ------------------------------------------------------------------------------------
+
+
+def sweep_groups(agents: list[str]) -> list[tuple[str, str, str, list[tuple[str, str]]]]:
+    """Agents that differ only in one parameter of one operator: ``(algorithm, operator, parameter,
+    [(value, agent), ...])`` for every such family with at least two values, values sorted numerically
+    where they are numbers."""
+    families: dict[tuple[str, str, str, tuple[Any, ...]], list[tuple[str, str]]] = {}
+    for agent in agents:
+        head, ops = split_spec(agent)
+        if len(ops) != 1:
+            continue
+        op, params = parse_params(ops[0])
+        for p, v in params.items():
+            rest = tuple(sorted((k, x) for k, x in params.items() if k != p))
+            families.setdefault((head, op, p, rest), []).append((v, agent))
+
+    def key(v: str) -> tuple[int, float, str]:
+        try:
+            return (0, float(v), v)
+        except ValueError:
+            return (1, 0.0, v)
+
+    return [
+        (head, op, p, sorted(members, key=lambda m: key(m[0])))
+        for (head, op, p, _), members in sorted(families.items())
+        if len({v for v, _ in members}) >= 2
+    ]
+
+
+def sweeps(board: Board) -> Table:
+    full = board.max_seeds()
+    t = Table(
+        "sweeps",
+        "7. Sweeps",
+        "One operator with several values of one parameter. Normalized final score as in table 1; bias: the "
+        "mean over tasks of the final Q-bias (table 5). Only explicit values count (an operator's default is "
+        "not assumed).",
+        ["algorithm", "operator", "parameter", "value", "agent", "normalized score", "bias", "flag"],
+    )
+    for head, op, p, members in sweep_groups(board.agents):
+        for value, a in members:
+            m = board.normalized_finals(a)
+            have = [j for j in range(len(board.tasks)) if np.isfinite(m[:, j]).any()]
+            ms = stats.task_averaged(m[:, have])
+            b = board.matrix(a, _bias(board))
+            task_bias = [stats.mean_sem(b[:, j]).mean for j in range(len(board.tasks))]
+            task_bias = [x for x in task_bias if math.isfinite(x)]
+            mean_bias = float(np.mean(task_bias)) if task_bias else math.nan
+            flag = _aggregate_flag(board, a)
+            t.rows.append(
+                [
+                    Cell(head),
+                    Cell(op),
+                    Cell(p),
+                    Cell(value),
+                    Cell(a),
+                    Cell(mean_sem_text(ms, full)),
+                    Cell(num(mean_bias)),
+                    Cell(flag),
+                ]
+            )
+            t.records.append(
+                {
+                    "algorithm": head,
+                    "operator": op,
+                    "parameter": p,
+                    "value": value,
+                    "agent": a,
+                    "mean": _r(ms.mean),
+                    "sem": _r(ms.sem),
+                    "n": ms.n,
+                    "bias": _r(mean_bias),
+                    "flag": flag,
+                }
+            )
+    if not t.records:
+        t.notes.append("No operator appears with several values of one parameter.")
+    return t
+
+
+BUILDERS: tuple[Callable[[Board], Table], ...] = (
+    normalized_score,
+    final_performance,
+    robust_aggregates,
+    success,
+    bias,
+    gain_vs_bias,
+    compute_cost,
+    sweeps,
+)
+
+
+def build_tables(board: Board) -> list[Table]:
+    return [build(board) for build in BUILDERS]
