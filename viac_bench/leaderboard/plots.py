@@ -36,6 +36,12 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+def _label(board: Board, agent: str) -> str:
+    """The agent's legend label, flagged when it lacks tasks (its curve averages over fewer of them)."""
+    missing = len(board.missing_tasks(agent))
+    return agent + (f" ({len(board.tasks) - missing}/{len(board.tasks)} tasks)" if missing else "")
+
+
 def _band(ax, x: np.ndarray, rows: np.ndarray, label: str) -> None:
     """Mean +- SEM over the rows (runs) of `rows` at each x, ignoring NaN."""
     ms = [stats.mean_sem(rows[:, i]) for i in range(rows.shape[1])]
@@ -94,7 +100,7 @@ def aggregate_curve(board: Board) -> bytes:
                 cube[seeds.index(r.seed), j] = np.where(inside, np.interp(GRID, x, score[ok]), np.nan)
         have = [j for j in range(len(board.tasks)) if np.isfinite(cube[:, j]).any()]
         per_seed = cube[:, have].mean(axis=1)  # NaN unless the seed has every task at that point
-        _band(ax, GRID, per_seed, a)
+        _band(ax, GRID, per_seed, _label(board, a))
     ax.set_xlabel("fraction of the training budget")
     ax.set_ylabel(f"normalized score ({board.normalize})")
     ax.set_title("Aggregate normalized score (mean over tasks; \u00b1 SEM over seeds)", fontsize=9)
@@ -109,7 +115,7 @@ def performance_profiles(board: Board) -> bytes:
     taus = np.linspace(min(0.0, finite.min()), max(1.0, finite.max()), 101)
     fig, ax = plt.subplots(figsize=(6, 4))
     for a, m in mats.items():
-        ax.plot(taus, stats.performance_profile(m, taus), label=a)
+        ax.plot(taus, stats.performance_profile(m, taus), label=_label(board, a))
     ax.set_xlabel("normalized score \u03c4")
     ax.set_ylabel("fraction of runs with score > \u03c4")
     ax.set_title("Performance profiles (final scores)", fontsize=9)

@@ -53,6 +53,8 @@ def _html_cell(c: Cell) -> str:
 
 def _meta_lines(meta: Mapping[str, Any]) -> list[tuple[str, str]]:
     def show(v: Any) -> str:
+        if v is None:
+            return "\u2014"
         if isinstance(v, Mapping):
             return "; ".join(f"{k}: {show(x)}" for k, x in v.items()) or "\u2014"
         if isinstance(v, list | tuple):
