@@ -82,9 +82,12 @@ def _norm_caption(board: Board) -> str:
     return "Normalized per task by its fixed reference normalizer (0 = low, 1 = high; see the task's source)."
 
 
+def _final_which(board: Board) -> str:
+    return "the last evaluation" if board.last_k == 1 else f"the mean of the last {board.last_k} evaluations"
+
+
 def _final_caption(board: Board) -> str:
-    k = "the last evaluation" if board.last_k == 1 else f"the mean of the last {board.last_k} evaluations"
-    return f"Final performance: {k} of each seed (success rate on success-metric tasks)."
+    return f"Final performance: {_final_which(board)} of each seed (success rate on success-metric tasks)."
 
 
 def _aggregate_flag(board: Board, agent: str, rows_left_out: int = 0) -> str:
@@ -243,9 +246,9 @@ def success(board: Board) -> Table:
     t = Table(
         "success",
         "4. Success rate",
-        f"Tasks that define success. Final: {_final_caption(board).split(': ', 1)[1]} Area: the trapezoidal "
-        "area under the success-rate curve over the evaluated steps, divided by their span (in [0, 1]). "
-        "Mean \u00b1 SEM over seeds.",
+        f"Tasks that define success. Final: the success rate of {_final_which(board)} of each seed. Area: "
+        "the trapezoidal area under the success-rate curve over the evaluated steps, divided by their "
+        "span (in [0, 1]). Mean \u00b1 SEM over seeds.",
         ["task", "agent", "final success rate", "area under success curve"],
     )
     tasks = [
