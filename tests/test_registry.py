@@ -217,3 +217,8 @@ def test_ambiguous_short_name_is_a_usage_error(tmp_path, monkeypatch, restore_su
     with pytest.raises(UsageError, match="ambiguous: acme/Pendulum-v1, classic/Pendulum-v1"):
         registry.get_task("Pendulum")
     assert registry.get_task("Pendulum", suite="classic").id == "classic/Pendulum-v1"
+
+
+def test_the_cli_starts_without_numpy_torch_or_env_families() -> None:
+    seen = _imported_after("import viac_bench.cli; viac_bench.cli.build_parser()")
+    assert not any(seen.values()), seen

@@ -14,9 +14,8 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 import viac_bench
-from viac_bench import cli_results, cli_run, registry
+from viac_bench import cli_leaderboard, cli_results, cli_run, registry
 from viac_bench.errors import UsageError, ViacError
-from viac_bench.leaderboard.command import configure as leaderboard_configure
 
 
 class _Parser(argparse.ArgumentParser):
@@ -233,7 +232,7 @@ CONFIGURES: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     configure_agent,
     cli_run.configure,
     cli_results.configure,
-    leaderboard_configure,
+    cli_leaderboard.configure,
 )
 
 

@@ -5,7 +5,7 @@
     text = render("markdown", tables, metadata(board), make_plots(board, Path("plots")))
 
 Modules: `data` (store -> `Board` and its score matrices), `tables` (the numbered tables), `render`
-(Markdown, HTML, CSV, JSON), `plots` (PNG through matplotlib's Agg backend), `command` (the CLI).
+(Markdown, HTML, CSV, JSON), `plots` (PNG, matplotlib's Agg backend); the CLI: `viac_bench.cli_leaderboard`.
 The statistics themselves are pure functions in `viac_bench.stats`.
 """
 
