@@ -49,30 +49,25 @@ def _task(
     )
 
 
+def _mpe(name: str, module: str, low: float) -> TaskSpec:
+    """An MPE task (25-step episodes) with continuous actions; their short episodes get smaller budgets."""
+    return _task(
+        name,
+        module,
+        25,
+        low,
+        -10.0,
+        ("mpe2",),
+        {"continuous_actions": True},
+        paper=Budget(200_000, 5_000, 20, 10),
+        quick=Budget(20_000, 2_000, 10, 5, learning_starts=1_000),
+    )
+
+
 TASKS = (
     _task("multiwalker", "pettingzoo.sisl.multiwalker_v9", 500, -99.48, 100.0, ("pettingzoo", "Box2D")),
-    _task(
-        "simple_spread",
-        "mpe2.simple_spread_v3",
-        25,
-        -25.50,
-        -10.0,
-        ("mpe2",),
-        {"continuous_actions": True},
-        paper=Budget(200_000, 5_000, 20, 10),
-        quick=Budget(20_000, 2_000, 10, 5, learning_starts=1_000),
-    ),
-    _task(
-        "simple_speaker_listener",
-        "mpe2.simple_speaker_listener_v4",
-        25,
-        -36.77,
-        -10.0,
-        ("mpe2",),
-        {"continuous_actions": True},
-        paper=Budget(200_000, 5_000, 20, 10),
-        quick=Budget(20_000, 2_000, 10, 5, learning_starts=1_000),
-    ),
+    _mpe("simple_spread", "mpe2.simple_spread_v3", -25.50),
+    _mpe("simple_speaker_listener", "mpe2.simple_speaker_listener_v4", -36.77),
 )
 
 SUITE = Suite(
