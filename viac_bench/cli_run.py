@@ -116,13 +116,29 @@ def store_lock(path: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def _executor(name: str, workers: int) -> Any:
+def _executor_class(args: argparse.Namespace) -> Any:
+    """The class `--executor` names, with its own flags checked (before anything is stored)."""
     from viac_bench.executors import EXECUTORS
 
+    name = args.executor
     if name not in EXECUTORS:
         raise UsageError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
-    module, cls = EXECUTORS[name].split(":")
-    return getattr(importlib.import_module(module), cls)(workers=workers)
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.max_retries < 0:
+        raise UsageError(f"--max-retries must be >= 0, got {args.max_retries}")
+    if name != "ray":
+        ray_flags = {"--ray-address": args.ray_address, "--cpus-per-run": args.cpus_per_run}
+        ray_flags["--gpus-per-run"] = args.gpus_per_run
+        given = [flag for flag, value in ray_flags.items() if value is not None]
+        if given:
+            raise UsageError(f"{given[0]} needs --executor ray")
+    module, cls_name = EXECUTORS[name].split(":")
+    cls = getattr(importlib.import_module(module), cls_name)
+    check = getattr(cls, "check_args", None)
+    if check is not None:
+        check(args)
+    return cls
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -130,16 +146,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from viac_bench.progress import make_reporter, probe_eta
 
     plan = make_plan(args)
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    executor_class = _executor_class(args)
     store_path = Path(args.store)
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for)
     with Store(store_path) as store, store_lock(store_path):
-        cores = os.cpu_count() or 1
         done = {s.key for s in specs if (r := store.run(s.key)) is not None and r.status == "completed"}
         todo = [s for s in specs if args.force or s.key not in done]
-        workers = args.workers or max(1, min(cores, len(todo)))
-        threads = args.torch_threads or max(1, cores // workers)
+        executor = executor_class.from_args(args, len(todo))
+        workers, threads = executor.workers, executor.torch_threads
         checkpoint_dir = (
             Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
         )
@@ -149,7 +163,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             torch_threads=threads,
             keep_checkpoints=args.keep_checkpoints,
         )
-        executor = _executor(args.executor, workers)
+        cluster = getattr(executor, "cluster", "")
+        if cluster:
+            print(cluster, flush=True)
         total_steps = sum(s.budget.steps for s in specs)
         eta = probe_eta(todo, workers, threads) if todo and not args.no_probe else None
         print(
@@ -166,6 +182,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             summary = runner.drive(specs, store, executor, options, force=args.force, reporter=reporter)
         finally:
             reporter.close()
+            if hasattr(executor, "close"):
+                executor.close()
         _print_summary(summary, specs, time.time() - t0)
         return 0 if summary.ok else 1
 
@@ -181,6 +199,11 @@ def _print_summary(summary: Any, specs: Sequence[Any], seconds: float) -> None:
         print(f"  failed {key} ({labels[key]}): {error}")
     for key in summary.interrupted:
         print(f"  interrupted {key} ({labels[key]}): resumes at the next `viac-bench run`")
+    by_node: dict[str, int] = {}
+    for node in summary.nodes.values():
+        by_node[node] = by_node.get(node, 0) + 1
+    if by_node:
+        print("ran on: " + "; ".join(f"{node}: {n} run(s)" for node, n in sorted(by_node.items())))
 
 
 def configure(sub: argparse._SubParsersAction) -> None:
@@ -208,7 +231,23 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--torch-threads", type=int, metavar="T", help="torch threads per worker (default: cores/W)"
     )
-    p.add_argument("--executor", default="local", help="where runs execute (default: local)")
+    p.add_argument("--executor", default="local", help="where runs execute: local (default) or ray")
+    p.add_argument(
+        "--max-retries",
+        type=int,
+        default=2,
+        metavar="N",
+        help="restart a run whose worker died (SIGKILL, OOM, a lost node) from its last checkpoint up to N "
+        "times before marking it failed (default 2)",
+    )
+    ray = p.add_argument_group("ray executor (pip install 'viac-bench[ray]'; see docs/ray.md)")
+    ray.add_argument(
+        "--ray-address",
+        metavar="auto|HOST:PORT",
+        help="connect to this running Ray cluster (default: start a Ray instance on this machine)",
+    )
+    ray.add_argument("--cpus-per-run", type=float, metavar="C", help="CPUs each run holds (default 1)")
+    ray.add_argument("--gpus-per-run", type=float, metavar="G", help="GPUs each run holds (default 0)")
     p.add_argument("--store", default=str(DEFAULT_STORE), help=f"results file (default {DEFAULT_STORE})")
     p.add_argument("--checkpoint-dir", help="checkpoint folder (default: checkpoints/ beside the store)")
     p.add_argument("--checkpoint-every", type=int, metavar="N", help="env steps between checkpoints")

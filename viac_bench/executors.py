@@ -1,10 +1,13 @@
-"""Where runs execute. `LocalExecutor`: a pool of worker processes on this machine (the default).
+"""Where runs execute. `LocalExecutor`: a pool of worker processes on this machine (the default);
+`viac_bench.ray_executor.RayExecutor`: Ray tasks on a cluster. Both are a `PoolExecutor`: the scheduling,
+cancellation and retry rules below are theirs in common; each says only how to start one attempt of a run,
+how its events come back and how to tell that its worker died.
 
-A worker process runs one RunSpec through `viac_bench.runner.execute_run` and sends its events back over a
-queue; the driver alone writes the store. Workers are started with the `spawn` method (no inherited torch
-or env state), ignore Ctrl-C (the driver asks them to stop through an event, so they checkpoint first), and on
-Linux die with the driver (PR_SET_PDEATHSIG): a driver killed with SIGKILL leaves no orphan to race the next
-`viac-bench run` over the same checkpoint.
+A local worker process runs one RunSpec through `viac_bench.runner.execute_run` and sends its events back
+over a queue; the driver alone writes the store. Workers are started with the `spawn` method (no inherited
+torch or env state), ignore Ctrl-C (the driver asks them to stop through an event, so they checkpoint
+first), and on Linux die with the driver (PR_SET_PDEATHSIG): a driver killed with SIGKILL leaves no orphan
+to race the next `viac-bench run` over the same checkpoint.
 """
 
 from __future__ import annotations
@@ -15,13 +18,126 @@ import os
 import queue as queue_mod
 import signal
 import sys
+from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any
 
-from viac_bench.runner import Event, Finished, RunOptions, RunSpec, execute_run
+from viac_bench.runner import Event, Finished, Log, RunOptions, RunSpec, execute_run
 
-#: Executors selectable by `viac-bench run --executor`; each value is `module:class`.
-EXECUTORS = {"local": "viac_bench.executors:LocalExecutor"}
+#: Executors selectable by `viac-bench run --executor`; each value is `module:class`, a class with
+#: `from_args(args, runs)` (see `LocalExecutor.from_args`). Modules are imported only when selected.
+EXECUTORS = {
+    "local": "viac_bench.executors:LocalExecutor",
+    "ray": "viac_bench.ray_executor:RayExecutor",
+}
+
+#: How many times a run whose worker died (SIGKILL, the OOM killer, a lost node) is restarted from its last
+#: checkpoint within one `viac-bench run` before it is marked failed.
+DEFAULT_MAX_RETRIES = 2
+
+
+@dataclass(frozen=True)
+class WorkerDied:
+    """What an executor's `_collect` reports when a run's worker ended without a `Finished` event."""
+
+    key: str
+    why: str
+
+
+@dataclass
+class Attempt:
+    """One active run: its spec, which attempt this is (1 for the first) and the executor's handle on it."""
+
+    spec: RunSpec
+    number: int
+    handle: Any
+
+
+class PoolExecutor(ABC):
+    """The scheduling every executor shares (the `viac_bench.runner.Executor` protocol).
+
+    At most `workers` runs at a time, in plan order; none is started after `cancel()` (the driver marks those
+    interrupted); a run whose worker dies without finishing is started again, so it resumes from its last
+    checkpoint, up to `max_retries` times, then it is failed (and resumes at the next `viac-bench run`).
+    The events of a dead attempt that got through stay: the next attempt's `Started.resumed_from` makes the
+    driver drop what the store holds after that checkpoint, so no evaluation is lost or stored twice.
+    """
+
+    def __init__(self, workers: int, max_retries: int = DEFAULT_MAX_RETRIES) -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        if max_retries < 0:
+            raise ValueError(f"max_retries must be >= 0, got {max_retries}")
+        self.workers = workers
+        self.max_retries = max_retries
+
+    # --- what each executor says ---
+
+    @abstractmethod
+    def cancel(self) -> None:
+        """Ask every active run to checkpoint and stop. Called from a signal handler: only set a flag."""
+
+    @property
+    @abstractmethod
+    def stopping(self) -> bool:
+        """Whether `cancel()` was called."""
+
+    @abstractmethod
+    def _launch(self, spec: RunSpec, options: RunOptions, number: int) -> Any:
+        """Start attempt `number` of a run; returns its handle."""
+
+    @abstractmethod
+    def _collect(self, active: dict[str, Attempt], timeout: float) -> Iterator[Event | WorkerDied]:
+        """Events of the active runs (waiting up to `timeout` for the first), and `WorkerDied` for a run
+        whose worker ended without a `Finished` event, after every event it sent."""
+
+    def _release(self, handle: Any) -> None:  # noqa: B027 - optional hook
+        """A run's attempt has ended (it sent `Finished`, or its worker died)."""
+
+    @abstractmethod
+    def _abort(self, handles: list[Any]) -> None:
+        """The driver is leaving with runs still active (a second Ctrl-C, an exception): take them down."""
+
+    # --- the shared loop ---
+
+    def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]:
+        waiting = list(specs)
+        active: dict[str, Attempt] = {}
+        try:
+            while waiting or active:
+                while waiting and len(active) < self.workers and not self.stopping:
+                    spec = waiting.pop(0)
+                    active[spec.key] = Attempt(spec, 1, self._launch(spec, options, 1))
+                if self.stopping:
+                    waiting.clear()  # never started: the driver marks them interrupted (resumable)
+                for item in self._collect(active, timeout=0.5):
+                    if isinstance(item, WorkerDied):
+                        yield from self._died(active, item, options)
+                        continue
+                    if isinstance(item, Finished) and item.key in active:
+                        self._release(active.pop(item.key).handle)
+                    yield item
+        finally:
+            if active:
+                self._abort([a.handle for a in active.values()])
+
+    def _died(self, active: dict[str, Attempt], died: WorkerDied, options: RunOptions) -> Iterator[Event]:
+        attempt = active[died.key]
+        self._release(attempt.handle)
+        if attempt.number <= self.max_retries and not self.stopping:
+            number = attempt.number + 1
+            yield Log(
+                died.key,
+                f"worker died ({died.why}); attempt {number} of {self.max_retries + 1} resumes from the "
+                "last checkpoint",
+            )
+            attempt.number, attempt.handle = number, self._launch(attempt.spec, options, number)
+            return
+        del active[died.key]
+        tries = f" on each of {attempt.number} attempts" if attempt.number > 1 else ""
+        why = f"worker died ({died.why}){tries}; resumes from its last checkpoint"
+        yield Finished(died.key, "failed", why)
 
 
 def _die_with_parent() -> None:
@@ -42,70 +158,74 @@ def _worker(spec: RunSpec, options: RunOptions, events: Any, stop: Any, parent: 
     execute_run(spec, options, events.put, stop.is_set)
 
 
-class LocalExecutor:
+class LocalExecutor(PoolExecutor):
     """Up to `workers` runs at a time, each in its own process."""
 
-    def __init__(self, workers: int) -> None:
-        if workers < 1:
-            raise ValueError(f"workers must be >= 1, got {workers}")
-        self.workers = workers
+    def __init__(
+        self, workers: int, max_retries: int = DEFAULT_MAX_RETRIES, torch_threads: int | None = None
+    ) -> None:
+        super().__init__(workers, max_retries)
+        self.torch_threads = torch_threads or max(1, (os.cpu_count() or 1) // workers)
+        """Torch threads per run that keep the machine from being oversubscribed (`viac-bench run`)."""
         self._ctx = mp.get_context("spawn")
         self._stop = self._ctx.Event()
+        self._events: Any = None
+
+    @classmethod
+    def from_args(cls, args: Any, runs: int) -> LocalExecutor:
+        """From `viac-bench run`'s flags (already validated), for `runs` runs to do."""
+        cores = os.cpu_count() or 1
+        workers = args.workers or max(1, min(cores, runs))
+        return cls(workers, args.max_retries, args.torch_threads)
 
     def cancel(self) -> None:
         self._stop.set()
 
-    def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]:
-        events = self._ctx.Queue()
-        waiting = list(specs)
-        active: dict[str, Any] = {}
-        try:
-            while waiting or active:
-                while waiting and len(active) < self.workers and not self._stop.is_set():
-                    spec = waiting.pop(0)
-                    proc = self._ctx.Process(
-                        target=_worker,
-                        args=(spec, options, events, self._stop, os.getpid()),
-                        name=f"viac-run-{spec.key}",
-                    )
-                    proc.start()
-                    active[spec.key] = proc
-                if self._stop.is_set():
-                    waiting.clear()  # never started: the driver marks them interrupted (resumable)
-                try:
-                    event = events.get(timeout=0.5)
-                except queue_mod.Empty:
-                    yield from self._reap(active, events)
-                    continue
-                if isinstance(event, Finished):
-                    active.pop(event.key).join()
-                yield event
-        finally:
-            for proc in active.values():  # an aborted driver (second Ctrl-C, an exception) takes them down
-                if proc.is_alive():
-                    proc.terminate()
-                proc.join(timeout=10)
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
 
-    @staticmethod
-    def _reap(active: dict[str, Any], events: Any) -> Iterator[Event]:
-        """Workers that died without a `Finished` (OOM killer, SIGKILL): drain their events, fail them."""
-        dead = [k for k, p in active.items() if not p.is_alive()]
+    def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]:
+        self._events = self._ctx.Queue()
+        return super().run(specs, options)
+
+    def _launch(self, spec: RunSpec, options: RunOptions, number: int) -> Any:
+        proc = self._ctx.Process(
+            target=_worker,
+            args=(spec, options, self._events, self._stop, os.getpid()),
+            name=f"viac-run-{spec.key}",
+        )
+        proc.start()
+        return proc
+
+    def _collect(self, active: dict[str, Attempt], timeout: float) -> Iterator[Event | WorkerDied]:
+        try:
+            yield self._events.get(timeout=timeout)
+            return
+        except queue_mod.Empty:
+            pass
+        # Workers that died without a `Finished` (OOM killer, SIGKILL): drain what they sent first.
+        dead = [k for k, a in active.items() if not a.handle.is_alive()]
         if not dead:
             return
         while True:
             try:
-                event = events.get_nowait()
+                yield self._events.get_nowait()
             except queue_mod.Empty:
                 break
-            if isinstance(event, Finished) and event.key in active:
-                active.pop(event.key).join()
-            yield event
         for key in dead:
-            if key in active:
-                proc = active.pop(key)
+            if key in active:  # not finished after all
+                proc = active[key].handle
                 proc.join()
                 code = proc.exitcode
                 why = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-                yield Finished(
-                    key, "failed", f"worker process died ({why}); resumes from its last checkpoint"
-                )
+                yield WorkerDied(key, why)
+
+    def _release(self, handle: Any) -> None:
+        handle.join()
+
+    def _abort(self, handles: list[Any]) -> None:
+        for proc in handles:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join(timeout=10)

@@ -28,12 +28,14 @@ class _State:
         self.last_eval: dict[str, tuple[float, float | None]] = {}
         self.finished: dict[str, str] = {}
         self.active: set[str] = set()
+        self.node: dict[str, str] = {}
 
     def update(self, spec: RunSpec, event: Any) -> None:
         key = spec.key
         if isinstance(event, Started):
             self.active.add(key)
             self.done_steps[key] = event.resumed_from
+            self.node[key] = event.node
         elif isinstance(event, Trained):
             self.done_steps[key] = event.record.step
             self.rate[key] = event.record.steps_per_s
@@ -46,6 +48,9 @@ class _State:
             self.finished[key] = event.status
             if event.status == "completed":
                 self.done_steps[key] = spec.budget.steps
+
+    def on(self, key: str) -> str:
+        return f" on {self.node[key]}" if key in self.node else ""
 
     @property
     def steps(self) -> int:
@@ -76,7 +81,7 @@ class PlainReporter:
             last = st.last_eval.get(spec.key)
             detail = _fmt_eval(*last) if last else ""
             err = f": {event.error}" if event.error else ""
-            self._print(f"{event.status} {spec.label} ({detail}){err}")
+            self._print(f"{event.status} {spec.label} ({detail}){st.on(spec.key)}{err}")
         now = time.monotonic()
         if now - self._last >= self.interval:
             self._last = now
@@ -136,7 +141,7 @@ class RichReporter:
             last = st.last_eval.get(key)
             err = f": {event.error}" if event.error else ""
             self.progress.console.print(
-                f"{event.status} {spec.label} ({_fmt_eval(*last) if last else ''}){err}"
+                f"{event.status} {spec.label} ({_fmt_eval(*last) if last else ''}){st.on(key)}{err}"
             )
         self.progress.update(
             self.overall, completed=st.steps, info=f"{len(st.finished)}/{len(self.specs)} runs"

@@ -371,6 +371,8 @@ class Summary:
     interrupted: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     stop_requested: bool = False
+    nodes: dict[str, str] = field(default_factory=dict)
+    """Run key -> the node that ran it (its last attempt)."""
 
     @property
     def ok(self) -> bool:
@@ -452,6 +454,7 @@ def _record(store: Any, spec: RunSpec, event: Event, summary: Summary) -> None:
     if isinstance(event, Started):
         store.truncate_after(key, event.resumed_from)
         store.mark_running(key, node=event.node, provenance=event.provenance)
+        summary.nodes[key] = event.node
     elif isinstance(event, Evaluated):
         r = event.record
         store.add_evaluation(
