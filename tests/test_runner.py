@@ -18,26 +18,14 @@ from pathlib import Path
 import pytest
 from conftest import cli
 from faulty_envs import exploding, faulty_task, nan_reward
+from run_helpers import PENDULUM, RUN_ARGS, TINY, eval_steps
+from run_helpers import drive_into_store as _drive
+from run_helpers import specs as _specs
 
 from viac_bench import agentspec, registry
 from viac_bench.api import Budget
-from viac_bench.executors import LocalExecutor
-from viac_bench.runner import RunOptions, drive, grid, run_key
+from viac_bench.runner import run_key
 from viac_bench.store import SCHEMA_VERSION, Store
-
-TINY = Budget(steps=600, eval_every=300, eval_episodes=1, seeds=1, learning_starts=200)
-PENDULUM = registry.get_task("classic/Pendulum-v1")
-
-
-def _specs(tasks, agents=("td3",), seeds=(0,), budget=TINY):
-    return grid("classic", list(tasks), [agentspec.parse(a) for a in agents], list(seeds), lambda t: budget)
-
-
-def _drive(tmp_path: Path, specs, workers=2, **kw):
-    with Store(tmp_path / "r.db") as store:
-        options = RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1)
-        summary = drive(specs, store, LocalExecutor(workers), options, **kw)
-        return summary, store.runs(), store.evaluations(), store.integrity_check()
 
 
 def test_run_keys_are_stable_and_distinct() -> None:
@@ -92,34 +80,6 @@ def test_a_failing_run_is_marked_with_its_error_and_step_and_the_others_go_on(tm
     assert summary.failed and not summary.ok
 
 
-RUN_ARGS = [
-    "--suite",
-    "classic",
-    "--tasks",
-    "Pendulum",
-    "--agents",
-    "td3",
-    "--seeds",
-    "1",
-    "--steps",
-    "2000",
-    "--eval-every",
-    "200",
-    "--eval-episodes",
-    "1",
-    "--workers",
-    "1",
-    "--no-probe",
-]
-
-
-def _eval_steps(db: Path) -> list[int]:
-    con = sqlite3.connect(db)
-    steps = [s for (s,) in con.execute("SELECT step FROM evaluations ORDER BY step")]
-    con.close()
-    return steps
-
-
 def _returns(db: Path) -> list[float]:
     con = sqlite3.connect(db)
     out = [r for (r,) in con.execute("SELECT return_mean FROM evaluations ORDER BY step")]
@@ -143,7 +103,7 @@ def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_p
     proc = cli("run", *RUN_ARGS, "--store", str(reference))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     expected = list(range(200, 2001, 200))
-    assert sorted(_eval_steps(reference)) == expected
+    assert sorted(eval_steps(reference)) == expected
 
     store = tmp_path / "killed" / "r.db"
     rng = random.Random(7)

@@ -153,6 +153,7 @@ class RayExecutor(PoolExecutor):
         """Torch threads per run: the CPUs each run holds."""
         self.init_kwargs = dict(init_kwargs or {})
         self._owns_ray = False
+        self._connected = False
         self._stop_requested = False
         self._flag: Any = None
         self._task: Any = None
@@ -212,6 +213,7 @@ class RayExecutor(PoolExecutor):
         slots = math.floor(total.get("CPU", 0) / self.cpus_per_run + 1e-9)
         if self.gpus_per_run > 0:
             slots = min(slots, math.floor(total.get("GPU", 0) / self.gpus_per_run + 1e-9))
+        self._connected = True
         fits = any(
             n["Resources"].get("CPU", 0) >= self.cpus_per_run
             and n["Resources"].get("GPU", 0) >= self.gpus_per_run
@@ -232,7 +234,7 @@ class RayExecutor(PoolExecutor):
             import ray
 
             ray.shutdown()
-            self._owns_ray = False
+            self._owns_ray = self._connected = False
 
     # --- PoolExecutor ---
 
@@ -246,7 +248,7 @@ class RayExecutor(PoolExecutor):
     def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]:
         import ray
 
-        if not ray.is_initialized():
+        if not self._connected:
             self.connect(len(specs))
         self._flag = ray.remote(num_cpus=0)(_StopFlag).remote()
         self._task = ray.remote(run_attempt)

@@ -1,0 +1,84 @@
+"""Helpers shared by the runner's end-to-end tests (local and Ray executors): tiny budgets, spec grids,
+driving a grid into a fresh store, the `viac-bench run` arguments of a short real run, and a store's
+contents up to timings and placement."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+from viac_bench import agentspec, registry
+from viac_bench.api import Budget
+from viac_bench.executors import LocalExecutor
+from viac_bench.runner import RunOptions, drive, grid
+
+TINY = Budget(steps=600, eval_every=300, eval_episodes=1, seeds=1, learning_starts=200)
+PENDULUM = registry.get_task("classic/Pendulum-v1")
+
+#: A short real run: Pendulum, td3, one seed, 2000 steps, an evaluation every 200.
+RUN_ARGS = [
+    "--suite",
+    "classic",
+    "--tasks",
+    "Pendulum",
+    "--agents",
+    "td3",
+    "--seeds",
+    "1",
+    "--steps",
+    "2000",
+    "--eval-every",
+    "200",
+    "--eval-episodes",
+    "1",
+    "--workers",
+    "1",
+    "--no-probe",
+]
+
+
+def specs(tasks, agents=("td3",), seeds=(0,), budget=TINY):
+    return grid("classic", list(tasks), [agentspec.parse(a) for a in agents], list(seeds), lambda t: budget)
+
+
+def drive_into_store(tmp_path: Path, specs, workers=2, *, executor=None, reporter=None, options=None, **kw):
+    """Drive `specs` (default: on a `LocalExecutor` of `workers`) into `tmp_path/r.db`; returns the summary,
+    the runs, the evaluations and the store's integrity check."""
+    from viac_bench.store import Store
+
+    with Store(tmp_path / "r.db") as store:
+        options = options or RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1)
+        summary = drive(specs, store, executor or LocalExecutor(workers), options, reporter=reporter, **kw)
+        return summary, store.runs(), store.evaluations(), store.integrity_check()
+
+
+def eval_steps(db: Path) -> list[int]:
+    con = sqlite3.connect(db)
+    steps = [s for (s,) in con.execute("SELECT step FROM evaluations ORDER BY step")]
+    con.close()
+    return steps
+
+
+#: Columns that say when or where something ran, not what it computed.
+TIMING_COLUMNS = {"created_at", "started_at", "finished_at", "wall_s", "node"}
+
+
+def store_contents(db: Path) -> dict[str, list[dict[str, Any]]]:
+    """Every table's rows, sorted, without timings and placement (`TIMING_COLUMNS`, steps/s metrics)."""
+    con = sqlite3.connect(db)
+    con.row_factory = sqlite3.Row
+    out = {}
+    for table in ("runs", "evaluations", "train_metrics"):
+        rows = []
+        for row in con.execute(f"SELECT * FROM {table}"):
+            d = {k: v for k, v in dict(row).items() if k not in TIMING_COLUMNS}
+            if table == "train_metrics":
+                metrics = json.loads(d["metrics"])
+                metrics.pop("steps_per_s", None)
+                d["metrics"] = metrics
+            rows.append(d)
+        out[table] = sorted(rows, key=lambda d: json.dumps(d, sort_keys=True, default=str))
+    con.close()
+    return out

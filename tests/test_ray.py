@@ -1,0 +1,230 @@
+"""`--executor ray` against real local Ray clusters: one started in process (`ray.init(num_cpus=2)`), one
+started by `ray start --head` as a subprocess and reached by address, a Ray worker SIGKILLed mid-run, and
+the same store contents as the local executor. Every cluster listens on 127.0.0.1 only and is shut down by
+its fixture (the subprocess head by its pid: `ray stop` would stop every Ray instance on the machine)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import cli
+from run_helpers import PENDULUM, RUN_ARGS, TINY, drive_into_store, eval_steps, specs, store_contents
+
+from viac_bench import registry
+from viac_bench.api import Budget
+from viac_bench.ray_executor import INSTALL_HINT, RayExecutor, ray_installed
+from viac_bench.runner import Checkpointed, Log, RunOptions
+from viac_bench.store import Store
+
+needs_ray = pytest.mark.skipif(not ray_installed(), reason="Ray is the viac-bench[ray] extra")
+NEEDS = [needs_ray]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _short_tmp() -> str:
+    """Ray puts unix sockets under its temp dir: keep the path short (pytest's tmp_path can be too long)."""
+    return tempfile.mkdtemp(prefix="vb-ray-", dir="/tmp")
+
+
+@pytest.fixture(scope="module")
+def ray_local() -> Iterator[None]:
+    """A Ray instance in this process: 2 CPUs, no dashboard, a small object store; shut down afterwards."""
+    import ray
+
+    temp = _short_tmp()
+    ray.init(
+        num_cpus=2,
+        num_gpus=0,
+        include_dashboard=False,
+        object_store_memory=100 * 2**20,
+        logging_level="WARNING",
+        _temp_dir=temp,
+    )
+    try:
+        yield
+    finally:
+        ray.shutdown()
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+@pytest.fixture
+def ray_head() -> Iterator[str]:
+    """`ray start --head --block` on 127.0.0.1 as a subprocess (its own session); yields its address."""
+    port = _free_port()
+    temp = _short_tmp()
+    exe = Path(sys.executable).with_name("ray")
+    ports = {
+        "--ray-client-server-port": _free_port(),
+        "--dashboard-agent-listen-port": _free_port(),
+        "--dashboard-agent-grpc-port": _free_port(),
+        "--metrics-export-port": _free_port(),
+        "--runtime-env-agent-port": _free_port(),
+    }
+    cmd = [str(exe), "start", "--head", "--block", "--port", str(port), "--node-ip-address", "127.0.0.1"]
+    cmd += ["--num-cpus", "2", "--num-gpus", "0", "--include-dashboard", "false", "--disable-usage-stats"]
+    cmd += ["--object-store-memory", str(100 * 2**20), "--temp-dir", temp]
+    cmd += [str(x) for kv in ports.items() for x in kv]
+    log = open(Path(temp) / "head.log", "w+")  # noqa: SIM115 - closed in the finalizer
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.time() + 90
+        while "Ray runtime started" not in Path(log.name).read_text():
+            assert proc.poll() is None and time.time() < deadline, Path(log.name).read_text()[-3000:]
+            time.sleep(0.5)
+        yield f"127.0.0.1:{port}"
+    finally:
+        proc.terminate()  # the head's processes share its fate (Linux PDEATHSIG) ...
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=30)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # ... and what is left of the session it leads goes too
+        proc.wait()
+        log.close()
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def test_without_ray_executor_ray_says_what_to_install(tmp_path: Path) -> None:
+    """`sys.modules['ray'] = None` makes Ray look uninstalled, with or without the extra."""
+    code = (
+        "import sys; sys.modules['ray'] = None\nfrom viac_bench.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    store = tmp_path / "r.db"
+    args = ["run", "--suite", "classic", "--preset", "smoke", "--executor", "ray", "--store", str(store)]
+    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and INSTALL_HINT in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "pip install 'viac-bench[ray]'" in INSTALL_HINT
+    assert not store.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--ray-address", "auto"], "--ray-address needs --executor ray"),
+        (["--gpus-per-run", "1"], "--gpus-per-run needs --executor ray"),
+        pytest.param(["--executor", "ray", "--cpus-per-run", "0"], "--cpus-per-run must be > 0", marks=NEEDS),
+        (["--executor", "ray", "--max-retries", "-1"], "--max-retries must be >= 0"),
+        (["--executor", "slurm"], "unknown executor 'slurm'; valid: local, ray"),
+    ],
+)
+def test_bad_executor_flags_are_one_line_exit_2(tmp_path: Path, args: list[str], needle: str) -> None:
+    store = tmp_path / "r.db"
+    proc = cli("run", "--suite", "classic", "--preset", "smoke", *args, "--store", str(store))
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not store.exists()
+
+
+@needs_ray
+def test_cli_connects_to_a_ray_head_by_address(ray_head: str, tmp_path: Path) -> None:
+    store = tmp_path / "r.db"
+    args = [a if a != "2000" else "600" for a in RUN_ARGS]
+    env = dict(os.environ)
+    proc = cli("run", *args, "--store", str(store), "--executor", "ray", "--ray-address", ray_head, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"ray cluster {ray_head}: 1 node(s), 2 CPU, 0 GPU" in proc.stdout, proc.stdout
+    assert "ran on: " in proc.stdout and "ray node " in proc.stdout
+    assert eval_steps(store) == [200, 400, 600]
+    with Store(store) as s:
+        (run,) = s.runs()
+        assert run.status == "completed" and "(127.0.0.1, ray node " in run.node, run.node
+        assert s.integrity_check() == "ok"
+
+
+@needs_ray
+def test_ray_and_local_executors_store_the_same_contents(tmp_path: Path) -> None:
+    """The classic suite's smoke preset, cut down (two tasks, two agents, one seed, 1000 steps with 500 of
+    learning) but with real updates, run once per executor: identical stores up to timings and placement."""
+    args = ["--suite", "classic", "--preset", "smoke", "--tasks", "Pendulum", "MountainCarContinuous"]
+    args += ["--agents", "td3", "sac+expectile", "--seeds", "1", "--steps", "1000", "--no-probe"]
+    local, on_ray = tmp_path / "local" / "r.db", tmp_path / "ray" / "r.db"
+    proc = cli("run", *args, "--store", str(local))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    proc = cli("run", *args, "--store", str(on_ray), "--executor", "ray")  # a Ray instance of its own
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "ray cluster 127.0.0.1:" in proc.stdout, proc.stdout  # it listened on loopback only
+    a, b = store_contents(local), store_contents(on_ray)
+    assert len(a["runs"]) == 4 and all(r["status"] == "completed" for r in a["runs"])
+    assert len(a["evaluations"]) == 4
+    assert any(e["updates"] > 0 for e in a["evaluations"])
+    assert a == b
+
+
+@needs_ray
+def test_in_process_cluster_runs_tiny_runs_into_the_store(ray_local: None, tmp_path: Path) -> None:
+    grid = specs([PENDULUM, registry.get_task("classic/MountainCarContinuous-v1")], ("td3", "sac"), (0,))
+    summary, runs, evals, integrity = drive_into_store(tmp_path, grid, executor=RayExecutor(address="auto"))
+    assert summary.ok and len(summary.completed) == 4 and integrity == "ok"
+    assert all(r.status == "completed" and r.progress_step == TINY.steps for r in runs)
+    assert all("ray node " in r.node for r in runs) and set(summary.nodes) == {s.key for s in grid}
+    by_run: dict[str, list[int]] = {}
+    for e in evals:
+        by_run.setdefault(e["run_key"], []).append(e["step"])
+    assert by_run == {s.key: [300, 600] for s in grid}
+    assert not list((tmp_path / "ckpt").glob("*.pt"))
+
+
+class _KillOnce:
+    """A reporter that SIGKILLs the Ray worker running the first attempt once it has checkpointed."""
+
+    def __init__(self, at_step: int) -> None:
+        self.at_step = at_step
+        self.pid: int | None = None
+        self.killed = False
+        self.logs: list[str] = []
+
+    def event(self, spec: Any, event: Any) -> None:
+        if isinstance(event, Log):
+            self.logs.append(event.message)
+            m = re.search(r"attempt 1 on .*, worker pid (\d+)", event.message)
+            if m:
+                self.pid = int(m.group(1))
+        if isinstance(event, Checkpointed) and event.step >= self.at_step and not self.killed:
+            assert self.pid is not None
+            os.kill(self.pid, signal.SIGKILL)
+            self.killed = True
+
+    def message(self, text: str) -> None:
+        self.logs.append(text)
+
+
+@needs_ray
+@pytest.mark.parametrize("max_retries", [1, 0])
+def test_a_sigkilled_ray_worker_resumes_from_its_checkpoint(
+    ray_local: None, tmp_path: Path, max_retries: int
+) -> None:
+    budget = Budget(steps=1600, eval_every=200, eval_episodes=1, seeds=1, learning_starts=200)
+    grid = specs([PENDULUM], ("td3",), (0,), budget)
+    killer = _KillOnce(at_step=400)
+    options = RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1, checkpoint_every=200)
+    executor = RayExecutor(1, address="auto", max_retries=max_retries)
+    summary, runs, evals, integrity = drive_into_store(
+        tmp_path, grid, executor=executor, reporter=killer, options=options
+    )
+    assert killer.killed and integrity == "ok"
+    (run,) = runs
+    steps = [e["step"] for e in evals]
+    if max_retries == 0:
+        assert run.status == "failed" and "worker died (WorkerCrashedError" in run.error, run.error
+        assert steps[:2] == [200, 400] and steps == sorted(set(steps))
+        return
+    assert any("attempt 2 of 2 resumes from the last checkpoint" in m for m in killer.logs), killer.logs
+    assert summary.ok and run.status == "completed", (run.status, run.error)
+    assert steps == list(range(200, 1601, 200))  # every evaluation, once, in order
