@@ -6,13 +6,22 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
+
+import pytest
 
 from viac_bench import agentspec, registry
 from viac_bench.api import Budget
 from viac_bench.executors import LocalExecutor
+from viac_bench.ray_executor import ray_installed
 from viac_bench.runner import RunOptions, drive, grid
+
+needs_ray = pytest.mark.skipif(not ray_installed(), reason="Ray is the viac-bench[ray] extra")
+#: Parametrize a test over both executors (the Ray one where the extra is installed).
+EXECUTORS = ["local", pytest.param("ray", marks=needs_ray)]
 
 TINY = Budget(steps=600, eval_every=300, eval_episodes=1, seeds=1, learning_starts=200)
 PENDULUM = registry.get_task("classic/Pendulum-v1")
@@ -52,6 +61,18 @@ def drive_into_store(tmp_path: Path, specs, workers=2, *, executor=None, reporte
         options = options or RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1)
         summary = drive(specs, store, executor or LocalExecutor(workers), options, reporter=reporter, **kw)
         return summary, store.runs(), store.evaluations(), store.integrity_check()
+
+
+def popen_run(store: Path, *extra: str) -> subprocess.Popen:
+    """A real `viac-bench run` of `RUN_ARGS` in its own session (so a test can signal its whole group)."""
+    exe = Path(sys.executable).with_name("viac-bench")
+    return subprocess.Popen(
+        [str(exe), "run", *RUN_ARGS, "--store", str(store), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def eval_steps(db: Path) -> list[int]:

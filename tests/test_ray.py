@@ -21,15 +21,23 @@ from typing import Any
 
 import pytest
 from conftest import cli
-from run_helpers import PENDULUM, RUN_ARGS, TINY, drive_into_store, eval_steps, specs, store_contents
+from run_helpers import (
+    PENDULUM,
+    RUN_ARGS,
+    TINY,
+    drive_into_store,
+    eval_steps,
+    needs_ray,
+    specs,
+    store_contents,
+)
 
 from viac_bench import registry
 from viac_bench.api import Budget
-from viac_bench.ray_executor import INSTALL_HINT, RayExecutor, ray_installed
+from viac_bench.ray_executor import INSTALL_HINT, RayExecutor
 from viac_bench.runner import Checkpointed, Log, RunOptions
 from viac_bench.store import Store
 
-needs_ray = pytest.mark.skipif(not ray_installed(), reason="Ray is the viac-bench[ray] extra")
 NEEDS = [needs_ray]
 
 

@@ -10,15 +10,13 @@ import os
 import random
 import signal
 import sqlite3
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 from conftest import cli
 from faulty_envs import exploding, faulty_task, nan_reward
-from run_helpers import PENDULUM, RUN_ARGS, TINY, eval_steps
+from run_helpers import EXECUTORS, PENDULUM, RUN_ARGS, TINY, eval_steps, popen_run
 from run_helpers import drive_into_store as _drive
 from run_helpers import specs as _specs
 
@@ -87,17 +85,6 @@ def _returns(db: Path) -> list[float]:
     return out
 
 
-def _popen(store: Path) -> subprocess.Popen:
-    exe = Path(sys.executable).with_name("viac-bench")
-    return subprocess.Popen(
-        [str(exe), "run", *RUN_ARGS, "--store", str(store)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
-
-
 def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_path: Path) -> None:
     reference = tmp_path / "ref" / "r.db"
     proc = cli("run", *RUN_ARGS, "--store", str(reference))
@@ -109,7 +96,7 @@ def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_p
     rng = random.Random(7)
     kills = 0
     for _ in range(4):
-        p = _popen(store)
+        p = popen_run(store)
         time.sleep(rng.uniform(3.0, 9.0))
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)  # the driver and its workers, at once
@@ -129,9 +116,10 @@ def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_p
     print("resumed      ", [round(x) for x in _returns(store)])
 
 
-def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, executor: str) -> None:
     store = tmp_path / "r.db"
-    p = _popen(store)
+    p = popen_run(store, "--executor", executor)
     deadline = time.time() + 120
     while time.time() < deadline and not list((tmp_path / "checkpoints").glob("*.pt")):
         time.sleep(0.2)  # wait until the run has checkpointed once, then Ctrl-C
@@ -141,7 +129,7 @@ def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path) -> Non
     assert "interrupted" in out and "resumes at the next" in out
     with Store(store) as s:
         (run,) = s.runs()
-        assert run.status == "interrupted"
+        assert run.status == "interrupted" and run.error == "stopped by the user", run  # not abandoned
         done = [e["step"] for e in s.evaluations()]
     assert list((tmp_path / "checkpoints").glob("*.pt"))
     proc = cli("run", *RUN_ARGS, "--store", str(store))
@@ -205,7 +193,7 @@ def test_bad_stores_are_refused_and_left_untouched(tmp_path: Path) -> None:
 
 def test_a_second_driver_on_the_same_store_is_refused(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
-    p = _popen(store)
+    p = popen_run(store)
     try:
         deadline = time.time() + 60
         while time.time() < deadline and not (tmp_path / "r.db.lock").exists():
