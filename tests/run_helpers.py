@@ -1,15 +1,12 @@
 """Helpers shared by the runner's end-to-end tests (local and Ray executors): tiny budgets, spec grids,
-driving a grid into a fresh store, the `viac-bench run` arguments of a short real run, and a store's
-contents up to timings and placement."""
+driving a grid into a fresh store, and a short real `viac-bench run`."""
 
 from __future__ import annotations
 
-import json
 import sqlite3
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -80,26 +77,3 @@ def eval_steps(db: Path) -> list[int]:
     steps = [s for (s,) in con.execute("SELECT step FROM evaluations ORDER BY step")]
     con.close()
     return steps
-
-
-#: Columns that say when or where something ran, not what it computed.
-TIMING_COLUMNS = {"created_at", "started_at", "finished_at", "wall_s", "node"}
-
-
-def store_contents(db: Path) -> dict[str, list[dict[str, Any]]]:
-    """Every table's rows, sorted, without timings and placement (`TIMING_COLUMNS`, steps/s metrics)."""
-    con = sqlite3.connect(db)
-    con.row_factory = sqlite3.Row
-    out = {}
-    for table in ("runs", "evaluations", "train_metrics"):
-        rows = []
-        for row in con.execute(f"SELECT * FROM {table}"):
-            d = {k: v for k, v in dict(row).items() if k not in TIMING_COLUMNS}
-            if table == "train_metrics":
-                metrics = json.loads(d["metrics"])
-                metrics.pop("steps_per_s", None)
-                d["metrics"] = metrics
-            rows.append(d)
-        out[table] = sorted(rows, key=lambda d: json.dumps(d, sort_keys=True, default=str))
-    con.close()
-    return out

@@ -29,14 +29,13 @@ from run_helpers import (
     eval_steps,
     needs_ray,
     specs,
-    store_contents,
 )
 
 from viac_bench import registry
 from viac_bench.api import Budget
 from viac_bench.ray_executor import INSTALL_HINT, RayExecutor
 from viac_bench.runner import Checkpointed, Log, RunOptions
-from viac_bench.store import Store
+from viac_bench.store import Store, contents_without_timings
 
 NEEDS = [needs_ray]
 
@@ -168,7 +167,7 @@ def test_ray_and_local_executors_store_the_same_contents(tmp_path: Path) -> None
     proc = cli("run", *args, "--store", str(on_ray), "--executor", "ray")  # a Ray instance of its own
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "ray cluster 127.0.0.1:" in proc.stdout, proc.stdout  # it listened on loopback only
-    a, b = store_contents(local), store_contents(on_ray)
+    a, b = contents_without_timings(local), contents_without_timings(on_ray)
     assert len(a["runs"]) == 4 and all(r["status"] == "completed" for r in a["runs"])
     assert len(a["evaluations"]) == 4
     assert any(e["updates"] > 0 for e in a["evaluations"])

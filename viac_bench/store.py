@@ -373,6 +373,35 @@ class Store:
         return [(int(s), json.loads(m)) for s, m in cur]
 
 
+#: What records when or where a run ran rather than what it computed: two stores of the same runs (on two
+#: executors, say) differ only in these. Columns of any table, and keys of a train_metrics JSON object.
+TIMING_COLUMNS = frozenset({"created_at", "started_at", "finished_at", "wall_s", "node"})
+TIMING_METRICS = frozenset({"steps_per_s"})
+
+
+def contents_without_timings(path: str | Path) -> dict[str, list[dict[str, Any]]]:
+    """Every row of every table of the store at `path` (read only), JSON decoded, sorted, without
+    `TIMING_COLUMNS` and `TIMING_METRICS`: equal for two stores that hold the same results."""
+    con = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    con.row_factory = sqlite3.Row
+    try:
+        out: dict[str, list[dict[str, Any]]] = {}
+        for table in ("runs", "evaluations", "train_metrics"):
+            rows = []
+            for row in con.execute(f"SELECT * FROM {table}"):
+                d = {k: v for k, v in dict(row).items() if k not in TIMING_COLUMNS}
+                for k in ("config", "budget", "provenance", "metrics"):
+                    if k in d:
+                        d[k] = json.loads(d[k])
+                if "metrics" in d:
+                    d["metrics"] = {k: v for k, v in d["metrics"].items() if k not in TIMING_METRICS}
+                rows.append(d)
+            out[table] = sorted(rows, key=lambda d: json.dumps(d, sort_keys=True, default=str))
+        return out
+    finally:
+        con.close()
+
+
 def _statements(script: str) -> list[str]:
     return [s.strip() for s in script.split(";") if s.strip()]
 
