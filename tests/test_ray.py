@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import cli
+from conftest import REPO, cli
 from run_helpers import (
     PENDULUM,
     RUN_ARGS,
@@ -235,3 +235,13 @@ def test_a_sigkilled_ray_worker_resumes_from_its_checkpoint(
     assert any("attempt 2 of 2 resumes from the last checkpoint" in m for m in killer.logs), killer.logs
     assert summary.ok and run.status == "completed", (run.status, run.error)
     assert steps == list(range(200, 1601, 200))  # every evaluation, once, in order
+
+
+def test_setup_and_ci_install_the_ray_extra() -> None:
+    """CI runs the README's test command, which runs scripts/setup.sh: it must install the extra, so the
+    tests above run there instead of being skipped."""
+    import tomllib
+
+    extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert any(req.startswith("ray>=") for req in extras["ray"])
+    assert "-e '.[dev,ray]'" in (REPO / "scripts" / "setup.sh").read_text()

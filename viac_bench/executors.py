@@ -135,8 +135,8 @@ class PoolExecutor(ABC):
             attempt.number, attempt.handle = number, self._launch(attempt.spec, options, number)
             return
         del active[died.key]
-        tries = f" on each of {attempt.number} attempts" if attempt.number > 1 else ""
-        why = f"worker died ({died.why}){tries}; resumes from its last checkpoint"
+        tries = f", attempt {attempt.number} of {attempt.number}" if attempt.number > 1 else ""
+        why = f"worker died ({died.why}{tries}); resumes from its last checkpoint"
         yield Finished(died.key, "failed", why)
 
 
