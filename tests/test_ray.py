@@ -6,6 +6,7 @@ its fixture (the subprocess head by its pid: `ray stop` would stop every Ray ins
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
 import re
 import shutil
@@ -22,6 +23,7 @@ from typing import Any
 import pytest
 from conftest import REPO, cli
 from run_helpers import (
+    EXECUTORS,
     PENDULUM,
     RUN_ARGS,
     TINY,
@@ -33,6 +35,7 @@ from run_helpers import (
 
 from viac_bench import registry
 from viac_bench.api import Budget
+from viac_bench.executors import LocalExecutor
 from viac_bench.ray_executor import INSTALL_HINT, RayExecutor
 from viac_bench.runner import Checkpointed, Log, RunOptions
 from viac_bench.store import Store, contents_without_timings
@@ -189,47 +192,60 @@ def test_in_process_cluster_runs_tiny_runs_into_the_store(ray_local: None, tmp_p
 
 
 class _KillOnce:
-    """A reporter that SIGKILLs the Ray worker running the first attempt once it has checkpointed."""
+    """A reporter that SIGKILLs the worker process of a run's first attempt once it has checkpointed at
+    `at_step`: a Ray worker (its pid is in the attempt's first log line) or a local worker process."""
 
     def __init__(self, at_step: int) -> None:
         self.at_step = at_step
-        self.pid: int | None = None
+        self.ray_pid: int | None = None
         self.killed = False
         self.logs: list[str] = []
+
+    def _pid(self, key: str) -> int:
+        if self.ray_pid is not None:
+            return self.ray_pid
+        (proc,) = [p for p in multiprocessing.active_children() if p.name == f"viac-run-{key}"]
+        return proc.pid
 
     def event(self, spec: Any, event: Any) -> None:
         if isinstance(event, Log):
             self.logs.append(event.message)
             m = re.search(r"attempt 1 on .*, worker pid (\d+)", event.message)
             if m:
-                self.pid = int(m.group(1))
+                self.ray_pid = int(m.group(1))
         if isinstance(event, Checkpointed) and event.step >= self.at_step and not self.killed:
-            assert self.pid is not None
-            os.kill(self.pid, signal.SIGKILL)
+            os.kill(self._pid(event.key), signal.SIGKILL)
             self.killed = True
 
     def message(self, text: str) -> None:
         self.logs.append(text)
 
 
-@needs_ray
+@pytest.mark.parametrize("executor", EXECUTORS)
 @pytest.mark.parametrize("max_retries", [1, 0])
-def test_a_sigkilled_ray_worker_resumes_from_its_checkpoint(
-    ray_local: None, tmp_path: Path, max_retries: int
+def test_a_sigkilled_worker_resumes_from_its_checkpoint(
+    request: pytest.FixtureRequest, tmp_path: Path, executor: str, max_retries: int
 ) -> None:
+    """The retry rule both executors share (`PoolExecutor`): a worker SIGKILLed mid-run is restarted from
+    the last checkpoint, and the run ends with every evaluation stored once; with no retries left it fails."""
+    if executor == "ray":
+        request.getfixturevalue("ray_local")
+        pool: Any = RayExecutor(1, max_retries=max_retries)
+    else:
+        pool = LocalExecutor(1, max_retries=max_retries)
     budget = Budget(steps=1600, eval_every=200, eval_episodes=1, seeds=1, learning_starts=200)
     grid = specs([PENDULUM], ("td3",), (0,), budget)
     killer = _KillOnce(at_step=400)
     options = RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1, checkpoint_every=200)
-    executor = RayExecutor(1, address="auto", max_retries=max_retries)
     summary, runs, evals, integrity = drive_into_store(
-        tmp_path, grid, executor=executor, reporter=killer, options=options
+        tmp_path, grid, executor=pool, reporter=killer, options=options
     )
     assert killer.killed and integrity == "ok"
     (run,) = runs
     steps = [e["step"] for e in evals]
     if max_retries == 0:
-        assert run.status == "failed" and "worker died (WorkerCrashedError" in run.error, run.error
+        died = "worker died (WorkerCrashedError" if executor == "ray" else "worker died (signal 9)"
+        assert run.status == "failed" and died in run.error, run.error
         assert steps[:2] == [200, 400] and steps == sorted(set(steps))
         return
     assert any("attempt 2 of 2 resumes from the last checkpoint" in m for m in killer.logs), killer.logs

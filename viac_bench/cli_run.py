@@ -6,6 +6,7 @@ Every flag is validated before any run starts or anything stored changes; a bad 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import fcntl
 import importlib
@@ -149,10 +150,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     executor_class = _executor_class(args)
     store_path = Path(args.store)
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for)
-    with Store(store_path) as store, store_lock(store_path):
+    with Store(store_path) as store, store_lock(store_path), contextlib.ExitStack() as cleanup:
         done = {s.key for s in specs if (r := store.run(s.key)) is not None and r.status == "completed"}
         todo = [s for s in specs if args.force or s.key not in done]
         executor = executor_class.from_args(args, len(todo))
+        if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
+            cleanup.callback(executor.close)
         workers, threads = executor.workers, executor.torch_threads
         checkpoint_dir = (
             Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
@@ -182,8 +185,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
             summary = runner.drive(specs, store, executor, options, force=args.force, reporter=reporter)
         finally:
             reporter.close()
-            if hasattr(executor, "close"):
-                executor.close()
         _print_summary(summary, specs, time.time() - t0)
         return 0 if summary.ok else 1
 
@@ -227,9 +228,17 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, metavar="N", help="env steps per run (overrides the preset)")
     p.add_argument("--eval-every", type=int, metavar="N", help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, metavar="K", help="episodes per evaluation")
-    p.add_argument("--workers", type=int, metavar="W", help="parallel runs (default: min(cores, runs))")
     p.add_argument(
-        "--torch-threads", type=int, metavar="T", help="torch threads per worker (default: cores/W)"
+        "--workers",
+        type=int,
+        metavar="W",
+        help="parallel runs (default: min(cores, runs); ray: what the cluster fits)",
+    )
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        metavar="T",
+        help="torch threads per worker (default: cores/W; ray: the CPUs a run holds)",
     )
     p.add_argument("--executor", default="local", help="where runs execute: local (default) or ray")
     p.add_argument(
