@@ -132,6 +132,12 @@ def test_without_ray_executor_ray_says_what_to_install(tmp_path: Path) -> None:
         pytest.param(["--executor", "ray", "--cpus-per-run", "0"], "--cpus-per-run must be > 0", marks=NEEDS),
         (["--executor", "ray", "--max-retries", "-1"], "--max-retries must be >= 0"),
         (["--executor", "slurm"], "unknown executor 'slurm'; valid: local, ray"),
+        pytest.param(["--executor", "ray", "--ray-address", "nowhere"], "auto or HOST:PORT", marks=NEEDS),
+        pytest.param(
+            ["--executor", "ray", "--ray-address", f"127.0.0.1:{_free_port()}"],
+            "cannot reach a Ray cluster at 127.0.0.1:",
+            marks=NEEDS,
+        ),
     ],
 )
 def test_bad_executor_flags_are_one_line_exit_2(tmp_path: Path, args: list[str], needle: str) -> None:

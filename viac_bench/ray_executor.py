@@ -32,6 +32,7 @@ import os
 import platform
 import queue
 import signal
+import socket
 import sys
 import threading
 from collections.abc import Iterator, Sequence
@@ -60,6 +61,17 @@ def node_label() -> str:
 
     node_id = ray.get_runtime_context().get_node_id()
     return f"{platform.node()} ({ray.util.get_node_ip_address()}, ray node {node_id[:12]})"
+
+
+def check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast on a HOST:PORT with no Ray head behind it: `ray.init` would retry it for minutes."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise UsageError(f"--ray-address must be auto or HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise UsageError(f"cannot reach a Ray cluster at {address}: {exc.strerror or exc}") from exc
 
 
 class _StopFlag:
@@ -184,6 +196,8 @@ class RayExecutor(PoolExecutor):
             raise UsageError(f"--cpus-per-run must be > 0, got {args.cpus_per_run}")
         if args.gpus_per_run is not None and args.gpus_per_run < 0:
             raise UsageError(f"--gpus-per-run must be >= 0, got {args.gpus_per_run}")
+        if args.ray_address not in (None, "auto"):
+            check_reachable(args.ray_address)
 
     # --- the connection ---
 
