@@ -81,8 +81,9 @@ def ray_head() -> Iterator[str]:
     port = _free_port()
     temp = _short_tmp()
     exe = Path(sys.executable).with_name("ray")
+    from ray._private.utils import get_ray_client_dependency_error
+
     ports = {
-        "--ray-client-server-port": _free_port(),
         "--dashboard-agent-listen-port": _free_port(),
         "--dashboard-agent-grpc-port": _free_port(),
         "--metrics-export-port": _free_port(),
@@ -91,6 +92,8 @@ def ray_head() -> Iterator[str]:
     cmd = [str(exe), "start", "--head", "--block", "--port", str(port), "--node-ip-address", "127.0.0.1"]
     cmd += ["--num-cpus", "2", "--num-gpus", "0", "--include-dashboard", "false", "--disable-usage-stats"]
     cmd += ["--object-store-memory", str(100 * 2**20), "--temp-dir", temp]
+    if get_ray_client_dependency_error() is None:  # with ray[client] its server starts (10001 unless told)
+        ports["--ray-client-server-port"] = _free_port()
     cmd += [str(x) for kv in ports.items() for x in kv]
     log = open(Path(temp) / "head.log", "w+")  # noqa: SIM115 - closed in the finalizer
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
