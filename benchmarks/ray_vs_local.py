@@ -23,15 +23,28 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def _first_difference(a: dict, b: dict) -> str | None:
+def _differences(a: dict, b: dict) -> list[str]:
+    """Per table: how many rows differ, and in which fields (provenance compared key by key)."""
+    out = []
     for table in a:
         if len(a[table]) != len(b[table]):
-            return f"{table}: {len(a[table])} rows locally, {len(b[table])} on ray"
+            out.append(f"{table}: {len(a[table])} rows locally, {len(b[table])} on ray")
+            continue
+        fields: dict[str, int] = {}
         for x, y in zip(a[table], b[table], strict=True):
-            if x != y:
-                keys = sorted(k for k in x if x[k] != y.get(k))
-                return f"{table}: first differing row differs in {keys}: {x} != {y}"
-    return None
+            for k in x:
+                if x[k] == y.get(k):
+                    continue
+                if isinstance(x[k], dict) and isinstance(y.get(k), dict):
+                    for sub in sorted(set(x[k]) | set(y[k])):
+                        if x[k].get(sub) != y[k].get(sub):
+                            fields[f"{k}.{sub}"] = fields.get(f"{k}.{sub}", 0) + 1
+                else:
+                    fields[k] = fields.get(k, 0) + 1
+        if fields:
+            what = ", ".join(f"{k} differs in {n} row(s)" for k, n in sorted(fields.items()))
+            out.append(f"{table}: {what}")
+    return out
 
 
 def main() -> int:
@@ -39,14 +52,19 @@ def main() -> int:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "ray_vs_local")
+    p.add_argument("--compare-only", action="store_true", help="only compare the stores already under --out")
     p.add_argument("run_flags", nargs="*", help="flags of `viac-bench run` (after --)")
     args = p.parse_args()
     flags = args.run_flags or ["--suite", "classic", "--preset", "smoke"]
     exe = Path(sys.executable).with_name("viac-bench")
-    shutil.rmtree(args.out, ignore_errors=True)
+    if not args.compare_only:
+        shutil.rmtree(args.out, ignore_errors=True)
     stores = {}
     for name, extra in (("local", []), ("ray", ["--executor", "ray"])):
         store = args.out / name / "results.db"
+        if args.compare_only:
+            stores[name] = contents_without_timings(store)
+            continue
         cmd = [str(exe), "run", *flags, "--no-probe", "--store", str(store), *extra]
         print("+", " ".join(cmd), flush=True)
         t0 = time.time()
@@ -60,12 +78,12 @@ def main() -> int:
             return 1
         stores[name] = contents_without_timings(store)
     local, ray = stores["local"], stores["ray"]
-    diff = _first_difference(local, ray)
+    diffs = _differences(local, ray)
     counts = ", ".join(f"{len(rows)} {table}" for table, rows in local.items())
-    if diff is None:
+    if not diffs:
         print(f"identical up to timings and placement: {counts}")
         return 0
-    print(f"DIFFERENT ({counts} locally): {diff}")
+    print(f"DIFFERENT ({counts} locally):\n  " + "\n  ".join(diffs))
     return 1
 
 
