@@ -10,34 +10,20 @@ import os
 import random
 import signal
 import sqlite3
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 from conftest import cli
 from faulty_envs import exploding, faulty_task, nan_reward
+from run_helpers import EXECUTORS, PENDULUM, RUN_ARGS, TINY, eval_steps, popen_run
+from run_helpers import drive_into_store as _drive
+from run_helpers import specs as _specs
 
 from viac_bench import agentspec, registry
 from viac_bench.api import Budget
-from viac_bench.executors import LocalExecutor
-from viac_bench.runner import RunOptions, drive, grid, run_key
+from viac_bench.runner import run_key
 from viac_bench.store import SCHEMA_VERSION, Store
-
-TINY = Budget(steps=600, eval_every=300, eval_episodes=1, seeds=1, learning_starts=200)
-PENDULUM = registry.get_task("classic/Pendulum-v1")
-
-
-def _specs(tasks, agents=("td3",), seeds=(0,), budget=TINY):
-    return grid("classic", list(tasks), [agentspec.parse(a) for a in agents], list(seeds), lambda t: budget)
-
-
-def _drive(tmp_path: Path, specs, workers=2, **kw):
-    with Store(tmp_path / "r.db") as store:
-        options = RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1)
-        summary = drive(specs, store, LocalExecutor(workers), options, **kw)
-        return summary, store.runs(), store.evaluations(), store.integrity_check()
 
 
 def test_run_keys_are_stable_and_distinct() -> None:
@@ -92,34 +78,6 @@ def test_a_failing_run_is_marked_with_its_error_and_step_and_the_others_go_on(tm
     assert summary.failed and not summary.ok
 
 
-RUN_ARGS = [
-    "--suite",
-    "classic",
-    "--tasks",
-    "Pendulum",
-    "--agents",
-    "td3",
-    "--seeds",
-    "1",
-    "--steps",
-    "2000",
-    "--eval-every",
-    "200",
-    "--eval-episodes",
-    "1",
-    "--workers",
-    "1",
-    "--no-probe",
-]
-
-
-def _eval_steps(db: Path) -> list[int]:
-    con = sqlite3.connect(db)
-    steps = [s for (s,) in con.execute("SELECT step FROM evaluations ORDER BY step")]
-    con.close()
-    return steps
-
-
 def _returns(db: Path) -> list[float]:
     con = sqlite3.connect(db)
     out = [r for (r,) in con.execute("SELECT return_mean FROM evaluations ORDER BY step")]
@@ -127,29 +85,18 @@ def _returns(db: Path) -> list[float]:
     return out
 
 
-def _popen(store: Path) -> subprocess.Popen:
-    exe = Path(sys.executable).with_name("viac-bench")
-    return subprocess.Popen(
-        [str(exe), "run", *RUN_ARGS, "--store", str(store)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
-
-
 def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_path: Path) -> None:
     reference = tmp_path / "ref" / "r.db"
     proc = cli("run", *RUN_ARGS, "--store", str(reference))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     expected = list(range(200, 2001, 200))
-    assert sorted(_eval_steps(reference)) == expected
+    assert sorted(eval_steps(reference)) == expected
 
     store = tmp_path / "killed" / "r.db"
     rng = random.Random(7)
     kills = 0
     for _ in range(4):
-        p = _popen(store)
+        p = popen_run(store)
         time.sleep(rng.uniform(3.0, 9.0))
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)  # the driver and its workers, at once
@@ -169,9 +116,10 @@ def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_p
     print("resumed      ", [round(x) for x in _returns(store)])
 
 
-def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, executor: str) -> None:
     store = tmp_path / "r.db"
-    p = _popen(store)
+    p = popen_run(store, "--executor", executor)
     deadline = time.time() + 120
     while time.time() < deadline and not list((tmp_path / "checkpoints").glob("*.pt")):
         time.sleep(0.2)  # wait until the run has checkpointed once, then Ctrl-C
@@ -181,7 +129,7 @@ def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path) -> Non
     assert "interrupted" in out and "resumes at the next" in out
     with Store(store) as s:
         (run,) = s.runs()
-        assert run.status == "interrupted"
+        assert run.status == "interrupted" and run.error == "stopped by the user", run  # not abandoned
         done = [e["step"] for e in s.evaluations()]
     assert list((tmp_path / "checkpoints").glob("*.pt"))
     proc = cli("run", *RUN_ARGS, "--store", str(store))
@@ -245,7 +193,7 @@ def test_bad_stores_are_refused_and_left_untouched(tmp_path: Path) -> None:
 
 def test_a_second_driver_on_the_same_store_is_refused(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
-    p = _popen(store)
+    p = popen_run(store)
     try:
         deadline = time.time() + 60
         while time.time() < deadline and not (tmp_path / "r.db.lock").exists():

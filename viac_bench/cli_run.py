@@ -6,6 +6,7 @@ Every flag is validated before any run starts or anything stored changes; a bad 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import fcntl
 import importlib
@@ -116,13 +117,29 @@ def store_lock(path: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def _executor(name: str, workers: int) -> Any:
+def _executor_class(args: argparse.Namespace) -> Any:
+    """The class `--executor` names, with its own flags checked (before anything is stored)."""
     from viac_bench.executors import EXECUTORS
 
+    name = args.executor
     if name not in EXECUTORS:
         raise UsageError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
-    module, cls = EXECUTORS[name].split(":")
-    return getattr(importlib.import_module(module), cls)(workers=workers)
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.max_retries < 0:
+        raise UsageError(f"--max-retries must be >= 0, got {args.max_retries}")
+    if name != "ray":
+        ray_flags = {"--ray-address": args.ray_address, "--cpus-per-run": args.cpus_per_run}
+        ray_flags["--gpus-per-run"] = args.gpus_per_run
+        given = [flag for flag, value in ray_flags.items() if value is not None]
+        if given:
+            raise UsageError(f"{given[0]} needs --executor ray")
+    module, cls_name = EXECUTORS[name].split(":")
+    cls = getattr(importlib.import_module(module), cls_name)
+    check = getattr(cls, "check_args", None)
+    if check is not None:
+        check(args)
+    return cls
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -130,16 +147,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from viac_bench.progress import make_reporter, probe_eta
 
     plan = make_plan(args)
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    executor_class = _executor_class(args)
     store_path = Path(args.store)
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for)
-    with Store(store_path) as store, store_lock(store_path):
-        cores = os.cpu_count() or 1
+    with Store(store_path) as store, store_lock(store_path), contextlib.ExitStack() as cleanup:
         done = {s.key for s in specs if (r := store.run(s.key)) is not None and r.status == "completed"}
         todo = [s for s in specs if args.force or s.key not in done]
-        workers = args.workers or max(1, min(cores, len(todo)))
-        threads = args.torch_threads or max(1, cores // workers)
+        executor = executor_class.from_args(args, len(todo))
+        if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
+            cleanup.callback(executor.close)
+        workers, threads = executor.workers, executor.torch_threads
         checkpoint_dir = (
             Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
         )
@@ -149,7 +166,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             torch_threads=threads,
             keep_checkpoints=args.keep_checkpoints,
         )
-        executor = _executor(args.executor, workers)
+        cluster = getattr(executor, "cluster", "")
+        if cluster:
+            print(cluster, flush=True)
         total_steps = sum(s.budget.steps for s in specs)
         eta = probe_eta(todo, workers, threads) if todo and not args.no_probe else None
         print(
@@ -181,6 +200,11 @@ def _print_summary(summary: Any, specs: Sequence[Any], seconds: float) -> None:
         print(f"  failed {key} ({labels[key]}): {error}")
     for key in summary.interrupted:
         print(f"  interrupted {key} ({labels[key]}): resumes at the next `viac-bench run`")
+    by_node: dict[str, int] = {}
+    for node in summary.nodes.values():
+        by_node[node] = by_node.get(node, 0) + 1
+    if by_node:
+        print("ran on: " + "; ".join(f"{node}: {n} run(s)" for node, n in sorted(by_node.items())))
 
 
 def configure(sub: argparse._SubParsersAction) -> None:
@@ -204,11 +228,35 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, metavar="N", help="env steps per run (overrides the preset)")
     p.add_argument("--eval-every", type=int, metavar="N", help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, metavar="K", help="episodes per evaluation")
-    p.add_argument("--workers", type=int, metavar="W", help="parallel runs (default: min(cores, runs))")
     p.add_argument(
-        "--torch-threads", type=int, metavar="T", help="torch threads per worker (default: cores/W)"
+        "--workers",
+        type=int,
+        metavar="W",
+        help="parallel runs (default: min(cores, runs); ray: what the cluster fits)",
     )
-    p.add_argument("--executor", default="local", help="where runs execute (default: local)")
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        metavar="T",
+        help="torch threads per worker (default: cores/W; ray: the CPUs a run holds)",
+    )
+    p.add_argument("--executor", default="local", help="where runs execute: local (default) or ray")
+    p.add_argument(
+        "--max-retries",
+        type=int,
+        default=2,
+        metavar="N",
+        help="restart a run whose worker died (SIGKILL, OOM, a lost node) from its last checkpoint up to N "
+        "times before marking it failed (default 2)",
+    )
+    ray = p.add_argument_group("ray executor (pip install 'viac-bench[ray]'; see docs/ray.md)")
+    ray.add_argument(
+        "--ray-address",
+        metavar="auto|HOST:PORT",
+        help="connect to this running Ray cluster (default: start a Ray instance on this machine)",
+    )
+    ray.add_argument("--cpus-per-run", type=float, metavar="C", help="CPUs each run holds (default 1)")
+    ray.add_argument("--gpus-per-run", type=float, metavar="G", help="GPUs each run holds (default 0)")
     p.add_argument("--store", default=str(DEFAULT_STORE), help=f"results file (default {DEFAULT_STORE})")
     p.add_argument("--checkpoint-dir", help="checkpoint folder (default: checkpoints/ beside the store)")
     p.add_argument("--checkpoint-every", type=int, metavar="N", help="env steps between checkpoints")

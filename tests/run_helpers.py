@@ -1,0 +1,79 @@
+"""Helpers shared by the runner's end-to-end tests (local and Ray executors): tiny budgets, spec grids,
+driving a grid into a fresh store, and a short real `viac-bench run`."""
+
+from __future__ import annotations
+
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from viac_bench import agentspec, registry
+from viac_bench.api import Budget
+from viac_bench.executors import LocalExecutor
+from viac_bench.ray_executor import ray_installed
+from viac_bench.runner import RunOptions, drive, grid
+
+needs_ray = pytest.mark.skipif(not ray_installed(), reason="Ray is the viac-bench[ray] extra")
+#: Parametrize a test over both executors (the Ray one where the extra is installed).
+EXECUTORS = ["local", pytest.param("ray", marks=needs_ray)]
+
+TINY = Budget(steps=600, eval_every=300, eval_episodes=1, seeds=1, learning_starts=200)
+PENDULUM = registry.get_task("classic/Pendulum-v1")
+
+#: A short real run: Pendulum, td3, one seed, 2000 steps, an evaluation every 200.
+RUN_ARGS = [
+    "--suite",
+    "classic",
+    "--tasks",
+    "Pendulum",
+    "--agents",
+    "td3",
+    "--seeds",
+    "1",
+    "--steps",
+    "2000",
+    "--eval-every",
+    "200",
+    "--eval-episodes",
+    "1",
+    "--workers",
+    "1",
+    "--no-probe",
+]
+
+
+def specs(tasks, agents=("td3",), seeds=(0,), budget=TINY):
+    return grid("classic", list(tasks), [agentspec.parse(a) for a in agents], list(seeds), lambda t: budget)
+
+
+def drive_into_store(tmp_path: Path, specs, workers=2, *, executor=None, reporter=None, options=None, **kw):
+    """Drive `specs` (default: on a `LocalExecutor` of `workers`) into `tmp_path/r.db`; returns the summary,
+    the runs, the evaluations and the store's integrity check."""
+    from viac_bench.store import Store
+
+    with Store(tmp_path / "r.db") as store:
+        options = options or RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1)
+        summary = drive(specs, store, executor or LocalExecutor(workers), options, reporter=reporter, **kw)
+        return summary, store.runs(), store.evaluations(), store.integrity_check()
+
+
+def popen_run(store: Path, *extra: str) -> subprocess.Popen:
+    """A real `viac-bench run` of `RUN_ARGS` in its own session (so a test can signal its whole group)."""
+    exe = Path(sys.executable).with_name("viac-bench")
+    return subprocess.Popen(
+        [str(exe), "run", *RUN_ARGS, "--store", str(store), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def eval_steps(db: Path) -> list[int]:
+    con = sqlite3.connect(db)
+    steps = [s for (s,) in con.execute("SELECT step FROM evaluations ORDER BY step")]
+    con.close()
+    return steps
