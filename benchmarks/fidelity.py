@@ -186,6 +186,7 @@ def main() -> None:
     parser.add_argument("--impls", default=",".join(IMPLS), help=f"comma-separated subset of {IMPLS}")
     parser.add_argument("--tasks", default=",".join(TASKS))
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--only-seeds", help="comma-separated subset of the seeds to run (to split the work)")
     parser.add_argument("--jobs", type=int, default=2, help="processes at once (one torch thread each)")
     parser.add_argument("--out", default="benchmarks/results/fidelity")
     parser.add_argument("--report", action="store_true", help="only print the table of stored results")
@@ -196,9 +197,10 @@ def main() -> None:
         unknown = sorted(set(impls) - set(IMPLS))
         if unknown:
             parser.error(f"unknown --impls {unknown}; valid: {', '.join(IMPLS)}")
+        seeds = [int(x) for x in args.only_seeds.split(",")] if args.only_seeds else range(args.seeds)
         jobs = [
             (impl, task_id, TASKS[task_id], seed, args.out)
-            for seed in range(args.seeds)
+            for seed in seeds
             for task_id in args.tasks.split(",")
             for impl in impls
             if not _path(args.out, impl, task_id, seed).exists()
