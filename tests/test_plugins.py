@@ -1,4 +1,4 @@
-"""The plugin path: a third party's operator registered at run time passes the same checks as the built-ins."""
+"""The plugin path: an operator registered at run time passes the same checks as the built-ins."""
 
 from dataclasses import dataclass
 
