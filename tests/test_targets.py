@@ -34,3 +34,14 @@ def test_polyak_update_in_place():
     assert torch.allclose(target[0], torch.full((2,), 0.25))
     assert torch.allclose(target[1], torch.full((3,), 1.5))
     assert torch.equal(source[0], torch.ones(2))
+
+
+def test_expectile_operator_at_half_is_half_the_operator_mse():
+    from viac_bench import registry
+
+    err = torch.tensor([[0.5, -1.5, 3.0], [1.0, 2.0, -0.5]])  # two critics
+    exp = registry.operators.get("expectile")
+    none = registry.operators.get("none")
+    half = exp.build(exp.config(tau=0.5)).critic_loss(err)
+    assert torch.isclose(half, 0.5 * none.build(none.config()).critic_loss(err))
+    assert torch.isclose(none.build(none.config()).critic_loss(err), err.square().mean(dim=1).sum())

@@ -13,6 +13,7 @@ variant is an option named in the docstring.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any
 
@@ -94,7 +95,9 @@ class Expectile(_Stateless):
         return default_next_value(model, batch.next_obs)
 
     def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        return sum(expectile_loss(td_error[i], self.config.tau) for i in range(td_error.shape[0]))  # type: ignore[return-value]
+        # expectile_loss averages over critics and batch alike; x n_critics makes it a sum over critics of
+        # per-critic means, the same scale as `mse_loss` (tau=0.5 is then exactly half of it).
+        return expectile_loss(td_error, self.config.tau) * td_error.shape[0]
 
 
 # --- best of n ------------------------------------------------------------------------------------
@@ -224,8 +227,6 @@ class PolicyGradient:
 
 
 def _clone(state: dict[str, Any]) -> dict[str, Any]:
-    import copy
-
     return copy.deepcopy(state)
 
 
