@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
-from viac_bench.errors import UnknownNameError, UsageError
+from viac_bench.errors import UnknownNameError, UsageError  # UsageError: re-exported for plugins
 
 if TYPE_CHECKING:
     import gymnasium

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from viac_bench.api import check_range
+from viac_bench.api import UsageError, check_range
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,4 @@ class OffPolicyConfig:
         check_range(owner, "learning_starts", self.learning_starts, 0)
         check_range(owner, "replay_ratio", self.replay_ratio, 0.0, low_open=True)
         if not self.hidden or min(self.hidden) < 1:
-            from viac_bench.errors import UsageError
-
             raise UsageError(f"{owner}: hidden={self.hidden!r} needs at least one layer, each width >= 1")
