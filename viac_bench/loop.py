@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -98,7 +98,6 @@ class RunState:
     step: int = 0
     updates: int = 0
     episodes: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -217,9 +216,9 @@ def evaluate(
     gamma = agent.config.gamma
     returns, lengths, successes, biases = [], [], [], []
     for k in range(episodes):
-        obs, info = env.reset(seed=eval_reset_seed(seed, k))
+        obs, _ = env.reset(seed=eval_reset_seed(seed, k))
         states, actions, rewards = [], [], []
-        success = bool(info.get("success", False))
+        success = False  # success at any step (not at reset: a goal met before acting is no success)
         done = False
         while not done:
             action = agent.act(obs, explore=False)
