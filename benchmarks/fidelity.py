@@ -108,6 +108,15 @@ def _run_sb3(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
 
 def _job(args: tuple[str, str, int, int, str]) -> str:
     impl, task_id, steps, seed, out = args
+    path = _path(out, impl, task_id, seed)
+    lock = path.with_suffix(".lock")
+    try:  # several invocations may share --out: a run another one has claimed is skipped
+        os.close(os.open(lock, os.O_CREAT | os.O_EXCL))
+    except FileExistsError:
+        return f"{impl:9s} {task_id:30s} seed {seed}: skipped, claimed by another process ({lock.name})"
+    if path.exists():
+        lock.unlink()
+        return f"{impl:9s} {task_id:30s} seed {seed}: already done"
     import torch
 
     torch.set_num_threads(1)
@@ -116,10 +125,10 @@ def _job(args: tuple[str, str, int, int, str]) -> str:
     result = (_run_ours if lib == "ours" else _run_sb3)(algo, task_id, steps, seed)
     wall = time.perf_counter() - t0
     result.update(impl=impl, task=task_id, steps=steps, seed=seed, wall_s=wall, steps_per_s=steps / wall)
-    path = _path(out, impl, task_id, seed)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     tmp.replace(path)
+    lock.unlink()
     return f"{impl:9s} {task_id:30s} seed {seed}: final return {result['final_return']:9.2f}  ({wall:.0f} s)"
 
 
