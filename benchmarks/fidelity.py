@@ -15,7 +15,8 @@ both libraries).
 
 Each run writes one JSON file under --out, so an interrupted benchmark resumes where it stopped and the two
 libraries can be run at different times. The table prints the mean +- SEM over seeds of the final
-evaluation return, SB3's 95% t-interval of the mean, and whether our mean lies inside it.
+evaluation return, SB3's 95% t-interval of the mean, whether our mean lies inside it, and the p-value of
+Welch's two-sample t-test (ours vs SB3; uses scipy when installed), which also counts our own spread.
 """
 
 from __future__ import annotations
@@ -150,7 +151,7 @@ def report(out: str, seeds: int) -> str:
         f"final evaluation return, mean +- SEM over seeds ({EVAL_EPISODES} deterministic episodes per seed)",
         "",
         f"{'task':30s} {'algo':4s} {'ours':>20s} {'SB3':>20s} {'SB3 95% CI':>22s} {'inside':>7s} "
-        f"{'ours s/run':>10s} {'SB3 s/run':>9s}",
+        f"{'Welch p':>7s} {'ours s/run':>10s} {'SB3 s/run':>9s}",
     ]
     for task_id in TASKS:
         for algo in ("td3", "sac"):
@@ -178,11 +179,19 @@ def report(out: str, seeds: int) -> str:
                 half = T975.get(len(sb3) - 1, 1.96) * s
                 ci = f"[{m - half:8.1f}, {m + half:8.1f}]"
                 inside = "yes" if m - half <= _stats(ours)[0] <= m + half else "NO"
+            welch = "-"
+            if len(sb3) >= 2 and len(ours) >= 2:
+                try:
+                    from scipy.stats import ttest_ind
+
+                    welch = f"{ttest_ind(ours, sb3, equal_var=False).pvalue:.2f}"
+                except ImportError:
+                    pass
             ot = f"{sum(ow) / len(ow):.0f}" if ow else "-"
             st = f"{sum(sw) / len(sw):.0f}" if sw else "-"
             lines.append(
                 f"{task_id:30s} {algo:4s} {fmt(ours):>20s} {fmt(sb3):>20s} {ci:>22s} {inside:>7s} "
-                f"{ot:>10s} {st:>9s}"
+                f"{welch:>7s} {ot:>10s} {st:>9s}"
             )
             incomplete = len(ours) < seeds or len(sb3) < seeds
             if incomplete:
