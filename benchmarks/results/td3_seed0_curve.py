@@ -1,0 +1,13 @@
+import os, time
+os.environ.setdefault("MUJOCO_GL", "egl")
+import torch
+torch.set_num_threads(1)
+from viac_bench import registry
+from viac_bench.api import Budget
+from viac_bench.loop import EvalRecord, run_one
+task = registry.get_task("classic/Pendulum-v1")
+t = time.time()
+for r in run_one(task, "td3", 0, Budget(20_000, 2_500, 10, 1, learning_starts=1_000)):
+    if isinstance(r, EvalRecord):
+        print(f"step {r.step:6d} updates {r.updates:6d} return {r.mean_return:8.1f} q_bias {r.q_bias:7.1f} "
+              f"episodes {[round(x) for x in r.returns]} ({time.time() - t:.0f} s)", flush=True)
