@@ -15,7 +15,8 @@ both libraries).
 
 Each run writes one JSON file under --out, so an interrupted benchmark resumes where it stopped and the two
 libraries can be run at different times. The table prints the mean +- SEM over seeds of the final
-evaluation return, SB3's 95% t-interval of the mean, and whether our mean lies inside it.
+evaluation return, SB3's 95% t-interval of the mean, whether our mean lies inside it, and the p-value of
+Welch's two-sample t-test (ours vs SB3; uses scipy when installed), which also counts our own spread.
 """
 
 from __future__ import annotations
@@ -108,6 +109,15 @@ def _run_sb3(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
 
 def _job(args: tuple[str, str, int, int, str]) -> str:
     impl, task_id, steps, seed, out = args
+    path = _path(out, impl, task_id, seed)
+    lock = path.with_suffix(".lock")
+    try:  # several invocations may share --out: a run another one has claimed is skipped
+        os.close(os.open(lock, os.O_CREAT | os.O_EXCL))
+    except FileExistsError:
+        return f"{impl:9s} {task_id:30s} seed {seed}: skipped, claimed by another process ({lock.name})"
+    if path.exists():
+        lock.unlink()
+        return f"{impl:9s} {task_id:30s} seed {seed}: already done"
     import torch
 
     torch.set_num_threads(1)
@@ -116,10 +126,10 @@ def _job(args: tuple[str, str, int, int, str]) -> str:
     result = (_run_ours if lib == "ours" else _run_sb3)(algo, task_id, steps, seed)
     wall = time.perf_counter() - t0
     result.update(impl=impl, task=task_id, steps=steps, seed=seed, wall_s=wall, steps_per_s=steps / wall)
-    path = _path(out, impl, task_id, seed)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     tmp.replace(path)
+    lock.unlink()
     return f"{impl:9s} {task_id:30s} seed {seed}: final return {result['final_return']:9.2f}  ({wall:.0f} s)"
 
 
@@ -141,7 +151,7 @@ def report(out: str, seeds: int) -> str:
         f"final evaluation return, mean +- SEM over seeds ({EVAL_EPISODES} deterministic episodes per seed)",
         "",
         f"{'task':30s} {'algo':4s} {'ours':>20s} {'SB3':>20s} {'SB3 95% CI':>22s} {'inside':>7s} "
-        f"{'ours s/run':>10s} {'SB3 s/run':>9s}",
+        f"{'Welch p':>7s} {'ours s/run':>10s} {'SB3 s/run':>9s}",
     ]
     for task_id in TASKS:
         for algo in ("td3", "sac"):
@@ -169,11 +179,19 @@ def report(out: str, seeds: int) -> str:
                 half = T975.get(len(sb3) - 1, 1.96) * s
                 ci = f"[{m - half:8.1f}, {m + half:8.1f}]"
                 inside = "yes" if m - half <= _stats(ours)[0] <= m + half else "NO"
+            welch = "-"
+            if len(sb3) >= 2 and len(ours) >= 2:
+                try:
+                    from scipy.stats import ttest_ind
+
+                    welch = f"{ttest_ind(ours, sb3, equal_var=False).pvalue:.2f}"
+                except ImportError:
+                    pass
             ot = f"{sum(ow) / len(ow):.0f}" if ow else "-"
             st = f"{sum(sw) / len(sw):.0f}" if sw else "-"
             lines.append(
                 f"{task_id:30s} {algo:4s} {fmt(ours):>20s} {fmt(sb3):>20s} {ci:>22s} {inside:>7s} "
-                f"{ot:>10s} {st:>9s}"
+                f"{welch:>7s} {ot:>10s} {st:>9s}"
             )
             incomplete = len(ours) < seeds or len(sb3) < seeds
             if incomplete:
@@ -186,6 +204,7 @@ def main() -> None:
     parser.add_argument("--impls", default=",".join(IMPLS), help=f"comma-separated subset of {IMPLS}")
     parser.add_argument("--tasks", default=",".join(TASKS))
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--only-seeds", help="comma-separated subset of the seeds to run (to split the work)")
     parser.add_argument("--jobs", type=int, default=2, help="processes at once (one torch thread each)")
     parser.add_argument("--out", default="benchmarks/results/fidelity")
     parser.add_argument("--report", action="store_true", help="only print the table of stored results")
@@ -196,9 +215,10 @@ def main() -> None:
         unknown = sorted(set(impls) - set(IMPLS))
         if unknown:
             parser.error(f"unknown --impls {unknown}; valid: {', '.join(IMPLS)}")
+        seeds = [int(x) for x in args.only_seeds.split(",")] if args.only_seeds else range(args.seeds)
         jobs = [
             (impl, task_id, TASKS[task_id], seed, args.out)
-            for seed in range(args.seeds)
+            for seed in seeds
             for task_id in args.tasks.split(",")
             for impl in impls
             if not _path(args.out, impl, task_id, seed).exists()
