@@ -40,17 +40,24 @@ T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8
 
 
 def _run_ours(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
-    from viac_bench import registry
+    """One of our runs through the runner's worker path (`viac_bench.runner.execute_run`: the code every
+    `viac-bench run` executes, with its divergence checks), keeping the final evaluation."""
+    import tempfile
+
+    from viac_bench import agentspec, registry
     from viac_bench.api import Budget
-    from viac_bench.loop import EvalRecord, run_one
+    from viac_bench.runner import Evaluated, Finished, RunOptions, execute_run, grid
 
     task = registry.get_task(task_id)
     budget = Budget(steps, steps, EVAL_EPISODES, 1, learning_starts=LEARNING_STARTS)
-    last: EvalRecord | None = None
-    for rec in run_one(task, algo, seed, budget):
-        if isinstance(rec, EvalRecord):
-            last = rec
-    assert last is not None
+    (spec,) = grid("classic", [task], [agentspec.parse(algo)], [seed], lambda t: budget)
+    events: list[Any] = []
+    with tempfile.TemporaryDirectory() as ckpt:
+        execute_run(spec, RunOptions(checkpoint_dir=Path(ckpt), torch_threads=1), events.append)
+    finished = [e for e in events if isinstance(e, Finished)]
+    if not finished or finished[-1].status != "completed":
+        raise RuntimeError(f"{algo} {task_id} seed {seed} did not complete: {finished}")
+    last = [e.record for e in events if isinstance(e, Evaluated)][-1]
     return {"returns": last.returns, "final_return": last.mean_return, "q_bias": last.q_bias}
 
 
