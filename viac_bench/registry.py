@@ -89,6 +89,10 @@ class Registry(Generic[T]):
             )
         entries[name] = Entry(name, [Provider(package, version, "<runtime>")], None, self._check(name, obj))
 
+    def unregister(self, name: str) -> None:
+        """Drop a name registered in this process (the undo of `register`, for tests and notebooks)."""
+        self._scan().pop(name, None)
+
     def reset(self) -> None:
         """Forget everything; the next lookup rescans the installed entry points."""
         self._entries = None
