@@ -7,5 +7,5 @@ cd "$(dirname "$0")/.."
 python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q torch==2.13.0
-.venv/bin/python -m pip install -q -c constraints.txt -e '.[dev,ray]' -e 'tasks[all]' -e agents
+.venv/bin/python -m pip install -q -c constraints.txt -e '.[dev,ray]' -e 'tasks[all]' -e 'agents[bench]'
 .venv/bin/python -m pip check
