@@ -85,6 +85,20 @@ def _returns(db: Path) -> list[float]:
     return out
 
 
+def _max_eval_step(db: Path) -> int:
+    """The last stored evaluation step (0 if none), read without disturbing the writer."""
+    if not db.exists():
+        return 0
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
+        try:
+            return int(con.execute("SELECT COALESCE(MAX(step), 0) FROM evaluations").fetchone()[0])
+        finally:
+            con.close()
+    except sqlite3.Error:  # not created yet
+        return 0
+
+
 def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_path: Path) -> None:
     reference = tmp_path / "ref" / "r.db"
     proc = cli("run", *RUN_ARGS, "--store", str(reference))
@@ -95,14 +109,21 @@ def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_p
     store = tmp_path / "killed" / "r.db"
     rng = random.Random(7)
     kills = 0
-    for _ in range(4):
+    for _ in range(3):
+        # Kill at a random moment *of the run's progress* (not of the wall clock, which depends on the
+        # machine's load): once it has evaluated 200 or 400 steps past where this attempt started, plus a
+        # random fraction of a second, so kills land between evaluations, in updates or in checkpoints.
+        target = _max_eval_step(store) + rng.choice([200, 400])
         p = popen_run(store)
-        time.sleep(rng.uniform(3.0, 9.0))
+        deadline = time.time() + 180
+        while p.poll() is None and _max_eval_step(store) < target and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(rng.uniform(0.0, 0.8))
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)  # the driver and its workers, at once
             kills += 1
         p.wait()
-    assert kills >= 2
+    assert kills == 3
     proc = cli("run", *RUN_ARGS, "--store", str(store))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     with Store(store) as s:
