@@ -31,6 +31,11 @@ def _plain_mlp(net, x: torch.Tensor, member: int) -> torch.Tensor:
     return x
 
 
+def _lead(agent, batch):
+    """The batch with the agent's leading seed axis ([1, B]): the shapes an operator sees inside update."""
+    return agent.seed_axis.batch(batch)
+
+
 def _trained(spec: str):
     """An agent after a few updates, so targets, optimizer states and the temperature are not at init."""
     agent = _agent(spec)
@@ -43,10 +48,12 @@ def _trained(spec: str):
 @torch.no_grad()
 def test_none_equals_a_directly_written_td3_target():
     agent, batch = _trained("td3"), _batch()
-    state = agent.gen.get_state()
-    ours = td_target(batch.reward, batch.terminated, 0.99, agent.operator.next_value(agent, batch))
-    agent.gen.set_state(state)
-    noise = (torch.randn((1, B, ACT), generator=agent.gen)[0] * 0.2).clamp(-0.5, 0.5)
+    state = agent.seed_axis.gens[0].get_state()
+    ours = td_target(
+        batch.reward, batch.terminated, 0.99, agent.operator.next_value(agent, _lead(agent, batch))
+    )[0]
+    agent.seed_axis.gens[0].set_state(state)
+    noise = (torch.randn((1, B, ACT), generator=agent.seed_axis.gens[0])[0] * 0.2).clamp(-0.5, 0.5)
     a = (torch.tanh(_plain_mlp(agent.actor_target, batch.next_obs, 0)) + noise).clamp(-1, 1)
     x = torch.cat([batch.next_obs, a], -1)
     q = torch.minimum(_plain_mlp(agent.critic_target.net, x, 0), _plain_mlp(agent.critic_target.net, x, 1))[
@@ -61,12 +68,14 @@ def test_none_equals_a_directly_written_sac_target():
     agent, batch = _trained("sac"), _batch()
     alpha = agent.log_alpha.exp()
     agent.alpha = alpha
-    state = agent.gen.get_state()
-    ours = td_target(batch.reward, batch.terminated, 0.99, agent.operator.next_value(agent, batch))
-    agent.gen.set_state(state)
+    state = agent.seed_axis.gens[0].get_state()
+    ours = td_target(
+        batch.reward, batch.terminated, 0.99, agent.operator.next_value(agent, _lead(agent, batch))
+    )[0]
+    agent.seed_axis.gens[0].set_state(state)
     mean, log_std = _plain_mlp(agent.actor, batch.next_obs, 0).chunk(2, -1)
     std = log_std.clamp(-20, 2).exp()
-    u = mean + std * torch.randn((1, B, ACT), generator=agent.gen)[0]
+    u = mean + std * torch.randn((1, B, ACT), generator=agent.seed_axis.gens[0])[0]
     a = torch.tanh(u)
     logp = torch.distributions.Normal(mean, std).log_prob(u).sum(-1) - torch.log(1 - a.square() + 1e-6).sum(
         -1
@@ -83,11 +92,13 @@ def test_none_equals_a_directly_written_sac_target():
 @torch.no_grad()
 def test_bon_bootstraps_from_the_best_candidate(algo):
     agent, batch = _trained(f"{algo}+bon:n=7"), _batch()
-    state = agent.gen.get_state()
-    value = agent.operator.next_value(agent, batch)
-    agent.gen.set_state(state)
-    actions, logp = agent.target_actions(batch.next_obs, 7)
-    q = agent.target_q(batch.next_obs.unsqueeze(0), actions).min(dim=0).values  # [7, B]
+    state = agent.seed_axis.gens[0].get_state()
+    sb = _lead(agent, batch)
+    value = agent.operator.next_value(agent, sb)[0]
+    agent.seed_axis.gens[0].set_state(state)
+    actions, logp = agent.target_actions(sb.next_obs, 7)  # [S=1, 7, B, A]
+    q = agent.target_q(sb.next_obs.unsqueeze(-3), actions).min(dim=0).values[0]  # [7, B]
+    actions, logp = actions[0], None if logp is None else logp[0]
     assert actions.shape == (7, B, ACT) and q.shape == (7, B)
     if logp is None:  # deterministic policy: the paper's max over candidates of min(Q1', Q2')
         assert torch.allclose(value, q.max(dim=0).values)
@@ -101,11 +112,11 @@ def test_bon_bootstraps_from_the_best_candidate(algo):
 @torch.no_grad()
 def test_bon_of_one_is_the_plain_target():
     agent, batch = _trained("td3+bon:n=1"), _batch()
-    state = agent.gen.get_state()
-    a = agent.operator.next_value(agent, batch)
-    agent.gen.set_state(state)
+    state = agent.seed_axis.gens[0].get_state()
+    a = agent.operator.next_value(agent, _lead(agent, batch))
+    agent.seed_axis.gens[0].set_state(state)
     none = registry.operators.get("none")
-    b = none.build(none.config()).next_value(agent, batch)
+    b = none.build(none.config()).next_value(agent, _lead(agent, batch))
     assert torch.allclose(a, b)
 
 
@@ -119,6 +130,7 @@ def _snapshot(agent):
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
     agent, batch = _trained(f"{algo}+pg:k=5"), _batch()
+    batch = _lead(agent, batch)
     source = [p.detach().clone() for p in agent.improvement_params()]
     params_before, opt_before = _snapshot(agent)
     assert opt_before["state"], "the acting optimizer should have stepped already"
@@ -126,16 +138,16 @@ def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
     def objective(policy):  # the deterministic part of the improvement objective: Q1'(s, pi(s)) for TD3
         if algo == "td3":
             return agent.critic_target.q1(batch.obs, agent._pi(policy, batch.obs)).mean().item()
-        g = agent.gen.get_state()
+        g = agent.seed_axis.gens[0].get_state()
         loss = agent.improvement_loss(policy, batch.obs).item()
-        agent.gen.set_state(g)
+        agent.seed_axis.gens[0].set_state(g)
         return -loss
 
-    state = agent.gen.get_state()
+    state = agent.seed_axis.gens[0].get_state()
     before = objective(source)
-    agent.gen.set_state(state)
+    agent.seed_axis.gens[0].set_state(state)
     agent.operator.next_value(agent, batch)
-    agent.gen.set_state(state)
+    agent.seed_axis.gens[0].set_state(state)
     after = objective([p.detach() for p in agent.operator._copy])
     assert after > before
     params_after, opt_after = _snapshot(agent)
@@ -159,3 +171,41 @@ def test_truncated_bootstraps_terminated_does_not(algo):
     expected = b.reward.mean().item() + 0.99 * m["bootstrap_mean"]
     assert m["target_mean"] == pytest.approx(expected, abs=1e-5)
     assert abs(m["bootstrap_mean"]) > 1e-6
+
+
+@pytest.mark.parametrize("operator", registry.operators.names())
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_a_seed_of_a_batched_agent_updates_as_its_own_agent(algo, operator):
+    """Seeds batched on a leading axis: seed s's metrics, actions and values equal those of an agent built
+    with seed s alone, over updates that exercise every operator (the --vectorize-seeds promise)."""
+    spec = f"{algo}+{operator}" + (":n=5" if operator == "bon" else "")
+    seeds = [3, 7]
+    batched = agentspec.parse(spec).build(OBS, ACT, seeds)
+    singles = [agentspec.parse(spec).build(OBS, ACT, s) for s in seeds]
+    for i in range(6):
+        per_seed = [_batch(200 + 10 * i + k) for k in range(len(seeds))]
+        stacked = type(per_seed[0])(
+            *(
+                torch.stack([getattr(b, f) for b in per_seed])
+                for f in ("obs", "action", "reward", "next_obs", "terminated", "truncated")
+            )
+        )
+        m = batched.update(stacked)
+        for k, (agent, b) in enumerate(zip(singles, per_seed, strict=True)):
+            mk = agent.update(b)
+            assert set(mk) == set(m)
+            for name, v in mk.items():
+                assert m[name][k] == pytest.approx(v, rel=1e-4, abs=1e-5), (i, k, name)
+    obs = torch.randn(len(seeds), 3, OBS, generator=torch.Generator().manual_seed(5)).numpy()
+    act = torch.rand(len(seeds), 3, ACT, generator=torch.Generator().manual_seed(6)).numpy() * 2 - 1
+    for k, agent in enumerate(singles):
+        assert torch.allclose(
+            torch.as_tensor(batched.act(obs, explore=False)[k]),
+            torch.as_tensor(agent.act(obs[k], False)),
+            atol=1e-5,
+        )
+        assert torch.allclose(
+            torch.as_tensor(batched.q_value(obs, act)[k]),
+            torch.as_tensor(agent.q_value(obs[k], act[k])),
+            atol=1e-4,
+        )

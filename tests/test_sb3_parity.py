@@ -102,7 +102,7 @@ def test_sac_update_matches_sb3(monkeypatch):
     # Both draw the standard normals of their samples in the same order and shapes (actions at s, then at
     # s'): feed SB3's Normal.rsample from a copy of our agent's generator.
     shared = torch.Generator()
-    shared.set_state(ours.gen.get_state())
+    shared.set_state(ours.seed_axis.gens[0].get_state())
 
     def rsample(self, sample_shape=torch.Size()):  # noqa: B008
         shape = self._extended_shape(sample_shape)

@@ -68,8 +68,14 @@ class AgentSpec:
             },
         }
 
-    def build(self, obs_dim: int, act_dim: int, seed: int) -> Any:
-        """The agent (a `viac_bench.api.Agent`) for observations [obs_dim] and actions [act_dim]."""
+    @property
+    def supports_seed_axis(self) -> bool:
+        """Whether the algorithm can hold several seeds on a leading axis (`build` with a list of seeds)."""
+        return bool(getattr(registry.agents.get(self.algorithm).build, "supports_seed_axis", False))
+
+    def build(self, obs_dim: int, act_dim: int, seed: int | list[int]) -> Any:
+        """The agent (a `viac_bench.api.Agent`) for observations [obs_dim] and actions [act_dim]; a list of
+        seeds builds one agent holding them all on a leading axis (if `supports_seed_axis`)."""
         algo = registry.agents.get(self.algorithm)
         op = registry.operators.get(self.operator)
         return algo.build(obs_dim, act_dim, self.config, op.build(self.operator_config), seed)

@@ -142,6 +142,23 @@ def _executor_class(args: argparse.Namespace) -> Any:
     return cls
 
 
+def _vectorize_seeds(args: argparse.Namespace, agents: Sequence[Any]) -> int:
+    """`--vectorize-seeds`, checked: >= 1, and every agent's algorithm able to hold a seed axis."""
+    size = args.vectorize_seeds
+    if size < 1:
+        raise UsageError(f"--vectorize-seeds must be >= 1, got {size}")
+    if size > 1:
+        unable = sorted({a.algorithm for a in agents if not a.supports_seed_axis})
+        if unable:
+            able = sorted({a.algorithm for a in agents if a.supports_seed_axis})
+            raise UsageError(
+                f"--vectorize-seeds {size}: algorithm(s) {', '.join(unable)} cannot batch seeds (their class "
+                f"does not set supports_seed_axis); able here: {', '.join(able) or 'none'}; use "
+                "--vectorize-seeds 1 for them"
+            )
+    return size
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from viac_bench import runner
     from viac_bench.progress import make_reporter, probe_eta
@@ -150,32 +167,38 @@ def _cmd_run(args: argparse.Namespace) -> int:
     executor_class = _executor_class(args)
     store_path = Path(args.store)
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for)
+    vectorize = _vectorize_seeds(args, plan.agents)
     with Store(store_path) as store, store_lock(store_path), contextlib.ExitStack() as cleanup:
         done = {s.key for s in specs if (r := store.run(s.key)) is not None and r.status == "completed"}
         todo = [s for s in specs if args.force or s.key not in done]
-        executor = executor_class.from_args(args, len(todo))
-        if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
-            cleanup.callback(executor.close)
-        workers, threads = executor.workers, executor.torch_threads
         checkpoint_dir = (
             Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
         )
+        jobs = runner.group_seeds(todo, vectorize, checkpoint_dir)
+        executor = executor_class.from_args(args, len(jobs))
+        if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
+            cleanup.callback(executor.close)
+        workers, threads = executor.workers, executor.torch_threads
         options = runner.RunOptions(
             checkpoint_dir=checkpoint_dir,
             checkpoint_every=args.checkpoint_every,
             torch_threads=threads,
             keep_checkpoints=args.keep_checkpoints,
+            vectorize_seeds=vectorize,
         )
         cluster = getattr(executor, "cluster", "")
         if cluster:
             print(cluster, flush=True)
         total_steps = sum(s.budget.steps for s in specs)
-        eta = probe_eta(todo, workers, threads) if todo and not args.no_probe else None
+        # the probe times unbatched runs, so it says nothing about batched seeds
+        eta = probe_eta(todo, workers, threads) if todo and not args.no_probe and vectorize == 1 else None
         print(
             f"plan: {len(specs)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
             f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "
             f"{len(done)} already complete{' (rerun: --force)' if args.force and done else ''}, "
-            f"{len(todo)} to run on {workers} {args.executor} worker(s) x {threads} torch thread(s)"
+            f"{len(todo)} to run"
+            + (f" as {len(jobs)} job(s) of up to {vectorize} seeds" if vectorize > 1 else "")
+            + f" on {workers} {args.executor} worker(s) x {threads} torch thread(s)"
             + (f"; ETA {eta}" if eta else ""),
             flush=True,
         )
@@ -241,6 +264,14 @@ def configure(sub: argparse._SubParsersAction) -> None:
         help="torch threads per worker (default: cores/W; ray: the CPUs a run holds)",
     )
     p.add_argument("--executor", default="local", help="where runs execute: local (default) or ray")
+    p.add_argument(
+        "--vectorize-seeds",
+        type=int,
+        default=1,
+        metavar="S",
+        help="train up to S seeds of the same (task, agent) in one process, their networks batched on a "
+        "leading axis (each seed is still its own run in the store; default 1: one run per process)",
+    )
     p.add_argument(
         "--max-retries",
         type=int,

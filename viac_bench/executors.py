@@ -3,16 +3,18 @@
 cancellation and retry rules below are theirs in common; each says only how to start one attempt of a run,
 how its events come back and how to tell that its worker died.
 
-A local worker process runs one RunSpec through `viac_bench.runner.execute_run` and sends its events back
-over a queue; the driver alone writes the store. Workers are started with the `spawn` method (no inherited
-torch or env state), ignore Ctrl-C (the driver asks them to stop through an event, so they checkpoint
-first), and on Linux die with the driver (PR_SET_PDEATHSIG): a driver killed with SIGKILL leaves no orphan
-to race the next `viac-bench run` over the same checkpoint.
+A local worker process runs one job (a RunSpec, or a RunGroup of seeds) through
+`viac_bench.runner.execute_job` and sends its events back over a queue; the driver alone writes the store.
+Workers are started with the `spawn` method (no inherited torch or env state), ignore Ctrl-C (the driver asks
+them to stop through an event, so they checkpoint first), and on Linux die with the driver
+(PR_SET_PDEATHSIG): a driver killed with SIGKILL leaves no orphan to race the next `viac-bench run` over the
+same checkpoint.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import multiprocessing as mp
 import os
 import queue as queue_mod
@@ -23,7 +25,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from viac_bench.runner import Event, Finished, Log, RunOptions, RunSpec, execute_run
+from viac_bench.runner import Event, Finished, Job, Log, RunOptions, execute_job, members
 
 #: Executors selectable by `viac-bench run --executor`; each value is `module:class`, a class with
 #: `from_args(args, runs)` (see `LocalExecutor.from_args`). Modules are imported only when selected.
@@ -47,11 +49,13 @@ class WorkerDied:
 
 @dataclass
 class Attempt:
-    """One active run: its spec, which attempt this is (1 for the first) and the executor's handle on it."""
+    """One active job: the job, which attempt this is (1 for the first), the executor's handle on it and
+    the run keys of the job that have not sent `Finished` yet."""
 
-    spec: RunSpec
+    spec: Job
     number: int
     handle: Any
+    unfinished: set[str]
 
 
 class PoolExecutor(ABC):
@@ -84,8 +88,8 @@ class PoolExecutor(ABC):
         """Whether `cancel()` was called."""
 
     @abstractmethod
-    def _launch(self, spec: RunSpec, options: RunOptions, number: int) -> Any:
-        """Start attempt `number` of a run; returns its handle."""
+    def _launch(self, spec: Job, options: RunOptions, number: int) -> Any:
+        """Start attempt `number` of a job; returns its handle."""
 
     @abstractmethod
     def _collect(self, active: dict[str, Attempt], timeout: float) -> Iterator[Event | WorkerDied]:
@@ -101,23 +105,35 @@ class PoolExecutor(ABC):
 
     # --- the shared loop ---
 
-    def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]:
+    def run(self, specs: Sequence[Job], options: RunOptions) -> Iterator[Event]:
         waiting = list(specs)
-        active: dict[str, Attempt] = {}
+        active: dict[str, Attempt] = {}  # by job key
+        owner: dict[str, str] = {}  # run key -> its job's key
         try:
             while waiting or active:
                 while waiting and len(active) < self.workers and not self.stopping:
-                    spec = waiting.pop(0)
-                    active[spec.key] = Attempt(spec, 1, self._launch(spec, options, 1))
+                    job = waiting.pop(0)
+                    keys = {s.key for s in members(job)}
+                    owner.update(dict.fromkeys(keys, job.key))
+                    active[job.key] = Attempt(job, 1, self._launch(job, options, 1), keys)
                 if self.stopping:
                     waiting.clear()  # never started: the driver marks them interrupted (resumable)
                 for item in self._collect(active, timeout=0.5):
                     if isinstance(item, WorkerDied):
                         yield from self._died(active, item, options)
                         continue
-                    if isinstance(item, Finished) and item.key in active:
-                        self._release(active.pop(item.key).handle)
-                    yield item
+                    if not isinstance(item, Finished):
+                        yield item
+                        continue
+                    # A Finished under a job's own key (an executor's verdict on the whole job) ends each run.
+                    attempt = active.get(owner.get(item.key, item.key))
+                    runs = [item.key] if item.key in owner or attempt is None else sorted(attempt.unfinished)
+                    for key in runs:
+                        if attempt is not None:
+                            attempt.unfinished.discard(key)
+                        yield dataclasses.replace(item, key=key)
+                    if attempt is not None and not attempt.unfinished:
+                        self._release(active.pop(attempt.spec.key).handle)
         finally:
             if active:
                 self._abort([a.handle for a in active.values()])
@@ -127,17 +143,19 @@ class PoolExecutor(ABC):
         self._release(attempt.handle)
         if attempt.number <= self.max_retries and not self.stopping:
             number = attempt.number + 1
-            yield Log(
-                died.key,
-                f"worker died ({died.why}); attempt {number} of {self.max_retries + 1} resumes from the "
-                "last checkpoint",
-            )
+            for key in sorted(attempt.unfinished):
+                yield Log(
+                    key,
+                    f"worker died ({died.why}); attempt {number} of {self.max_retries + 1} resumes from the "
+                    "last checkpoint",
+                )
             attempt.number, attempt.handle = number, self._launch(attempt.spec, options, number)
             return
         del active[died.key]
         tries = f", attempt {attempt.number} of {attempt.number}" if attempt.number > 1 else ""
         why = f"worker died ({died.why}{tries}); resumes from its last checkpoint"
-        yield Finished(died.key, "failed", why)
+        for key in sorted(attempt.unfinished):
+            yield Finished(key, "failed", why)
 
 
 def _die_with_parent() -> None:
@@ -150,12 +168,12 @@ def _die_with_parent() -> None:
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
-def _worker(spec: RunSpec, options: RunOptions, events: Any, stop: Any, parent: int) -> None:
+def _worker(spec: Job, options: RunOptions, events: Any, stop: Any, parent: int) -> None:
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if os.getppid() != parent:  # the driver died before we got here
         return
-    execute_run(spec, options, events.put, stop.is_set)
+    execute_job(spec, options, events.put, stop.is_set)
 
 
 class LocalExecutor(PoolExecutor):
@@ -185,11 +203,11 @@ class LocalExecutor(PoolExecutor):
     def stopping(self) -> bool:
         return self._stop.is_set()
 
-    def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]:
+    def run(self, specs: Sequence[Job], options: RunOptions) -> Iterator[Event]:
         self._events = self._ctx.Queue()
         return super().run(specs, options)
 
-    def _launch(self, spec: RunSpec, options: RunOptions, number: int) -> Any:
+    def _launch(self, spec: Job, options: RunOptions, number: int) -> Any:
         proc = self._ctx.Process(
             target=_worker,
             args=(spec, options, self._events, self._stop, os.getpid()),

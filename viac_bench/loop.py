@@ -28,6 +28,7 @@ import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from dataclasses import replace as dataclasses_replace
 from typing import Any
 
 import numpy as np
@@ -253,3 +254,221 @@ def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
         g = rewards[i] + gamma * g
         out[i] = g
     return out
+
+
+# --- seeds batched in one process -------------------------------------------------------------------
+
+
+@dataclass
+class SeedsState:
+    """The state of S runs that train in lockstep in one process (`run_seeds`): one agent with a seed axis,
+    and per seed its buffer, random-action RNG and episode counter. `of(k)` is seed k's `RunState`-like view
+    for records; `state_dict()` is one checkpoint for the group."""
+
+    agent: Agent
+    seeds: list[int]
+    buffers: list[ReplayBuffer]
+    rngs: list[np.random.Generator]
+    step: int = 0
+    updates: int = 0
+    episodes: list[int] | None = None
+
+    def __post_init__(self) -> None:
+        if self.episodes is None:
+            self.episodes = [0] * len(self.seeds)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "agent": self.agent.state_dict(),
+            "seeds": list(self.seeds),
+            "buffers": [b.state_dict() for b in self.buffers],
+            "rngs": [r.bit_generator.state for r in self.rngs],
+            "step": self.step,
+            "updates": self.updates,
+            "episodes": list(self.episodes or []),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if list(state["seeds"]) != self.seeds:
+            raise ValueError(f"checkpoint is for seeds {state['seeds']}, these runs are seeds {self.seeds}")
+        self.agent.load_state_dict(state["agent"])
+        for b, s in zip(self.buffers, state["buffers"], strict=True):
+            b.load_state_dict(s)
+        for r, s in zip(self.rngs, state["rngs"], strict=True):
+            r.bit_generator.state = s
+        self.step, self.updates = int(state["step"]), int(state["updates"])
+        self.episodes = [int(e) for e in state["episodes"]]
+
+
+def new_seeds_state(task: TaskSpec, agent_spec: str, seeds: list[int], budget: Budget) -> SeedsState:
+    """Fresh S runs: one agent built with the seed list, and per seed the buffer and RNG `new_state` makes."""
+    from viac_bench import agentspec
+
+    parsed = agentspec.parse(agent_spec)
+    obs_dim, act_dim = _dims(task, seeds[0])
+    agent = parsed.build(obs_dim, act_dim, list(seeds))
+    capacity = min(agent.config.buffer_size, budget.steps)
+    return SeedsState(
+        agent,
+        list(seeds),
+        [ReplayBuffer(obs_dim, act_dim, capacity, seed=s) for s in seeds],
+        [np.random.default_rng(s) for s in seeds],
+    )
+
+
+def stack_batches(batches: list[Any]) -> Any:
+    """S batches [B, ...] -> one batch [S, B, ...] (field by field)."""
+    import dataclasses
+
+    import torch
+
+    first = batches[0]
+    return type(first)(
+        **{f.name: torch.stack([getattr(b, f.name) for b in batches]) for f in dataclasses.fields(first)}
+    )
+
+
+def run_seeds(
+    task: TaskSpec,
+    agent_spec: str,
+    seeds: list[int],
+    budget: Budget,
+    *,
+    train_every: int = 1_000,
+    state: SeedsState | None = None,
+) -> Iterator[tuple[int, Record]]:
+    """`run_one` for several seeds at once, yielding (seed, record) pairs: S envs step in lockstep, one
+    agent holds the S seeds' networks on a leading axis (batched matmuls, one optimizer step for all), and
+    each seed keeps its own envs, buffer and random streams, so seed s's records are those of
+    `run_one(task, agent_spec, s, budget)` up to float reassociation in the batched matmuls. The agent's
+    algorithm must declare `supports_seed_axis` (the built-in td3 and sac do)."""
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"run_seeds needs distinct seeds, got {seeds}")
+    st = state if state is not None else new_seeds_state(task, agent_spec, list(seeds), budget)
+    agent, cfg, n = st.agent, st.agent.config, len(seeds)
+    assert st.episodes is not None
+    learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
+    envs = [task.make(s) for s in seeds]
+    eval_envs = [task.make(eval_reset_seed(s, 0)) for s in seeds]
+    t_start = time.perf_counter()
+    t_last, step_last = t_start, st.step
+    sums: list[dict[str, float]] = [{} for _ in seeds]
+    counts: list[dict[str, int]] = [{} for _ in seeds]
+    finished: list[list[float]] = [[] for _ in seeds]
+
+    obs = np.stack(
+        [e.reset(seed=None if st.step == 0 else s + st.step)[0] for e, s in zip(envs, seeds, strict=True)]
+    )
+    ep_return = np.zeros(n)
+    while st.step < budget.steps:
+        t = st.step
+        if t < learning_starts:
+            shape = envs[0].action_space.shape
+            actions = np.stack([r.uniform(-1.0, 1.0, shape).astype(np.float32) for r in st.rngs])
+        else:
+            actions = agent.act(obs, explore=True)  # [S, act_dim]
+        for k, env in enumerate(envs):
+            next_obs, reward, terminated, truncated, _ = env.step(actions[k])
+            st.buffers[k].add(obs[k], actions[k], reward, next_obs, terminated, truncated)
+            ep_return[k] += reward
+            if terminated or truncated:
+                next_obs, _ = env.reset()
+                st.episodes[k] += 1
+                finished[k].append(float(ep_return[k]))
+                ep_return[k] = 0.0
+            obs[k] = next_obs
+        st.step += 1
+
+        if t >= learning_starts:
+            due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
+            while st.updates < due:
+                batch = stack_batches([b.sample(cfg.batch_size) for b in st.buffers])
+                for name, values in agent.update(batch).items():
+                    for k in range(n):
+                        sums[k][name] = sums[k].get(name, 0.0) + values[k]
+                        counts[k][name] = counts[k].get(name, 0) + 1
+                st.updates += 1
+
+        if st.step % train_every == 0 or st.step == budget.steps:
+            now = time.perf_counter()
+            rate = (st.step - step_last) / max(now - t_last, 1e-9)
+            for k, s in enumerate(seeds):
+                yield (
+                    s,
+                    TrainRecord(
+                        step=st.step,
+                        updates=st.updates,
+                        episodes=st.episodes[k],
+                        metrics={name: sums[k][name] / counts[k][name] for name in sums[k]},
+                        recent_return=float(np.mean(finished[k])) if finished[k] else None,
+                        steps_per_s=rate,
+                        wall_s=now - t_start,
+                    ),
+                )
+            t_last, step_last = now, st.step
+            sums, counts, finished = [{} for _ in seeds], [{} for _ in seeds], [[] for _ in seeds]
+        if st.step % budget.eval_every == 0 or st.step == budget.steps:
+            records = evaluate_seeds(task, agent, eval_envs, seeds, budget.eval_episodes, st)
+            wall = time.perf_counter() - t_start
+            for s, rec in zip(seeds, records, strict=True):
+                yield s, dataclasses_replace(rec, wall_s=wall)
+    for e in envs + eval_envs:
+        e.close()
+
+
+def evaluate_seeds(
+    task: TaskSpec, agent: Agent, envs: list[Any], seeds: list[int], episodes: int, st: SeedsState
+) -> list[EvalRecord]:
+    """`evaluate` for an agent with a seed axis: episode k of every seed runs in lockstep (seed s's env
+    reset with `eval_reset_seed(s, k)`, as its unbatched run does); a seed whose episode ended waits."""
+    gamma = agent.config.gamma
+    n = len(seeds)
+    out: list[dict[str, list[Any]]] = [
+        {"returns": [], "lengths": [], "successes": [], "biases": []} for _ in seeds
+    ]
+    for ep in range(episodes):
+        obs = np.stack(
+            [env.reset(seed=eval_reset_seed(s, ep))[0] for env, s in zip(envs, seeds, strict=True)]
+        )
+        states: list[list[np.ndarray]] = [[] for _ in seeds]
+        acts: list[list[np.ndarray]] = [[] for _ in seeds]
+        rewards: list[list[float]] = [[] for _ in seeds]
+        success = [False] * n
+        running = [True] * n
+        while any(running):
+            actions = agent.act(obs, explore=False)
+            for k, env in enumerate(envs):
+                if not running[k]:
+                    continue
+                states[k].append(obs[k].copy())
+                acts[k].append(actions[k])
+                o, reward, terminated, truncated, info = env.step(actions[k])
+                rewards[k].append(float(reward))
+                success[k] = success[k] or bool(info.get("success", False))
+                obs[k] = o
+                running[k] = not (terminated or truncated)
+        longest = max(len(x) for x in states)
+        pad_s = np.zeros((n, longest, obs.shape[-1]), dtype=np.float32)
+        pad_a = np.zeros((n, longest, actions.shape[-1]), dtype=np.float32)
+        for k in range(n):
+            pad_s[k, : len(states[k])] = np.stack(states[k])
+            pad_a[k, : len(acts[k])] = np.stack(acts[k])
+        q = agent.q_value(pad_s, pad_a).astype(np.float64)  # [S, longest]
+        for k in range(n):
+            r = np.asarray(rewards[k], dtype=np.float64)
+            out[k]["biases"].append(q[k, : len(r)] - discounted_returns(r, gamma))
+            out[k]["returns"].append(float(np.sum(r)))
+            out[k]["lengths"].append(len(r))
+            out[k]["successes"].append(success[k])
+    return [
+        EvalRecord(
+            step=st.step,
+            updates=st.updates,
+            returns=o["returns"],
+            lengths=o["lengths"],
+            successes=o["successes"] if task.has_success else None,
+            q_bias=float(np.mean(np.concatenate(o["biases"]))),
+            wall_s=0.0,
+        )
+        for o in out
+    ]

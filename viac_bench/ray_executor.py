@@ -41,7 +41,7 @@ from typing import Any
 
 from viac_bench.errors import UsageError
 from viac_bench.executors import DEFAULT_MAX_RETRIES, Attempt, PoolExecutor, WorkerDied
-from viac_bench.runner import Event, Finished, Log, RunOptions, RunSpec, Started, execute_run
+from viac_bench.runner import Event, Finished, Job, Log, RunOptions, Started, execute_job, members
 
 INSTALL_HINT = "--executor ray needs Ray, which is not installed; install it: pip install 'viac-bench[ray]'"
 
@@ -90,15 +90,17 @@ class _StopFlag:
 _DONE = object()
 
 
-def run_attempt(spec: RunSpec, options: RunOptions, flag: Any, number: int) -> Iterator[Event]:
-    """The body of the Ray task: one attempt of one run, its events yielded as `execute_run` emits them.
+def run_attempt(spec: Job, options: RunOptions, flag: Any, number: int) -> Iterator[Event]:
+    """The body of the Ray task: one attempt of one job (a run or a group of seeds), its events yielded as
+    `execute_job` emits them.
 
-    `execute_run` reports through a callback, so it runs in a thread and this generator relays its events.
+    `execute_job` reports through a callback, so it runs in a thread and this generator relays its events.
     """
     import ray
 
     where = node_label()
-    yield Log(spec.key, f"attempt {number} on {where}, worker pid {os.getpid()}")
+    for run in members(spec):
+        yield Log(run.key, f"attempt {number} on {where}, worker pid {os.getpid()}")
     events: queue.Queue[Any] = queue.Queue()
 
     def emit(event: Event) -> None:
@@ -108,9 +110,11 @@ def run_attempt(spec: RunSpec, options: RunOptions, flag: Any, number: int) -> I
 
     def body() -> None:
         try:
-            execute_run(spec, options, emit, lambda: bool(ray.get(flag.is_set.remote())))
-        except BaseException as exc:  # noqa: BLE001 - execute_run never raises for a run's own failure
-            events.put(Finished(spec.key, "failed", f"{type(exc).__name__}: {exc}"))
+            execute_job(spec, options, emit, lambda: bool(ray.get(flag.is_set.remote())))
+        except BaseException as exc:  # noqa: BLE001 - execute_job never raises for a run's own failure
+            events.put(
+                Finished(spec.key, "failed", f"{type(exc).__name__}: {exc}")
+            )  # the job's key: all runs
         finally:
             events.put(_DONE)
 
@@ -259,7 +263,7 @@ class RayExecutor(PoolExecutor):
     def stopping(self) -> bool:
         return self._stop_requested
 
-    def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]:
+    def run(self, specs: Sequence[Job], options: RunOptions) -> Iterator[Event]:
         import ray
 
         if not self._connected:
@@ -270,7 +274,7 @@ class RayExecutor(PoolExecutor):
         options = dataclasses.replace(options, checkpoint_dir=Path(options.checkpoint_dir).resolve())
         return super().run(specs, options)
 
-    def _launch(self, spec: RunSpec, options: RunOptions, number: int) -> Any:
+    def _launch(self, spec: Job, options: RunOptions, number: int) -> Any:
         task = self._task.options(
             num_cpus=self.cpus_per_run,
             num_gpus=self.gpus_per_run,

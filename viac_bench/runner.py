@@ -100,6 +100,61 @@ def grid(
     ]
 
 
+@dataclass(frozen=True)
+class RunGroup:
+    """Runs that differ only by seed, trained together in one process (`viac-bench run --vectorize-seeds`).
+    Each member stays an ordinary run in the store, under its own key."""
+
+    specs: tuple[RunSpec, ...]
+
+    @property
+    def key(self) -> str:
+        """The group's checkpoint name: stable for the same member runs."""
+        blob = ",".join(s.key for s in self.specs)
+        return "seeds-" + hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    @property
+    def label(self) -> str:
+        first = self.specs[0]
+        return f"{first.task.id} {first.agent} seeds {','.join(str(s.seed) for s in self.specs)}"
+
+
+Job = RunSpec | RunGroup
+"""What an executor schedules: one run, or a group of seeds that runs in one worker."""
+
+
+def members(job: Job) -> tuple[RunSpec, ...]:
+    return job.specs if isinstance(job, RunGroup) else (job,)
+
+
+def group_seeds(specs: Sequence[RunSpec], size: int, checkpoint_dir: Path) -> list[Job]:
+    """The runs to do as jobs: runs that share task, agent, config and budget go in groups of up to `size`
+    seeds (in plan order); a run with a checkpoint of its own resumes alone, and so does a lone seed."""
+    if size <= 1:
+        return list(specs)
+    buckets: dict[str, list[RunSpec]] = {}
+    jobs: list[Job | list[RunSpec]] = []
+    for s in specs:
+        if checkpoint_path(checkpoint_dir, s.key).exists():
+            jobs.append(s)
+            continue
+        shape = json.dumps(
+            [s.task.id, s.agent, s.config, _budget_fields(s.budget)], sort_keys=True, default=str
+        )
+        bucket = buckets.get(shape)
+        if bucket is None or len(bucket) == size:
+            bucket = buckets[shape] = []
+            jobs.append(bucket)
+        bucket.append(s)
+    out: list[Job] = []
+    for j in jobs:
+        if isinstance(j, list):
+            out.append(j[0] if len(j) == 1 else RunGroup(tuple(j)))
+        else:
+            out.append(j)
+    return out
+
+
 # --- events (worker -> driver) -------------------------------------------------------------------------
 
 
@@ -164,6 +219,8 @@ class RunOptions:
     keep_checkpoints: bool = False
     """Keep a completed run's last checkpoint (it holds the replay buffer: often large)."""
     device: str | None = None
+    vectorize_seeds: int = 1
+    """Seeds of one (task, agent) trained together in one process (`group_seeds`); 1: each run alone."""
 
 
 def default_checkpoint_every(budget: Budget) -> int:
@@ -269,19 +326,90 @@ def execute_run(
 ) -> None:
     """Run (or resume) one run, reporting through `emit`. Never raises for a run's own failure: an env
     exception, a NaN/inf or a diverged value becomes `Finished(failed)` with the error and the env step."""
+    from viac_bench import loop
+
+    def start() -> Any:
+        return loop.new_state(spec.task, spec.agent, spec.seed, spec.budget)
+
+    def records(state: Any) -> Iterator[tuple[int, Any]]:
+        run = loop.run_one(
+            spec.task, spec.agent, spec.seed, spec.budget, train_every=options.train_every, state=state
+        )
+        return ((spec.seed, r) for r in run)
+
+    _execute(spec.key, {spec.seed: spec.key}, spec.budget, options, emit, should_stop, start, records)
+
+
+def execute_group(
+    group: RunGroup,
+    options: RunOptions,
+    emit: Callable[[Event], None],
+    should_stop: Callable[[], bool] = lambda: False,
+) -> None:
+    """Run (or resume) the runs of `group` in lockstep in this process (`viac_bench.loop.run_seeds`), each
+    reported under its own run key as if it ran alone. The group checkpoints as one (under its group key);
+    a failure of one seed (an env exception, a diverged value) fails every run of the group, since they
+    share one process and one optimizer step."""
+    from viac_bench import loop
+
+    first = group.specs[0]
+    seeds = [s.seed for s in group.specs]
+
+    def start() -> Any:
+        return loop.new_seeds_state(first.task, first.agent, seeds, first.budget)
+
+    def records(state: Any) -> Iterator[tuple[int, Any]]:
+        return loop.run_seeds(
+            first.task, first.agent, seeds, first.budget, train_every=options.train_every, state=state
+        )
+
+    keys = {s.seed: s.key for s in group.specs}
+    _execute(group.key, keys, first.budget, options, emit, should_stop, start, records)
+
+
+def execute_job(
+    job: Job,
+    options: RunOptions,
+    emit: Callable[[Event], None],
+    should_stop: Callable[[], bool] = lambda: False,
+) -> None:
+    """What an executor's worker calls: `execute_run` for a RunSpec, `execute_group` for a RunGroup."""
+    if isinstance(job, RunGroup):
+        execute_group(job, options, emit, should_stop)
+    else:
+        execute_run(job, options, emit, should_stop)
+
+
+def _execute(
+    ckpt_key: str,
+    keys: dict[int, str],
+    budget: Budget,
+    options: RunOptions,
+    emit: Callable[[Event], None],
+    should_stop: Callable[[], bool],
+    start: Callable[[], Any],
+    records: Callable[[Any], Iterator[tuple[int, Any]]],
+) -> None:
+    """The worker side of one run or one group of seeds (`keys`: seed -> run key): checkpoint, resume,
+    relay records as events, stop on request, turn failures into `Finished(failed)` for every run."""
     import torch
 
     from viac_bench import loop
     from viac_bench.provenance import provenance
 
     torch.set_num_threads(max(1, options.torch_threads))
-    key, budget = spec.key, spec.budget
-    path = checkpoint_path(options.checkpoint_dir, key)
+    path = checkpoint_path(options.checkpoint_dir, ckpt_key)
     every = options.checkpoint_every or default_checkpoint_every(budget)
+    last_seed = list(keys)[-1]
     state = None
     step = 0
+
+    def finish(status: str, error: str | None = None, at: int | None = None) -> None:
+        for key in keys.values():
+            emit(Finished(key, status, error, at))
+
     try:
-        state = loop.new_state(spec.task, spec.agent, spec.seed, budget)
+        state = start()
         ckpt = load_checkpoint(path)
         wall0 = 0.0
         if ckpt is not None:
@@ -289,45 +417,42 @@ def execute_run(
             _set_global_rng_state(ckpt["globals"])
             wall0 = float(ckpt["wall_s"])
         else:
-            _seed_globals(spec.seed)
+            _seed_globals(next(iter(keys)))
         step = state.step
-        emit(Started(key, platform.node(), step, provenance(options.torch_threads, options.device)))
-        if ckpt is not None:
-            emit(
-                Log(
-                    key,
-                    f"resumed from the checkpoint at step {step}; the training env starts a fresh episode",
-                )
-            )
+        for key in keys.values():
+            emit(Started(key, platform.node(), step, provenance(options.torch_threads, options.device)))
+            if ckpt is not None:
+                msg = f"resumed from the checkpoint at step {step}; the training env starts a fresh episode"
+                emit(Log(key, msg))
 
         def checkpoint(wall_s: float) -> None:
             payload = {
                 "format": CHECKPOINT_FORMAT,
-                "key": key,
+                "key": ckpt_key,
                 "step": state.step,
                 "wall_s": wall_s,
                 "run": state.state_dict(),
                 "globals": _global_rng_state(),
             }
             save_checkpoint(path, payload)
-            emit(Checkpointed(key, state.step))
+            for key in keys.values():
+                emit(Checkpointed(key, state.step))
 
         wall = wall0
-        for record in loop.run_one(
-            spec.task, spec.agent, spec.seed, budget, train_every=options.train_every, state=state
-        ):
+        for seed, record in records(state):
+            key = keys[seed]
             step = record.step
             wall = wall0 + record.wall_s
             is_eval = isinstance(record, loop.EvalRecord)
             if is_eval:
-                _check_finite(
-                    {"evaluation return": record.mean_return, "q_bias": record.q_bias}, f"step {step}"
-                )
+                where = f"step {step}" + (f", seed {seed}" if len(keys) > 1 else "")
+                _check_finite({"evaluation return": record.mean_return, "q_bias": record.q_bias}, where)
                 emit(Evaluated(key, record, wall))
             else:
-                _check_finite(record.metrics, f"training, step {step}")
+                where = f"training, step {step}" + (f", seed {seed}" if len(keys) > 1 else "")
+                _check_finite(record.metrics, where)
                 emit(Trained(key, record, wall))
-            if step >= budget.steps:
+            if step >= budget.steps or seed != last_seed:  # a group decides once all its seeds reported
                 continue
             # At an evaluation step the training record comes first: stopping waits for the evaluation,
             # so a resumed run never skips it.
@@ -335,26 +460,27 @@ def execute_run(
             if stop or (is_eval and step % every == 0):
                 checkpoint(wall)
             if stop:
-                emit(Finished(key, "interrupted", "stopped by the user", step))
+                finish("interrupted", "stopped by the user", step)
                 return
         if options.keep_checkpoints:
             checkpoint(wall)
         else:
             path.unlink(missing_ok=True)
-        emit(Finished(key, "completed"))
+        finish("completed")
     except Exception as exc:  # noqa: BLE001 - one run's failure never takes the others down
         at = state.step if state is not None else step
-        emit(Finished(key, "failed", f"{type(exc).__name__}: {exc}", at))
+        finish("failed", f"{type(exc).__name__}: {exc}", at)
 
 
 # --- executors ------------------------------------------------------------------------------------------
 
 
 class Executor(Protocol):
-    """Runs RunSpecs somewhere and streams their events back to the driver, in any order across runs and
-    in order within a run. Every run handed to `run` ends with exactly one `Finished` event."""
+    """Runs jobs (RunSpecs, or RunGroups of seeds) somewhere and streams their events back to the driver, in
+    any order across runs and in order within a run. Every run handed to `run` (each member of a group)
+    ends with exactly one `Finished` event."""
 
-    def run(self, specs: Sequence[RunSpec], options: RunOptions) -> Iterator[Event]: ...
+    def run(self, jobs: Sequence[Job], options: RunOptions) -> Iterator[Event]: ...
 
     def cancel(self) -> None:
         """Ask every active run to checkpoint and stop (Ctrl-C); `run` keeps yielding until they have."""
@@ -422,6 +548,10 @@ def drive(
         todo.append(s)
 
     pending = {s.key for s in todo}
+    jobs = group_seeds(todo, options.vectorize_seeds, options.checkpoint_dir)
+    if force:  # a group's checkpoint, like a run's, is not resumed by a rerun
+        for job in jobs:
+            checkpoint_path(options.checkpoint_dir, job.key).unlink(missing_ok=True)
 
     def on_sigint(signum: int, frame: Any) -> None:
         if summary.stop_requested:  # a second Ctrl-C: abort now
@@ -434,7 +564,7 @@ def drive(
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, on_sigint) if in_main else None
     try:
-        for event in executor.run(todo, options):
+        for event in executor.run(jobs, options):
             _record(store, by_key[event.key], event, summary)
             if isinstance(event, Finished):
                 pending.discard(event.key)

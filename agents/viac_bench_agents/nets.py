@@ -1,16 +1,19 @@
 """Ensembles of MLPs as batched matmuls, and the pieces TD3 and SAC share (Adam, clones, state).
 
 An `EnsembleMLP` holds E independent MLPs as weights [E, in, out] and evaluates all of them with one
-`torch.baddbmm` per layer: the twin critics are one E=2 ensemble (one matmul per layer for both), an actor
-is E=1. A leading seed axis (the speed issue: S seeds in one process) becomes E = S * 2 critics and E = S
-actors without changing the agents. Every network can also run with parameters passed in (`forward_with`):
-`pg` evaluates an improved copy of the actor that way, and the actor loss reads the critics through detached
-weights, so it builds no gradient for critic weights.
+`torch.baddbmm` per layer. Agents carry a leading seed axis S everywhere (S = 1 for an ordinary run; S > 1
+when `--vectorize-seeds` trains S seeds in one process): the actor is an E = S ensemble and the twin critics
+one E = 2S ensemble, ordered critic-major (member c * S + s is critic c of seed s), so both critics of all
+seeds are one matmul per layer and the first critics alone are the contiguous slice [:S]. Members never mix,
+so each seed's numbers are those of its own unbatched run (up to float reassociation). Every network can
+also run with parameters passed in (`forward_with`): `pg` evaluates an improved copy of the actor that way,
+and the actor loss reads the critics through detached weights, so it builds no gradient for critic weights.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -18,23 +21,44 @@ from typing import Any
 import torch
 from torch import nn
 
+from viac_bench.buffer import Batch
+
 
 class EnsembleMLP(nn.Module):
     """E MLPs `in -> hidden... -> out`, ReLU between layers: input [E or 1, *lead, in] -> [E, *lead, out]."""
 
-    def __init__(self, members: int, sizes: Sequence[int], generator: torch.Generator) -> None:
+    def __init__(
+        self, members: int, sizes: Sequence[int], generators: Sequence[torch.Generator], groups: int = 1
+    ) -> None:
+        """`members` = groups x len(generators) MLPs; seed s's `groups` members are drawn from generators[s],
+        in the order an unbatched (one-generator) ensemble draws them, and placed group-major (g * S + s)."""
         super().__init__()
+        seeds = len(generators)
+        if members != groups * seeds:
+            raise ValueError(f"members={members} must be groups={groups} x seeds={seeds}")
         self.members, self.sizes = members, tuple(sizes)
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
-            # torch.nn.Linear's default init, U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and biases,
-            # as in Fujimoto's TD3 and SB3; drawn from the agent's own generator.
-            bound = 1.0 / math.sqrt(fan_in)
-            w = torch.empty(members, fan_in, fan_out).uniform_(-bound, bound, generator=generator)
-            b = torch.empty(members, 1, fan_out).uniform_(-bound, bound, generator=generator)
+        draws = [self._draw(groups, sizes, g) for g in generators]  # per seed: [(w, b) per layer]
+        for layer in range(len(sizes) - 1):
+            w = torch.stack([d[layer][0] for d in draws], dim=1).flatten(0, 1)  # [G, S, ..] -> [G * S, ..]
+            b = torch.stack([d[layer][1] for d in draws], dim=1).flatten(0, 1)
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
+
+    @staticmethod
+    def _draw(
+        groups: int, sizes: Sequence[int], generator: torch.Generator
+    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        out = []
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            # torch.nn.Linear's default init, U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and biases,
+            # as in Fujimoto's TD3 and SB3; drawn from the seed's own generator.
+            bound = 1.0 / math.sqrt(fan_in)
+            w = torch.empty(groups, fan_in, fan_out).uniform_(-bound, bound, generator=generator)
+            b = torch.empty(groups, 1, fan_out).uniform_(-bound, bound, generator=generator)
+            out.append((w, b))
+        return out
 
     def params(self) -> list[torch.Tensor]:
         """Weights and biases interleaved, the order `forward_with` takes."""
@@ -63,11 +87,15 @@ def batched_mlp(params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor
 
 
 class TwinCritic(nn.Module):
-    """Two Q-networks as one E=2 ensemble: [2, *lead] for obs [*lead, o] and actions [*lead, a]."""
+    """Two Q-networks per seed as one E=2S ensemble: [2, S, *lead] for obs [S, *lead, o] and actions
+    [S, *lead, a] (obs and actions broadcast over *lead)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], generator: torch.Generator) -> None:
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden: Sequence[int], generators: Sequence[torch.Generator]
+    ) -> None:
         super().__init__()
-        self.net = EnsembleMLP(2, [obs_dim + act_dim, *hidden, 1], generator)
+        self.seeds = len(generators)
+        self.net = EnsembleMLP(2 * self.seeds, [obs_dim + act_dim, *hidden, 1], generators, groups=2)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.forward_with(self.net.params(), obs, action)
@@ -75,17 +103,17 @@ class TwinCritic(nn.Module):
     def forward_with(
         self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor
     ) -> torch.Tensor:
-        lead = torch.broadcast_shapes(
-            obs.shape[:-1], action.shape[:-1]
-        )  # obs [1, B, o] meets actions [n, B, a]
-        obs = obs.expand(*lead, obs.shape[-1])
-        action = action.expand(*lead, action.shape[-1])
-        x = torch.cat([obs, action], dim=-1).unsqueeze(0)
-        return self.net.forward_with(params, x).squeeze(-1)
+        lead = torch.broadcast_shapes(obs.shape[:-1], action.shape[:-1])  # [S, 1, B] meets [S, n, B]
+        x = torch.cat([obs.expand(*lead, obs.shape[-1]), action.expand(*lead, action.shape[-1])], dim=-1)
+        groups = params[0].shape[0] // self.seeds  # 2: both critics; 1: the first alone
+        if self.seeds > 1:  # members are critic-major: repeat the inputs once per critic (S = 1: broadcast)
+            x = x.unsqueeze(0).expand(groups, *x.shape).reshape(groups * self.seeds, *lead[1:], x.shape[-1])
+        return self.net.forward_with(params, x).reshape(groups, *lead)
 
     def q1(self, obs: torch.Tensor, action: torch.Tensor, detach_weights: bool = True) -> torch.Tensor:
-        """The first critic alone, [*lead]; with `detach_weights` gradients reach only `obs` and `action`."""
-        params = [p[:1].detach() if detach_weights else p[:1] for p in self.net.params()]
+        """The first critic alone, [S, *lead]; with `detach_weights` gradients reach only obs and action."""
+        s = self.seeds
+        params = [p[:s].detach() if detach_weights else p[:s] for p in self.net.params()]
         return self.forward_with(params, obs, action)[0]
 
     def both_detached(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -129,3 +157,75 @@ def clone_tree(tree: Any) -> Any:
 def as_batch(x: Any) -> torch.Tensor:
     """A float32 tensor from a numpy array or a tensor (no copy where the dtype already fits)."""
     return torch.as_tensor(x, dtype=torch.float32)
+
+
+class SeedAxis:
+    """The seed axis an agent carries: one generator per seed, the S-leading reshapes and per-seed noise.
+
+    An ordinary run is S = 1 and keeps the public shapes of `viac_bench.api.Agent` (act on [obs_dim],
+    update on a [B] batch, float metrics); with S > 1 every public input and output gains a leading [S]
+    axis and metrics are lists of S floats.
+    """
+
+    def __init__(self, seed: int | Sequence[int]) -> None:
+        seeds = [int(seed)] if isinstance(seed, int) else [int(s) for s in seed]
+        if not seeds:
+            raise ValueError("an agent needs at least one seed")
+        self.seeds = seeds
+        self.size = len(seeds)
+        self.gens = [torch.Generator().manual_seed(s) for s in seeds]
+
+    def lead(self, x: torch.Tensor, feature_dims: int = 1) -> torch.Tensor:
+        """x with the seed axis first: [S, -1, *features] (a view; S = 1 adds the axis)."""
+        return x.reshape(self.size, -1, *x.shape[x.dim() - feature_dims :])
+
+    def batch(self, batch: Batch) -> Batch:
+        """A [B] batch as [1, B] for S = 1; an [S, B] batch unchanged."""
+        if batch.reward.dim() == 2:
+            return batch
+        return Batch(**{f.name: getattr(batch, f.name).unsqueeze(0) for f in dataclasses.fields(batch)})
+
+    def randn(self, shape: Sequence[int]) -> torch.Tensor:
+        """Standard normal noise [S, *shape[1:]]: seed s's slice drawn from seed s's generator, so it is
+        the noise its unbatched run draws."""
+        if self.size == 1:
+            return torch.randn(tuple(shape), generator=self.gens[0])
+        return torch.stack([torch.randn(tuple(shape[1:]), generator=g) for g in self.gens])
+
+    @torch.no_grad()
+    def loss_per_seed(
+        self, loss_fn: Any, total: torch.Tensor, q: torch.Tensor, target: torch.Tensor
+    ) -> torch.Tensor:
+        """The critic loss of each seed [S] (for metrics): `total` itself when S = 1, else `loss_fn` on each
+        seed's TD errors [2, 1, B] (q [2, S, B], target [S, B])."""
+        if self.size == 1:
+            return total.detach().reshape(1)
+        td = target.unsqueeze(0) - q.detach()
+        return torch.stack([loss_fn(td[:, s : s + 1]) for s in range(self.size)])
+
+    def per_seed(self, x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        """A per-seed value [S] shaped to broadcast against `like` [S, ...]."""
+        return x.reshape(self.size, *([1] * (like.dim() - 1)))
+
+    def metrics(self, values: dict[str, torch.Tensor]) -> dict[str, Any]:
+        """Per-seed metric tensors [S] as floats (S = 1) or lists of S floats (one `tolist` for all)."""
+        keys = list(values)
+        rows = torch.stack([values[k].detach().reshape(self.size).float() for k in keys]).tolist()
+        if self.size == 1:
+            return {k: row[0] for k, row in zip(keys, rows, strict=True)}
+        return dict(zip(keys, rows, strict=True))
+
+    def state_dict(self) -> list[torch.Tensor]:
+        return [g.get_state() for g in self.gens]
+
+    def load_state_dict(self, state: Any) -> None:
+        states = [state] if isinstance(state, torch.Tensor) else list(state)  # one tensor: older checkpoints
+        if len(states) != self.size:
+            raise ValueError(f"checkpoint has RNG state for {len(states)} seeds, this agent has {self.size}")
+        for g, st in zip(self.gens, states, strict=True):
+            g.set_state(st)
+
+
+def mean_per_seed(x: torch.Tensor) -> torch.Tensor:
+    """[S, ...] -> [S]: the mean over everything but the seed axis."""
+    return x.reshape(x.shape[0], -1).mean(dim=1)

@@ -1,7 +1,10 @@
 """The value-improvement operators: how the critic target's next-state value and the critic loss are built.
 
 Each works with every algorithm through the `viac_bench.api.ValueModel` the agent offers (TD3 and SAC
-alike). Definitions follow the VIAC paper (arXiv 2406.01423); where its public code differs, the code's
+alike). Shapes are read from the right: the batch axis is last, candidates the one before it, and any
+leading axes (the seed axis of batched seeds) are carried through untouched.
+
+Definitions follow the VIAC paper (arXiv 2406.01423); where its public code differs, the code's
 variant is an option named in the docstring.
 
 - `none`: the algorithm's own target: one target-policy action at s', min of the twin target critics (SAC:
@@ -19,7 +22,7 @@ from typing import Any
 
 import torch
 
-from viac_bench.api import OperatorPlugin, ValueModel, check_range
+from viac_bench.api import OperatorPlugin, UsageError, ValueModel, check_range
 from viac_bench.buffer import Batch
 from viac_bench.targets import expectile_loss
 
@@ -27,14 +30,14 @@ from viac_bench.targets import expectile_loss
 def default_next_value(
     model: ValueModel, next_obs: torch.Tensor, policy: list[torch.Tensor] | None = None
 ) -> torch.Tensor:
-    """V(s') from one fresh target-policy action: soft_value(min(Q1', Q2')(s', a'), log pi(a'|s')), [B]."""
-    action, logp = model.target_actions(next_obs, 1, policy)
-    q = model.target_q(next_obs.unsqueeze(0), action).min(dim=0).values
-    return model.soft_value(q, logp)[0]
+    """V(s') [.., B] from one fresh target-policy action: soft_value(min(Q1', Q2')(s', a'), log pi(a'|s'))."""
+    action, logp = model.target_actions(next_obs, 1, policy)  # [.., 1, B, A]
+    q = model.target_q(next_obs.unsqueeze(-3), action).min(dim=0).values  # [.., 1, B]
+    return model.soft_value(q, logp).squeeze(-2)
 
 
 def mse_loss(td_error: torch.Tensor) -> torch.Tensor:
-    """Sum over critics of the mean squared TD error (Fujimoto's TD3: mse(Q1) + mse(Q2))."""
+    """Sum over critics (and seeds) of the mean squared TD error (Fujimoto's TD3: mse(Q1) + mse(Q2))."""
     return td_error.square().mean(dim=-1).sum()
 
 
@@ -95,12 +98,15 @@ class Expectile(_Stateless):
         return default_next_value(model, batch.next_obs)
 
     def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        # expectile_loss averages over critics and batch alike; x n_critics makes it a sum over critics of
+        # expectile_loss averages over critics (and seeds) and batch alike; x their number makes it a sum of
         # per-critic means, the same scale as `mse_loss` (tau=0.5 is then exactly half of it).
-        return expectile_loss(td_error, self.config.tau) * td_error.shape[0]
+        return expectile_loss(td_error, self.config.tau) * (td_error.numel() // td_error.shape[-1])
 
 
 # --- best of n ------------------------------------------------------------------------------------
+
+
+RANK_PRECISIONS = ("bf16", "fp32")
 
 
 @dataclass(frozen=True)
@@ -110,9 +116,18 @@ class BonConfig:
     resample: bool = False
     """The public code's variant: re-noise the best candidate (TD3: fresh clipped target noise) and bootstrap
     from that action instead of from the best candidate's value (the paper's definition)."""
+    rank: str = "bf16"
+    """Precision in which the n candidates are ranked: `bf16` (autocast; on CPUs with AMX/AVX512-BF16 and on
+    GPUs several times faster than fp32 for the n x B critic evaluations, which dominate the update) or
+    `fp32`. The bootstrap value is always the fp32 min-Q (soft value) of the chosen action, so bf16 can only
+    change which of two near-tied candidates is taken, never the precision of the target."""
 
     def __post_init__(self) -> None:
         check_range("bon", "n", self.n, 1)
+        if self.rank not in RANK_PRECISIONS:
+            raise UsageError(
+                f"bon: rank={self.rank!r} is not a precision; valid: {', '.join(RANK_PRECISIONS)}"
+            )
 
 
 class BestOfN(_Stateless):
@@ -126,16 +141,18 @@ class BestOfN(_Stateless):
 
     @torch.no_grad()
     def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
-        s = batch.next_obs
-        actions, logp = model.target_actions(s, self.config.n)  # [n, B, A], [n, B] | None
-        q = model.target_q(s.unsqueeze(0), actions).min(dim=0).values  # [n, B]
-        best = q.argmax(dim=0)  # [B]
-        cols = torch.arange(s.shape[0])
-        if self.config.resample:
-            a = model.renoise(actions[best, cols])  # [B, A]
-            q_a = model.target_q(s, a).min(dim=0).values
-            return model.soft_value(q_a, None if logp is None else logp[best, cols])
-        return model.soft_value(q[best, cols], None if logp is None else logp[best, cols])
+        s, cfg = batch.next_obs, self.config
+        actions, logp = model.target_actions(s, cfg.n)  # [.., n, B, A], [.., n, B] | None
+        with torch.autocast(s.device.type, dtype=torch.bfloat16, enabled=cfg.rank == "bf16"):
+            q = model.target_q(s.unsqueeze(-3), actions).min(dim=0).values  # [.., n, B]
+        best = q.argmax(dim=-2, keepdim=True)  # [.., 1, B]
+        logp_best = None if logp is None else logp.gather(-2, best).squeeze(-2)
+        if not cfg.resample and cfg.rank == "fp32":
+            return model.soft_value(q.gather(-2, best).squeeze(-2), logp_best)
+        chosen = actions.gather(-3, best.unsqueeze(-1).expand(*best.shape, actions.shape[-1])).squeeze(-3)
+        if cfg.resample:
+            chosen = model.renoise(chosen)  # [.., B, A]
+        return model.soft_value(model.target_q(s, chosen).min(dim=0).values, logp_best)
 
     def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
         return mse_loss(td_error)

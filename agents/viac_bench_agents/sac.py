@@ -5,6 +5,9 @@ the target from, the update (in Stable-Baselines3's order: temperature, critics,
 checkpointing. The critic target is the marked `td_target` line in `update`; the operator hook is the line
 above it. Its soft next-state value includes -alpha * log pi for every operator (for `bon`, the soft value
 of the selected action). With `expectile` this is the paper's VI-SAC; `bon` and `pg` on SAC are new here.
+
+Shapes carry a leading seed axis S (nets.SeedAxis; S = 1 for an ordinary run), the temperature is one per
+seed, and losses sum per-seed means, so seed s moves exactly as its own unbatched run would.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from viac_bench.targets import polyak_update, td_target
 from viac_bench_agents.config import OffPolicyConfig
 from viac_bench_agents.nets import (
     EnsembleMLP,
+    SeedAxis,
     TwinCritic,
     adam,
     as_batch,
@@ -30,6 +34,7 @@ from viac_bench_agents.nets import (
     clone_tree,
     frozen_copy,
     load_optimizer_state,
+    mean_per_seed,
     optimizer_state,
 )
 
@@ -54,14 +59,19 @@ class SACConfig(OffPolicyConfig):
 class SAC:
     """Twin soft critics, a tanh-squashed Gaussian actor, a learned temperature; targets move every update."""
 
-    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, operator: Operator, seed: int) -> None:
+    supports_seed_axis = True
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, config: SACConfig, operator: Operator, seed: int | list[int]
+    ) -> None:
         self.config, self.operator = config, operator
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.gen = torch.Generator().manual_seed(int(seed))
-        self.actor = EnsembleMLP(1, [obs_dim, *config.hidden, 2 * act_dim], self.gen)  # mean | log_std
-        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, self.gen)
+        self.seed_axis = SeedAxis(seed)
+        gens, n_seeds = self.seed_axis.gens, self.seed_axis.size
+        self.actor = EnsembleMLP(n_seeds, [obs_dim, *config.hidden, 2 * act_dim], gens)  # mean | log_std
+        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens)
         self.critic_target = frozen_copy(self.critic)
-        self.log_alpha = torch.tensor(math.log(config.alpha_init), requires_grad=True)
+        self.log_alpha = torch.full((n_seeds,), math.log(config.alpha_init), requires_grad=True)
         self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
         self.actor_opt = adam(self.actor.params(), config.lr)
         self.critic_opt = adam(self.critic.net.params(), config.lr)
@@ -72,16 +82,19 @@ class SAC:
 
     # --- the policy ------------------------------------------------------------------------------
     def _gaussian(self, params: list[torch.Tensor], obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = batched_mlp(params, obs.unsqueeze(0))[0].chunk(2, dim=-1)
+        mean, log_std = batched_mlp(params, obs).chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def _sample(
         self, params: list[torch.Tensor], obs: torch.Tensor, n: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A reparameterized sample tanh(mean + std * eps) and its log-prob: [(n,) *lead, A], [(n,) *lead]."""
+        """A reparameterized sample tanh(mean + std * eps) and its log-prob for obs [S, *lead, o]:
+        [S, *lead, A] and [S, *lead]; with n, n samples each: [S, n, *lead, A] and [S, n, *lead]."""
         mean, log_std = self._gaussian(params, obs)
-        shape = mean.shape if n is None else (n, *mean.shape)
-        eps = torch.randn(shape, generator=self.gen)
+        if n is not None:
+            mean, log_std = mean.unsqueeze(1), log_std.unsqueeze(1)
+            mean = mean.expand(mean.shape[0], n, *mean.shape[2:])
+        eps = self.seed_axis.randn(mean.shape)
         u = mean + log_std.exp() * eps
         # log N(u; mean, std) - log|d tanh(u)/du|, the latter as 2 (log 2 - u - softplus(-2u)) (stable form)
         logp = (-0.5 * eps.square() - log_std - _HALF_LOG_2PI).sum(-1)
@@ -92,13 +105,16 @@ class SAC:
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         x = as_batch(obs)
         if explore:
-            return self._sample(self.actor.params(), x)[0].numpy()
-        return torch.tanh(self._gaussian(self.actor.params(), x)[0]).numpy()
+            a = self._sample(self.actor.params(), self.seed_axis.lead(x))[0]
+        else:
+            a = torch.tanh(self._gaussian(self.actor.params(), self.seed_axis.lead(x))[0])
+        return a.reshape(*x.shape[:-1], self.act_dim).numpy()
 
     @torch.no_grad()
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """min(Q1, Q2)(s, a), without the entropy bonus."""
-        return self.critic(as_batch(obs), as_batch(action)).min(dim=0).values.numpy()
+        o, a, lead = as_batch(obs), as_batch(action), self.seed_axis.lead
+        return self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]).numpy()
 
     # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
     def target_actions(
@@ -110,7 +126,7 @@ class SAC:
         return self.critic_target(obs, action)
 
     def soft_value(self, q: torch.Tensor, logp: torch.Tensor | None) -> torch.Tensor:
-        return q if logp is None else q - self.alpha * logp
+        return q if logp is None else q - self.seed_axis.per_seed(self.alpha, logp) * logp
 
     def renoise(self, action: torch.Tensor) -> torch.Tensor:
         return action  # candidates are already policy samples; SAC has no separate target noise
@@ -123,48 +139,53 @@ class SAC:
 
     def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
         a, logp = self._sample(policy, obs)
-        return (self.alpha * logp - self.critic_target.q1(obs, a)).mean()
+        alpha = self.seed_axis.per_seed(self.alpha, logp)
+        return mean_per_seed(alpha * logp - self.critic_target.q1(obs, a)).sum()
 
     # --- learning ----------------------------------------------------------------------------------
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update(self, batch: Batch) -> dict[str, Any]:
+        """One update; metrics are floats (S = 1) or lists of one float per seed."""
         cfg = self.config
         self.updates += 1
+        batch = self.seed_axis.batch(batch)  # [S, B, ...]
 
-        self.alpha = self.log_alpha.detach().exp()
+        self.alpha = self.log_alpha.detach().exp()  # [S]
+        alpha = self.seed_axis.per_seed(self.alpha, batch.reward)  # [S, 1]
         a_pi, logp_pi = self._sample(self.actor.params(), batch.obs)
-        metrics = {"alpha": self.alpha.item()}
+        metrics = {"alpha": self.alpha}
         if cfg.autotune:
-            alpha_loss = -(self.log_alpha * (logp_pi.detach() + self.target_entropy)).mean()
+            log_alpha = self.seed_axis.per_seed(self.log_alpha, batch.reward)
+            alpha_loss = -(log_alpha * (logp_pi.detach() + self.target_entropy)).mean(dim=-1)
             self.alpha_opt.zero_grad(set_to_none=True)
-            alpha_loss.backward()
+            alpha_loss.sum().backward()
             self.alpha_opt.step()
-            metrics["alpha_loss"] = alpha_loss.item()
+            metrics["alpha_loss"] = alpha_loss
 
         next_value = self.operator.next_value(self, batch).detach()  # operator hook: soft V(s')
         target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
-        q = self.critic(batch.obs, batch.action)  # [2, B]
-        critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)
+        q = self.critic(batch.obs, batch.action)  # [2, S, B]
+        critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics and seeds
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
 
         # The updated critics, read through detached weights: no gradient for critic weights here.
         q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
-        actor_loss = (self.alpha * logp_pi - q_pi).mean()
+        actor_loss = (alpha * logp_pi - q_pi).mean(dim=-1)
         self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        actor_loss.sum().backward()
         self.actor_opt.step()
         polyak_update(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.polyak)
 
         metrics.update(
-            critic_loss=critic_loss.item(),
-            actor_loss=actor_loss.item(),
-            target_mean=target.mean().item(),
-            bootstrap_mean=next_value.mean().item(),
-            q_mean=q.detach().mean().item(),
-            entropy=-logp_pi.detach().mean().item(),
+            critic_loss=self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, q, target),
+            actor_loss=actor_loss,
+            target_mean=mean_per_seed(target),
+            bootstrap_mean=mean_per_seed(next_value),
+            q_mean=mean_per_seed(q.detach().transpose(0, 1)),
+            entropy=-mean_per_seed(logp_pi.detach()),
         )
-        return metrics
+        return self.seed_axis.metrics(metrics)
 
     # --- checkpointing ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -174,19 +195,19 @@ class SAC:
             "optimizers": {k: optimizer_state(getattr(self, k)) for k in _OPTS},
             "operator": clone_tree(self.operator.state_dict()),
             "updates": self.updates,
-            "rng": self.gen.get_state(),
+            "rng": self.seed_axis.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for k in _NETS:
             getattr(self, k).load_state_dict(state["nets"][k])
         with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
+            self.log_alpha.copy_(state["log_alpha"].reshape(self.log_alpha.shape))  # older: a scalar
         for k in _OPTS:
             load_optimizer_state(getattr(self, k), state["optimizers"][k])
         self.operator.load_state_dict(state["operator"])
         self.updates = int(state["updates"])
-        self.gen.set_state(state["rng"])
+        self.seed_axis.load_state_dict(state["rng"])
         self.alpha = self.log_alpha.detach().exp()
 
 

@@ -4,6 +4,10 @@ Read top to bottom: config, networks, acting, the pieces the operator builds the
 and checkpointing. The critic target is the marked `td_target` line in `update`; the operator hook is the
 line above it (viac_bench.api.Operator). With the `none` operator this is plain TD3; with `expectile` it
 is the paper's VI-TD3.
+
+Shapes carry a leading seed axis S (nets.SeedAxis): S = 1 for an ordinary run, S > 1 when several seeds
+train in one process; every mean over the batch is per seed and losses sum over seeds, so seed s moves
+exactly as its own unbatched run would.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from viac_bench.targets import polyak_update, td_target
 from viac_bench_agents.config import OffPolicyConfig
 from viac_bench_agents.nets import (
     EnsembleMLP,
+    SeedAxis,
     TwinCritic,
     adam,
     as_batch,
@@ -27,6 +32,7 @@ from viac_bench_agents.nets import (
     clone_tree,
     frozen_copy,
     load_optimizer_state,
+    mean_per_seed,
     optimizer_state,
 )
 
@@ -53,12 +59,17 @@ class TD3Config(OffPolicyConfig):
 class TD3:
     """Twin critics, a deterministic tanh actor, delayed actor and target updates, target policy smoothing."""
 
-    def __init__(self, obs_dim: int, act_dim: int, config: TD3Config, operator: Operator, seed: int) -> None:
+    supports_seed_axis = True
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, config: TD3Config, operator: Operator, seed: int | list[int]
+    ) -> None:
         self.config, self.operator = config, operator
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.gen = torch.Generator().manual_seed(int(seed))  # every random draw of this agent
-        self.actor = EnsembleMLP(1, [obs_dim, *config.hidden, act_dim], self.gen)
-        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, self.gen)
+        self.seed_axis = SeedAxis(seed)  # one generator per seed: every random draw of this agent
+        gens, n_seeds = self.seed_axis.gens, self.seed_axis.size
+        self.actor = EnsembleMLP(n_seeds, [obs_dim, *config.hidden, act_dim], gens)
+        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens)
         self.actor_target = frozen_copy(self.actor)
         self.critic_target = frozen_copy(self.critic)
         self.actor_opt = adam(self.actor.params(), config.lr)
@@ -69,32 +80,34 @@ class TD3:
     # --- the policy ------------------------------------------------------------------------------
     @staticmethod
     def _pi(params: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
-        """The deterministic policy tanh(MLP(obs)): [*lead, act_dim] for obs [*lead, obs_dim]."""
-        return torch.tanh(batched_mlp(params, obs.unsqueeze(0))[0])
+        """The deterministic policy tanh(MLP(obs)): [S, *lead, act_dim] for obs [S, *lead, obs_dim]."""
+        return torch.tanh(batched_mlp(params, obs))
 
     def _noise(self, shape: torch.Size | tuple[int, ...], std: float, clip: float | None) -> torch.Tensor:
-        noise = torch.randn(shape, generator=self.gen) * std
+        noise = self.seed_axis.randn(shape) * std
         return noise if clip is None else noise.clamp(-clip, clip)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        a = self._pi(self.actor.params(), as_batch(obs))
+        x = as_batch(obs)
+        a = self._pi(self.actor.params(), self.seed_axis.lead(x))
         if explore:
             a = (a + self._noise(a.shape, self.config.exploration_noise, None)).clamp(-1.0, 1.0)
-        return a.numpy()
+        return a.reshape(*x.shape[:-1], self.act_dim).numpy()
 
     @torch.no_grad()
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """min(Q1, Q2)(s, a): the value the target bootstraps from."""
-        return self.critic(as_batch(obs), as_batch(action)).min(dim=0).values.numpy()
+        o, a, lead = as_batch(obs), as_batch(action), self.seed_axis.lead
+        return self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]).numpy()
 
     # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, None]:
         params = self.actor_target.params() if policy is None else policy
-        a = self._pi(params, next_obs).expand(n, *next_obs.shape[:-1], self.act_dim)
-        return self.renoise(a), None
+        a = self._pi(params, next_obs).unsqueeze(-3)  # [S, 1, B, A]
+        return self.renoise(a.expand(*a.shape[:-3], n, *a.shape[-2:])), None
 
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.critic_target(obs, action)
@@ -113,37 +126,40 @@ class TD3:
         return self.actor_opt
 
     def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
-        return -self.critic_target.q1(obs, self._pi(policy, obs)).mean()
+        return -mean_per_seed(self.critic_target.q1(obs, self._pi(policy, obs))).sum()
 
     # --- learning ----------------------------------------------------------------------------------
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update(self, batch: Batch) -> dict[str, Any]:
+        """One update; metrics are floats (S = 1) or lists of one float per seed."""
         cfg = self.config
         self.updates += 1
+        batch = self.seed_axis.batch(batch)  # [S, B, ...]
 
         next_value = self.operator.next_value(self, batch).detach()  # operator hook: V(s')
         target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
-        q = self.critic(batch.obs, batch.action)  # [2, B]
-        critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)
+        q = self.critic(batch.obs, batch.action)  # [2, S, B]
+        critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics and seeds
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
 
         metrics = {
-            "critic_loss": critic_loss.item(),
-            "target_mean": target.mean().item(),
-            "bootstrap_mean": next_value.mean().item(),
-            "q_mean": q.detach().mean().item(),
+            "critic_loss": self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, q, target),
+            "target_mean": mean_per_seed(target),
+            "bootstrap_mean": mean_per_seed(next_value),
+            "q_mean": mean_per_seed(q.detach().transpose(0, 1)),
         }
         if self.updates % cfg.policy_delay == 0:
             # Critic weights are read detached: the actor loss builds no gradient for them.
-            actor_loss = -self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs)).mean()
+            q_pi = self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs))  # [S, B]
+            actor_loss = -q_pi.mean(dim=-1)
             self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
+            actor_loss.sum().backward()
             self.actor_opt.step()
             polyak_update(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.polyak)
             polyak_update(list(self.actor_target.parameters()), list(self.actor.parameters()), cfg.polyak)
-            metrics["actor_loss"] = actor_loss.item()
-        return metrics
+            metrics["actor_loss"] = actor_loss
+        return self.seed_axis.metrics(metrics)
 
     # --- checkpointing ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -152,7 +168,7 @@ class TD3:
             "optimizers": {k: optimizer_state(getattr(self, k)) for k in _OPTS},
             "operator": clone_tree(self.operator.state_dict()),
             "updates": self.updates,
-            "rng": self.gen.get_state(),
+            "rng": self.seed_axis.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -162,7 +178,7 @@ class TD3:
             load_optimizer_state(getattr(self, k), state["optimizers"][k])
         self.operator.load_state_dict(state["operator"])
         self.updates = int(state["updates"])
-        self.gen.set_state(state["rng"])
+        self.seed_axis.load_state_dict(state["rng"])
 
 
 _NETS = ("actor", "critic", "actor_target", "critic_target")

@@ -1,0 +1,127 @@
+"""Seeds batched in one process (`viac-bench run --vectorize-seeds S`): each seed's results equal its
+unbatched run's within float tolerance, the store holds ordinary separate runs, and a group resumes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from conftest import cli
+from run_helpers import PENDULUM, drive_into_store, specs
+
+from viac_bench.api import Budget
+from viac_bench.executors import LocalExecutor
+from viac_bench.loop import EvalRecord, TrainRecord, run_one, run_seeds
+from viac_bench.runner import Checkpointed, RunGroup, RunOptions, drive, group_seeds
+from viac_bench.store import Store
+
+#: 100 random steps, then 100 updates (one per env step); an evaluation of one episode at the end.
+HUNDRED = Budget(steps=200, eval_every=200, eval_episodes=1, seeds=1, learning_starts=100)
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_each_seed_of_a_batched_run_equals_its_unbatched_run(algo: str) -> None:
+    seeds = [0, 3]
+    batched = list(run_seeds(PENDULUM, algo, seeds, HUNDRED, train_every=50))
+    for seed in seeds:
+        alone = list(run_one(PENDULUM, algo, seed, HUNDRED, train_every=50))
+        mine = [r for s, r in batched if s == seed]
+        assert [type(r) for r in mine] == [type(r) for r in alone]
+        for a, b in zip(alone, mine, strict=True):
+            assert (a.step, a.updates) == (b.step, b.updates)
+            if isinstance(a, TrainRecord):
+                assert a.episodes == b.episodes and set(a.metrics) == set(b.metrics)
+                for name, v in a.metrics.items():
+                    assert b.metrics[name] == pytest.approx(v, rel=1e-3, abs=1e-4), (seed, a.step, name)
+            else:
+                assert isinstance(b, EvalRecord)
+                assert b.returns == pytest.approx(a.returns, rel=1e-3), seed
+                assert b.lengths == a.lengths
+                assert b.q_bias == pytest.approx(a.q_bias, rel=1e-3, abs=1e-3), seed
+
+
+def test_grouping_keeps_shapes_apart_and_lets_checkpointed_runs_resume_alone(tmp_path: Path) -> None:
+    plan = specs([PENDULUM], agents=("td3", "sac"), seeds=range(5), budget=HUNDRED)
+    (tmp_path / f"{plan[1].key}.pt").write_bytes(b"")  # td3 seed 1 has a checkpoint of its own
+    jobs = group_seeds(plan, 3, tmp_path)
+    shown = [
+        [(s.agent, s.seed) for s in j.specs] if isinstance(j, RunGroup) else (j.agent, j.seed) for j in jobs
+    ]
+    assert shown == [
+        [("td3", 0), ("td3", 2), ("td3", 3)],
+        ("td3", 1),
+        ("td3", 4),
+        [("sac", 0), ("sac", 1), ("sac", 2)],
+        [("sac", 3), ("sac", 4)],
+    ]
+    assert group_seeds(plan, 1, tmp_path) == plan
+
+
+def test_vectorized_seeds_are_ordinary_runs_in_the_store_and_match_unbatched_ones(tmp_path: Path) -> None:
+    plan = specs([PENDULUM], seeds=(0, 1, 2), budget=HUNDRED)
+    options = RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1, vectorize_seeds=2)
+    summary, runs, evals, ok = drive_into_store(tmp_path / "a", plan, 1, options=options)
+    assert ok and sorted(summary.completed) == sorted(s.key for s in plan)
+    assert {r.key: r.status for r in runs} == {s.key: "completed" for s in plan}
+    single, _, evals_single, _ = drive_into_store(tmp_path / "b", plan, 1)
+    assert [(e["run_key"], e["step"]) for e in evals] == [(e["run_key"], e["step"]) for e in evals_single]
+    for a, b in zip(evals, evals_single, strict=True):
+        assert a["returns"] == pytest.approx(b["returns"], rel=1e-3)
+    assert not list((tmp_path / "ckpt").glob("*.pt"))  # completed groups leave no checkpoint
+
+
+class _StopAtFirstCheckpoint(LocalExecutor):
+    """A local executor whose user asks to stop once a run has checkpointed (Ctrl-C, programmatically)."""
+
+    def run(self, specs, options):  # noqa: ANN001, ANN202 - the executor protocol
+        for event in super().run(specs, options):
+            if isinstance(event, Checkpointed):
+                self.cancel()
+            yield event
+
+
+def test_an_interrupted_group_resumes_from_its_checkpoint(tmp_path: Path) -> None:
+    budget = Budget(steps=400, eval_every=100, eval_episodes=1, seeds=1, learning_starts=100)
+    plan = specs([PENDULUM], seeds=(0, 1), budget=budget)
+    store = tmp_path / "r.db"
+    options = RunOptions(checkpoint_dir=tmp_path / "checkpoints", torch_threads=1, vectorize_seeds=2)
+    with Store(store) as s:
+        summary = drive(plan, s, _StopAtFirstCheckpoint(1), options)
+        assert sorted(summary.interrupted) == sorted(p.key for p in plan)
+        assert {r.status for r in s.runs()} == {"interrupted"}
+        done = {p.key: [e["step"] for e in s.evaluations(p.key)] for p in plan}
+    assert [c.name[:6] for c in (tmp_path / "checkpoints").glob("*.pt")] == ["seeds-"]  # one, the group's
+    assert done[plan[0].key] and done[plan[0].key] == done[plan[1].key]  # stopped together
+
+    with Store(store) as s:  # run again: the two runs are grouped again and resume the group's checkpoint
+        summary = drive(plan, s, LocalExecutor(1), options)
+        assert sorted(summary.completed) == sorted(p.key for p in plan)
+        for p in plan:
+            steps = [e["step"] for e in s.evaluations(p.key)]
+            assert steps == [100, 200, 300, 400] and steps[: len(done[p.key])] == done[p.key]
+            assert s.run(p.key).status == "completed"
+    assert not list((tmp_path / "checkpoints").glob("*.pt"))
+
+
+def test_the_cli_groups_seeds_and_stores_separate_runs(tmp_path: Path) -> None:
+    store = tmp_path / "r.db"
+    args = ["--suite", "classic", "--tasks", "Pendulum", "--agents", "td3", "--seeds", "3", "--steps", "300"]
+    args += ["--eval-every", "150", "--eval-episodes", "1", "--no-probe", "--workers", "1"]
+    proc = cli("run", *args, "--vectorize-seeds", "2", "--store", str(store))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "3 to run as 2 job(s) of up to 2 seeds" in proc.stdout, proc.stdout
+    with Store(store) as s:
+        assert sorted((r.seed, r.status) for r in s.runs()) == [
+            (0, "completed"),
+            (1, "completed"),
+            (2, "completed"),
+        ]
+        assert sorted({(e["seed"], e["step"]) for e in s.evaluations()}) == [
+            (seed, step) for seed in range(3) for step in (150, 300)
+        ]
+
+
+def test_vectorize_seeds_flag_errors_are_one_line(tmp_path: Path) -> None:
+    proc = cli("run", "--suite", "classic", "--vectorize-seeds", "0", "--store", str(tmp_path / "r.db"))
+    assert proc.returncode == 2 and "--vectorize-seeds must be >= 1, got 0" in proc.stderr
+    assert not (tmp_path / "r.db").exists()
