@@ -61,20 +61,17 @@ def _run_ours(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
     return {"returns": last.returns, "final_return": last.mean_return, "q_bias": last.q_bias}
 
 
-def _run_sb3(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
+def sb3_model(algo: str, env: Any, steps: int, seed: int, learning_starts: int = LEARNING_STARTS) -> Any:
+    """SB3's TD3 or SAC on `env` with our defaults given explicitly (this module's docstring); the one SB3
+    configuration every benchmark comparing against SB3 uses (also benchmarks/throughput.py)."""
     import numpy as np
     from stable_baselines3 import SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise
 
-    from viac_bench import registry
-    from viac_bench.loop import eval_reset_seed
-
-    task = registry.get_task(task_id)
-    env = task.make(seed)
     common: dict[str, Any] = dict(
         learning_rate=3e-4,
         buffer_size=steps,
-        learning_starts=LEARNING_STARTS,
+        learning_starts=learning_starts,
         batch_size=256,
         tau=0.005,
         gamma=0.99,
@@ -87,7 +84,7 @@ def _run_sb3(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
     )
     act_dim = env.action_space.shape[0]
     if algo == "td3":
-        model: Any = TD3(
+        return TD3(
             "MlpPolicy",
             env,
             action_noise=NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)),
@@ -96,8 +93,17 @@ def _run_sb3(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
             target_noise_clip=0.5,
             **common,
         )
-    else:
-        model = SAC("MlpPolicy", env, ent_coef="auto", target_entropy="auto", **common)
+    return SAC("MlpPolicy", env, ent_coef="auto", target_entropy="auto", **common)
+
+
+def _run_sb3(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
+    import numpy as np
+
+    from viac_bench import registry
+    from viac_bench.loop import eval_reset_seed
+
+    task = registry.get_task(task_id)
+    model = sb3_model(algo, task.make(seed), steps, seed)
     model.learn(total_timesteps=steps)
 
     eval_env = task.make(eval_reset_seed(seed, 0))
