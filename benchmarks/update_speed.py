@@ -31,6 +31,27 @@ DEFAULT = [
 ]
 
 
+def time_updates(
+    specs: list[str], obs_dim: int, act_dim: int, reps: int, rounds: int, batch: int = 256
+) -> dict[str, list[float]]:
+    """Milliseconds per `agent.update` of each spec, one value per round; the specs alternate within each
+    round (so background load hits all alike). Uses the calling process's torch thread setting."""
+    gen = torch.Generator().manual_seed(0)
+    batches = [random_batch(obs_dim, act_dim, batch, gen) for _ in range(16)]
+    agents = {s: agentspec.parse(s).build(obs_dim, act_dim, 0) for s in specs}
+    for a in agents.values():
+        for b in batches[:4]:
+            a.update(b)
+    times: dict[str, list[float]] = {s: [] for s in agents}
+    for _ in range(rounds):
+        for s, a in agents.items():
+            t0 = time.perf_counter()
+            for i in range(reps):
+                a.update(batches[i % 16])
+            times[s].append((time.perf_counter() - t0) / reps * 1e3)
+    return times
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("specs", nargs="*", default=DEFAULT)
@@ -40,23 +61,11 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    gen = torch.Generator().manual_seed(0)
-    batches = [random_batch(args.obs, args.act, 256, gen) for _ in range(16)]
-    agents = {s: agentspec.parse(s).build(args.obs, args.act, 0) for s in args.specs}
-    for a in agents.values():
-        for b in batches[:4]:
-            a.update(b)
-    times: dict[str, list[float]] = {s: [] for s in agents}
-    for _ in range(args.rounds):
-        for s, a in agents.items():
-            t0 = time.perf_counter()
-            for i in range(args.reps):
-                a.update(batches[i % 16])
-            times[s].append((time.perf_counter() - t0) / args.reps * 1e3)
+    times = time_updates(args.specs, args.obs, args.act, args.reps, args.rounds)
     base = statistics.median(times[args.specs[0]])
     head = f"one update, batch 256, obs {args.obs}, act {args.act}, 1 thread"
     print(f"{head}; median of {args.rounds} x {args.reps}")
-    for s in agents:
+    for s in times:
         m = statistics.median(times[s])
         print(f"  {s:24s} {m:7.2f} ms   x{m / base:.2f}")
 
