@@ -1,5 +1,6 @@
 """The plugin path: an operator registered at run time passes the same checks as the built-ins."""
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -7,10 +8,10 @@ import pytest
 import torch
 
 from viac_bench import agentspec, registry
-from viac_bench.api import Budget, OperatorPlugin, check_range
+from viac_bench.api import AgentPlugin, Budget, OperatorPlugin, check_range
 from viac_bench.errors import UsageError
 from viac_bench.loop import EvalRecord, new_state, run_one
-from viac_bench.testing import check_operator
+from viac_bench.testing import ConformanceError, check_agent, check_operator
 
 
 @dataclass(frozen=True)
@@ -89,3 +90,87 @@ def test_run_state_round_trip_resumes_a_run():
     assert np.array_equal(*acts)
     evals = [r for r in run_one(task, spec, 0, budget, state=resumed) if isinstance(r, EvalRecord)]
     assert [e.step for e in evals] == [200] and evals[0].updates == 150
+
+
+# --- the checks catch what a plugin author gets wrong, and list every problem ---------------------------
+
+
+class LeakyShrink(Shrink):
+    """Breaks the operator contract: its next value carries a gradient."""
+
+    def __init__(self, config: ShrinkConfig) -> None:
+        super().__init__(config)
+        self.w = torch.ones((), requires_grad=True)
+
+    def next_value(self, model, batch):
+        return super().next_value(model, batch) * self.w
+
+
+@pytest.fixture
+def leaky():
+    registry.operators.register(
+        "leaky", OperatorPlugin("leaky", ShrinkConfig, LeakyShrink, "toy"), "test-plugin"
+    )
+    yield
+    registry.operators.unregister("leaky")
+
+
+def test_check_operator_names_every_algorithm_it_fails_with(leaky):
+    with pytest.raises(ConformanceError) as err:
+        check_operator("leaky:factor=0.5", batch_size=8, updates=2)
+    msg = str(err.value)
+    assert msg.startswith("operator leaky:factor=0.5 breaks the operator contract:")
+    for algo in registry.agents.names():
+        assert f"{algo}+leaky: operator.next_value must carry no gradient" in msg, msg
+
+
+def _agent_plugin(name: str, update):
+    from viac_bench_agents.td3 import TD3, TD3Config
+
+    cls = type(f"Broken{name}", (TD3,), {"update": update})
+    return AgentPlugin(name, TD3Config, cls, "toy")
+
+
+@pytest.fixture
+def broken_agents():
+    from viac_bench_agents.operators import NoneConfig
+    from viac_bench_agents.td3 import TD3
+
+    def done_update(self, batch):  # the classic bug: a time limit treated as a terminal state
+        done = (batch.terminated + batch.truncated).clamp(max=1.0)
+        return TD3.update(self, dataclasses.replace(batch, terminated=done))
+
+    def hookless_update(self, batch):  # skips the operator: the target is built without its hook
+        op, self.operator = self.operator, registry.operators.get("none").build(NoneConfig())
+        try:
+            return TD3.update(self, batch)
+        finally:
+            self.operator = op
+
+    plugins = {"done-td3": done_update, "hookless-td3": hookless_update}
+    for name, update in plugins.items():
+        registry.agents.register(name, _agent_plugin(name, update), "test-plugin")
+    yield
+    for name in plugins:
+        registry.agents.unregister(name)
+
+
+def test_check_agent_catches_a_done_flag_and_a_skipped_operator_hook(broken_agents):
+    with pytest.raises(ConformanceError, match="a time-limit truncation must not stop bootstrapping"):
+        check_agent("done-td3:hidden=8x8", updates=2)
+    with pytest.raises(ConformanceError) as err:
+        check_agent("hookless-td3:hidden=8x8+expectile", updates=2)
+    msg = str(err.value)
+    assert "called operator.next_value 0 time(s)" in msg and "called operator.critic_loss 0 time(s)" in msg
+
+
+def test_check_agent_reports_a_crash_as_a_problem():
+    def crash(self, batch):
+        raise RuntimeError("boom")
+
+    registry.agents.register("crash-td3", _agent_plugin("crash-td3", crash), "test-plugin")
+    try:
+        with pytest.raises(ConformanceError, match="raised RuntimeError: boom"):
+            check_agent("crash-td3:hidden=8x8", updates=2)
+    finally:
+        registry.agents.unregister("crash-td3")

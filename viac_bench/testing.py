@@ -154,11 +154,30 @@ def _check_task(
 
 
 def check_suite(suite: Suite, **kwargs: Any) -> None:
-    """`check_task` on every task of a suite, plus the suite's own budgets."""
+    """`check_task` (with `kwargs`) on every task of a suite, plus the suite's own promises: every preset's
+    budget resolves for every task, and the default agents are valid specs of registered agents.
+
+    Raises one `ConformanceError` for the whole suite, listing every problem of every task."""
+    from viac_bench import agentspec
+
+    problems: list[str] = []
+    for spec in suite.default_agents:
+        try:
+            agentspec.parse(spec)
+        except Exception as exc:  # noqa: BLE001 - an unknown or broken agent is one more broken promise
+            problems.append(f"default agent {spec!r}: {type(exc).__name__}: {exc}")
     for t in suite.tasks:
         for preset in suite.presets:
-            suite.budget(preset, t)
-        check_task(t, **kwargs)
+            try:
+                suite.budget(preset, t)
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"task {t.id}: preset {preset!r}: {type(exc).__name__}: {exc}")
+        try:
+            check_task(t, **kwargs)
+        except ConformanceError as exc:
+            problems.append(str(exc).replace("\n", "\n  "))
+    if problems:
+        raise ConformanceError(f"suite {suite.name} breaks its promises:\n  " + "\n  ".join(problems))
 
 
 # --- agents and operators -------------------------------------------------------------------------
@@ -183,38 +202,97 @@ def random_batch(obs_dim: int, act_dim: int, size: int, generator: Any) -> Any:
     )
 
 
+class _SpyOperator:
+    """Delegates to an operator and counts the agent's calls of it (does the agent use its hook?)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.calls = {"setup": 0, "next_value": 0, "critic_loss": 0}
+        self.model: Any = None
+
+    def setup(self, model: Any) -> None:
+        self.calls["setup"] += 1
+        self.model = model
+        self.inner.setup(model)
+
+    def next_value(self, model: Any, batch: Any) -> Any:
+        self.calls["next_value"] += 1
+        return self.inner.next_value(model, batch)
+
+    def critic_loss(self, td_error: Any) -> Any:
+        self.calls["critic_loss"] += 1
+        return self.inner.critic_loss(td_error)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.inner.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.inner.load_state_dict(state)
+
+
 def check_agent(
     spec: str, obs_dim: int = 5, act_dim: int = 2, seed: int = 0, batch_size: int = 32, updates: int = 10
 ) -> None:
     """Check that the agent of `spec` keeps the contract of `viac_bench.api.Agent`.
 
-    Builds it for small random observations, then checks: `act` gives float32 [act_dim] actions in [-1, 1],
-    deterministic acting is repeatable; `update` returns finite floats including the required metrics (and
-    `actor_loss` within `updates` updates); `q_value` gives [N]; the same seed builds the same agent; and the
-    state_dict round trip is exact: an agent restored (through `torch.save` and
-    `torch.load(weights_only=True)`) into a differently seeded instance makes the same next `updates` updates,
-    metrics, actions and values as the agent that was never saved.
+    Builds it for small random observations, then checks: it calls `operator.setup(agent)` once when built,
+    and `operator.next_value` and `operator.critic_loss` once per update (the operator hook is really used);
+    `act` gives float32 [act_dim] actions in [-1, 1], deterministic acting is repeatable; `update` returns
+    finite floats including the required metrics (and `actor_loss` within `updates` updates); `q_value` gives
+    finite [N]; the same seed builds the same agent; the critic target is `td_target`'s: with every
+    transition terminated, `target_mean` is the mean reward, and with every transition truncated (not
+    terminated) it is the mean reward plus gamma * `bootstrap_mean`; and the state_dict round trip is exact:
+    an agent restored (through `torch.save` and `torch.load(weights_only=True)`) into a differently seeded
+    instance makes the same next `updates` updates, metrics, actions and values as the agent never saved.
+
+    A bad spec raises `UsageError` as everywhere; anything the agent raises is reported as a problem.
     """
+    from viac_bench import agentspec
+
+    parsed = agentspec.parse(spec)
+    problems: list[str] = []
+    try:
+        _check_agent(parsed, obs_dim, act_dim, seed, batch_size, updates, problems)
+    except Exception as exc:  # noqa: BLE001 - a crash is one more broken promise, reported with the others
+        problems.append(f"raised {type(exc).__name__}: {exc}")
+    if problems:
+        raise ConformanceError(
+            f"agent {parsed.canonical} breaks the agent contract:\n  " + "\n  ".join(problems)
+        )
+
+
+def _check_agent(
+    parsed: Any, obs_dim: int, act_dim: int, seed: int, batch_size: int, updates: int, problems: list[str]
+) -> None:
     import io
 
     import torch
 
-    from viac_bench import agentspec
+    from viac_bench import registry
     from viac_bench.api import Agent
-
-    problems: list[str] = []
 
     def expect(cond: bool, msg: str) -> None:
         if not cond:
             problems.append(msg)
 
-    parsed = agentspec.parse(spec)
-    spec = parsed.canonical
-    # small networks and batches keep the check fast; the contract does not depend on sizes
-    agent = parsed.build(obs_dim, act_dim, seed)
+    algo, op = registry.agents.get(parsed.algorithm), registry.operators.get(parsed.operator)
+    spy = _SpyOperator(op.build(parsed.operator_config))
+    agent = algo.build(obs_dim, act_dim, parsed.config, spy, seed)
     expect(isinstance(agent, Agent), f"{type(agent).__name__} does not implement viac_bench.api.Agent")
+    expect(
+        spy.calls["setup"] == 1 and spy.model is agent,
+        f"building the agent must call operator.setup(agent) once; it was called {spy.calls['setup']} time(s)"
+        + ("" if spy.model is None or spy.model is agent else " with another object"),
+    )
     for attr in ("gamma", "batch_size", "buffer_size", "learning_starts", "replay_ratio"):
-        expect(hasattr(agent.config, attr), f"agent.config has no {attr!r}")
+        # the env loop reads these from agent.config: they must be the ones the spec (and the run key) says
+        if not hasattr(agent.config, attr):
+            problems.append(f"agent.config has no {attr!r}")
+        elif getattr(agent.config, attr) != getattr(parsed.config, attr, None):
+            problems.append(
+                f"agent.config.{attr} is {getattr(agent.config, attr)!r}, not the built config's "
+                f"{getattr(parsed.config, attr, None)!r}"
+            )
 
     rng = np.random.default_rng(seed)
     obs = rng.standard_normal(obs_dim).astype(np.float32)
@@ -247,14 +325,23 @@ def check_agent(
         bad = {k: v for k, v in m.items() if not (isinstance(v, float) and np.isfinite(v))}
         expect(not bad, f"update {i}: metrics must be finite floats, got {bad}")
     expect("actor_loss" in seen, f"no update among the first {updates} reported actor_loss")
+    for hook in ("next_value", "critic_loss"):
+        expect(
+            spy.calls[hook] == updates,
+            f"{updates} updates called operator.{hook} {spy.calls[hook]} time(s); the critic target must go "
+            "through the operator hook once per update",
+        )
 
     q = agent.q_value(
         rng.standard_normal((7, obs_dim)).astype(np.float32),
         rng.uniform(-1, 1, (7, act_dim)).astype(np.float32),
     )
-    expect(
-        isinstance(q, np.ndarray) and q.shape == (7,), f"q_value must give [N], got {getattr(q, 'shape', q)}"
-    )
+    ok = isinstance(q, np.ndarray) and q.shape == (7,)
+    expect(ok, f"q_value must give [N], got {getattr(q, 'shape', q)}")
+    if ok:
+        expect(bool(np.all(np.isfinite(q))), "q_value gave non-finite values")
+
+    _check_target(parsed, obs_dim, act_dim, seed, batch_size, expect)
 
     buf = io.BytesIO()
     torch.save(agent.state_dict(), buf)
@@ -278,17 +365,105 @@ def check_agent(
         "after load_state_dict q_value differs",
     )
 
-    if problems:
-        raise ConformanceError(f"agent {spec} breaks the agent contract:\n  " + "\n  ".join(problems))
+
+def _check_target(parsed: Any, obs_dim: int, act_dim: int, seed: int, size: int, expect: Any) -> None:
+    """`terminated` stops bootstrapping and `truncated` does not (the target is `td_target`'s)."""
+    import torch
+
+    agent = parsed.build(obs_dim, act_dim, seed)
+    b = random_batch(obs_dim, act_dim, size, torch.Generator().manual_seed(seed + 7))
+    ones, zeros = torch.ones(size), torch.zeros(size)
+    reward = b.reward.mean().item()
+    m = agent.update(type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=ones, truncated=zeros))
+    got = m.get("target_mean", float("nan"))
+    expect(
+        abs(got - reward) <= 1e-5 * max(1.0, abs(reward)),
+        f"with every transition terminated, target_mean must be the mean reward {reward:.6g}, got {got:.6g}: "
+        "`terminated` must stop bootstrapping (td_target(reward, terminated, gamma, next_value))",
+    )
+    m = agent.update(type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=zeros, truncated=ones))
+    gamma = float(agent.config.gamma)
+    want = reward + gamma * m.get("bootstrap_mean", float("nan"))
+    got = m.get("target_mean", float("nan"))
+    expect(
+        abs(got - want) <= 1e-5 * max(1.0, abs(want)),
+        f"with every transition truncated, target_mean must be mean reward + gamma * bootstrap_mean = "
+        f"{want:.6g}, got {got:.6g}: a time-limit truncation must not stop bootstrapping",
+    )
 
 
 def check_operator(name: str, **kwargs: Any) -> None:
-    """`check_agent` for operator `name` (its default options) with every registered algorithm."""
-    from viac_bench import registry
-    from viac_bench.api import OperatorPlugin
+    """Check operator `name` (it may carry options: `softmax:n=4`) with every registered algorithm.
 
-    plugin = registry.operators.get(name)
-    if not isinstance(plugin, OperatorPlugin):
-        raise ConformanceError(f"operator {name}: entry point must give a viac_bench.api.OperatorPlugin")
+    For each algorithm: the operator itself, on that agent as its `ValueModel`: `next_value` gives a finite
+    [B] tensor that carries no gradient, and `critic_loss` turns TD errors [n_critics, B] (for one and for two
+    critics) into a finite scalar that a gradient flows back through; then `check_agent` (with `kwargs`) of
+    the algorithm with this operator. Raises one `ConformanceError` listing the problems of every algorithm.
+    """
+    from viac_bench import registry
+    from viac_bench.errors import DuplicateNameError, PluginLoadError, ViacError
+
+    problems: list[str] = []
     for algo in registry.agents.names():
-        check_agent(f"{algo}+{name}", **kwargs)
+        spec = f"{algo}+{name}"
+        try:
+            _check_operator_on(spec, problems, **kwargs)
+            check_agent(spec, **kwargs)
+        except ConformanceError as exc:
+            problems.append(str(exc).replace("\n", "\n  "))
+        except ViacError as exc:  # a bad option, or a plugin that does not load
+            problems.append(f"{spec}: {type(exc).__name__}: {exc}")
+            if not isinstance(exc, DuplicateNameError | PluginLoadError):
+                break  # the operator's own spec is bad: the same for every algorithm
+    if problems:
+        raise ConformanceError(f"operator {name} breaks the operator contract:\n  " + "\n  ".join(problems))
+
+
+def _check_operator_on(
+    spec: str,
+    problems: list[str],
+    obs_dim: int = 5,
+    act_dim: int = 2,
+    seed: int = 0,
+    batch_size: int = 32,
+    **_: Any,
+) -> None:
+    import torch
+
+    from viac_bench import agentspec, registry
+
+    parsed = agentspec.parse(spec)
+    where = f"{parsed.canonical}: operator"
+    try:
+        op = registry.operators.get(parsed.operator).build(parsed.operator_config)
+        model = registry.agents.get(parsed.algorithm).build(obs_dim, act_dim, parsed.config, op, seed)
+        batch = random_batch(obs_dim, act_dim, batch_size, torch.Generator().manual_seed(seed))
+        v = op.next_value(model, batch)
+        if not (isinstance(v, torch.Tensor) and v.shape == (batch_size,)):
+            problems.append(f"{where}.next_value must give a tensor [B], got {getattr(v, 'shape', type(v))}")
+        else:
+            if not bool(torch.isfinite(v).all()):
+                problems.append(f"{where}.next_value gave non-finite values")
+            if v.requires_grad:
+                problems.append(f"{where}.next_value must carry no gradient (compute it under no_grad)")
+        for critics in (1, 2):
+            td = torch.randn(
+                critics, batch_size, generator=torch.Generator().manual_seed(seed)
+            ).requires_grad_()
+            loss = op.critic_loss(td)
+            if not (isinstance(loss, torch.Tensor) and loss.dim() == 0 and bool(torch.isfinite(loss))):
+                problems.append(
+                    f"{where}.critic_loss of [{critics}, B] must give a finite scalar, got {loss!r}"
+                )
+                continue
+            loss.backward()
+            if (
+                td.grad is None
+                or not bool(torch.isfinite(td.grad).all())
+                or not bool(td.grad.abs().sum() > 0)
+            ):
+                problems.append(
+                    f"{where}.critic_loss of [{critics}, B]: no finite gradient reaches the TD errors"
+                )
+    except Exception as exc:  # noqa: BLE001 - a crash is one more broken promise
+        problems.append(f"{where} raised {type(exc).__name__}: {exc}")
