@@ -352,7 +352,9 @@ class Agent(Protocol):
 class ValueModel(Protocol):
     """What an agent offers its operator: the pieces a critic target is built from.
 
-    Shapes: `next_obs` [B, obs_dim]; n candidate actions [n, B, act_dim]; twin critics stacked on axis 0.
+    Shapes: `next_obs` [B, obs_dim]; n candidate actions [n, B, act_dim]; critics stacked on axis 0 (two for
+    twin-critic agents such as TD3 and SAC, one for a single-critic agent such as the example plugin's DDPG):
+    operators reduce that axis with a min, so they work with any number of critics.
     """
 
     def target_actions(
@@ -364,7 +366,7 @@ class ValueModel(Protocol):
         ...
 
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Target critics: [2, *lead] for obs [*lead, obs_dim] and actions [*lead, act_dim]."""
+        """Target critics: [n_critics, *lead] for obs [*lead, obs_dim] and actions [*lead, act_dim]."""
         ...
 
     def soft_value(self, q: torch.Tensor, logp: torch.Tensor | None) -> torch.Tensor:
@@ -397,7 +399,7 @@ class Operator(Protocol):
 
         next_value = operator.next_value(model, batch)               # the operator hook
         target = td_target(batch.reward, batch.terminated, gamma, next_value)
-        critic_loss = operator.critic_loss(target - q)               # q: [2, B] twin critics
+        critic_loss = operator.critic_loss(target - q)               # q: [n_critics, B]
     """
 
     def setup(self, model: ValueModel) -> None:
