@@ -1,0 +1,93 @@
+"""`softmax`: a softmax-weighted bootstrap over n sampled target-policy actions (a third party's operator).
+
+For each next state s', draw n target-policy actions a_1..a_n (TD3: target actor plus clipped target noise;
+SAC: samples of the current policy; DDPG: its target action and n - 1 perturbed copies), value each as
+q_i = min_j Q'_j(s', a_i) (min over the twin target critics), and bootstrap from
+
+    V(s') = sum_i w_i v_i,   w = softmax(beta * q)        (over the n candidates of each state)
+
+where v_i = soft_value(q_i, log pi(a_i|s')) is the candidate's bootstrap value: q_i itself for TD3 and DDPG,
+q_i - alpha * log pi(a_i|s') for SAC. The weights rank candidates by q, as bon's argmax does:
+
+- beta = 0: the plain mean over candidates, a Monte-Carlo estimate of the algorithm's own target;
+- beta -> inf: the weights concentrate on the candidate with the largest q, and V(s') approaches best-of-n
+  (`bon:n=N`, the paper's bon); `beta=inf` is exactly bon (the argmax, with no softmax), SAC included.
+
+In between it is a greedier target than the acting policy's, as every value-improvement operator is, but a
+smooth one: each candidate's weight grows with its value instead of the maximum taking everything, which
+overestimates less than bon when the critic's errors between candidates are noise (the softmax Bellman
+operator, Song et al. 2019, applies the same weighting to discrete actions). beta has the units of 1/Q: the
+differences that matter are those between candidate values of one state, so a task whose Q-values differ
+by about 1 between nearby actions is near the mean at beta = 0.1 and near bon at beta = 10.
+
+The critic loss is the mean squared TD error, summed over critics (as for `none` and `bon`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from viac_bench.api import OperatorPlugin, ValueModel, check_range
+from viac_bench.buffer import Batch
+
+
+@dataclass(frozen=True)
+class SoftmaxConfig:
+    n: int = 16
+    """Candidate target-policy actions per next state."""
+    beta: float = 1.0
+    """Inverse temperature of the weights, in 1/Q units; 0 averages the candidates, inf takes the best."""
+
+    def __post_init__(self) -> None:
+        check_range("softmax", "n", self.n, 1)
+        check_range("softmax", "beta", self.beta, 0.0)
+
+
+def softmax_bootstrap(q: torch.Tensor, values: torch.Tensor, beta: float) -> torch.Tensor:
+    """sum_i softmax(beta * q)_i values_i over the candidates (axis 0 of [n, B]) -> [B].
+
+    beta = inf gives `values` at the argmax of q. `torch.softmax` subtracts the maximum first, so large
+    Q-values and a large beta do not overflow.
+    """
+    if math.isinf(beta):
+        return values.gather(0, q.argmax(dim=0, keepdim=True))[0]
+    weights = torch.softmax(beta * q, dim=0)
+    return (weights * values).sum(dim=0)
+
+
+class Softmax:
+    """Softmax-weighted bootstrap over n target-policy actions; mean squared TD error. Stateless."""
+
+    def __init__(self, config: SoftmaxConfig) -> None:
+        self.config = config
+
+    def setup(self, model: ValueModel) -> None:
+        pass  # nothing to allocate: the operator keeps no state between updates
+
+    @torch.no_grad()
+    def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
+        s = batch.next_obs
+        actions, logp = model.target_actions(s, self.config.n)  # [n, B, A], [n, B] | None
+        q = model.target_q(s.unsqueeze(0), actions).min(dim=0).values  # [n, B]: min over the critics
+        return softmax_bootstrap(q, model.soft_value(q, logp), self.config.beta)
+
+    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
+        return td_error.square().mean(dim=-1).sum()  # [n_critics, B] -> sum over critics of the mean
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
+
+
+PLUGIN = OperatorPlugin(
+    "softmax",
+    SoftmaxConfig,
+    Softmax,
+    "softmax-weighted bootstrap over n target-policy actions (n=16, beta=1; example plugin)",
+)
