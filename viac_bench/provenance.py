@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-#: Distributions whose versions every stored run records (those that are installed).
+#: Distributions whose versions every stored run records (those that are installed), besides every plugin.
 PACKAGES = (
     "viac-bench",
     "viac-bench-tasks",
@@ -29,9 +29,18 @@ PACKAGES = (
 )
 
 
+def plugin_distributions() -> list[str]:
+    """Every installed distribution that registers a suite, an algorithm or an operator (third parties'
+    included): a result depends on the plugin that provided its task or agent, so its version is recorded."""
+    from viac_bench.registry import GROUPS
+
+    names = {ep.dist.name for g in GROUPS.values() for ep in md.entry_points(group=g) if ep.dist is not None}
+    return sorted(names)
+
+
 def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
     out = {}
-    for name in PACKAGES + extra:
+    for name in dict.fromkeys(PACKAGES + tuple(plugin_distributions()) + extra):
         try:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
