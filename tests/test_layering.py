@@ -36,3 +36,17 @@ def test_framework_never_imports_a_plugin():
     for path in Path(viac_bench.__file__).parent.glob("*.py"):
         plugins = {m for m in _imports(path) if m.split(".")[0].startswith("viac_bench_")}
         assert not plugins, f"{path.name} imports {sorted(plugins)}"
+
+
+def test_example_plugin_imports_only_the_ground_floor():
+    """A third party's package (examples/plugin-agent) needs nothing of viac-bench beyond the ground floor,
+    and no built-in plugin: it would work where only viac-bench is installed."""
+    example = Path(__file__).resolve().parents[1] / "examples" / "plugin-agent" / "viac_bench_example"
+    paths = sorted(example.glob("*.py"))
+    assert paths
+    for path in paths:
+        imported = _imports(path)
+        framework = {m for m in imported if m.split(".")[0] == "viac_bench"}
+        assert framework <= GROUND_FLOOR, f"{path.name} imports {sorted(framework - GROUND_FLOOR)}"
+        builtins = {m for m in imported if m.split(".")[0] in ("viac_bench_agents", "viac_bench_tasks")}
+        assert not builtins, f"{path.name} imports {sorted(builtins)}"

@@ -1,4 +1,6 @@
-"""The three distributions install only their own import names: never a top-level `tasks` or `agents`."""
+"""The distributions install only their own import names: never a top-level `tasks` or `agents`.
+
+That holds for viac-bench's three and for the example third-party plugin (examples/plugin-agent) alike."""
 
 from __future__ import annotations
 
@@ -15,6 +17,19 @@ DISTS = {
     "viac-bench": "viac_bench",
     "viac-bench-tasks": "viac_bench_tasks",
     "viac-bench-agents": "viac_bench_agents",
+    "viac-bench-example-plugin": "viac_bench_example",
+}
+SOURCES = {
+    "viac-bench": REPO,
+    "viac-bench-tasks": REPO / "tasks",
+    "viac-bench-agents": REPO / "agents",
+    "viac-bench-example-plugin": REPO / "examples" / "plugin-agent",
+}
+#: The entry-point groups each plugin distribution's wheel must declare.
+ENTRY_POINT_GROUPS = {
+    "viac-bench-tasks": {"viac_bench.tasks"},
+    "viac-bench-agents": {"viac_bench.agents", "viac_bench.operators"},
+    "viac-bench-example-plugin": {"viac_bench.tasks", "viac_bench.agents", "viac_bench.operators"},
 }
 
 
@@ -29,34 +44,33 @@ def test_generic_names_are_not_importable_after_install(name: str, tmp_path: Pat
 
 
 def test_our_import_names_resolve_to_the_repository(tmp_path: Path) -> None:
-    code = "import viac_bench, viac_bench_tasks, viac_bench_agents; print(viac_bench_tasks.__file__)"
+    modules = list(DISTS.values())
+    code = f"import importlib; [print(importlib.import_module(m).__file__) for m in {modules!r}]"
     proc = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=True
     )
-    assert Path(proc.stdout.strip()).is_relative_to(REPO / "tasks" / "viac_bench_tasks")
+    files = [Path(f) for f in proc.stdout.split()]
+    for (dist, module), file in zip(DISTS.items(), files, strict=True):
+        assert file.is_relative_to(SOURCES[dist] / module), (dist, file)
 
 
 def test_distributions_are_installed_with_matching_versions() -> None:
-    import viac_bench_agents
-    import viac_bench_tasks
+    import importlib
 
-    import viac_bench
-
-    assert md.version("viac-bench") == viac_bench.__version__
-    assert md.version("viac-bench-tasks") == viac_bench_tasks.__version__
-    assert md.version("viac-bench-agents") == viac_bench_agents.__version__
+    for dist, module in DISTS.items():
+        assert md.version(dist) == importlib.import_module(module).__version__, dist
 
 
 def test_plugin_folders_hold_no_init() -> None:
     assert not (REPO / "tasks" / "__init__.py").exists()
     assert not (REPO / "agents" / "__init__.py").exists()
+    assert not (REPO / "examples" / "__init__.py").exists()
+    assert not (REPO / "examples" / "plugin-agent" / "__init__.py").exists()
 
 
 @pytest.mark.parametrize("dist", sorted(DISTS))
 def test_built_wheel_contains_only_its_own_package(dist: str, tmp_path: Path) -> None:
-    source = {"viac-bench": REPO, "viac-bench-tasks": REPO / "tasks", "viac-bench-agents": REPO / "agents"}[
-        dist
-    ]
+    source = SOURCES[dist]
     subprocess.run(
         [
             sys.executable,
@@ -77,9 +91,12 @@ def test_built_wheel_contains_only_its_own_package(dist: str, tmp_path: Path) ->
     names = zipfile.ZipFile(wheel).namelist()
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert tops == {DISTS[dist]}
-    if dist == "viac-bench-tasks":  # the built-in suites register through entry points
+    if dist in ENTRY_POINT_GROUPS:  # plugins (built-in or not) register through entry points only
         (ep_file,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
-        assert "[viac_bench.tasks]" in zipfile.ZipFile(wheel).read(ep_file).decode()
+        text = zipfile.ZipFile(wheel).read(ep_file).decode()
+        assert {line.strip("[]") for line in text.splitlines() if line.startswith("[")} == ENTRY_POINT_GROUPS[
+            dist
+        ]
 
 
 def test_ci_runs_the_readme_test_command() -> None:
