@@ -173,7 +173,7 @@ def _check_plugin(kind: str, cls_name: str) -> Callable[[str, Any], Any]:
         if not isinstance(obj, cls):
             raise TypeError(f"entry point must give a viac_bench.api.{cls_name}, got {type(obj).__name__}")
         if obj.name != name:
-            raise TypeError(f"entry point {name!r} gives a {kind} named {obj.name!r}; the two must match")
+            raise TypeError(f"entry point {name!r} gives an {kind} named {obj.name!r}; the two must match")
         cfg = obj.config
         if not (dataclasses.is_dataclass(cfg) and cfg.__dataclass_params__.frozen):  # type: ignore[attr-defined]
             raise TypeError(f"{kind} {name!r}: config must be a frozen dataclass, got {cfg!r}")
