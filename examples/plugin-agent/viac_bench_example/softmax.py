@@ -9,13 +9,14 @@ q_i = min_j Q'_j(s', a_i) (min over the twin target critics), and bootstrap from
 where v_i = soft_value(q_i, log pi(a_i|s')) is the candidate's bootstrap value: q_i itself for TD3 and DDPG,
 q_i - alpha * log pi(a_i|s') for SAC. The weights rank candidates by q, as bon's argmax does:
 
-- beta = 0: the plain mean over candidates, a Monte-Carlo estimate of the algorithm's own target;
+- beta = 0: the plain mean over candidates: for TD3 and SAC a Monte-Carlo estimate of the algorithm's own
+  target; for DDPG the mean over its target action and the n - 1 perturbed copies;
 - beta -> inf: the weights concentrate on the candidate with the largest q, and V(s') approaches best-of-n
   (`bon:n=N`, the paper's bon); `beta=inf` is exactly bon (the argmax, with no softmax), SAC included.
 
-In between it is a greedier target than the acting policy's, as every value-improvement operator is, but a
-smooth one: each candidate's weight grows with its value instead of the maximum taking everything, which
-overestimates less than bon when the critic's errors between candidates are noise (the softmax Bellman
+In between it is a greedier target than the mean, but a smooth one: each candidate's weight grows with its
+value instead of the maximum taking everything. On the same candidates it never exceeds bon's bootstrap (a
+weighted mean is at most the max), so it cannot overestimate more than bon does (the softmax Bellman
 operator, Song et al. 2019, applies the same weighting to discrete actions). beta has the units of 1/Q: the
 differences that matter are those between candidate values of one state, so a task whose Q-values differ
 by about 1 between nearby actions is near the mean at beta = 0.1 and near bon at beta = 10.
