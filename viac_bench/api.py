@@ -352,15 +352,19 @@ class Agent(Protocol):
 class ValueModel(Protocol):
     """What an agent offers its operator: the pieces a critic target is built from.
 
-    Shapes: `next_obs` [B, obs_dim]; n candidate actions [n, B, act_dim]; critics stacked on axis 0 (two for
-    twin-critic agents such as TD3 and SAC, one for a single-critic agent such as the example plugin's DDPG):
-    operators reduce that axis with a min, so they work with any number of critics.
+    Shapes: `next_obs` [*lead, B, obs_dim]; n candidate actions [*lead, n, B, act_dim]; critics stacked on
+    axis 0 (two for twin-critic agents such as TD3 and SAC, one for a single-critic agent such as the example
+    plugin's DDPG): operators reduce that axis with a min, so they work with any number of critics. `*lead`
+    is empty for a plain agent and the seed axis [S] for an agent that batches seeds (`supports_seed_axis`;
+    the built-in td3 and sac always carry it, S = 1 in an ordinary run): operators read every other axis from
+    the right (batch -1, candidates -2 of values and -3 of actions) and never mix the leading ones.
     """
 
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """n actions per state from the target policy ([n, B, act_dim]) and their log-probabilities ([n, B],
+        """n actions per state from the target policy ([*lead, n, B, act_dim]) and their log-probabilities
+        ([*lead, n, B],
         None for deterministic policies). TD3: the target actor plus clipped target noise; SAC: samples of
         the current policy. `policy` replaces the policy's parameters (`pg` passes its improved copy)."""
         ...

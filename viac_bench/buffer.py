@@ -14,6 +14,7 @@ so a resumed run draws the same batches as one that never stopped.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +42,13 @@ class Batch:
     @property
     def size(self) -> int:
         return int(self.reward.shape[0])
+
+
+def stack_batches(batches: list[Batch]) -> Batch:
+    """S batches [B, ...] -> one batch [S, B, ...], field by field: what an agent holding S seeds on a
+    leading axis updates on (`viac_bench.loop.run_seeds`)."""
+    fields = dataclasses.fields(batches[0])
+    return type(batches[0])(**{f.name: torch.stack([getattr(b, f.name) for b in batches]) for f in fields})
 
 
 class ReplayBuffer:

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from viac_bench.api import Agent, Budget, TaskSpec
-from viac_bench.buffer import ReplayBuffer
+from viac_bench.buffer import ReplayBuffer, stack_batches
 
 #: Evaluation envs are seeded apart from training envs.
 EVAL_SEED_OFFSET = 1_000_000
@@ -313,18 +313,6 @@ def new_seeds_state(task: TaskSpec, agent_spec: str, seeds: list[int], budget: B
         list(seeds),
         [ReplayBuffer(obs_dim, act_dim, capacity, seed=s) for s in seeds],
         [np.random.default_rng(s) for s in seeds],
-    )
-
-
-def stack_batches(batches: list[Any]) -> Any:
-    """S batches [B, ...] -> one batch [S, B, ...] (field by field)."""
-    import dataclasses
-
-    import torch
-
-    first = batches[0]
-    return type(first)(
-        **{f.name: torch.stack([getattr(b, f.name) for b in batches]) for f in dataclasses.fields(first)}
     )
 
 

@@ -244,6 +244,9 @@ def check_agent(
     terminated) it is the mean reward plus gamma * `bootstrap_mean`; and the state_dict round trip is exact:
     an agent restored (through `torch.save` and `torch.load(weights_only=True)`) into a differently seeded
     instance makes the same next `updates` updates, metrics, actions and values as the agent never saved.
+    An algorithm that declares `supports_seed_axis` is also built with two seeds at once: each seed's
+    metrics over `updates` updates, actions and values must equal those of the agent built with that seed
+    alone (float tolerance), which is what `viac-bench run --vectorize-seeds` relies on.
 
     A bad spec raises `UsageError` as everywhere; anything the agent raises is reported as a problem.
     """
@@ -253,12 +256,51 @@ def check_agent(
     problems: list[str] = []
     try:
         _check_agent(parsed, obs_dim, act_dim, seed, batch_size, updates, problems)
+        if parsed.supports_seed_axis:
+            _check_seed_axis(parsed, obs_dim, act_dim, seed, batch_size, updates, problems)
     except Exception as exc:  # noqa: BLE001 - a crash is one more broken promise, reported with the others
         problems.append(f"raised {type(exc).__name__}: {exc}")
     if problems:
         raise ConformanceError(
             f"agent {parsed.canonical} breaks the agent contract:\n  " + "\n  ".join(problems)
         )
+
+
+def _check_seed_axis(
+    parsed: Any, obs_dim: int, act_dim: int, seed: int, batch_size: int, updates: int, problems: list[str]
+) -> None:
+    import torch
+
+    from viac_bench.buffer import stack_batches
+
+    seeds = [seed, seed + 1]
+    batched = parsed.build(obs_dim, act_dim, seeds)
+    singles = [parsed.build(obs_dim, act_dim, s) for s in seeds]
+    gen = torch.Generator().manual_seed(seed + 7)
+    for i in range(updates):
+        per_seed = [random_batch(obs_dim, act_dim, batch_size, gen) for _ in seeds]
+        m = batched.update(stack_batches(per_seed))
+        for k, (agent, b) in enumerate(zip(singles, per_seed, strict=True)):
+            mk = agent.update(b)
+            if set(mk) != set(m):
+                problems.append(f"seed axis: update {i} metrics {sorted(m)} vs one seed's {sorted(mk)}")
+                return
+            bad = [n for n, v in mk.items() if not np.isclose(m[n][k], v, rtol=1e-4, atol=1e-5)]
+            if bad:
+                problems.append(
+                    f"seed axis: update {i}, seed {seeds[k]}: {bad} differ from the agent built with that "
+                    f"seed alone ({[(m[n][k], mk[n]) for n in bad]})"
+                )
+                return
+    rng = np.random.default_rng(seed)
+    obs = rng.standard_normal((len(seeds), 3, obs_dim)).astype(np.float32)
+    act = rng.uniform(-1, 1, (len(seeds), 3, act_dim)).astype(np.float32)
+    acts, qs = batched.act(obs, explore=False), batched.q_value(obs, act)
+    for k, agent in enumerate(singles):
+        if not np.allclose(acts[k], agent.act(obs[k], explore=False), atol=1e-5):
+            problems.append(f"seed axis: seed {seeds[k]}'s deterministic actions differ from its own agent's")
+        if not np.allclose(qs[k], agent.q_value(obs[k], act[k]), rtol=1e-4, atol=1e-4):
+            problems.append(f"seed axis: seed {seeds[k]}'s q_value differs from its own agent's")
 
 
 def _check_agent(
@@ -431,21 +473,42 @@ def _check_operator_on(
     import torch
 
     from viac_bench import agentspec, registry
+    from viac_bench.buffer import stack_batches
 
     parsed = agentspec.parse(spec)
     where = f"{parsed.canonical}: operator"
     try:
+        # An agent with a seed axis hands operators [S, B, ...] tensors: S = 2 here, and each seed's
+        # bootstrap must be the one a one-seed agent gets from the same operator (no mixing across seeds).
+        lead = parsed.supports_seed_axis
+        seeds: list[int] = [seed, seed + 1] if lead else [seed]
+        gen = torch.Generator().manual_seed(seed)
+        batches = [random_batch(obs_dim, act_dim, batch_size, gen) for _ in seeds]
         op = registry.operators.get(parsed.operator).build(parsed.operator_config)
-        model = registry.agents.get(parsed.algorithm).build(obs_dim, act_dim, parsed.config, op, seed)
-        batch = random_batch(obs_dim, act_dim, batch_size, torch.Generator().manual_seed(seed))
+        build = registry.agents.get(parsed.algorithm).build
+        model = build(obs_dim, act_dim, parsed.config, op, seeds if lead else seed)
+        batch = stack_batches(batches) if lead else batches[0]
+        want = (len(seeds), batch_size) if lead else (batch_size,)
         v = op.next_value(model, batch)
-        if not (isinstance(v, torch.Tensor) and v.shape == (batch_size,)):
-            problems.append(f"{where}.next_value must give a tensor [B], got {getattr(v, 'shape', type(v))}")
+        if not (isinstance(v, torch.Tensor) and v.shape == want):
+            got = getattr(v, "shape", type(v))
+            problems.append(
+                f"{where}.next_value must give a tensor {list(want)} (the reward's shape), got {got}"
+            )
         else:
             if not bool(torch.isfinite(v).all()):
                 problems.append(f"{where}.next_value gave non-finite values")
             if v.requires_grad:
                 problems.append(f"{where}.next_value must carry no gradient (compute it under no_grad)")
+            for k, s in enumerate(seeds if lead else []):
+                op_k = registry.operators.get(parsed.operator).build(parsed.operator_config)
+                alone = build(obs_dim, act_dim, parsed.config, op_k, s)
+                v_k = op_k.next_value(alone, stack_batches([batches[k]]))[0]
+                if not torch.allclose(v[k], v_k, rtol=1e-4, atol=1e-5):
+                    problems.append(
+                        f"{where}.next_value of seed {k} of a two-seed agent differs from a one-seed "
+                        "agent's: it mixes the leading (seed) axis; read shapes from the right (docs/plugins.md)"
+                    )
         for critics in (1, 2):
             td = torch.randn(
                 critics, batch_size, generator=torch.Generator().manual_seed(seed)

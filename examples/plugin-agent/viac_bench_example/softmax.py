@@ -49,15 +49,15 @@ class SoftmaxConfig:
 
 
 def softmax_bootstrap(q: torch.Tensor, values: torch.Tensor, beta: float) -> torch.Tensor:
-    """sum_i softmax(beta * q)_i values_i over the candidates (axis 0 of [n, B]) -> [B].
+    """sum_i softmax(beta * q)_i values_i over the candidates (axis -2 of [.., n, B]) -> [.., B].
 
     beta = inf gives `values` at the argmax of q. `torch.softmax` subtracts the maximum first, so large
     Q-values and a large beta do not overflow.
     """
     if math.isinf(beta):
-        return values.gather(0, q.argmax(dim=0, keepdim=True))[0]
-    weights = torch.softmax(beta * q, dim=0)
-    return (weights * values).sum(dim=0)
+        return values.gather(-2, q.argmax(dim=-2, keepdim=True)).squeeze(-2)
+    weights = torch.softmax(beta * q, dim=-2)
+    return (weights * values).sum(dim=-2)
 
 
 class Softmax:
@@ -72,8 +72,9 @@ class Softmax:
     @torch.no_grad()
     def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
         s = batch.next_obs
-        actions, logp = model.target_actions(s, self.config.n)  # [n, B, A], [n, B] | None
-        q = model.target_q(s.unsqueeze(0), actions).min(dim=0).values  # [n, B]: min over the critics
+        # Shapes are read from the right (an agent may put a seed axis in front): [.., n, B, A], [.., n, B]
+        actions, logp = model.target_actions(s, self.config.n)
+        q = model.target_q(s.unsqueeze(-3), actions).min(dim=0).values  # [.., n, B]: min over the critics
         return softmax_bootstrap(q, model.soft_value(q, logp), self.config.beta)
 
     def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
