@@ -507,7 +507,7 @@ def _check_operator_on(
                 if not torch.allclose(v[k], v_k, rtol=1e-4, atol=1e-5):
                     problems.append(
                         f"{where}.next_value of seed {k} of a two-seed agent differs from a one-seed "
-                        "agent's: it mixes the leading (seed) axis; read shapes from the right (docs/plugins.md)"
+                        "agent's: it mixes the leading (seed) axis; read shapes from the right"
                     )
         for critics in (1, 2):
             td = torch.randn(
