@@ -5,8 +5,8 @@ next_obs | terminated | truncated | optional achieved/desired goals), so samplin
 `index_select` and a few views (about 5x faster than gathering six arrays; see
 ../shared/reference/perf-probe.md). `terminated` and `truncated` are stored apart: only `terminated` stops
 bootstrapping. Each row also records its episode index and step within the episode, which is what
-hindsight relabeling (HER, a later issue) needs to find future states of the same episode; the goals are
-stored only when the buffer is made with `goal_dim > 0`.
+hindsight relabeling (`viac_bench.her`) needs to find future states of the same episode; the goals are
+stored only when the buffer is made with `goal_dim > 0` (`achieved_goal`: the goal achieved by `next_obs`).
 
 `state_dict()` / `load_state_dict()` restore the contents, the write position and the sampling RNG exactly,
 so a resumed run draws the same batches as one that never stopped.
@@ -110,6 +110,13 @@ class ReplayBuffer:
             self.episode += 1
             self.episode_step = 0
 
+    def end_episode(self) -> None:
+        """Close the episode being written without a terminal flag (a resumed run restarts its env): the next
+        row starts a new episode, so hindsight relabeling never joins two env episodes."""
+        if self.episode_step:
+            self.episode += 1
+            self.episode_step = 0
+
     def sample_indices(self, batch_size: int) -> torch.Tensor:
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
@@ -141,6 +148,13 @@ class ReplayBuffer:
     def episode_index(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Episode number and step within the episode of rows `idx` (for HER's future-state sampling)."""
         return self._episode[idx], self._episode_step[idx]
+
+    def bookkeeping(self) -> tuple[np.ndarray, np.ndarray]:
+        """The episode number and step within the episode of every row [capacity] (read-only views; rows at
+        or past `size` of a buffer not yet full are meaningless)."""
+        episode, step = self._episode.view(), self._episode_step.view()
+        episode.flags.writeable = step.flags.writeable = False
+        return episode, step
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly: filled rows, positions, counters, the sampling RNG."""
