@@ -32,6 +32,9 @@ DEFAULT_AGENTS: tuple[str, ...] = ("td3", "td3+expectile", "td3+bon:n=64", "sac"
 
 #: Tags with a meaning to the framework. Others are free-form.
 SPARSE, GOAL_CONDITIONED, MULTIAGENT = "sparse", "goal-conditioned", "multiagent"
+#: A goal-conditioned task whose episodes terminate exactly when the goal is reached (the mazes with
+#: `continuing_task=False`): hindsight relabeling recomputes `terminated` under the new goal (viac_bench.her).
+TERMINATES_ON_SUCCESS = "terminates-on-success"
 
 Metric = Literal["return", "success"]
 
@@ -133,6 +136,9 @@ class TaskSpec:
     budgets: Mapping[str, Budget] = field(default_factory=dict)
     """Per-task overrides of the suite's presets (e.g. a task whose literature budget differs)."""
     description: str = ""
+    her: str | None = None
+    """Hindsight relabeling `viac-bench run` uses on this task unless `--her` says otherwise (e.g.
+    `future:k=4`, see `viac_bench.her`); None: off. Only on goal-conditioned tasks."""
 
     def __post_init__(self) -> None:
         if not _FAMILY.match(self.family):
@@ -150,6 +156,12 @@ class TaskSpec:
         object.__setattr__(self, "kwargs", _frozen(self.kwargs))
         object.__setattr__(self, "budgets", _frozen(self.budgets))
         object.__setattr__(self, "tags", frozenset(self.tags))
+        if self.her is not None:
+            from viac_bench import her
+
+            if GOAL_CONDITIONED not in self.tags:
+                raise ValueError(f"task {self.id}: a HER default needs the {GOAL_CONDITIONED!r} tag")
+            her.parse(self.her)  # a bad default is the plugin's error, raised when its suite loads
         unknown = set(self.budgets) - set(PRESETS)
         if unknown:
             raise ValueError(

@@ -78,6 +78,20 @@ class TaskEnv(gym.Wrapper):
             raise TypeError(f"task {self.task.id} is not goal-conditioned")
         return self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info)
 
+    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+        """The upstream `compute_terminated` of each row of a batch [N, goal_dim] -> [N] bool.
+
+        Row by row: Gymnasium-Robotics' maze version reduces over the whole array, so a batched call would
+        be silently wrong. Only for tasks tagged `terminates-on-success` (`viac_bench.api`), whose upstream
+        method is a pure function of the goals (a continuing maze's would draw a new goal).
+        """
+        if not self.goal_dim:
+            raise TypeError(f"task {self.task.id} is not goal-conditioned")
+        fn = self.env.unwrapped.compute_terminated
+        a = np.asarray(achieved_goal).reshape(-1, self.goal_dim)
+        d = np.asarray(desired_goal).reshape(-1, self.goal_dim)
+        return np.fromiter((bool(fn(x, y, None)) for x, y in zip(a, d, strict=True)), bool, len(a))
+
     def _flat(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
         if self._keys is None:
             return np.asarray(obs, dtype=np.float32).reshape(-1)

@@ -13,6 +13,12 @@ step of an evaluation episode), normalized in [0, 1] by definition.
 - Adroit (AdroitHand{Door,Hammer,Pen,Relocate}Sparse-v1): 200-step episodes, success = `info["success"]`;
   not goal-conditioned.
 
+Hindsight relabeling: every goal-conditioned task (Fetch, mazes, HandReach) runs with HER `future:k=4` by
+default (the paper's best strategy and ratio, Andrychowicz et al. 2017, arXiv 1707.01495), which
+`viac-bench run --her` overrides (`--her none`: off); the leaderboard labels those rows `AGENT|her`. Without
+relabeling, TD3 and SAC score zero on most of these tasks. The mazes carry the `terminates-on-success` tag,
+so a relabeled transition is terminal when it reaches its new goal (`viac_bench.her`).
+
 Budgets (`paper`): no standard single-worker budget exists for these tasks; chosen here at the scale where
 HER-based off-policy agents are reported to learn them (Plappert et al. 2018, arXiv 1802.09464): 1M env
 steps (FetchReach and HandReach: 50k and 500k), an evaluation every 10000 steps over 20 episodes, 10 seeds.
@@ -20,11 +26,21 @@ steps (FetchReach and HandReach: 50k and 500k), an evaluation every 10000 steps 
 
 from __future__ import annotations
 
-from viac_bench.api import GOAL_CONDITIONED, SPARSE, SUCCESS_RATE, Budget, Suite, TaskSpec
+from viac_bench.api import (
+    GOAL_CONDITIONED,
+    SPARSE,
+    SUCCESS_RATE,
+    TERMINATES_ON_SUCCESS,
+    Budget,
+    Suite,
+    TaskSpec,
+)
 from viac_bench_tasks._builders import robotics_env
 
 _REQ = ("gymnasium_robotics",)
 _INSTALL = "pip install 'viac-bench-tasks[robotics]'"
+#: The hindsight relabeling of every goal-conditioned task of the suite, unless `--her` overrides it.
+HER_DEFAULT = "future:k=4"
 
 
 def _task(
@@ -51,11 +67,12 @@ def _task(
         requires=_REQ,
         install=_INSTALL,
         budgets=budgets,
+        her=HER_DEFAULT if GOAL_CONDITIONED in tags else None,
     )
 
 
 _GOAL = frozenset({GOAL_CONDITIONED})
-_MAZE = frozenset({GOAL_CONDITIONED, "long-horizon"})
+_MAZE = frozenset({GOAL_CONDITIONED, TERMINATES_ON_SUCCESS, "long-horizon"})
 _SPARSE_REWARD = {"reward_type": "sparse"}
 _MAZE_KW = {"reward_type": "sparse", "continuing_task": False}
 
