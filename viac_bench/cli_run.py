@@ -62,14 +62,28 @@ class Plan:
     seeds: list[int]
     preset: str
     overrides: dict[str, int]
+    her: dict[str, str | None] = dataclasses.field(default_factory=dict)
+    """Each task's canonical HER spec by task id (None: off); see `viac_bench.her.for_tasks`."""
 
     def budget_for(self, task: TaskSpec) -> Budget:
         return dataclasses.replace(self.suite.budget(self.preset, task), **self.overrides)
+
+    def her_for(self, task: TaskSpec) -> str | None:
+        return self.her.get(task.id)
+
+    def her_text(self) -> str:
+        """The plan line's HER part: which spec runs on how many tasks (empty when HER is off)."""
+        on: dict[str, int] = {}
+        for spec in self.her.values():
+            if spec is not None:
+                on[spec] = on.get(spec, 0) + 1
+        return "".join(f"; HER {spec} on {n} task(s)" for spec, n in sorted(on.items()))
 
 
 def make_plan(args: argparse.Namespace) -> Plan:
     """Validate every flag (nothing is run or stored yet) and resolve names."""
     from viac_bench import agentspec
+    from viac_bench import her as her_
 
     suite = registry.get_suite(args.suite)
     preset = args.preset or suite.default_preset
@@ -94,7 +108,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
     overrides = {k: getattr(args, k) for k in ("steps", "eval_every", "eval_episodes") if getattr(args, k)}
     default_seeds = suite.presets[preset].seeds
     seeds = parse_seeds(args.seeds, args.seed_list, default_seeds)
-    return Plan(suite, tasks, agents, seeds, preset, overrides)
+    her = her_.for_tasks(tasks, getattr(args, "her", None), tasks_named=bool(args.tasks))
+    return Plan(suite, tasks, agents, seeds, preset, overrides, her)
 
 
 @contextmanager
@@ -149,7 +164,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     plan = make_plan(args)
     executor_class = _executor_class(args)
     store_path = Path(args.store)
-    specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for)
+    specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     with Store(store_path) as store, store_lock(store_path), contextlib.ExitStack() as cleanup:
         done = {s.key for s in specs if (r := store.run(s.key)) is not None and r.status == "completed"}
         todo = [s for s in specs if args.force or s.key not in done]
@@ -176,6 +191,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "
             f"{len(done)} already complete{' (rerun: --force)' if args.force and done else ''}, "
             f"{len(todo)} to run on {workers} {args.executor} worker(s) x {threads} torch thread(s)"
+            + plan.her_text()
             + (f"; ETA {eta}" if eta else ""),
             flush=True,
         )
@@ -225,6 +241,12 @@ def configure(sub: argparse._SubParsersAction) -> None:
     seeds.add_argument("--seeds", type=int, metavar="N", help="seeds 0..N-1 (default: the preset's)")
     seeds.add_argument("--seed-list", metavar="S,S,...", help="these seeds, e.g. 0,1,5")
     p.add_argument("--preset", choices=PRESETS, help="budget preset (default: the suite's, paper)")
+    p.add_argument(
+        "--her",
+        metavar="SPEC",
+        help="hindsight relabeling on the goal-conditioned tasks: future[:k=K], final[:k=K], episode[:k=K] "
+        "(k/(k+1) of each batch relabeled, default k=4) or none (default: each task's own; sparse: future)",
+    )
     p.add_argument("--steps", type=int, metavar="N", help="env steps per run (overrides the preset)")
     p.add_argument("--eval-every", type=int, metavar="N", help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, metavar="K", help="episodes per evaluation")

@@ -16,10 +16,15 @@ Protocol (DESIGN.md sections 1 and 3):
   Monte-Carlo return from s_t within the episode (the VIAC code's Q-bias; at a time-limit truncation the
   return is cut off, which biases it towards overestimation near the end of an episode alike for all agents).
 
-The loop's state (`RunState`: agent, buffer, counters, the action RNG) is an explicit object, so a runner can
-snapshot it with `RunState.state_dict()` between records and continue from `run_one(..., state=...)`. A
-resumed run restarts the training episode that was in progress (envs are not snapshotted); the episode in the
-buffer is then cut short without a terminal flag, as by a time limit.
+Hindsight relabeling (`her="future:k=4"`, goal-conditioned tasks only): the buffer also stores each
+transition's achieved and desired goals, and batches come from `viac_bench.her.HindsightSampler`, which
+relabels a share of them at sampling time; agents receive an ordinary `Batch` either way.
+
+The loop's state (`RunState`: agent, buffer, counters, the action RNG, the HER sampler) is an explicit
+object, so a runner can snapshot it with `RunState.state_dict()` between records and continue from
+`run_one(..., state=...)`. A resumed run restarts the training episode that was in progress (envs are not
+snapshotted); the episode in the buffer is then cut short without a terminal flag, as by a time limit, and the
+buffer starts a new episode (HER never takes a goal across the cut).
 """
 
 from __future__ import annotations
@@ -32,8 +37,9 @@ from typing import Any
 
 import numpy as np
 
+from viac_bench import her as her_
 from viac_bench.api import Agent, Budget, TaskSpec
-from viac_bench.buffer import ReplayBuffer
+from viac_bench.buffer import Batch, ReplayBuffer
 
 #: Evaluation envs are seeded apart from training envs.
 EVAL_SEED_OFFSET = 1_000_000
@@ -98,9 +104,14 @@ class RunState:
     step: int = 0
     updates: int = 0
     episodes: int = 0
+    her: her_.HindsightSampler | None = None
+    """Relabels sampled batches (None: HER off, batches come straight from the buffer)."""
+
+    def sample(self, batch_size: int) -> Batch:
+        return self.buffer.sample(batch_size) if self.her is None else self.her.sample(batch_size)
 
     def state_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "agent": self.agent.state_dict(),
             "buffer": self.buffer.state_dict(),
             "rng": self.rng.bit_generator.state,
@@ -108,8 +119,13 @@ class RunState:
             "updates": self.updates,
             "episodes": self.episodes,
         }
+        if self.her is not None:  # absent without HER: checkpoints of such runs are unchanged
+            out["her"] = self.her.state_dict()
+        return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if (self.her is None) != ("her" not in state):
+            raise ValueError("the checkpoint and this run disagree on hindsight relabeling (HER)")
         self.agent.load_state_dict(state["agent"])
         self.buffer.load_state_dict(state["buffer"])
         self.rng.bit_generator.state = state["rng"]
@@ -118,23 +134,28 @@ class RunState:
             int(state["updates"]),
             int(state["episodes"]),
         )
+        if self.her is not None:
+            self.her.load_state_dict(state["her"])
 
 
-def new_state(task: TaskSpec, agent_spec: str, seed: int, budget: Budget) -> RunState:
-    """A fresh run: the agent built from its spec with `seed`, an empty buffer sized for the budget."""
+def new_state(task: TaskSpec, agent_spec: str, seed: int, budget: Budget, her: str | None = None) -> RunState:
+    """A fresh run: the agent built from its spec with `seed`, an empty buffer sized for the budget, and with
+    `her` (a HER spec, goal-conditioned tasks only) a sampler that relabels."""
     from viac_bench import agentspec
 
-    obs_dim, act_dim = _dims(task, seed)
+    her_spec = her_.check_task(task, her)
+    env = task.make(seed)
+    obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
     agent = agentspec.parse(agent_spec).build(obs_dim, act_dim, seed)
     capacity = min(agent.config.buffer_size, budget.steps)
-    return RunState(agent, ReplayBuffer(obs_dim, act_dim, capacity, seed=seed), np.random.default_rng(seed))
-
-
-def _dims(task: TaskSpec, seed: int) -> tuple[int, int]:
-    env = task.make(seed)
-    dims = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
-    env.close()
-    return dims
+    goal_dim = int(env.goal_dim) if her_spec is not None else 0
+    buffer = ReplayBuffer(obs_dim, act_dim, capacity, seed=seed, goal_dim=goal_dim)
+    sampler = None
+    if her_spec is not None:  # this env, never stepped, computes the relabeled rewards
+        sampler = her_.sampler_for(task, her_spec, buffer, env, seed)
+    else:
+        env.close()
+    return RunState(agent, buffer, np.random.default_rng(seed), her=sampler)
 
 
 def run_one(
@@ -145,12 +166,14 @@ def run_one(
     *,
     train_every: int = 1_000,
     state: RunState | None = None,
+    her: str | None = None,
 ) -> Iterator[Record]:
     """Train `agent_spec` on `task` for `budget.steps` env steps, yielding records (see the module docstring).
 
-    `state` continues a run (from `new_state` and `RunState.load_state_dict`); otherwise a fresh one starts.
+    `state` continues a run (from `new_state` and `RunState.load_state_dict`); otherwise a fresh one starts,
+    with hindsight relabeling `her` (a spec such as `future:k=4`; None: off).
     """
-    st = state if state is not None else new_state(task, agent_spec, seed, budget)
+    st = state if state is not None else new_state(task, agent_spec, seed, budget, her)
     agent, buffer, cfg = st.agent, st.buffer, st.agent.config
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
     env = task.make(seed)
@@ -162,6 +185,9 @@ def run_one(
     finished: list[float] = []
 
     obs, _ = env.reset(seed=None if st.step == 0 else seed + st.step)
+    if st.step:
+        buffer.end_episode()  # resumed: the env restarts, so the buffer's episode ends here too
+    goals = buffer.goal_dim > 0
     ep_return = 0.0
     while st.step < budget.steps:
         t = st.step
@@ -169,8 +195,20 @@ def run_one(
             action = st.rng.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32)
         else:
             action = agent.act(obs, explore=True)
-        next_obs, reward, terminated, truncated, _ = env.step(action)
-        buffer.add(obs, action, reward, next_obs, terminated, truncated)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        if goals:  # the goal achieved by next_obs: the one the env's reward was computed from
+            buffer.add(
+                obs,
+                action,
+                reward,
+                next_obs,
+                terminated,
+                truncated,
+                info["achieved_goal"],
+                info["desired_goal"],
+            )
+        else:
+            buffer.add(obs, action, reward, next_obs, terminated, truncated)
         ep_return += reward
         obs = next_obs
         if terminated or truncated:
@@ -183,7 +221,7 @@ def run_one(
         if t >= learning_starts:
             due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
             while st.updates < due:
-                for k, v in agent.update(buffer.sample(cfg.batch_size)).items():
+                for k, v in agent.update(st.sample(cfg.batch_size)).items():
                     sums[k] = sums.get(k, 0.0) + v
                     counts[k] = counts.get(k, 0) + 1
                 st.updates += 1

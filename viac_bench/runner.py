@@ -49,8 +49,15 @@ class RunSpec:
     task: TaskSpec
     agent: str
     config: dict[str, Any]
+    """The agent's resolved config, plus ``"her"`` (the canonical HER spec) when the run relabels: so HER is
+    part of the run key and of the stored config, and a run without HER keeps the key it always had."""
     seed: int
     budget: Budget
+
+    @property
+    def her(self) -> str | None:
+        """The run's hindsight-relabeling spec (canonical), None when off."""
+        return self.config.get("her")
 
     @property
     def key(self) -> str:
@@ -59,7 +66,9 @@ class RunSpec:
 
     @property
     def label(self) -> str:
-        return f"{self.task.id} {self.agent} seed {self.seed}"
+        from viac_bench.her import label_suffix
+
+        return f"{self.task.id} {self.agent}{label_suffix(self.her)} seed {self.seed}"
 
     def budget_json(self) -> dict[str, Any]:
         return _budget_fields(self.budget)
@@ -90,10 +99,17 @@ def grid(
     agents: Sequence[Any],
     seeds: Sequence[int],
     budget_for: Callable[[TaskSpec], Budget],
+    her_for: Callable[[TaskSpec], str | None] | None = None,
 ) -> list[RunSpec]:
-    """The plain product task x agent x seed. `agents` are parsed specs (`viac_bench.agentspec.AgentSpec`)."""
+    """The plain product task x agent x seed. `agents` are parsed specs (`viac_bench.agentspec.AgentSpec`);
+    `her_for(task)` is the task's canonical HER spec (None, or no `her_for`: off)."""
+
+    def config(agent: Any, task: TaskSpec) -> dict[str, Any]:
+        her = her_for(task) if her_for is not None else None
+        return agent.resolved() if her is None else {**agent.resolved(), "her": her}
+
     return [
-        RunSpec(suite, task, agent.canonical, agent.resolved(), seed, budget_for(task))
+        RunSpec(suite, task, agent.canonical, config(agent, task), seed, budget_for(task))
         for task in tasks
         for agent in agents
         for seed in seeds
@@ -281,7 +297,7 @@ def execute_run(
     state = None
     step = 0
     try:
-        state = loop.new_state(spec.task, spec.agent, spec.seed, budget)
+        state = loop.new_state(spec.task, spec.agent, spec.seed, budget, spec.her)
         ckpt = load_checkpoint(path)
         wall0 = 0.0
         if ckpt is not None:
