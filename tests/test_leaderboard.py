@@ -218,6 +218,7 @@ def test_exports_parse_back_and_name_their_provenance(classic_store: Path) -> No
         "final",
         "aggregates",
         "success",
+        "success_curve",
         "bias",
         "gain_vs_bias",
         "compute",
@@ -298,3 +299,69 @@ def test_cli_errors_are_one_line_exit_2(
     filled = [a.format(tmp=tmp_path, empty=empty, store=classic_store) for a in args]
     proc = cli("leaderboard", *filled)
     assert proc.returncode == 2 and message in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+
+
+def test_her_rows_success_levels_and_success_curves(tmp_path: Path) -> None:
+    task = "robotics/FetchReach-v1"
+    # success rates by step 1000, 2000, 3000 (10 episodes each):
+    curves = {
+        ("td3", None, 0): [0.0, 0.0, 0.1],
+        ("td3", None, 1): [0.0, 0.1, 0.0],
+        ("td3", "future", 0): [0.2, 0.6, 0.9],  # 50% at 2000, 90% at 3000
+        ("td3", "future", 1): [0.5, 0.9, 1.0],  # 50% at 1000, 90% at 2000
+        ("td3", "future", 2): [0.1, 0.3, 0.4],  # neither
+        ("td3+expectile", "future", 0): [0.9, 1.0, 1.0],
+        ("td3+expectile", "final:k=2", 0): [0.0, 0.5, 0.5],
+    }
+    with Store(tmp_path / "s.db") as store:
+        for (agent, her_spec, seed), rates in curves.items():
+            key = f"{agent}|{her_spec}|{seed}"
+            store.upsert_run(
+                key=key,
+                suite="sparse",
+                task_id=task,
+                task_version=1,
+                agent=agent,
+                config={} if her_spec is None else {"her": her_spec},
+                seed=seed,
+                budget=BUDGET,
+            )
+            store.mark_running(key)
+            store.finish_run(key, "completed")
+            for i, rate in enumerate(rates):
+                wins = round(rate * 10)
+                store.add_evaluation(
+                    key,
+                    step=1000 * (i + 1),
+                    updates=0,
+                    wall_s=1.0,
+                    returns=[-1.0] * 10,
+                    lengths=[50] * 10,
+                    successes=[True] * wins + [False] * (10 - wins),
+                )
+    board = load(tmp_path / "s.db")
+    assert board.agents == ["td3", "td3|her", "td3+expectile|her", "td3+expectile|her:final:k=2"]
+    assert board.baselines["td3+expectile|her"] == "td3|her"  # HER compares with HER
+    assert board.baselines["td3+expectile|her:final:k=2"] is None  # no td3|her:final:k=2 in the store
+    assert split_spec("td3+bon:n=16|her") == ("td3|her", ["bon:n=16"])
+    assert plain_agent("td3+expectile|her") == "td3|her" and plain_agent("td3|her") is None
+    tables = build_tables(board)
+    s = record(table(tables, "success"), agent="td3|her")
+    # finals 0.9, 1.0, 0.4; 50%: 2000, 1000 and never: mean 1500; 90%: 3000, 2000, never: mean 2500
+    assert s["final"] == pytest.approx(2.3 / 3)
+    assert (s["steps_to_50"], s["steps_to_50_reached"], s["steps_to_50_runs"]) == (1500.0, 2, 3)
+    assert (s["steps_to_90"], s["steps_to_90_reached"]) == (2500.0, 2)
+    row = next(r for r in table(tables, "success").rows if r[1].text == "td3|her")
+    assert (
+        row[4].text == "1,500 \u00b1 500; not reached in 1/3"
+        and row[5].text == "2,500 \u00b1 500; not reached in 1/3"
+    )
+    plain = next(r for r in table(tables, "success").rows if r[1].text == "td3")
+    assert plain[4].text == "not reached (0/2)"
+    curve = table(tables, "success_curve")
+    at = record(curve, agent="td3|her", step=2000)
+    assert at["mean"] == pytest.approx(0.6) and at["n"] == 3  # (0.6 + 0.9 + 0.3) / 3
+    shown = next(r for r in curve.rows if r[1].text == "td3+expectile|her")
+    assert shown[3].text == "1,000: 0.90; 2,000: 1.00; 3,000: 1.00"
+    md = render("markdown", tables, metadata(board), [])
+    assert "td3+expectile\\|her" in md  # the label's bar is escaped in Markdown cells

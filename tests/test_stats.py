@@ -112,3 +112,21 @@ def test_performance_profile_and_area_under_curve() -> None:
     # success 0 at step 0, 1 at step 10, 1 at step 20: area 5 + 10 = 15 over a span of 20 -> 0.75
     assert stats.area_under_curve([0, 10, 20], [0.0, 1.0, 1.0]) == pytest.approx(0.75)
     assert stats.area_under_curve([5], [0.3]) == pytest.approx(0.3)
+
+
+def test_first_reach_and_its_summary_never_average_in_runs_that_did_not_reach() -> None:
+    steps = [1000, 2000, 3000, 4000]
+    # 0.9 is reached by 9/10 exactly; NaN (an unrecorded rate) never reaches
+    assert stats.first_reach(steps, [0.1, 0.5, 0.9, 1.0], 0.9) == 3000.0
+    assert stats.first_reach(steps, [0.1, 0.5, 0.9, 1.0], 0.5) == 2000.0
+    assert stats.first_reach(steps, [NAN, 0.6, 0.2, 0.4], 0.5) == 2000.0  # the first time, not the last
+    assert math.isnan(stats.first_reach(steps, [0.1, 0.2, NAN, 0.8], 0.9))
+    assert math.isnan(stats.first_reach([], [], 0.5))
+    with pytest.raises(ValueError, match="shape"):
+        stats.first_reach([1, 2], [0.5], 0.5)
+    # times 2000, 4000, never, never: mean over the two that reached = 3000, SEM = std([2000, 4000]) / sqrt 2
+    r = stats.reach_summary([2000.0, 4000.0, NAN, NAN])
+    assert (r.mean, r.reached, r.runs, r.not_reached) == (3000.0, 2, 4, 2)
+    assert r.sem == pytest.approx(math.sqrt(2_000_000) / math.sqrt(2))
+    none = stats.reach_summary([NAN, NAN])
+    assert none.reached == 0 and none.runs == 2 and math.isnan(none.mean)

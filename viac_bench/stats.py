@@ -306,3 +306,40 @@ def area_under_curve(steps: Sequence[float] | Array, values: Sequence[float] | A
     if s.size == 1 or s[-1] == s[0]:
         return float(v[-1])
     return float(np.trapezoid(v, s) / (s[-1] - s[0]))
+
+
+# --- time to a success level ------------------------------------------------------------------------
+
+
+def first_reach(steps: Sequence[float] | Array, values: Sequence[float] | Array, level: float) -> float:
+    """The first evaluation step whose value is at least `level` (a success rate of 9/10 reaches 0.9);
+    NaN when no evaluation does. NaN values (unrecorded) never reach."""
+    s, v = np.asarray(steps, dtype=float), np.asarray(values, dtype=float)
+    if s.shape != v.shape:
+        raise ValueError(f"steps {s.shape} and values {v.shape} differ in shape")
+    hit = np.flatnonzero(np.isfinite(v) & (v >= level - 1e-12))
+    return float(s[hit[0]]) if hit.size else float("nan")
+
+
+@dataclass(frozen=True)
+class Reach:
+    """Time to a level over runs: mean +- SEM of the steps of the runs that reached it, and how many did.
+
+    Runs that never reached the level are counted, never averaged in (their time is unknown, not the budget).
+    """
+
+    mean: float
+    sem: float
+    reached: int
+    runs: int
+
+    @property
+    def not_reached(self) -> int:
+        return self.runs - self.reached
+
+
+def reach_summary(times: Sequence[float] | Array) -> Reach:
+    """`times`: one `first_reach` per run (NaN: not reached)."""
+    t = np.asarray(times, dtype=float)
+    ms = mean_sem(t)
+    return Reach(ms.mean, ms.sem, ms.n, int(t.size))

@@ -28,9 +28,14 @@ Normalize = Literal["reference", "paper"]
 
 
 def split_spec(spec: str) -> tuple[str, list[str]]:
-    """``'td3:lr=0.001+bon:n=16'`` -> ``('td3:lr=0.001', ['bon:n=16'])``: the algorithm, its operators."""
+    """``'td3:lr=0.001+bon:n=16'`` -> ``('td3:lr=0.001', ['bon:n=16'])``: the algorithm, its operators.
+
+    A row label's variant suffix (``|her``: see `label`) stays with the algorithm, so
+    ``'td3+expectile|her'`` -> ``('td3|her', ['expectile'])``: its baseline is ``td3|her``, not ``td3``.
+    """
+    spec, bar, variant = spec.partition("|")
     head, *ops = spec.split("+")
-    return head, ops
+    return head + bar + variant, ops
 
 
 def parse_params(part: str) -> tuple[str, dict[str, str]]:
@@ -48,9 +53,12 @@ def plain_agent(spec: str) -> str | None:
 
 
 def label(run: RunRow) -> str:
-    """The row label of a run: its agent spec. One function, so variants that share a spec but not a
-    configuration (a later issue's ``|her`` for hindsight relabeling) get their own rows by extending it."""
-    return run.agent
+    """The row label of a run: its agent spec, then ``|her`` when it used hindsight relabeling with the
+    standard setting (future, k=4) or ``|her:<spec>`` with another (``td3+expectile|her:final``), so runs with
+    and without HER are different rows (`viac_bench.her.label_suffix`)."""
+    from viac_bench.her import label_suffix
+
+    return run.agent + label_suffix(run.config.get("her"))
 
 
 # --- tasks ----------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ import numpy as np
 from viac_bench import stats
 from viac_bench.leaderboard.data import Board
 from viac_bench.leaderboard.render import Plot
+from viac_bench.leaderboard.tables import REACH_LEVELS
 
 #: Points of the common x axis (fraction of each task's training budget) for the aggregate curve.
 GRID = np.linspace(0.0, 1.0, 21)
@@ -70,6 +71,9 @@ def learning_curves(board: Board) -> bytes:
                 idx = np.searchsorted(steps, r.curve.steps)
                 rows[i, idx] = r.curve.score(metric)
             _band(ax, steps, rows, a)
+        if metric == "success":  # the levels whose first-reach times table 4 reports
+            for level in REACH_LEVELS:
+                ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
         ax.set_title(task, fontsize=9)
         ax.set_xlabel("env steps")
         ax.set_ylabel("success rate" if metric == "success" else "return")

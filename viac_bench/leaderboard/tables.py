@@ -241,22 +241,54 @@ def _success_auc(run: Run) -> float:
     return stats.area_under_curve(c.steps[ok], c.success[ok]) if ok.any() else math.nan
 
 
-def success(board: Board) -> Table:
-    full = board.max_seeds()
-    t = Table(
-        "success",
-        "4. Success rate",
-        f"Tasks that define success. Final: the success rate of {_final_which(board)} of each seed. Area: "
-        "the trapezoidal area under the success-rate curve over the evaluated steps, divided by their "
-        "span (in [0, 1]). Mean \u00b1 SEM over seeds.",
-        ["task", "agent", "final success rate", "area under success curve"],
-    )
-    tasks = [
+#: Success levels whose first-reach time table 4 reports.
+REACH_LEVELS = (0.5, 0.9)
+
+
+def _success_tasks(board: Board) -> list[str]:
+    return [
         task
         for task in board.tasks
         if board.info[task].has_success
         or any(np.isfinite(r.curve.success).any() for r in board.runs if r.task == task)
     ]
+
+
+def _first_reach(level: float) -> Callable[[Run], float]:
+    return lambda r: stats.first_reach(r.curve.steps, r.curve.success, level)
+
+
+def reach_text(reach: stats.Reach) -> str:
+    """``mean ± SEM`` env steps of the seeds that reached the level, and how many did not (never averaged
+    in): ``4000 ± 500; not reached in 2/5``, or ``not reached (0/5)``."""
+    if reach.runs == 0:
+        return DASH
+    if reach.reached == 0:
+        return f"not reached (0/{reach.runs})"
+    text = f"{reach.mean:,.0f}" + (f" \u00b1 {reach.sem:,.0f}" if math.isfinite(reach.sem) else "")
+    return text + (f"; not reached in {reach.not_reached}/{reach.runs}" if reach.not_reached else "")
+
+
+def success(board: Board) -> Table:
+    full = board.max_seeds()
+    levels = [f"{level:.0%}" for level in REACH_LEVELS]
+    t = Table(
+        "success",
+        "4. Success rate",
+        f"Tasks that define success. Final: the success rate of {_final_which(board)} of each seed. Area: "
+        "the trapezoidal area under the success-rate curve over the evaluated steps, divided by their "
+        "span (in [0, 1]). Mean \u00b1 SEM over seeds. Steps to X%: the env steps of each seed's first "
+        "evaluation with a success rate of at least X%, mean \u00b1 SEM over the seeds that reached it; "
+        "seeds that never did are counted (not reached in k/n), never averaged in.",
+        [
+            "task",
+            "agent",
+            "final success rate",
+            "area under success curve",
+            *(f"steps to {x}" for x in levels),
+        ],
+    )
+    tasks = _success_tasks(board)
     for task in tasks:
         j = board.tasks.index(task)
         for a in board.agents:
@@ -264,22 +296,97 @@ def success(board: Board) -> Table:
             auc = stats.mean_sem(board.matrix(a, _success_auc)[:, j])
             if fin.n == 0 and auc.n == 0:
                 continue
+            has_run = np.isfinite(board.matrix(a, lambda r: 0.0)[:, j])
+            reach = [
+                stats.reach_summary(board.matrix(a, _first_reach(level))[has_run, j])
+                for level in REACH_LEVELS
+            ]
             t.rows.append(
-                [Cell(task), Cell(a), Cell(mean_sem_text(fin, full)), Cell(mean_sem_text(auc, full))]
+                [
+                    Cell(task),
+                    Cell(a),
+                    Cell(mean_sem_text(fin, full)),
+                    Cell(mean_sem_text(auc, full)),
+                    *(Cell(reach_text(x)) for x in reach),
+                ]
             )
-            t.records.append(
-                {
-                    "task": task,
-                    "agent": a,
-                    "final": _r(fin.mean),
-                    "final_sem": _r(fin.sem),
-                    "n": fin.n,
-                    "auc": _r(auc.mean),
-                    "auc_sem": _r(auc.sem),
+            record: dict[str, Any] = {
+                "task": task,
+                "agent": a,
+                "final": _r(fin.mean),
+                "final_sem": _r(fin.sem),
+                "n": fin.n,
+                "auc": _r(auc.mean),
+                "auc_sem": _r(auc.sem),
+            }
+            for level, x in zip(REACH_LEVELS, reach, strict=True):
+                key = f"steps_to_{round(level * 100)}"
+                record |= {
+                    key: _r(x.mean),
+                    f"{key}_sem": _r(x.sem),
+                    f"{key}_reached": x.reached,
+                    f"{key}_runs": x.runs,
                 }
-            )
+            t.records.append(record)
     if not tasks:
         t.notes.append("No task in this selection defines success.")
+    return t
+
+
+#: At most this many evaluation steps per row in the Markdown/HTML form of table 4b (CSV/JSON: all).
+CURVE_POINTS = 10
+
+
+def success_curves(board: Board) -> Table:
+    """Success rate at each evaluation step, mean ± SEM over seeds: every step in the records, up to
+    `CURVE_POINTS` evenly spaced ones (always the last) in the displayed rows."""
+    t = Table(
+        "success_curve",
+        "4b. Success rate per evaluation",
+        "Tasks that define success: the success rate at each evaluation (env steps: mean over seeds, "
+        "\u00b1 SEM when more than one). Shown: up to "
+        f"{CURVE_POINTS} evenly spaced evaluations per row, always the last; the CSV and JSON exports hold "
+        "every evaluation. The learning-curve plot draws the same curves.",
+        ["task", "agent", "seeds", "success rate by env step"],
+    )
+    for task in _success_tasks(board):
+        for a in board.agents:
+            runs = [r for r in board.runs if r.agent == a and r.task == task]
+            if not runs:
+                continue
+            steps = sorted({float(s) for r in runs for s in r.curve.steps})
+            points = []
+            for step in steps:
+                vals = [
+                    float(r.curve.success[r.curve.steps == step][0]) for r in runs if step in r.curve.steps
+                ]
+                ms = stats.mean_sem(vals)
+                if ms.n == 0:
+                    continue
+                points.append((step, ms))
+                t.records.append(
+                    {
+                        "task": task,
+                        "agent": a,
+                        "step": int(step),
+                        "mean": _r(ms.mean),
+                        "sem": _r(ms.sem),
+                        "n": ms.n,
+                    }
+                )
+            if not points:
+                continue
+            shown = sorted(
+                {round(i * (len(points) - 1) / max(CURVE_POINTS - 1, 1)) for i in range(CURVE_POINTS)}
+            )
+            text = "; ".join(
+                f"{points[i][0]:,.0f}: {num(points[i][1].mean, 2)}"
+                + (f" \u00b1 {num(points[i][1].sem, 2)}" if math.isfinite(points[i][1].sem) else "")
+                for i in shown
+            )
+            t.rows.append([Cell(task), Cell(a), Cell(str(len(runs))), Cell(text)])
+    if not t.records:
+        t.notes.append("No task in this selection recorded a success rate.")
     return t
 
 
@@ -398,11 +505,12 @@ def compute_cost(board: Board) -> Table:
     def relative(a: str, base: str | None, k: str) -> float:
         if base is None:
             return math.nan
-        ratios = [
-            stats.mean_sem(mats[a, k][:, j]).mean / stats.mean_sem(mats[base, k][:, j]).mean
+        pairs = [
+            (stats.mean_sem(mats[a, k][:, j]).mean, stats.mean_sem(mats[base, k][:, j]).mean)
             for j in range(len(board.tasks))
         ]
-        ratios = [r for r in ratios if math.isfinite(r)]
+        # a baseline with no updates (learning never started) has no ratio: left out, not a crash
+        ratios = [x / y for x, y in pairs if y != 0 and math.isfinite(x / y)]
         return float(np.mean(ratios)) if ratios else math.nan
 
     for a in board.agents:
@@ -518,6 +626,7 @@ BUILDERS: tuple[Callable[[Board], Table], ...] = (
     final_performance,
     robust_aggregates,
     success,
+    success_curves,
     bias,
     gain_vs_bias,
     compute_cost,
