@@ -44,11 +44,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from viac_bench.errors import UnknownNameError, UsageError
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # numpy and torch are imported where used: loading a suite (TaskSpec.her) imports neither
+    import numpy as np
     import torch
 
     from viac_bench.api import TaskSpec
@@ -187,6 +186,8 @@ def last_positions(
     ``[0, ptr)`` of a full ring, or ``[0, size)`` of one not yet full. The rows with an episode number <= e
     are then a prefix, so the last row of e is the count of such rows minus one.
     """
+    import numpy as np
+
     if size == capacity:
         segments = [episode_of_row[ptr:capacity], episode_of_row[:ptr]]
     else:
@@ -211,6 +212,8 @@ def goal_rows(
     buffer's bookkeeping arrays are passed in whole (`episode_of_row`, `step_of_row` [capacity]) with the
     ring's write position `ptr` and fill `size`. See the module docstring for the strategies' conventions.
     """
+    import numpy as np
+
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown HER strategy {strategy!r}; valid: {', '.join(STRATEGIES)}")
     rows = np.asarray(rows, dtype=np.int64)
@@ -233,7 +236,7 @@ def goal_rows(
 # --- the sampler -----------------------------------------------------------------------------------
 
 
-RewardFn = Callable[[np.ndarray, np.ndarray, Any], np.ndarray]
+RewardFn = Callable[["np.ndarray", "np.ndarray", Any], "np.ndarray"]
 
 
 class HindsightSampler:
@@ -270,6 +273,7 @@ class HindsightSampler:
 
     def relabel(self, idx: torch.Tensor, n: int) -> Batch:
         """The batch at rows `idx` with its first `n` rows relabeled."""
+        import numpy as np
         import torch
 
         buf = self.buffer
