@@ -382,3 +382,42 @@ def test_cli_her_errors_are_one_line_exit_2(tmp_path: object) -> None:
         res = cli("run", "--suite", "sparse", "--store", store, "--no-probe", *args, env=env)
         assert res.returncode == 2, res.stderr
         assert text in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
+@pytest.mark.heavy
+@pytest.mark.slow
+def test_td3_with_her_solves_fetchreach_within_10k_env_steps() -> None:
+    """The issue's acceptance check (benchmarks/her_fetchreach.py, seed 0): >= 90% evaluation success."""
+    task = registry.get_suite("sparse").task("FetchReach")
+    budget = Budget(10_000, 1_000, 10, 1, learning_starts=1_000)
+    torch.manual_seed(0)
+    rates = [
+        r.success_rate
+        for r in loop.run_one(task, "td3", 0, budget, her="future")
+        if isinstance(r, loop.EvalRecord)
+    ]
+    assert max(rates) >= 0.9, rates
+
+
+def test_results_and_status_tell_her_runs_apart(tmp_path: object) -> None:
+    from viac_bench.store import Store
+
+    path = str(tmp_path) + "/r.db"  # type: ignore[operator]
+    with Store(path) as store:
+        for key, config in (("a", {}), ("b", {"her": "future"})):
+            store.upsert_run(
+                key=key,
+                suite="sparse",
+                task_id=FETCH,
+                task_version=1,
+                agent="td3",
+                config=config,
+                seed=0,
+                budget={"steps": 10},
+            )
+            store.add_evaluation(
+                key, step=10, updates=0, wall_s=1.0, returns=[-1.0], lengths=[50], successes=[True]
+            )
+        assert [(e["run_key"], e["her"]) for e in store.evaluations()] == [("a", None), ("b", "future")]
+    status = cli("status", "--store", path).stdout
+    assert " td3|her " in status and " td3 " in status

@@ -32,6 +32,7 @@ def _wanted(row: dict[str, Any], args: argparse.Namespace) -> bool:
 
 def _cmd_status(args: argparse.Namespace) -> int:
     from viac_bench.cli import render_table
+    from viac_bench.her import label_suffix
 
     with Store(args.store, create=False) as store:
         runs = store.runs(suite=args.suite)
@@ -41,7 +42,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
             "key": r.key,
             "suite": r.suite,
             "task": r.task_id,
-            "agent": r.agent,
+            "agent": r.agent + label_suffix(r.config.get("her")),  # td3|her: as the leaderboard's rows
             "seed": r.seed,
             "status": r.status,
             "progress": f"{r.progress_step}/{r.steps}",

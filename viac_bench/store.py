@@ -5,7 +5,8 @@ Only the driver process writes (workers, local or Ray, send records back). Table
 - `runs`: one row per run key (task x agent x seed x budget): status, error, timings, the full resolved
   config and the provenance (package versions, git commit, host, CPU/GPU, torch threads) as JSON.
 - `evaluations`: one row per (run, env step): per-episode returns, lengths and successes as JSON lists,
-  their mean/std, the success rate where the task has success, and the overestimation bias.
+  their mean/std, the success rate where the task has success, and the overestimation bias. (`evaluations()`
+  joins each with its run, including the run's HER spec, `her` in its config, None when off.)
   `(run_key, step)` is the primary key, so an evaluation can be replaced but never duplicated.
 - `train_metrics`: training metrics at a coarser interval, one JSON object per (run, step).
 
@@ -88,6 +89,7 @@ RESULT_COLUMNS = (
     "suite",
     "task",
     "agent",
+    "her",
     "seed",
     "step",
     "return_mean",
@@ -352,8 +354,8 @@ class Store:
 
     def evaluations(self, run_key: str | None = None) -> list[dict[str, Any]]:
         """Evaluation rows joined with their run (the `results` table), ordered by run and step."""
-        sql = """SELECT e.*, r.suite, r.task_id AS task, r.agent, r.seed FROM evaluations e
-                 JOIN runs r ON r.key = e.run_key"""
+        sql = """SELECT e.*, r.suite, r.task_id AS task, r.agent, json_extract(r.config, '$.her') AS her,
+                        r.seed FROM evaluations e JOIN runs r ON r.key = e.run_key"""
         args: list[Any] = []
         if run_key is not None:
             sql, args = sql + " WHERE e.run_key = ?", [run_key]
