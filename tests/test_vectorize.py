@@ -9,6 +9,7 @@ import pytest
 from conftest import cli
 from run_helpers import PENDULUM, drive_into_store, specs
 
+from viac_bench import registry
 from viac_bench.api import Budget
 from viac_bench.executors import LocalExecutor
 from viac_bench.loop import EvalRecord, TrainRecord, run_one, run_seeds
@@ -19,12 +20,22 @@ from viac_bench.store import Store
 HUNDRED = Budget(steps=200, eval_every=200, eval_episodes=1, seeds=1, learning_starts=100)
 
 
-@pytest.mark.parametrize("algo", ["td3", "sac"])
-def test_each_seed_of_a_batched_run_equals_its_unbatched_run(algo: str) -> None:
+@pytest.mark.parametrize(
+    ("algo", "task_id", "her"),
+    [
+        ("td3", "classic/Pendulum-v1", None),
+        ("sac", "classic/Pendulum-v1", None),
+        ("td3+expectile", "robotics/FetchReach-v1", "future:k=4"),
+    ],
+)
+def test_each_seed_of_a_batched_run_equals_its_unbatched_run(
+    algo: str, task_id: str, her: str | None
+) -> None:
+    task = registry.get_task(task_id)
     seeds = [0, 3]
-    batched = list(run_seeds(PENDULUM, algo, seeds, HUNDRED, train_every=50))
+    batched = list(run_seeds(task, algo, seeds, HUNDRED, train_every=50, her=her))
     for seed in seeds:
-        alone = list(run_one(PENDULUM, algo, seed, HUNDRED, train_every=50))
+        alone = list(run_one(task, algo, seed, HUNDRED, train_every=50, her=her))
         mine = [r for s, r in batched if s == seed]
         assert [type(r) for r in mine] == [type(r) for r in alone]
         for a, b in zip(alone, mine, strict=True):

@@ -16,10 +16,15 @@ Protocol (DESIGN.md sections 1 and 3):
   Monte-Carlo return from s_t within the episode (the VIAC code's Q-bias; at a time-limit truncation the
   return is cut off, which biases it towards overestimation near the end of an episode alike for all agents).
 
-The loop's state (`RunState`: agent, buffer, counters, the action RNG) is an explicit object, so a runner can
-snapshot it with `RunState.state_dict()` between records and continue from `run_one(..., state=...)`. A
-resumed run restarts the training episode that was in progress (envs are not snapshotted); the episode in the
-buffer is then cut short without a terminal flag, as by a time limit.
+Hindsight relabeling (`her="future:k=4"`, goal-conditioned tasks only): the buffer also stores each
+transition's achieved and desired goals, and batches come from `viac_bench.her.HindsightSampler`, which
+relabels a share of them at sampling time; agents receive an ordinary `Batch` either way.
+
+The loop's state (`RunState`: agent, buffer, counters, the action RNG, the HER sampler) is an explicit
+object, so a runner can snapshot it with `RunState.state_dict()` between records and continue from
+`run_one(..., state=...)`. A resumed run restarts the training episode that was in progress (envs are not
+snapshotted); the episode in the buffer is then cut short without a terminal flag, as by a time limit, and the
+buffer starts a new episode (HER never takes a goal across the cut).
 """
 
 from __future__ import annotations
@@ -33,8 +38,9 @@ from typing import Any
 
 import numpy as np
 
+from viac_bench import her as her_
 from viac_bench.api import Agent, Budget, TaskSpec
-from viac_bench.buffer import ReplayBuffer, stack_batches
+from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
 
 #: Evaluation envs are seeded apart from training envs.
 EVAL_SEED_OFFSET = 1_000_000
@@ -99,9 +105,14 @@ class RunState:
     step: int = 0
     updates: int = 0
     episodes: int = 0
+    her: her_.HindsightSampler | None = None
+    """Relabels sampled batches (None: HER off, batches come straight from the buffer)."""
+
+    def sample(self, batch_size: int) -> Batch:
+        return self.buffer.sample(batch_size) if self.her is None else self.her.sample(batch_size)
 
     def state_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "agent": self.agent.state_dict(),
             "buffer": self.buffer.state_dict(),
             "rng": self.rng.bit_generator.state,
@@ -109,8 +120,13 @@ class RunState:
             "updates": self.updates,
             "episodes": self.episodes,
         }
+        if self.her is not None:  # absent without HER: checkpoints of such runs are unchanged
+            out["her"] = self.her.state_dict()
+        return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if (self.her is None) != ("her" not in state):
+            raise ValueError("the checkpoint and this run disagree on hindsight relabeling (HER)")
         self.agent.load_state_dict(state["agent"])
         self.buffer.load_state_dict(state["buffer"])
         self.rng.bit_generator.state = state["rng"]
@@ -119,23 +135,58 @@ class RunState:
             int(state["updates"]),
             int(state["episodes"]),
         )
+        if self.her is not None:
+            self.her.load_state_dict(state["her"])
 
 
-def new_state(task: TaskSpec, agent_spec: str, seed: int, budget: Budget) -> RunState:
-    """A fresh run: the agent built from its spec with `seed`, an empty buffer sized for the budget."""
+def new_state(task: TaskSpec, agent_spec: str, seed: int, budget: Budget, her: str | None = None) -> RunState:
+    """A fresh run: the agent built from its spec with `seed`, an empty buffer sized for the budget, and with
+    `her` (a HER spec, goal-conditioned tasks only) a sampler that relabels."""
     from viac_bench import agentspec
 
-    obs_dim, act_dim = _dims(task, seed)
-    agent = agentspec.parse(agent_spec).build(obs_dim, act_dim, seed)
-    capacity = min(agent.config.buffer_size, budget.steps)
-    return RunState(agent, ReplayBuffer(obs_dim, act_dim, capacity, seed=seed), np.random.default_rng(seed))
-
-
-def _dims(task: TaskSpec, seed: int) -> tuple[int, int]:
+    her_spec = her_.check_task(task, her)
     env = task.make(seed)
-    dims = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
-    env.close()
-    return dims
+    agent = agentspec.parse(agent_spec).build(*_dims(env), seed)
+    buffer, sampler = _replay(task, env, seed, agent, budget, her_spec)
+    return RunState(agent, buffer, np.random.default_rng(seed), her=sampler)
+
+
+def _dims(env: Any) -> tuple[int, int]:
+    return int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+
+
+def _replay(
+    task: TaskSpec, env: Any, seed: int, agent: Agent, budget: Budget, her_spec: Any
+) -> tuple[ReplayBuffer, her_.HindsightSampler | None]:
+    """One seed's empty buffer (sized for the budget) and, with HER, its sampler; `env` (never stepped)
+    computes the relabeled rewards, or is closed."""
+    obs_dim, act_dim = _dims(env)
+    capacity = min(agent.config.buffer_size, budget.steps)
+    goal_dim = int(env.goal_dim) if her_spec is not None else 0
+    buffer = ReplayBuffer(obs_dim, act_dim, capacity, seed=seed, goal_dim=goal_dim)
+    if her_spec is None:
+        env.close()
+        return buffer, None
+    return buffer, her_.sampler_for(task, her_spec, buffer, env, seed)
+
+
+def _store(
+    buffer: ReplayBuffer,
+    obs: Any,
+    action: Any,
+    reward: float,
+    next_obs: Any,
+    terminated: bool,
+    truncated: bool,
+    info: dict[str, Any],
+) -> None:
+    """Add one transition; with goal columns, the goal achieved by next_obs (the one the env's reward was
+    computed from) and the desired goal too."""
+    if buffer.goal_dim > 0:
+        goals = (info["achieved_goal"], info["desired_goal"])
+        buffer.add(obs, action, reward, next_obs, terminated, truncated, *goals)
+    else:
+        buffer.add(obs, action, reward, next_obs, terminated, truncated)
 
 
 def run_one(
@@ -146,12 +197,14 @@ def run_one(
     *,
     train_every: int = 1_000,
     state: RunState | None = None,
+    her: str | None = None,
 ) -> Iterator[Record]:
     """Train `agent_spec` on `task` for `budget.steps` env steps, yielding records (see the module docstring).
 
-    `state` continues a run (from `new_state` and `RunState.load_state_dict`); otherwise a fresh one starts.
+    `state` continues a run (from `new_state` and `RunState.load_state_dict`); otherwise a fresh one starts,
+    with hindsight relabeling `her` (a spec such as `future:k=4`; None: off).
     """
-    st = state if state is not None else new_state(task, agent_spec, seed, budget)
+    st = state if state is not None else new_state(task, agent_spec, seed, budget, her)
     agent, buffer, cfg = st.agent, st.buffer, st.agent.config
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
     env = task.make(seed)
@@ -163,6 +216,8 @@ def run_one(
     finished: list[float] = []
 
     obs, _ = env.reset(seed=None if st.step == 0 else seed + st.step)
+    if st.step:
+        buffer.end_episode()  # resumed: the env restarts, so the buffer's episode ends here too
     ep_return = 0.0
     while st.step < budget.steps:
         t = st.step
@@ -170,8 +225,8 @@ def run_one(
             action = st.rng.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32)
         else:
             action = agent.act(obs, explore=True)
-        next_obs, reward, terminated, truncated, _ = env.step(action)
-        buffer.add(obs, action, reward, next_obs, terminated, truncated)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        _store(buffer, obs, action, reward, next_obs, terminated, truncated, info)
         ep_return += reward
         obs = next_obs
         if terminated or truncated:
@@ -184,7 +239,7 @@ def run_one(
         if t >= learning_starts:
             due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
             while st.updates < due:
-                for k, v in agent.update(buffer.sample(cfg.batch_size)).items():
+                for k, v in agent.update(st.sample(cfg.batch_size)).items():
                     sums[k] = sums.get(k, 0.0) + v
                     counts[k] = counts.get(k, 0) + 1
                 st.updates += 1
@@ -269,6 +324,7 @@ class SeedsState:
     seeds: list[int]
     buffers: list[ReplayBuffer]
     rngs: list[np.random.Generator]
+    samplers: list[her_.HindsightSampler | None]
     step: int = 0
     updates: int = 0
     episodes: list[int] | None = None
@@ -276,6 +332,11 @@ class SeedsState:
     def __post_init__(self) -> None:
         if self.episodes is None:
             self.episodes = [0] * len(self.seeds)
+
+    def sample(self, batch_size: int) -> Batch:
+        """One batch [S, B, ...]: seed k's from its own buffer (through its HER sampler, if any)."""
+        pairs = zip(self.buffers, self.samplers, strict=True)
+        return stack_batches([b.sample(batch_size) if h is None else h.sample(batch_size) for b, h in pairs])
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -286,6 +347,7 @@ class SeedsState:
             "step": self.step,
             "updates": self.updates,
             "episodes": list(self.episodes or []),
+            "her": [None if h is None else h.state_dict() for h in self.samplers],
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -298,21 +360,30 @@ class SeedsState:
             r.bit_generator.state = s
         self.step, self.updates = int(state["step"]), int(state["updates"])
         self.episodes = [int(e) for e in state["episodes"]]
+        for h, s in zip(self.samplers, state["her"], strict=True):
+            if (h is None) != (s is None):
+                raise ValueError("the checkpoint and these runs disagree on hindsight relabeling (HER)")
+            if h is not None:
+                h.load_state_dict(s)
 
 
-def new_seeds_state(task: TaskSpec, agent_spec: str, seeds: list[int], budget: Budget) -> SeedsState:
-    """Fresh S runs: one agent built with the seed list, and per seed the buffer and RNG `new_state` makes."""
+def new_seeds_state(
+    task: TaskSpec, agent_spec: str, seeds: list[int], budget: Budget, her: str | None = None
+) -> SeedsState:
+    """Fresh S runs: one agent built with the seed list, and per seed the buffer, RNG and HER sampler that
+    `new_state` makes for that seed."""
     from viac_bench import agentspec
 
-    parsed = agentspec.parse(agent_spec)
-    obs_dim, act_dim = _dims(task, seeds[0])
-    agent = parsed.build(obs_dim, act_dim, list(seeds))
-    capacity = min(agent.config.buffer_size, budget.steps)
+    her_spec = her_.check_task(task, her)
+    envs = [task.make(s) for s in seeds]
+    agent = agentspec.parse(agent_spec).build(*_dims(envs[0]), list(seeds))
+    replays = [_replay(task, env, s, agent, budget, her_spec) for env, s in zip(envs, seeds, strict=True)]
     return SeedsState(
         agent,
         list(seeds),
-        [ReplayBuffer(obs_dim, act_dim, capacity, seed=s) for s in seeds],
+        [b for b, _ in replays],
         [np.random.default_rng(s) for s in seeds],
+        [h for _, h in replays],
     )
 
 
@@ -324,6 +395,7 @@ def run_seeds(
     *,
     train_every: int = 1_000,
     state: SeedsState | None = None,
+    her: str | None = None,
 ) -> Iterator[tuple[int, Record]]:
     """`run_one` for several seeds at once, yielding (seed, record) pairs: S envs step in lockstep, one
     agent holds the S seeds' networks on a leading axis (batched matmuls, one optimizer step for all), and
@@ -332,7 +404,7 @@ def run_seeds(
     algorithm must declare `supports_seed_axis` (the built-in td3 and sac do)."""
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"run_seeds needs distinct seeds, got {seeds}")
-    st = state if state is not None else new_seeds_state(task, agent_spec, list(seeds), budget)
+    st = state if state is not None else new_seeds_state(task, agent_spec, list(seeds), budget, her)
     agent, cfg, n = st.agent, st.agent.config, len(seeds)
     assert st.episodes is not None
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
@@ -347,6 +419,9 @@ def run_seeds(
     obs = np.stack(
         [e.reset(seed=None if st.step == 0 else s + st.step)[0] for e, s in zip(envs, seeds, strict=True)]
     )
+    if st.step:
+        for b in st.buffers:
+            b.end_episode()  # resumed: the envs restart, so the buffers' episodes end here too
     ep_return = np.zeros(n)
     while st.step < budget.steps:
         t = st.step
@@ -356,8 +431,8 @@ def run_seeds(
         else:
             actions = agent.act(obs, explore=True)  # [S, act_dim]
         for k, env in enumerate(envs):
-            next_obs, reward, terminated, truncated, _ = env.step(actions[k])
-            st.buffers[k].add(obs[k], actions[k], reward, next_obs, terminated, truncated)
+            next_obs, reward, terminated, truncated, info = env.step(actions[k])
+            _store(st.buffers[k], obs[k], actions[k], reward, next_obs, terminated, truncated, info)
             ep_return[k] += reward
             if terminated or truncated:
                 next_obs, _ = env.reset()
@@ -370,8 +445,7 @@ def run_seeds(
         if t >= learning_starts:
             due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
             while st.updates < due:
-                batch = stack_batches([b.sample(cfg.batch_size) for b in st.buffers])
-                for name, values in agent.update(batch).items():
+                for name, values in agent.update(st.sample(cfg.batch_size)).items():
                     for k in range(n):
                         sums[k][name] = sums[k].get(name, 0.0) + values[k]
                         counts[k][name] = counts[k].get(name, 0) + 1
