@@ -72,7 +72,7 @@ def test_resolved_lists_every_hyperparameter():
     assert r["spec"] == "td3:lr=0.001+bon:n=16"
     assert r["algorithm_config"]["lr"] == 0.001 and r["algorithm_config"]["policy_delay"] == 2
     assert r["algorithm_config"]["hidden"] == [256, 256]
-    assert r["operator_config"] == {"n": 16, "resample": False}
+    assert r["operator_config"] == {"n": 16, "resample": False, "rank": "bf16"}
 
 
 def test_cli_agent(capsys):

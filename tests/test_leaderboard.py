@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 from conftest import cli
 
+from viac_bench.errors import UsageError
 from viac_bench.leaderboard import build_tables, load, metadata, render
 from viac_bench.leaderboard.data import plain_agent, split_spec
 from viac_bench.leaderboard.plots import make_plots
@@ -365,3 +366,30 @@ def test_her_rows_success_levels_and_success_curves(tmp_path: Path) -> None:
     assert shown[3].text == "1,000: 0.90; 2,000: 1.00; 3,000: 1.00"
     md = render("markdown", tables, metadata(board), [])
     assert "td3+expectile\\|her" in md  # the label's bar is escaped in Markdown cells
+
+
+def test_two_different_runs_in_one_cell_are_refused_not_overwritten(tmp_path: Path) -> None:
+    """The same row label, task and seed, but another config (an option added with a new default keeps the
+    canonical name): one table cell cannot hold both, so the leaderboard names them instead of picking one."""
+    with Store(tmp_path / "s.db") as store:
+        for key, config in (
+            ("old", {"operator_config": {"n": 16}}),
+            ("new", {"operator_config": {"n": 16, "rank": "bf16"}}),
+        ):
+            store.upsert_run(
+                key=key,
+                suite="classic",
+                task_id=P,
+                task_version=1,
+                agent="td3+bon:n=16",
+                config=config,
+                seed=0,
+                budget=BUDGET,
+            )
+            store.mark_running(key)
+            store.finish_run(key, "completed")
+            store.add_evaluation(key, step=1000, updates=1000, wall_s=1.0, returns=[-100.0], lengths=[200])
+    with pytest.raises(
+        UsageError, match="runs old and new are both td3\\+bon:n=16 on .* seed 0 but differ in config"
+    ):
+        load(tmp_path / "s.db")

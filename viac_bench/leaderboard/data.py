@@ -200,6 +200,23 @@ class Board:
         return max((len(self.seeds(a)) for a in self.agents), default=0)
 
 
+def _refuse_collisions(runs: list[Run]) -> None:
+    """Two runs in one cell (row label, task, seed) that are different runs (another budget, or a config
+    whose canonical name did not change, e.g. an option added with a new default) would silently overwrite
+    each other in every table: a one-line error naming them instead."""
+    seen: dict[tuple[str, str, int], Run] = {}
+    for r in runs:
+        cell = (r.agent, r.task, r.seed)
+        other = seen.setdefault(cell, r)
+        if other is not r:
+            a, b = other.row, r.row
+            what = [k for k in ("budget", "config") if getattr(a, k) != getattr(b, k)] or ["key"]
+            raise UsageError(
+                f"runs {a.key} and {b.key} are both {r.agent} on {r.task} seed {r.seed} but differ in "
+                f"{' and '.join(what)}; keep such runs in separate stores (--store) or choose with --suite"
+            )
+
+
 def load(
     store_path: str | Path,
     *,
@@ -240,6 +257,7 @@ def load(
     if not runs:
         what = "runs with evaluations" if all_runs else "completed runs with evaluations"
         raise UsageError(f"the store {str(path)!r} has no {what} for suite {suite!r}")
+    _refuse_collisions(runs)
 
     order = suite_task_order(suite)
     present = {r.task for r in runs}
