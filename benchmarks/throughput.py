@@ -61,6 +61,8 @@ TASKS = ("mujoco/HalfCheetah-v1", "dmc/cheetah-run-v1")
 ALGOS = ("td3", "sac")
 MEASUREMENTS = ("single", "batched", "cost", "memory")
 COST_SPECS = {"bon64_cost": "td3+bon:n=64", "pg1_cost": "td3+pg:k=1"}
+#: Printed beside them for reference, not summarized: best-of-64 ranked in fp32 (bon's default ranks in bf16).
+COST_REFERENCE = ("td3+bon:n=64,rank=fp32",)
 MEMORY_TASK = "dmc/humanoid-run-v1"
 
 Ready = Callable[[], object]
@@ -343,20 +345,20 @@ def measure_cost(args: argparse.Namespace) -> dict[str, float]:
     env = registry.get_task(args.tasks[0]).make(0)
     obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
     env.close()
-    specs = ["td3", *COST_SPECS.values()]
+    specs = ["td3", *COST_SPECS.values(), *COST_REFERENCE]
     (times,) = in_processes([(op_costs, (specs, obs_dim, act_dim, args.reps, args.rounds))], args.threads)
     print(
         f"\noperator cost: ms per update, batch 256, obs {obs_dim}, act {act_dim} ({args.tasks[0]}), "
         f"torch threads {args.threads}, {args.rounds} round(s) x {args.reps} updates, specs alternating"
     )
-    print(f"  {'spec':16s} {'ms':>7s} {'x td3':>7s}  per-round ms")
+    print(f"  {'spec':24s} {'ms':>7s} {'x td3':>7s}  per-round ms")
     out: dict[str, float] = {}
     goals = {"bon64_cost": 3.0, "pg1_cost": 1.5}
     for spec in specs:
         key = next((k for k, v in COST_SPECS.items() if v == spec), None)
         ratio = _median_ratio(times[spec], times["td3"])
         goal = f"  goal <= {goals[key]}x" if key else ""
-        print(f"  {spec:16s} {statistics.median(times[spec]):7.2f} {ratio:6.2f}x  {_fmt(times[spec])}{goal}")
+        print(f"  {spec:24s} {statistics.median(times[spec]):7.2f} {ratio:6.2f}x  {_fmt(times[spec])}{goal}")
         if key:
             out[key] = ratio
     return out

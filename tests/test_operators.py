@@ -32,8 +32,19 @@ def _plain_mlp(net, x: torch.Tensor, member: int) -> torch.Tensor:
 
 
 def _lead(agent, batch):
-    """The batch with the agent's leading seed axis ([1, B]): the shapes an operator sees inside update."""
-    return agent.seed_axis.batch(batch)
+    """The batch as the agent's operator sees it inside update: [1, B] for an agent with a seed axis (td3,
+    sac), unchanged for one without (a plugin's)."""
+    return agent.seed_axis.batch(batch) if hasattr(agent, "seed_axis") else batch
+
+
+def _unlead(agent, x):
+    """An operator-side tensor without the agent's seed axis (if it has one)."""
+    return x[0] if hasattr(agent, "seed_axis") else x
+
+
+def _gen(agent):
+    """The generator of every random draw of a one-seed agent."""
+    return agent.seed_axis.gens[0] if hasattr(agent, "seed_axis") else agent.gen
 
 
 def _trained(spec: str):
@@ -48,12 +59,12 @@ def _trained(spec: str):
 @torch.no_grad()
 def test_none_equals_a_directly_written_td3_target():
     agent, batch = _trained("td3"), _batch()
-    state = agent.seed_axis.gens[0].get_state()
+    state = _gen(agent).get_state()
     ours = td_target(
         batch.reward, batch.terminated, 0.99, agent.operator.next_value(agent, _lead(agent, batch))
     )[0]
-    agent.seed_axis.gens[0].set_state(state)
-    noise = (torch.randn((1, B, ACT), generator=agent.seed_axis.gens[0])[0] * 0.2).clamp(-0.5, 0.5)
+    _gen(agent).set_state(state)
+    noise = (torch.randn((1, B, ACT), generator=_gen(agent))[0] * 0.2).clamp(-0.5, 0.5)
     a = (torch.tanh(_plain_mlp(agent.actor_target, batch.next_obs, 0)) + noise).clamp(-1, 1)
     x = torch.cat([batch.next_obs, a], -1)
     q = torch.minimum(_plain_mlp(agent.critic_target.net, x, 0), _plain_mlp(agent.critic_target.net, x, 1))[
@@ -68,14 +79,14 @@ def test_none_equals_a_directly_written_sac_target():
     agent, batch = _trained("sac"), _batch()
     alpha = agent.log_alpha.exp()
     agent.alpha = alpha
-    state = agent.seed_axis.gens[0].get_state()
+    state = _gen(agent).get_state()
     ours = td_target(
         batch.reward, batch.terminated, 0.99, agent.operator.next_value(agent, _lead(agent, batch))
     )[0]
-    agent.seed_axis.gens[0].set_state(state)
+    _gen(agent).set_state(state)
     mean, log_std = _plain_mlp(agent.actor, batch.next_obs, 0).chunk(2, -1)
     std = log_std.clamp(-20, 2).exp()
-    u = mean + std * torch.randn((1, B, ACT), generator=agent.seed_axis.gens[0])[0]
+    u = mean + std * torch.randn((1, B, ACT), generator=_gen(agent))[0]
     a = torch.tanh(u)
     logp = torch.distributions.Normal(mean, std).log_prob(u).sum(-1) - torch.log(1 - a.square() + 1e-6).sum(
         -1
@@ -91,14 +102,15 @@ def test_none_equals_a_directly_written_sac_target():
 @pytest.mark.parametrize("algo", ALGORITHMS)
 @torch.no_grad()
 def test_bon_bootstraps_from_the_best_candidate(algo):
-    agent, batch = _trained(f"{algo}+bon:n=7"), _batch()
-    state = agent.seed_axis.gens[0].get_state()
+    """The paper's definition, exactly: candidates ranked in fp32 (`rank=fp32`)."""
+    agent, batch = _trained(f"{algo}+bon:n=7,rank=fp32"), _batch()
+    state = _gen(agent).get_state()
     sb = _lead(agent, batch)
-    value = agent.operator.next_value(agent, sb)[0]
-    agent.seed_axis.gens[0].set_state(state)
-    actions, logp = agent.target_actions(sb.next_obs, 7)  # [S=1, 7, B, A]
-    q = agent.target_q(sb.next_obs.unsqueeze(-3), actions).min(dim=0).values[0]  # [7, B]
-    actions, logp = actions[0], None if logp is None else logp[0]
+    value = _unlead(agent, agent.operator.next_value(agent, sb))
+    _gen(agent).set_state(state)
+    actions, logp = agent.target_actions(sb.next_obs, 7)  # [(S=1,) 7, B, A]
+    q = _unlead(agent, agent.target_q(sb.next_obs.unsqueeze(-3), actions).min(dim=0).values)  # [7, B]
+    actions, logp = _unlead(agent, actions), None if logp is None else _unlead(agent, logp)
     assert actions.shape == (7, B, ACT) and q.shape == (7, B)
     if logp is None:  # deterministic policy: the paper's max over candidates of min(Q1', Q2')
         assert torch.allclose(value, q.max(dim=0).values)
@@ -109,12 +121,32 @@ def test_bon_bootstraps_from_the_best_candidate(algo):
         assert torch.allclose(value, q[best, cols] - agent.alpha * logp[best, cols])
 
 
+@pytest.mark.parametrize("algo", ALGORITHMS)
+@torch.no_grad()
+def test_bon_ranked_in_bf16_bootstraps_from_the_exact_value_of_a_near_best_candidate(algo):
+    """The default `rank=bf16`: the bootstrap is the fp32 value of one of the candidates (never a bf16
+    number), and that candidate's min-Q is the best one's up to bf16 rounding (8 mantissa bits)."""
+    agent, batch = _trained(f"{algo}+bon:n=7"), _batch()
+    state = _gen(agent).get_state()
+    sb = _lead(agent, batch)
+    value = _unlead(agent, agent.operator.next_value(agent, sb))
+    _gen(agent).set_state(state)
+    actions, logp = agent.target_actions(sb.next_obs, 7)
+    q = _unlead(agent, agent.target_q(sb.next_obs.unsqueeze(-3), actions).min(dim=0).values)  # fp32 [7, B]
+    soft = q if logp is None else q - _unlead(agent, agent.seed_axis.per_seed(agent.alpha, logp) * logp)
+    distance = (soft - value.unsqueeze(0)).abs().min(dim=0).values
+    assert torch.all(distance < 1e-5), "the bootstrap is not the fp32 value of any candidate"
+    chosen = (soft - value.unsqueeze(0)).abs().argmin(dim=0)
+    q_chosen, q_best = q[chosen, torch.arange(B)], q.max(dim=0).values
+    assert torch.all(q_chosen >= q_best - 2**-7 * q_best.abs() - 1e-6)
+
+
 @torch.no_grad()
 def test_bon_of_one_is_the_plain_target():
     agent, batch = _trained("td3+bon:n=1"), _batch()
-    state = agent.seed_axis.gens[0].get_state()
+    state = _gen(agent).get_state()
     a = agent.operator.next_value(agent, _lead(agent, batch))
-    agent.seed_axis.gens[0].set_state(state)
+    _gen(agent).set_state(state)
     none = registry.operators.get("none")
     b = none.build(none.config()).next_value(agent, _lead(agent, batch))
     assert torch.allclose(a, b)
@@ -138,16 +170,16 @@ def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
     def objective(policy):  # the deterministic part of the improvement objective: Q1'(s, pi(s)) for TD3
         if algo == "td3":
             return agent.critic_target.q1(batch.obs, agent._pi(policy, batch.obs)).mean().item()
-        g = agent.seed_axis.gens[0].get_state()
+        g = _gen(agent).get_state()
         loss = agent.improvement_loss(policy, batch.obs).item()
-        agent.seed_axis.gens[0].set_state(g)
+        _gen(agent).set_state(g)
         return -loss
 
-    state = agent.seed_axis.gens[0].get_state()
+    state = _gen(agent).get_state()
     before = objective(source)
-    agent.seed_axis.gens[0].set_state(state)
+    _gen(agent).set_state(state)
     agent.operator.next_value(agent, batch)
-    agent.seed_axis.gens[0].set_state(state)
+    _gen(agent).set_state(state)
     after = objective([p.detach() for p in agent.operator._copy])
     assert after > before
     params_after, opt_after = _snapshot(agent)

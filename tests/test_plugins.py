@@ -33,10 +33,10 @@ class Shrink:
         pass
 
     @torch.no_grad()
-    def next_value(self, model, batch):
+    def next_value(self, model, batch):  # shapes read from the right: [.., 1, B, A] -> [.., B]
         a, logp = model.target_actions(batch.next_obs, 1)
-        q = model.target_q(batch.next_obs.unsqueeze(0), a).min(dim=0).values
-        return self.config.factor * model.soft_value(q, logp)[0]
+        q = model.target_q(batch.next_obs.unsqueeze(-3), a).min(dim=0).values
+        return self.config.factor * model.soft_value(q, logp).squeeze(-2)
 
     def critic_loss(self, td_error):
         return td_error.square().mean(dim=-1).sum()
@@ -62,6 +62,28 @@ def test_runtime_operator_passes_the_contract(shrink):
     assert agentspec.canonical("sac+shrink:factor=0.25") == "sac+shrink:factor=0.25"
     with pytest.raises(UsageError, match=r"factor=2.0"):
         agentspec.parse("td3+shrink:factor=2")
+
+
+class LeftAligned(Shrink):
+    """The same operator written for [n, B] shapes only (`[0]` takes the first candidate): on an agent with a
+    seed axis `[0]` takes the first seed instead, so every seed bootstraps from seed 0's values."""
+
+    @torch.no_grad()
+    def next_value(self, model, batch):
+        a, logp = model.target_actions(batch.next_obs, 1)
+        q = model.target_q(batch.next_obs.unsqueeze(-3), a).min(dim=0).values
+        return self.config.factor * model.soft_value(q, logp)[0]
+
+
+def test_an_operator_that_mixes_seeds_fails_the_contract():
+    registry.operators.register(
+        "left", OperatorPlugin("left", ShrinkConfig, LeftAligned, "toy"), "test-plugin"
+    )
+    try:
+        with pytest.raises(ConformanceError, match=r"next_value must give a tensor \[2, 8\]"):
+            check_operator("left", batch_size=8, updates=2)
+    finally:
+        registry.operators.unregister("left")
 
 
 def test_registry_rejects_what_is_not_a_plugin():

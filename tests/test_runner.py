@@ -154,6 +154,7 @@ def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, execut
         (["--suite", "classic", "--seeds", "0"], "--seeds must be > 0"),
         (["--suite", "classic", "--steps", "0"], "--steps must be > 0, got 0"),
         (["--suite", "classic", "--eval-episodes", "0"], "--eval-episodes must be > 0"),
+        (["--suite", "classic", "--learning-starts", "-1"], "--learning-starts must be >= 0, got -1"),
         (["--suite", "classic", "--workers", "0"], "--workers must be >= 1"),
         (["--suite", "classic", "--preset", "huge"], "invalid choice: 'huge'"),
     ],

@@ -118,7 +118,7 @@ def test_the_cli_groups_seeds_and_stores_separate_runs(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     args = ["--suite", "classic", "--tasks", "Pendulum", "--agents", "td3", "--seeds", "3", "--steps", "300"]
     args += ["--eval-every", "150", "--eval-episodes", "1", "--no-probe", "--workers", "1"]
-    proc = cli("run", *args, "--vectorize-seeds", "2", "--store", str(store))
+    proc = cli("run", *args, "--learning-starts", "100", "--vectorize-seeds", "2", "--store", str(store))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "3 to run as 2 job(s) of up to 2 seeds" in proc.stdout, proc.stdout
     with Store(store) as s:
@@ -127,6 +127,10 @@ def test_the_cli_groups_seeds_and_stores_separate_runs(tmp_path: Path) -> None:
             (1, "completed"),
             (2, "completed"),
         ]
+        assert {e["step"]: e["updates"] for e in s.evaluations()} == {
+            150: 50,
+            300: 200,
+        }  # learning starts at 100
         assert sorted({(e["seed"], e["step"]) for e in s.evaluations()}) == [
             (seed, step) for seed in range(3) for step in (150, 300)
         ]

@@ -106,6 +106,10 @@ def make_plan(args: argparse.Namespace) -> Plan:
     for name in ("steps", "eval_every", "eval_episodes"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
     overrides = {k: getattr(args, k) for k in ("steps", "eval_every", "eval_episodes") if getattr(args, k)}
+    if args.learning_starts is not None:
+        if args.learning_starts < 0:
+            raise UsageError(f"--learning-starts must be >= 0, got {args.learning_starts}")
+        overrides["learning_starts"] = args.learning_starts
     default_seeds = suite.presets[preset].seeds
     seeds = parse_seeds(args.seeds, args.seed_list, default_seeds)
     her = her_.for_tasks(tasks, getattr(args, "her", None), tasks_named=bool(args.tasks))
@@ -273,6 +277,12 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, metavar="N", help="env steps per run (overrides the preset)")
     p.add_argument("--eval-every", type=int, metavar="N", help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, metavar="K", help="episodes per evaluation")
+    p.add_argument(
+        "--learning-starts",
+        type=int,
+        metavar="N",
+        help="env steps of random actions before updates (default: the preset's, else the agent's 10000)",
+    )
     p.add_argument(
         "--workers",
         type=int,

@@ -23,6 +23,7 @@ from viac_bench_example.delayed_reward import DelayedReward
 from viac_bench_example.softmax import softmax_bootstrap
 
 from viac_bench import agentspec, registry
+from viac_bench.buffer import stack_batches
 from viac_bench.testing import check_agent, check_operator, check_suite, random_batch
 
 torch.set_num_threads(1)  # small tensors: one intra-op thread is faster and keeps shared machines usable
@@ -135,8 +136,11 @@ def test_softmax_bootstrap_by_hand() -> None:
 @torch.no_grad()
 def test_softmax_at_infinite_beta_is_bon(algo: str) -> None:
     soft = agentspec.parse(f"{algo}:hidden=16x16+softmax:n=7,beta=inf").build(4, 2, 0)
-    bon = agentspec.parse(f"{algo}:hidden=16x16+bon:n=7").build(4, 2, 0)
-    batch = random_batch(4, 2, 8, torch.Generator().manual_seed(1))
+    bon = agentspec.parse(f"{algo}:hidden=16x16+bon:n=7,rank=fp32").build(
+        4, 2, 0
+    )  # bon ranks in bf16 by default
+    # td3 and sac carry a leading seed axis: their operators see [S=1, B] batches
+    batch = stack_batches([random_batch(4, 2, 8, torch.Generator().manual_seed(1))])
     assert torch.equal(soft.operator.next_value(soft, batch), bon.operator.next_value(bon, batch))
 
 
