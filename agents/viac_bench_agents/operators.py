@@ -203,6 +203,12 @@ class PolicyGradient:
         with torch.no_grad():
             torch._foreach_copy_(self._copy, [p.detach() for p in self._src])
         acting_params = self._acting.param_groups[0]["params"]
+        theirs_states = [self._acting.state.get(p) for p in acting_params]
+        mine_states = [self._opt.state.get(p) for p in self._copy]
+        if all(theirs_states) and all(mine_states):  # the usual case: one foreach copy per state field
+            for key in theirs_states[0]:
+                torch._foreach_copy_([m[key] for m in mine_states], [t[key] for t in theirs_states])
+            return
         for mine, theirs in zip(self._copy, acting_params, strict=True):
             st = self._acting.state.get(theirs)
             if not st:
