@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from dataclasses import replace as dataclasses_replace
 from typing import Any
 
@@ -92,6 +92,36 @@ class TrainRecord:
 
 
 Record = EvalRecord | TrainRecord
+
+
+@dataclass
+class _TrainWindow:
+    """What the next TrainRecord summarizes: the update metrics and the training episodes finished since the
+    previous one (one window per run; `record` hands them over and starts the next window)."""
+
+    sums: dict[str, float] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+    finished: list[float] = field(default_factory=list)
+
+    def add(self, metrics: dict[str, float]) -> None:
+        for name, value in metrics.items():
+            self.sums[name] = self.sums.get(name, 0.0) + value
+            self.counts[name] = self.counts.get(name, 0) + 1
+
+    def record(
+        self, step: int, updates: int, episodes: int, steps_per_s: float, wall_s: float
+    ) -> TrainRecord:
+        rec = TrainRecord(
+            step=step,
+            updates=updates,
+            episodes=episodes,
+            metrics={name: self.sums[name] / self.counts[name] for name in self.sums},
+            recent_return=float(np.mean(self.finished)) if self.finished else None,
+            steps_per_s=steps_per_s,
+            wall_s=wall_s,
+        )
+        self.sums, self.counts, self.finished = {}, {}, []
+        return rec
 
 
 @dataclass
@@ -211,9 +241,7 @@ def run_one(
     eval_env = task.make(eval_reset_seed(seed, 0))
     t_start = time.perf_counter()
     t_last, step_last = t_start, st.step
-    sums: dict[str, float] = {}
-    counts: dict[str, int] = {}
-    finished: list[float] = []
+    window = _TrainWindow()
 
     obs, _ = env.reset(seed=None if st.step == 0 else seed + st.step)
     if st.step:
@@ -232,31 +260,21 @@ def run_one(
         if terminated or truncated:
             obs, _ = env.reset()
             st.episodes += 1
-            finished.append(ep_return)
+            window.finished.append(ep_return)
             ep_return = 0.0
         st.step += 1
 
         if t >= learning_starts:
             due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
             while st.updates < due:
-                for k, v in agent.update(st.sample(cfg.batch_size)).items():
-                    sums[k] = sums.get(k, 0.0) + v
-                    counts[k] = counts.get(k, 0) + 1
+                window.add(agent.update(st.sample(cfg.batch_size)))
                 st.updates += 1
 
         if st.step % train_every == 0 or st.step == budget.steps:
             now = time.perf_counter()
-            yield TrainRecord(
-                step=st.step,
-                updates=st.updates,
-                episodes=st.episodes,
-                metrics={k: sums[k] / counts[k] for k in sums},
-                recent_return=float(np.mean(finished)) if finished else None,
-                steps_per_s=(st.step - step_last) / max(now - t_last, 1e-9),
-                wall_s=now - t_start,
-            )
+            rate = (st.step - step_last) / max(now - t_last, 1e-9)
+            yield window.record(st.step, st.updates, st.episodes, rate, now - t_start)
             t_last, step_last = now, st.step
-            sums, counts, finished = {}, {}, []
         if st.step % budget.eval_every == 0 or st.step == budget.steps:
             yield evaluate(
                 task, agent, eval_env, seed, budget.eval_episodes, st, time.perf_counter() - t_start
@@ -412,9 +430,7 @@ def run_seeds(
     eval_envs = [task.make(eval_reset_seed(s, 0)) for s in seeds]
     t_start = time.perf_counter()
     t_last, step_last = t_start, st.step
-    sums: list[dict[str, float]] = [{} for _ in seeds]
-    counts: list[dict[str, int]] = [{} for _ in seeds]
-    finished: list[list[float]] = [[] for _ in seeds]
+    windows = [_TrainWindow() for _ in seeds]
 
     obs = np.stack(
         [e.reset(seed=None if st.step == 0 else s + st.step)[0] for e, s in zip(envs, seeds, strict=True)]
@@ -437,7 +453,7 @@ def run_seeds(
             if terminated or truncated:
                 next_obs, _ = env.reset()
                 st.episodes[k] += 1
-                finished[k].append(float(ep_return[k]))
+                windows[k].finished.append(float(ep_return[k]))
                 ep_return[k] = 0.0
             obs[k] = next_obs
         st.step += 1
@@ -445,30 +461,17 @@ def run_seeds(
         if t >= learning_starts:
             due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
             while st.updates < due:
-                for name, values in agent.update(st.sample(cfg.batch_size)).items():
-                    for k in range(n):
-                        sums[k][name] = sums[k].get(name, 0.0) + values[k]
-                        counts[k][name] = counts[k].get(name, 0) + 1
+                metrics = agent.update(st.sample(cfg.batch_size))  # name -> one value per seed
+                for k, window in enumerate(windows):
+                    window.add({name: values[k] for name, values in metrics.items()})
                 st.updates += 1
 
         if st.step % train_every == 0 or st.step == budget.steps:
             now = time.perf_counter()
             rate = (st.step - step_last) / max(now - t_last, 1e-9)
-            for k, s in enumerate(seeds):
-                yield (
-                    s,
-                    TrainRecord(
-                        step=st.step,
-                        updates=st.updates,
-                        episodes=st.episodes[k],
-                        metrics={name: sums[k][name] / counts[k][name] for name in sums[k]},
-                        recent_return=float(np.mean(finished[k])) if finished[k] else None,
-                        steps_per_s=rate,
-                        wall_s=now - t_start,
-                    ),
-                )
+            for k, seed in enumerate(seeds):
+                yield seed, windows[k].record(st.step, st.updates, st.episodes[k], rate, now - t_start)
             t_last, step_last = now, st.step
-            sums, counts, finished = [{} for _ in seeds], [{} for _ in seeds], [[] for _ in seeds]
         if st.step % budget.eval_every == 0 or st.step == budget.steps:
             records = evaluate_seeds(task, agent, eval_envs, seeds, budget.eval_episodes, st)
             wall = time.perf_counter() - t_start
