@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from viac_bench import agentspec
+from viac_bench import agentspec, allocator
 from viac_bench.testing import random_batch
 
 DEFAULT = [
@@ -36,6 +36,7 @@ def time_updates(
 ) -> dict[str, list[float]]:
     """Milliseconds per `agent.update` of each spec, one value per round; the specs alternate within each
     round (so background load hits all alike). Uses the calling process's torch thread setting."""
+    allocator.tune()  # as every training run does (viac_bench.loop)
     gen = torch.Generator().manual_seed(0)
     batches = [random_batch(obs_dim, act_dim, batch, gen) for _ in range(16)]
     agents = {s: agentspec.parse(s).build(obs_dim, act_dim, 0) for s in specs}

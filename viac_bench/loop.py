@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from viac_bench import allocator
 from viac_bench import her as her_
 from viac_bench.api import Agent, Budget, TaskSpec
 from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
@@ -234,6 +235,7 @@ def run_one(
     `state` continues a run (from `new_state` and `RunState.load_state_dict`); otherwise a fresh one starts,
     with hindsight relabeling `her` (a spec such as `future:k=4`; None: off).
     """
+    allocator.tune()  # large activations stay on the heap: viac_bench/allocator.py
     st = state if state is not None else new_state(task, agent_spec, seed, budget, her)
     agent, buffer, cfg = st.agent, st.buffer, st.agent.config
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
@@ -422,6 +424,7 @@ def run_seeds(
     algorithm must declare `supports_seed_axis` (the built-in td3 and sac do)."""
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"run_seeds needs distinct seeds, got {seeds}")
+    allocator.tune()
     st = state if state is not None else new_seeds_state(task, agent_spec, list(seeds), budget, her)
     agent, cfg, n = st.agent, st.agent.config, len(seeds)
     assert st.episodes is not None

@@ -11,6 +11,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from viac_bench import allocator
+
 #: Distributions whose versions every stored run records (those that are installed), besides every plugin.
 PACKAGES = (
     "viac-bench",
@@ -102,4 +104,5 @@ def provenance(torch_threads: int | None = None, device: str | None = None) -> d
         if torch_threads is not None
         else (torch.get_num_threads() if torch else None),
         "device": device,
+        "malloc": allocator.status(),
     }

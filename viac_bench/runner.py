@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from viac_bench import allocator
 from viac_bench.api import Budget, TaskSpec
 
 CHECKPOINT_FORMAT = 1
@@ -414,6 +415,7 @@ def _execute(
     from viac_bench.provenance import provenance
 
     torch.set_num_threads(max(1, options.torch_threads))
+    allocator.tune()  # before provenance is taken: Started records what the run trained under
     path = checkpoint_path(options.checkpoint_dir, ckpt_key)
     every = options.checkpoint_every or default_checkpoint_every(budget)
     last_seed = list(keys)[-1]
