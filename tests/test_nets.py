@@ -2,6 +2,7 @@
 one-seed networks draw; actor losses build no critic gradients."""
 
 import torch
+from viac_bench_agents import nets
 from viac_bench_agents.nets import EnsembleMLP, TwinCritic
 
 
@@ -57,3 +58,45 @@ def test_twin_critic_of_two_seeds_evaluates_each_seed_with_its_own_critics():
         alone = TwinCritic(3, 2, (16,), [torch.Generator().manual_seed(s)])
         assert torch.allclose(q[:, k], alone(obs[k : k + 1], act[k : k + 1])[:, 0], atol=1e-6)
         assert torch.allclose(both.q1(obs, act)[k], alone.q1(obs[k : k + 1], act[k : k + 1])[0], atol=1e-6)
+
+
+def _generic(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """The eager baddbmm path (what training always takes): the fused path's reference."""
+    h = x.expand(params[0].shape[0], -1, -1)
+    for i in range(0, len(params), 2):
+        h = torch.baddbmm(params[i + 1], h, params[i])
+        h = torch.relu(h) if i + 2 < len(params) else h
+    return h
+
+
+def test_large_no_grad_evaluations_take_the_fused_path_with_the_same_values():
+    """Best-of-n's candidate evaluation (no grad, >= FUSED_MIN_ROWS rows) runs as fused oneDNN layers on
+    CPU; it must give the eager path's numbers: fp32 to float tolerance, bf16 autocast to bf16's."""
+    net = EnsembleMLP(4, [7, 32, 32, 1], [torch.Generator().manual_seed(3)], groups=4)
+    x = torch.randn(1, nets.FUSED_MIN_ROWS + 5, 7)
+    params = [p.detach() for p in net.params()]
+    assert nets._fused_cpu_inference(x.requires_grad_(False)) is False  # grad mode on: never fused
+    with torch.no_grad():
+        assert nets._fused_cpu_inference(x)  # this machine's torch has oneDNN: the test covers the path
+        assert torch.allclose(net(x), _generic(params, x), atol=1e-5)
+        per_member = torch.randn(4, nets.FUSED_MIN_ROWS, 7)
+        assert torch.allclose(
+            net(per_member),
+            torch.baddbmm(
+                params[5],
+                torch.relu(
+                    torch.baddbmm(
+                        params[3], torch.relu(torch.baddbmm(params[1], per_member, params[0])), params[2]
+                    )
+                ),
+                params[4],
+            ),
+            atol=1e-5,
+        )
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            fused, eager = net(x), _generic(params, x)
+        assert fused.dtype == eager.dtype == torch.bfloat16
+        assert torch.allclose(fused.float(), eager.float(), atol=0.02, rtol=0.02)
+    grad_out = net(x)  # with grad: the eager path, gradients reach the weights
+    grad_out.sum().backward()
+    assert net.weights[0].grad is not None
