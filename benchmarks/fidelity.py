@@ -33,6 +33,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 TASKS: dict[str, int] = {"classic/Pendulum-v1": 15_000, "classic/InvertedPendulum-v1": 30_000}
 IMPLS = ("ours-td3", "ours-sac", "sb3-td3", "sb3-sac")
+#: Our agents with `precision=bf16` (bf16 autocast in the update); run only when named in --impls, and
+#: reported in rows of their own against the same SB3 runs.
+BF16_IMPLS = ("oursbf16-td3", "oursbf16-sac")
+SPEC_OF_LIB = {"ours": "{algo}", "oursbf16": "{algo}:precision=bf16"}
 LEARNING_STARTS = 1_000
 EVAL_EPISODES = 10
 # Student's t quantile 0.975 by degrees of freedom (n - 1), for the 95% interval of a mean of n seeds.
@@ -136,7 +140,10 @@ def _job(args: tuple[str, str, int, int, str]) -> str:
     torch.set_num_threads(1)
     lib, algo = impl.split("-")
     t0 = time.perf_counter()
-    result = (_run_ours if lib == "ours" else _run_sb3)(algo, task_id, steps, seed)
+    if lib == "sb3":
+        result = _run_sb3(algo, task_id, steps, seed)
+    else:
+        result = _run_ours(SPEC_OF_LIB[lib].format(algo=algo), task_id, steps, seed)
     wall = time.perf_counter() - t0
     result.update(impl=impl, task=task_id, steps=steps, seed=seed, wall_s=wall, steps_per_s=steps / wall)
     tmp = path.with_suffix(".tmp")
@@ -166,49 +173,54 @@ def report(out: str, seeds: int) -> str:
         f"{'task':30s} {'algo':4s} {'ours':>20s} {'SB3':>20s} {'SB3 95% CI':>22s} {'inside':>7s} "
         f"{'Welch p':>7s} {'ours s/run':>10s} {'SB3 s/run':>9s}",
     ]
-    for task_id in TASKS:
-        for algo in ("td3", "sac"):
-            cells: dict[str, tuple[list[float], list[float]]] = {}
-            for lib in ("ours", "sb3"):
-                rets, walls = [], []
-                for seed in range(seeds):
-                    p = _path(out, f"{lib}-{algo}", task_id, seed)
-                    if p.exists():
-                        r = json.loads(p.read_text())
-                        rets.append(r["final_return"])
-                        walls.append(r["wall_s"])
-                cells[lib] = (rets, walls)
-            (ours, ow), (sb3, sw) = cells["ours"], cells["sb3"]
+    rows = [(task_id, algo, mine) for task_id in TASKS for algo in ("td3", "sac") for mine in SPEC_OF_LIB]
+    for task_id, algo, mine in rows:
+        if mine != "ours" and not any(
+            _path(out, f"{mine}-{algo}", task_id, s).exists() for s in range(seeds)
+        ):
+            continue  # a variant not run: no row
+        cells: dict[str, tuple[list[float], list[float]]] = {}
+        for lib in (mine, "sb3"):
+            rets, walls = [], []
+            for seed in range(seeds):
+                p = _path(out, f"{lib}-{algo}", task_id, seed)
+                if p.exists():
+                    r = json.loads(p.read_text())
+                    rets.append(r["final_return"])
+                    walls.append(r["wall_s"])
+            cells[lib] = (rets, walls)
+        (ours, ow), (sb3, sw) = cells[mine], cells["sb3"]
 
-            def fmt(v: list[float]) -> str:
-                if not v:
-                    return "-"
-                m, s = _stats(v)
-                return f"{m:8.1f} +- {s:6.1f} (n={len(v)})"
+        def fmt(v: list[float]) -> str:
+            if not v:
+                return "-"
+            m, s = _stats(v)
+            return f"{m:8.1f} +- {s:6.1f} (n={len(v)})"
 
-            ci, inside = "-", "-"
-            if len(sb3) >= 2 and ours:
-                m, s = _stats(sb3)
-                half = T975.get(len(sb3) - 1, 1.96) * s
-                ci = f"[{m - half:8.1f}, {m + half:8.1f}]"
-                inside = "yes" if m - half <= _stats(ours)[0] <= m + half else "NO"
-            welch = "-"
-            if len(sb3) >= 2 and len(ours) >= 2:
-                try:
-                    from scipy.stats import ttest_ind
+        ci, inside = "-", "-"
+        if len(sb3) >= 2 and ours:
+            m, s = _stats(sb3)
+            half = T975.get(len(sb3) - 1, 1.96) * s
+            ci = f"[{m - half:8.1f}, {m + half:8.1f}]"
+            inside = "yes" if m - half <= _stats(ours)[0] <= m + half else "NO"
+        welch = "-"
+        if len(sb3) >= 2 and len(ours) >= 2:
+            try:
+                from scipy.stats import ttest_ind
 
-                    welch = f"{ttest_ind(ours, sb3, equal_var=False).pvalue:.2f}"
-                except ImportError:
-                    pass
-            ot = f"{sum(ow) / len(ow):.0f}" if ow else "-"
-            st = f"{sum(sw) / len(sw):.0f}" if sw else "-"
-            lines.append(
-                f"{task_id:30s} {algo:4s} {fmt(ours):>20s} {fmt(sb3):>20s} {ci:>22s} {inside:>7s} "
-                f"{welch:>7s} {ot:>10s} {st:>9s}"
-            )
-            incomplete = len(ours) < seeds or len(sb3) < seeds
-            if incomplete:
-                lines[-1] += "  (incomplete)"
+                welch = f"{ttest_ind(ours, sb3, equal_var=False).pvalue:.2f}"
+            except ImportError:
+                pass
+        ot = f"{sum(ow) / len(ow):.0f}" if ow else "-"
+        st = f"{sum(sw) / len(sw):.0f}" if sw else "-"
+        label = algo if mine == "ours" else f"{algo}/{mine.removeprefix('ours')}"
+        lines.append(
+            f"{task_id:30s} {label:4s} {fmt(ours):>20s} {fmt(sb3):>20s} {ci:>22s} {inside:>7s} "
+            f"{welch:>7s} {ot:>10s} {st:>9s}"
+        )
+        incomplete = len(ours) < seeds or len(sb3) < seeds
+        if incomplete:
+            lines[-1] += "  (incomplete)"
     return "\n".join(lines)
 
 
@@ -225,9 +237,9 @@ def main() -> None:
     Path(args.out).mkdir(parents=True, exist_ok=True)
     if not args.report:
         impls = [i for i in args.impls.split(",") if i]
-        unknown = sorted(set(impls) - set(IMPLS))
+        unknown = sorted(set(impls) - set(IMPLS) - set(BF16_IMPLS))
         if unknown:
-            parser.error(f"unknown --impls {unknown}; valid: {', '.join(IMPLS)}")
+            parser.error(f"unknown --impls {unknown}; valid: {', '.join(IMPLS + BF16_IMPLS)}")
         seeds = [int(x) for x in args.only_seeds.split(",")] if args.only_seeds else range(args.seeds)
         jobs = [
             (impl, task_id, TASKS[task_id], seed, args.out)

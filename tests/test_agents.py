@@ -66,3 +66,35 @@ def test_runs_are_reproducible():
 
 def test_discounted_returns():
     assert discounted_returns(np.array([1.0, 2.0, 4.0]), 0.5).tolist() == [3.0, 4.0, 4.0]
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_bf16_precision_keeps_the_contract_and_tracks_fp32(algo):
+    """precision=bf16 autocasts the update's forward passes: the agent contract holds (checkpoints, seeds),
+    and 30 updates on the same batches move the critic as fp32 does, to bf16's precision."""
+    import torch
+
+    from viac_bench import agentspec
+    from viac_bench.testing import random_batch
+
+    check_agent(f"{algo}:hidden=32x32,precision=bf16+bon:n=4", updates=10)
+    agents = [agentspec.parse(f"{algo}:precision={p}").build(5, 2, 0) for p in ("fp32", "bf16")]
+    gen = torch.Generator().manual_seed(1)
+    batches = [random_batch(5, 2, 64, gen) for _ in range(30)]
+    for agent in agents:
+        for b in batches:
+            metrics = agent.update(b)
+        assert np.isfinite(metrics["critic_loss"])
+    obs, act = np.asarray(batches[0].obs), np.asarray(batches[0].action)
+    q32, q16 = (a.q_value(obs, act) for a in agents)
+    assert q16.dtype == np.float32
+    assert not np.array_equal(q16, q32)  # bf16 really ran
+    assert np.abs(q16 - q32).max() < 0.05 * max(1.0, np.abs(q32).max()), np.abs(q16 - q32).max()
+
+
+def test_an_unknown_precision_names_the_valid_ones():
+    from viac_bench import agentspec
+    from viac_bench.api import UsageError
+
+    with pytest.raises(UsageError, match=r"precision='fp16'.*valid: fp32, bf16"):
+        agentspec.parse("td3:precision=fp16")

@@ -60,43 +60,34 @@ def test_twin_critic_of_two_seeds_evaluates_each_seed_with_its_own_critics():
         assert torch.allclose(both.q1(obs, act)[k], alone.q1(obs[k : k + 1], act[k : k + 1])[0], atol=1e-6)
 
 
-def _generic(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-    """The eager baddbmm path (what training always takes): the fused path's reference."""
-    h = x.expand(params[0].shape[0], -1, -1)
-    for i in range(0, len(params), 2):
-        h = torch.baddbmm(params[i + 1], h, params[i])
-        h = torch.relu(h) if i + 2 < len(params) else h
-    return h
-
-
 def test_large_no_grad_evaluations_take_the_fused_path_with_the_same_values():
     """Best-of-n's candidate evaluation (no grad, >= FUSED_MIN_ROWS rows) runs as fused oneDNN layers on
-    CPU; it must give the eager path's numbers: fp32 to float tolerance, bf16 autocast to bf16's."""
+    CPU; it must give the eager path's numbers (the eager path is what grad mode takes): fp32 to float
+    tolerance, under bf16 autocast to bf16's, with the output layer in fp32 on both paths."""
     net = EnsembleMLP(4, [7, 32, 32, 1], [torch.Generator().manual_seed(3)], groups=4)
-    x = torch.randn(1, nets.FUSED_MIN_ROWS + 5, 7)
-    params = [p.detach() for p in net.params()]
-    assert nets._fused_cpu_inference(x.requires_grad_(False)) is False  # grad mode on: never fused
+    for x in (torch.randn(1, nets.FUSED_MIN_ROWS + 5, 7), torch.randn(4, nets.FUSED_MIN_ROWS, 7)):
+        assert not nets._fused_cpu_inference(x)  # grad mode: never fused
+        for bf16 in (False, True):
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                eager = net(x).detach()
+                with torch.no_grad():
+                    assert nets._fused_cpu_inference(x)  # this torch has oneDNN: the test covers the path
+                    fused = net(x)
+            assert fused.dtype == eager.dtype == torch.float32
+            tol = 0.02 if bf16 else 1e-5
+            assert torch.allclose(fused, eager, atol=tol, rtol=tol), (bf16, (fused - eager).abs().max())
+        net(x).sum().backward()  # with grad: the eager path, gradients reach the weights
+        assert net.weights[0].grad is not None
+
+
+def test_output_layer_stays_fp32_under_bf16_autocast():
+    """A Q of about 500 in bf16 would be rounded to steps of 2: the last layer runs in fp32."""
+    net = EnsembleMLP(2, [3, 16, 1], [torch.Generator().manual_seed(0)], groups=2)
     with torch.no_grad():
-        assert nets._fused_cpu_inference(x)  # this machine's torch has oneDNN: the test covers the path
-        assert torch.allclose(net(x), _generic(params, x), atol=1e-5)
-        per_member = torch.randn(4, nets.FUSED_MIN_ROWS, 7)
-        assert torch.allclose(
-            net(per_member),
-            torch.baddbmm(
-                params[5],
-                torch.relu(
-                    torch.baddbmm(
-                        params[3], torch.relu(torch.baddbmm(params[1], per_member, params[0])), params[2]
-                    )
-                ),
-                params[4],
-            ),
-            atol=1e-5,
-        )
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            fused, eager = net(x), _generic(params, x)
-        assert fused.dtype == eager.dtype == torch.bfloat16
-        assert torch.allclose(fused.float(), eager.float(), atol=0.02, rtol=0.02)
-    grad_out = net(x)  # with grad: the eager path, gradients reach the weights
-    grad_out.sum().backward()
-    assert net.weights[0].grad is not None
+        net.biases[-1].fill_(500.0)
+    x = torch.randn(1, 8, 3)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        q = net(x)
+    assert q.dtype == torch.float32
+    assert torch.allclose(q, net(x), atol=0.5)  # hidden layers in bf16: close to fp32, not rounded to 2
+    assert not torch.equal(q, q.round())

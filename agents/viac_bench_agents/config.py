@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 from viac_bench.api import UsageError, check_range
 
+PRECISIONS = ("fp32", "bf16")
+
 
 @dataclass(frozen=True)
 class OffPolicyConfig:
@@ -29,6 +31,11 @@ class OffPolicyConfig:
     """Env steps of uniform random actions before the first update (the paper's 1e4; their code 5e3)."""
     replay_ratio: float = 1.0
     """Gradient updates per env step; fractional or > 1 (the paper's compute-matched baseline, Fig. 7)."""
+    precision: str = "fp32"
+    """Matmul precision of the update's forward passes: `fp32`, or `bf16` (autocast: hidden layers in bfloat16
+    on fp32 weights, the output layer, losses, gradients and Adam in fp32). bf16 about halves the update of
+    several batched seeds on CPUs with AMX (benchmarks/results/throughput.md) and is checked against SB3 by
+    benchmarks/fidelity.py --precision bf16; acting and evaluation stay fp32."""
 
     def __post_init__(self) -> None:
         owner = type(self).__name__.removesuffix("Config").lower()  # "td3", "sac"
@@ -39,5 +46,9 @@ class OffPolicyConfig:
         check_range(owner, "buffer_size", self.buffer_size, 1)
         check_range(owner, "learning_starts", self.learning_starts, 0)
         check_range(owner, "replay_ratio", self.replay_ratio, 0.0, low_open=True)
+        if self.precision not in PRECISIONS:
+            raise UsageError(
+                f"{owner}: precision={self.precision!r} is not one; valid: {', '.join(PRECISIONS)}"
+            )
         if not self.hidden or min(self.hidden) < 1:
             raise UsageError(f"{owner}: hidden={self.hidden!r} needs at least one layer, each width >= 1")

@@ -81,11 +81,21 @@ def batched_mlp(params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor
     if h.shape[0] != members:
         h = h.expand(members, -1, -1)
     last = len(params) // 2 - 1
-    for i in range(last + 1):
-        h = torch.baddbmm(params[2 * i + 1], h, params[2 * i])
-        if i < last:
-            h = torch.relu(h)
+    for i in range(last):
+        h = torch.relu(torch.baddbmm(params[2 * i + 1], h, params[2 * i]))
+    if torch.is_autocast_enabled(h.device.type):  # the output layer (Q-values, action means) stays fp32:
+        with torch.autocast(h.device.type, enabled=False):  # bf16 would round a Q of 500 to steps of 2
+            h = torch.baddbmm(params[-1], h.float(), params[-2])
+    else:
+        h = torch.baddbmm(params[-1], h, params[-2])
     return h.reshape(members, *lead, h.shape[-1])
+
+
+def autocast(precision: str, device: torch.device | str = "cpu") -> torch.autocast:
+    """The forward-pass context of an update in `precision` (OffPolicyConfig.precision): bf16 autocast, or
+    a disabled one for fp32."""
+    device_type = torch.device(device).type
+    return torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
 #: Rows per member from which a no-grad evaluation on CPU takes `_fused_mlp` (best-of-n's n x B candidates;
@@ -107,8 +117,8 @@ def _fused_mlp(params: Sequence[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
     member at a time: [E, M, out] for h [E or 1, M, in]. Eager baddbmm first copies the broadcast bias into
     its [E, M, out] output and ReLU is a second pass over it (slow in bf16): measured on this project's
     2-core CPU for two critics on 64 x 256 candidates, 7.2 -> 3.8 ms under bf16 autocast, 29 -> 19 ms in
-    fp32. Under CPU autocast to bf16 (best-of-n's ranking) it computes in bf16 and returns bf16, as the
-    autocast baddbmm path does."""
+    fp32. Under CPU autocast to bf16 (best-of-n's ranking) the hidden layers compute in bf16 and the output
+    layer in fp32, as in `batched_mlp`."""
     bf16 = torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
     dtype = torch.bfloat16 if bf16 else h.dtype
     linear = torch.ops.mkldnn._linear_pointwise
@@ -116,13 +126,14 @@ def _fused_mlp(params: Sequence[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
         (w.transpose(1, 2).to(dtype).contiguous(), b.reshape(b.shape[0], -1).to(dtype))
         for w, b in zip(params[0::2], params[1::2], strict=True)
     ]
+    layers[-1] = (layers[-1][0].float(), layers[-1][1].float())  # the output layer in fp32 (batched_mlp)
     x = h.to(dtype)
     out = []
     for e in range(params[0].shape[0]):
         y = x[e if x.shape[0] > 1 else 0]
-        for i, (w, b) in enumerate(layers):
-            y = linear(y, w[e], b[e], "relu" if i < len(layers) - 1 else "none", [], "")
-        out.append(y)
+        for w, b in layers[:-1]:
+            y = linear(y, w[e], b[e], "relu", [], "")
+        out.append(linear(y.float(), layers[-1][0][e], layers[-1][1][e], "none", [], ""))
     return torch.stack(out)
 
 

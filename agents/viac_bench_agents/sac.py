@@ -30,6 +30,7 @@ from viac_bench_agents.nets import (
     TwinCritic,
     adam,
     as_batch,
+    autocast,
     batched_mlp,
     clone_tree,
     frozen_copy,
@@ -151,7 +152,8 @@ class SAC:
 
         self.alpha = self.log_alpha.detach().exp()  # [S]
         alpha = self.seed_axis.per_seed(self.alpha, batch.reward)  # [S, 1]
-        a_pi, logp_pi = self._sample(self.actor.params(), batch.obs)
+        with autocast(cfg.precision):  # forward passes only (fp32: a no-op)
+            a_pi, logp_pi = self._sample(self.actor.params(), batch.obs)
         metrics = {"alpha": self.alpha}
         if cfg.autotune:
             log_alpha = self.seed_axis.per_seed(self.log_alpha, batch.reward)
@@ -161,17 +163,19 @@ class SAC:
             self.alpha_opt.step()
             metrics["alpha_loss"] = alpha_loss
 
-        next_value = self.operator.next_value(self, batch).detach()  # operator hook: soft V(s')
-        target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
-        q = self.critic(batch.obs, batch.action)  # [2, S, B]
-        critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics and seeds
+        with autocast(cfg.precision):
+            next_value = self.operator.next_value(self, batch).detach()  # operator hook: soft V(s')
+            target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
+            q = self.critic(batch.obs, batch.action)  # [2, S, B]
+            critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics, seeds
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
 
         # The updated critics, read through detached weights: no gradient for critic weights here.
-        q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
-        actor_loss = (alpha * logp_pi - q_pi).mean(dim=-1)
+        with autocast(cfg.precision):
+            q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
+            actor_loss = (alpha * logp_pi - q_pi).mean(dim=-1)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.sum().backward()
         self.actor_opt.step()

@@ -28,6 +28,7 @@ from viac_bench_agents.nets import (
     TwinCritic,
     adam,
     as_batch,
+    autocast,
     batched_mlp,
     clone_tree,
     frozen_copy,
@@ -135,10 +136,11 @@ class TD3:
         self.updates += 1
         batch = self.seed_axis.batch(batch)  # [S, B, ...]
 
-        next_value = self.operator.next_value(self, batch).detach()  # operator hook: V(s')
-        target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
-        q = self.critic(batch.obs, batch.action)  # [2, S, B]
-        critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics and seeds
+        with autocast(cfg.precision):  # forward passes only (fp32: a no-op)
+            next_value = self.operator.next_value(self, batch).detach()  # operator hook: V(s')
+            target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
+            q = self.critic(batch.obs, batch.action)  # [2, S, B]
+            critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics, seeds
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
@@ -151,8 +153,9 @@ class TD3:
         }
         if self.updates % cfg.policy_delay == 0:
             # Critic weights are read detached: the actor loss builds no gradient for them.
-            q_pi = self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs))  # [S, B]
-            actor_loss = -q_pi.mean(dim=-1)
+            with autocast(cfg.precision):
+                q_pi = self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs))  # [S, B]
+                actor_loss = -q_pi.mean(dim=-1)
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.sum().backward()
             self.actor_opt.step()
