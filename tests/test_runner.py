@@ -52,6 +52,10 @@ def test_eight_runs_on_two_workers_store_every_evaluation(tmp_path: Path) -> Non
         by_run.setdefault(e["run_key"], []).append(e["step"])
     assert by_run == {s.key: [300, 600] for s in specs}
     assert all(r.provenance["packages"]["torch"] and r.provenance["torch_threads"] == 1 for r in runs)
+    import torch
+
+    here = "cuda" if torch.cuda.is_available() else "cpu"  # RunOptions.device None: auto, resolved per worker
+    assert all(r.provenance["device"] == here and r.provenance["malloc"] for r in runs)
     assert not list((tmp_path / "ckpt").glob("*.pt"))  # completed runs drop their checkpoints
 
     # A second drive skips everything; --force reruns one and replaces (not duplicates) its rows.

@@ -73,12 +73,28 @@ class AgentSpec:
         """Whether the algorithm can hold several seeds on a leading axis (`build` with a list of seeds)."""
         return bool(getattr(registry.agents.get(self.algorithm).build, "supports_seed_axis", False))
 
-    def build(self, obs_dim: int, act_dim: int, seed: int | list[int]) -> Any:
+    @property
+    def supports_device(self) -> bool:
+        """Whether the algorithm trains on a device other than the CPU (takes `device=` when built)."""
+        return bool(getattr(registry.agents.get(self.algorithm).build, "supports_device", False))
+
+    def build(self, obs_dim: int, act_dim: int, seed: int | list[int], device: str | None = None) -> Any:
         """The agent (a `viac_bench.api.Agent`) for observations [obs_dim] and actions [act_dim]; a list of
-        seeds builds one agent holding them all on a leading axis (if `supports_seed_axis`)."""
+        seeds builds one agent holding them all on a leading axis (if `supports_seed_axis`). `device` is a
+        resolved torch device (`viac_bench.devices.resolve`); None or `cpu` builds on the CPU."""
         algo = registry.agents.get(self.algorithm)
         op = registry.operators.get(self.operator)
-        return algo.build(obs_dim, act_dim, self.config, op.build(self.operator_config), seed)
+        kwargs: dict[str, Any] = {}
+        if device is not None and device != "cpu":
+            if not self.supports_device:
+                raise UsageError(
+                    f"agent {self.algorithm!r} trains on the CPU only (it does not declare supports_device); "
+                    f"device={device!r} is not available to it; valid: cpu"
+                )
+            kwargs["device"] = device
+        elif self.supports_device:
+            kwargs["device"] = "cpu"
+        return algo.build(obs_dim, act_dim, self.config, op.build(self.operator_config), seed, **kwargs)
 
 
 def parse(spec: str) -> AgentSpec:

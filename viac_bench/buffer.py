@@ -43,6 +43,13 @@ class Batch:
     def size(self) -> int:
         return int(self.reward.shape[0])
 
+    def to(self, device: Any) -> Batch:
+        """This batch on `device` (itself when it is there already: the CPU case costs nothing)."""
+        if self.reward.device == torch.device(device):
+            return self
+        fields = dataclasses.fields(self)
+        return type(self)(**{f.name: getattr(self, f.name).to(device, non_blocking=True) for f in fields})
+
 
 def stack_batches(batches: list[Batch]) -> Batch:
     """S batches [B, ...] -> one batch [S, B, ...], field by field: what an agent holding S seeds on a

@@ -178,6 +178,23 @@ def _vectorize_seeds(args: argparse.Namespace, agents: Sequence[Any]) -> int:
     return size
 
 
+def _device(args: argparse.Namespace, agents: Sequence[Any]) -> str:
+    """--device checked before anything runs: spelled validly; with the local executor also present on this
+    machine (`auto` resolved here) and supported by every agent (Ray workers resolve `auto` themselves)."""
+    from viac_bench import devices
+
+    device = devices.check(args.device)
+    if args.executor == "local":
+        device = devices.resolve(device)
+    if device not in ("auto", "cpu"):
+        unable = sorted({a.algorithm for a in agents if not a.supports_device})
+        if unable:
+            raise UsageError(
+                f"--device {device}: agent(s) {', '.join(unable)} train on the CPU only; valid for them: cpu"
+            )
+    return device
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from viac_bench import runner
     from viac_bench.progress import make_reporter, probe_eta
@@ -187,6 +204,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     store_path = Path(args.store)
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     vectorize = _vectorize_seeds(args, plan.agents)
+    device = _device(args, plan.agents)
     with Store(store_path) as store, store_lock(store_path), contextlib.ExitStack() as cleanup:
         done = {s.key for s in specs if (r := store.run(s.key)) is not None and r.status == "completed"}
         todo = [s for s in specs if args.force or s.key not in done]
@@ -204,6 +222,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             torch_threads=threads,
             keep_checkpoints=args.keep_checkpoints,
             vectorize_seeds=vectorize,
+            device=device,
         )
         cluster = getattr(executor, "cluster", "")
         if cluster:
@@ -217,7 +236,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"{len(done)} already complete{' (rerun: --force)' if args.force and done else ''}, "
             f"{len(todo)} to run"
             + (f" as {len(jobs)} job(s) of up to {vectorize} seeds" if vectorize > 1 else "")
-            + f" on {workers} {args.executor} worker(s) x {threads} torch thread(s)"
+            + f" on {workers} {args.executor} worker(s) x {threads} torch thread(s), device {device}"
             + plan.her_text()
             + (f"; ETA {eta}" if eta else ""),
             flush=True,
@@ -303,6 +322,12 @@ def configure(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="train up to S seeds of the same (task, agent) in one process, their networks batched on a "
         "leading axis (each seed is still its own run in the store; default 1: one run per process)",
+    )
+    p.add_argument(
+        "--device",
+        default="auto",
+        help="torch device of training: auto (default: CUDA when torch sees a GPU, else the CPU), cpu, cuda, "
+        "cuda:N; not part of a run's identity, recorded in its provenance",
     )
     p.add_argument(
         "--max-retries",

@@ -170,14 +170,22 @@ class RunState:
             self.her.load_state_dict(state["her"])
 
 
-def new_state(task: TaskSpec, agent_spec: str, seed: int, budget: Budget, her: str | None = None) -> RunState:
-    """A fresh run: the agent built from its spec with `seed`, an empty buffer sized for the budget, and with
-    `her` (a HER spec, goal-conditioned tasks only) a sampler that relabels."""
+def new_state(
+    task: TaskSpec,
+    agent_spec: str,
+    seed: int,
+    budget: Budget,
+    her: str | None = None,
+    device: str | None = None,
+) -> RunState:
+    """A fresh run: the agent built from its spec with `seed` on `device` (a resolved torch device; None:
+    the CPU), an empty buffer sized for the budget, and with `her` (a HER spec, goal-conditioned tasks only)
+    a sampler that relabels. The buffer stays in host memory; batches move to the agent's device."""
     from viac_bench import agentspec
 
     her_spec = her_.check_task(task, her)
     env = task.make(seed)
-    agent = agentspec.parse(agent_spec).build(*_dims(env), seed)
+    agent = agentspec.parse(agent_spec).build(*_dims(env), seed, device)
     buffer, sampler = _replay(task, env, seed, agent, budget, her_spec)
     return RunState(agent, buffer, np.random.default_rng(seed), her=sampler)
 
@@ -229,14 +237,16 @@ def run_one(
     train_every: int = 1_000,
     state: RunState | None = None,
     her: str | None = None,
+    device: str | None = None,
 ) -> Iterator[Record]:
     """Train `agent_spec` on `task` for `budget.steps` env steps, yielding records (see the module docstring).
 
     `state` continues a run (from `new_state` and `RunState.load_state_dict`); otherwise a fresh one starts,
-    with hindsight relabeling `her` (a spec such as `future:k=4`; None: off).
+    with hindsight relabeling `her` (a spec such as `future:k=4`; None: off), on `device` (a resolved torch
+    device, `viac_bench.devices.resolve`; None: the CPU).
     """
     allocator.tune()  # large activations stay on the heap: viac_bench/allocator.py
-    st = state if state is not None else new_state(task, agent_spec, seed, budget, her)
+    st = state if state is not None else new_state(task, agent_spec, seed, budget, her, device)
     agent, buffer, cfg = st.agent, st.buffer, st.agent.config
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
     env = task.make(seed)
@@ -388,15 +398,20 @@ class SeedsState:
 
 
 def new_seeds_state(
-    task: TaskSpec, agent_spec: str, seeds: list[int], budget: Budget, her: str | None = None
+    task: TaskSpec,
+    agent_spec: str,
+    seeds: list[int],
+    budget: Budget,
+    her: str | None = None,
+    device: str | None = None,
 ) -> SeedsState:
-    """Fresh S runs: one agent built with the seed list, and per seed the buffer, RNG and HER sampler that
-    `new_state` makes for that seed."""
+    """Fresh S runs: one agent built with the seed list on `device`, and per seed the buffer, RNG and HER
+    sampler that `new_state` makes for that seed."""
     from viac_bench import agentspec
 
     her_spec = her_.check_task(task, her)
     envs = [task.make(s) for s in seeds]
-    agent = agentspec.parse(agent_spec).build(*_dims(envs[0]), list(seeds))
+    agent = agentspec.parse(agent_spec).build(*_dims(envs[0]), list(seeds), device)
     replays = [_replay(task, env, s, agent, budget, her_spec) for env, s in zip(envs, seeds, strict=True)]
     return SeedsState(
         agent,
@@ -416,6 +431,7 @@ def run_seeds(
     train_every: int = 1_000,
     state: SeedsState | None = None,
     her: str | None = None,
+    device: str | None = None,
 ) -> Iterator[tuple[int, Record]]:
     """`run_one` for several seeds at once, yielding (seed, record) pairs: S envs step in lockstep, one
     agent holds the S seeds' networks on a leading axis (batched matmuls, one optimizer step for all), and
@@ -425,7 +441,7 @@ def run_seeds(
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"run_seeds needs distinct seeds, got {seeds}")
     allocator.tune()
-    st = state if state is not None else new_seeds_state(task, agent_spec, list(seeds), budget, her)
+    st = state if state is not None else new_seeds_state(task, agent_spec, list(seeds), budget, her, device)
     agent, cfg, n = st.agent, st.agent.config, len(seeds)
     assert st.episodes is not None
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts

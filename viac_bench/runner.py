@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from viac_bench import allocator
+from viac_bench import allocator, devices
 from viac_bench.api import Budget, TaskSpec
 
 CHECKPOINT_FORMAT = 1
@@ -236,6 +236,8 @@ class RunOptions:
     keep_checkpoints: bool = False
     """Keep a completed run's last checkpoint (it holds the replay buffer: often large)."""
     device: str | None = None
+    """Torch device runs train on (`viac_bench.devices`): None or `auto` picks CUDA when the worker sees a GPU
+    (resolved in each worker, so a Ray cluster's GPU nodes use theirs), else the CPU."""
     vectorize_seeds: int = 1
     """Seeds of one (task, agent) trained together in one process (`group_seeds`); 1: each run alone."""
 
@@ -345,8 +347,8 @@ def execute_run(
     exception, a NaN/inf or a diverged value becomes `Finished(failed)` with the error and the env step."""
     from viac_bench import loop
 
-    def start() -> Any:
-        return loop.new_state(spec.task, spec.agent, spec.seed, spec.budget, spec.her)
+    def start(device: str) -> Any:
+        return loop.new_state(spec.task, spec.agent, spec.seed, spec.budget, spec.her, device)
 
     def records(state: Any) -> Iterator[tuple[int, Any]]:
         run = loop.run_one(
@@ -372,8 +374,8 @@ def execute_group(
     first = group.specs[0]
     seeds = [s.seed for s in group.specs]
 
-    def start() -> Any:
-        return loop.new_seeds_state(first.task, first.agent, seeds, first.budget, first.her)
+    def start(device: str) -> Any:
+        return loop.new_seeds_state(first.task, first.agent, seeds, first.budget, first.her, device)
 
     def records(state: Any) -> Iterator[tuple[int, Any]]:
         return loop.run_seeds(
@@ -404,7 +406,7 @@ def _execute(
     options: RunOptions,
     emit: Callable[[Event], None],
     should_stop: Callable[[], bool],
-    start: Callable[[], Any],
+    start: Callable[[str], Any],
     records: Callable[[Any], Iterator[tuple[int, Any]]],
 ) -> None:
     """The worker side of one run or one group of seeds (`keys`: seed -> run key): checkpoint, resume,
@@ -427,7 +429,8 @@ def _execute(
             emit(Finished(key, status, error, at))
 
     try:
-        state = start()
+        device = devices.resolve(options.device)
+        state = start(device)
         ckpt = load_checkpoint(path)
         wall0 = 0.0
         if ckpt is not None:
@@ -438,7 +441,7 @@ def _execute(
             _seed_globals(next(iter(keys)))
         step = state.step
         for key in keys.values():
-            emit(Started(key, platform.node(), step, provenance(options.torch_threads, options.device)))
+            emit(Started(key, platform.node(), step, provenance(options.torch_threads, device)))
             if ckpt is not None:
                 msg = f"resumed from the checkpoint at step {step}; the training env starts a fresh episode"
                 emit(Log(key, msg))

@@ -205,11 +205,6 @@ def clone_tree(tree: Any) -> Any:
     return tree
 
 
-def as_batch(x: Any) -> torch.Tensor:
-    """A float32 tensor from a numpy array or a tensor (no copy where the dtype already fits)."""
-    return torch.as_tensor(x, dtype=torch.float32)
-
-
 class SeedAxis:
     """The seed axis an agent carries: one generator per seed, the S-leading reshapes and per-seed noise.
 
@@ -218,13 +213,25 @@ class SeedAxis:
     axis and metrics are lists of S floats.
     """
 
-    def __init__(self, seed: int | Sequence[int]) -> None:
+    def __init__(self, seed: int | Sequence[int], device: torch.device | str = "cpu") -> None:
         seeds = [int(seed)] if isinstance(seed, int) else [int(s) for s in seed]
         if not seeds:
             raise ValueError("an agent needs at least one seed")
         self.seeds = seeds
         self.size = len(seeds)
-        self.gens = [torch.Generator().manual_seed(s) for s in seeds]
+        self.device = torch.device(device)
+        self.init_gens = [torch.Generator().manual_seed(s) for s in seeds]
+        """Draw the initial weights (on the CPU, so every device starts from the same networks)."""
+        self.gens = (
+            self.init_gens
+            if self.device.type == "cpu"  # one stream per seed: init, then noise (as before devices existed)
+            else [torch.Generator(device=self.device).manual_seed(s) for s in seeds]
+        )
+        """Draw every later random number (noise, samples) on the agent's device."""
+
+    def tensor(self, x: Any) -> torch.Tensor:
+        """A float32 tensor on the agent's device from a numpy array or a tensor (no copy where it fits)."""
+        return torch.as_tensor(x, dtype=torch.float32, device=self.device)
 
     def lead(self, x: torch.Tensor, feature_dims: int = 1) -> torch.Tensor:
         """x with the seed axis first: [S, -1, *features] (a view; S = 1 adds the axis)."""
@@ -239,9 +246,10 @@ class SeedAxis:
     def randn(self, shape: Sequence[int]) -> torch.Tensor:
         """Standard normal noise [S, *shape[1:]]: seed s's slice drawn from seed s's generator, so it is
         the noise its unbatched run draws."""
+        dev = self.device
         if self.size == 1:
-            return torch.randn(tuple(shape), generator=self.gens[0])
-        return torch.stack([torch.randn(tuple(shape[1:]), generator=g) for g in self.gens])
+            return torch.randn(tuple(shape), generator=self.gens[0], device=dev)
+        return torch.stack([torch.randn(tuple(shape[1:]), generator=g, device=dev) for g in self.gens])
 
     @torch.no_grad()
     def loss_per_seed(
@@ -274,6 +282,11 @@ class SeedAxis:
         if len(states) != self.size:
             raise ValueError(f"checkpoint has RNG state for {len(states)} seeds, this agent has {self.size}")
         for g, st in zip(self.gens, states, strict=True):
+            if st.numel() != g.get_state().numel():
+                raise ValueError(
+                    f"checkpoint's RNG state was saved on another kind of device than this agent's "
+                    f"{self.device.type}: resume it with the device it was trained on (--device)"
+                )
             g.set_state(st)
 
 

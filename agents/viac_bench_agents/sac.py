@@ -29,7 +29,6 @@ from viac_bench_agents.nets import (
     SeedAxis,
     TwinCritic,
     adam,
-    as_batch,
     autocast,
     batched_mlp,
     clone_tree,
@@ -61,18 +60,29 @@ class SAC:
     """Twin soft critics, a tanh-squashed Gaussian actor, a learned temperature; targets move every update."""
 
     supports_seed_axis = True
+    supports_device = True
 
     def __init__(
-        self, obs_dim: int, act_dim: int, config: SACConfig, operator: Operator, seed: int | list[int]
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: SACConfig,
+        operator: Operator,
+        seed: int | list[int],
+        device: str = "cpu",
     ) -> None:
         self.config, self.operator = config, operator
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.seed_axis = SeedAxis(seed)
-        gens, n_seeds = self.seed_axis.gens, self.seed_axis.size
+        self.device = torch.device(device)
+        self.seed_axis = SeedAxis(seed, self.device)
+        gens, n_seeds = self.seed_axis.init_gens, self.seed_axis.size
         self.actor = EnsembleMLP(n_seeds, [obs_dim, *config.hidden, 2 * act_dim], gens)  # mean | log_std
-        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens)
+        self.actor = self.actor.to(self.device)
+        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens).to(self.device)
         self.critic_target = frozen_copy(self.critic)
-        self.log_alpha = torch.full((n_seeds,), math.log(config.alpha_init), requires_grad=True)
+        self.log_alpha = torch.full(
+            (n_seeds,), math.log(config.alpha_init), device=self.device, requires_grad=True
+        )
         self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
         self.actor_opt = adam(self.actor.params(), config.lr)
         self.critic_opt = adam(self.critic.net.params(), config.lr)
@@ -104,18 +114,18 @@ class SAC:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        x = as_batch(obs)
+        x = self.seed_axis.tensor(obs)
         if explore:
             a = self._sample(self.actor.params(), self.seed_axis.lead(x))[0]
         else:
             a = torch.tanh(self._gaussian(self.actor.params(), self.seed_axis.lead(x))[0])
-        return a.reshape(*x.shape[:-1], self.act_dim).numpy()
+        return a.reshape(*x.shape[:-1], self.act_dim).cpu().numpy()
 
     @torch.no_grad()
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """min(Q1, Q2)(s, a), without the entropy bonus."""
-        o, a, lead = as_batch(obs), as_batch(action), self.seed_axis.lead
-        return self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]).numpy()
+        o, a, lead = self.seed_axis.tensor(obs), self.seed_axis.tensor(action), self.seed_axis.lead
+        return self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]).cpu().numpy()
 
     # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
     def target_actions(
@@ -148,11 +158,11 @@ class SAC:
         """One update; metrics are floats (S = 1) or lists of one float per seed."""
         cfg = self.config
         self.updates += 1
-        batch = self.seed_axis.batch(batch)  # [S, B, ...]
+        batch = self.seed_axis.batch(batch.to(self.device))  # [S, B, ...]
 
         self.alpha = self.log_alpha.detach().exp()  # [S]
         alpha = self.seed_axis.per_seed(self.alpha, batch.reward)  # [S, 1]
-        with autocast(cfg.precision):  # forward passes only (fp32: a no-op)
+        with autocast(cfg.precision, self.device):  # forward passes only (fp32: a no-op)
             a_pi, logp_pi = self._sample(self.actor.params(), batch.obs)
         metrics = {"alpha": self.alpha}
         if cfg.autotune:
@@ -163,7 +173,7 @@ class SAC:
             self.alpha_opt.step()
             metrics["alpha_loss"] = alpha_loss
 
-        with autocast(cfg.precision):
+        with autocast(cfg.precision, self.device):
             next_value = self.operator.next_value(self, batch).detach()  # operator hook: soft V(s')
             target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
             q = self.critic(batch.obs, batch.action)  # [2, S, B]
@@ -173,7 +183,7 @@ class SAC:
         self.critic_opt.step()
 
         # The updated critics, read through detached weights: no gradient for critic weights here.
-        with autocast(cfg.precision):
+        with autocast(cfg.precision, self.device):
             q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
             actor_loss = (alpha * logp_pi - q_pi).mean(dim=-1)
         self.actor_opt.zero_grad(set_to_none=True)

@@ -27,7 +27,6 @@ from viac_bench_agents.nets import (
     SeedAxis,
     TwinCritic,
     adam,
-    as_batch,
     autocast,
     batched_mlp,
     clone_tree,
@@ -61,16 +60,24 @@ class TD3:
     """Twin critics, a deterministic tanh actor, delayed actor and target updates, target policy smoothing."""
 
     supports_seed_axis = True
+    supports_device = True
 
     def __init__(
-        self, obs_dim: int, act_dim: int, config: TD3Config, operator: Operator, seed: int | list[int]
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: TD3Config,
+        operator: Operator,
+        seed: int | list[int],
+        device: str = "cpu",
     ) -> None:
         self.config, self.operator = config, operator
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.seed_axis = SeedAxis(seed)  # one generator per seed: every random draw of this agent
-        gens, n_seeds = self.seed_axis.gens, self.seed_axis.size
-        self.actor = EnsembleMLP(n_seeds, [obs_dim, *config.hidden, act_dim], gens)
-        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens)
+        self.device = torch.device(device)
+        self.seed_axis = SeedAxis(seed, self.device)  # generators per seed: every random draw of this agent
+        gens, n_seeds = self.seed_axis.init_gens, self.seed_axis.size
+        self.actor = EnsembleMLP(n_seeds, [obs_dim, *config.hidden, act_dim], gens).to(self.device)
+        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens).to(self.device)
         self.actor_target = frozen_copy(self.actor)
         self.critic_target = frozen_copy(self.critic)
         self.actor_opt = adam(self.actor.params(), config.lr)
@@ -90,17 +97,17 @@ class TD3:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        x = as_batch(obs)
+        x = self.seed_axis.tensor(obs)
         a = self._pi(self.actor.params(), self.seed_axis.lead(x))
         if explore:
             a = (a + self._noise(a.shape, self.config.exploration_noise, None)).clamp(-1.0, 1.0)
-        return a.reshape(*x.shape[:-1], self.act_dim).numpy()
+        return a.reshape(*x.shape[:-1], self.act_dim).cpu().numpy()
 
     @torch.no_grad()
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """min(Q1, Q2)(s, a): the value the target bootstraps from."""
-        o, a, lead = as_batch(obs), as_batch(action), self.seed_axis.lead
-        return self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]).numpy()
+        o, a, lead = self.seed_axis.tensor(obs), self.seed_axis.tensor(action), self.seed_axis.lead
+        return self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]).cpu().numpy()
 
     # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
     def target_actions(
@@ -134,9 +141,9 @@ class TD3:
         """One update; metrics are floats (S = 1) or lists of one float per seed."""
         cfg = self.config
         self.updates += 1
-        batch = self.seed_axis.batch(batch)  # [S, B, ...]
+        batch = self.seed_axis.batch(batch.to(self.device))  # [S, B, ...]
 
-        with autocast(cfg.precision):  # forward passes only (fp32: a no-op)
+        with autocast(cfg.precision, self.device):  # forward passes only (fp32: a no-op)
             next_value = self.operator.next_value(self, batch).detach()  # operator hook: V(s')
             target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
             q = self.critic(batch.obs, batch.action)  # [2, S, B]
@@ -153,7 +160,7 @@ class TD3:
         }
         if self.updates % cfg.policy_delay == 0:
             # Critic weights are read detached: the actor loss builds no gradient for them.
-            with autocast(cfg.precision):
+            with autocast(cfg.precision, self.device):
                 q_pi = self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs))  # [S, B]
                 actor_loss = -q_pi.mean(dim=-1)
             self.actor_opt.zero_grad(set_to_none=True)

@@ -1,0 +1,42 @@
+"""Which torch device a run trains on: `auto` (the default) picks CUDA when torch sees a GPU, else the CPU.
+
+The device is how a run executes, not what it is: it is not part of a run's key, and the provenance each
+run stores records the device it trained on (numbers differ across devices by float reassociation and by
+the device's own random-number streams). An algorithm trains on a device other than the CPU only if it
+declares `supports_device` (the built-in td3 and sac do); `AgentSpec.build` refuses the others.
+"""
+
+from __future__ import annotations
+
+import re
+
+from viac_bench.errors import UsageError
+
+CHOICES = ("auto", "cpu", "cuda", "cuda:N")
+_VALID = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
+
+
+def check(device: str | None) -> str:
+    """`device` if it is spelled validly (None: `auto`), without asking torch; UsageError otherwise."""
+    name = "auto" if device is None else str(device).strip()
+    if not _VALID.match(name):
+        raise UsageError(f"device={device!r} is not a device; valid: {', '.join(CHOICES)}")
+    return name
+
+
+def resolve(device: str | None) -> str:
+    """The concrete device (`cpu`, `cuda`, `cuda:N`) for `device`; `auto` -> `cuda` if available, else `cpu`.
+    A CUDA device on a machine without one is a UsageError naming what this machine has."""
+    import torch
+
+    name = check(device)
+    has_cuda = torch.cuda.is_available()
+    if name == "auto":
+        return "cuda" if has_cuda else "cpu"
+    if name.startswith("cuda"):
+        count = torch.cuda.device_count() if has_cuda else 0
+        index = int(name.split(":")[1]) if ":" in name else 0
+        if index >= count:
+            here = "auto, cpu" + (f", cuda:0..cuda:{count - 1}" if count else "")
+            raise UsageError(f"device={name!r}: this machine has {count} CUDA device(s); valid here: {here}")
+    return name
