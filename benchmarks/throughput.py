@@ -95,27 +95,40 @@ def _budget(steps: int, learning_starts: int, seeds: int) -> Any:
     return Budget(steps, steps, 1, seeds, learning_starts=learning_starts)
 
 
-def ours_single(task_id: str, algo: str, steps: int, learning_starts: int, seed: int, ready: Ready) -> float:
-    from viac_bench import registry
+def ours_single(
+    task_id: str, algo: str, steps: int, learning_starts: int, seed: int, device: str, ready: Ready
+) -> float:
+    from viac_bench import devices, registry
     from viac_bench.loop import run_one
 
     task = registry.get_task(task_id)
     budget = _budget(steps, learning_starts, 1)
+    run = run_one(task, algo, seed, budget, train_every=learning_starts, device=devices.resolve(device))
     ready()
-    return _window_rate(
-        run_one(task, algo, seed, budget, train_every=learning_starts), learning_starts, steps
-    )
+    return _window_rate(run, learning_starts, steps)
 
 
 def ours_batched(
-    task_id: str, algo: str, seeds: int, steps: int, learning_starts: int, seed: int, ready: Ready
+    task_id: str,
+    algo: str,
+    seeds: int,
+    steps: int,
+    learning_starts: int,
+    seed: int,
+    device: str,
+    ready: Ready,
 ) -> float:
-    from viac_bench import loop, registry
+    from viac_bench import devices, loop, registry
 
     task = registry.get_task(task_id)
     budget = _budget(steps, learning_starts, seeds)
     run = loop.run_seeds(  # type: ignore[attr-defined]  # the vectorized-seeds loop, when it exists
-        task, algo, [seed + i for i in range(seeds)], budget, train_every=learning_starts
+        task,
+        algo,
+        [seed + i for i in range(seeds)],
+        budget,
+        train_every=learning_starts,
+        device=devices.resolve(device),
     )
     ready()
     return seeds * _window_rate((rec for _, rec in run), learning_starts, steps)
@@ -146,11 +159,15 @@ def sb3_single(task_id: str, algo: str, steps: int, learning_starts: int, seed: 
     return (steps - learning_starts) / (t1 - clock.t0)
 
 
-def op_costs(specs: list[str], obs_dim: int, act_dim: int, reps: int, rounds: int, ready: Ready) -> Any:
+def op_costs(
+    specs: list[str], obs_dim: int, act_dim: int, reps: int, rounds: int, device: str, ready: Ready
+) -> Any:
     from update_speed import time_updates
 
+    from viac_bench import devices
+
     ready()
-    return time_updates(specs, obs_dim, act_dim, reps, rounds)
+    return time_updates(specs, obs_dim, act_dim, reps, rounds, device=devices.resolve(device))
 
 
 def _rss() -> int | None:
@@ -273,8 +290,12 @@ def measure_single(args: argparse.Namespace) -> dict[str, float]:
             for algo in ALGOS:
                 impls = ["sb3", "ours"] if r % 2 == 0 else ["ours", "sb3"]
                 for impl in impls:
-                    fn = ours_single if impl == "ours" else sb3_single
-                    (v,) = in_processes([(fn, (task_id, algo, n, ls, r))], args.threads)
+                    job = (
+                        (ours_single, (task_id, algo, n, ls, r, args.device))
+                        if impl == "ours"
+                        else (sb3_single, (task_id, algo, n, ls, r))
+                    )
+                    (v,) = in_processes([job], args.threads)
                     rate.setdefault((task_id, algo, impl), []).append(v)
                     print(f"  round {r + 1}: {impl:4s} {algo} {task_id}: {v:7.1f} steps/s", flush=True)
     print(
@@ -300,20 +321,26 @@ def measure_single(args: argparse.Namespace) -> dict[str, float]:
 
 
 def measure_batched(args: argparse.Namespace, key: str) -> dict[str, float | str]:
+    """SB3 as two processes against ours with S seeds in one, once per precision of --batched-precisions
+    (the first one is SUMMARY's `key`; the others get `key_<precision>`)."""
     from viac_bench import loop
 
     ls, n, task_id, s = args.learning_starts, args.steps, args.tasks[0], args.seeds
     have_seeds = hasattr(loop, "run_seeds")
-    ours: list[float] = []
+    precisions = [p for p in args.batched_precisions.split(",") if p]
+    ours: dict[str, list[float]] = {p: [] for p in precisions}
     sb3: list[float] = []
     for r in range(args.rounds):
-        impls = ["sb3", "ours"] if r % 2 == 0 else ["ours", "sb3"]
+        impls = ["sb3", *precisions]
+        impls = impls if r % 2 == 0 else impls[::-1]
         for impl in impls:
-            if impl == "ours" and have_seeds:
-                (v,) = in_processes([(ours_batched, (task_id, "td3", s, n, ls, 100 * r))], args.threads)
-                ours.append(v)
+            if impl != "sb3" and have_seeds:
+                spec = "td3" if impl == "fp32" else f"td3:precision={impl}"
+                job = (ours_batched, (task_id, spec, s, n, ls, 100 * r, args.device))
+                (v,) = in_processes([job], args.threads)
+                ours[impl].append(v)
                 print(
-                    f"  round {r + 1}: ours td3 x{s} seeds, one process: {v:7.1f} steps/s aggregate",
+                    f"  round {r + 1}: ours {spec} x{s} seeds, one process: {v:7.1f} steps/s aggregate",
                     flush=True,
                 )
             elif impl == "sb3":
@@ -333,10 +360,14 @@ def measure_batched(args: argparse.Namespace, key: str) -> dict[str, float | str
     if not have_seeds:
         print("  ours: n/a (viac_bench.loop.run_seeds not available)")
         return {key: "n/a (run_seeds not available)"}
-    ratio = _median_ratio(ours, sb3)
-    print(f"  ours {s} seeds:     {statistics.median(ours):8.1f}   per round: {_fmt(ours)}")
-    print(f"  ratio ours/SB3 (per round, median): {ratio:.2f}x")
-    return {key: ratio}
+    out: dict[str, float | str] = {}
+    for i, precision in enumerate(precisions):
+        ratio = _median_ratio(ours[precision], sb3)
+        rates = ours[precision]
+        print(f"  ours {s} seeds, {precision}: {statistics.median(rates):8.1f}   per round: {_fmt(rates)}")
+        print(f"  ratio ours {precision}/SB3 (per round, median): {ratio:.2f}x")
+        out[key if i == 0 else f"{key}_{precision}"] = ratio
+    return out
 
 
 def measure_cost(args: argparse.Namespace) -> dict[str, float]:
@@ -346,7 +377,8 @@ def measure_cost(args: argparse.Namespace) -> dict[str, float]:
     obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
     env.close()
     specs = ["td3", *COST_SPECS.values(), *COST_REFERENCE]
-    (times,) = in_processes([(op_costs, (specs, obs_dim, act_dim, args.reps, args.rounds))], args.threads)
+    job = (op_costs, (specs, obs_dim, act_dim, args.reps, args.rounds, args.device))
+    (times,) = in_processes([job], args.threads)
     print(
         f"\noperator cost: ms per update, batch 256, obs {obs_dim}, act {act_dim} ({args.tasks[0]}), "
         f"torch threads {args.threads}, {args.rounds} round(s) x {args.reps} updates, specs alternating"
@@ -402,6 +434,14 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=8, help="seeds of the batched measurement")
     parser.add_argument("--reps", type=int, default=200, help="updates per spec per round (cost)")
     parser.add_argument("--capacity", type=int, default=1_000_000, help="transitions (memory)")
+    parser.add_argument(
+        "--batched-precisions",
+        default="bf16,fp32",
+        help="precisions of ours in the batched measurement (td3:precision=P); the first is SUMMARY's",
+    )
+    parser.add_argument(
+        "--device", default="auto", help="our agents' device (auto: CUDA if present); SB3 uses its own auto"
+    )
     args = parser.parse_args()
     only = [m for m in args.only.split(",") if m]
     unknown = sorted(set(only) - set(MEASUREMENTS))

@@ -32,14 +32,20 @@ DEFAULT = [
 
 
 def time_updates(
-    specs: list[str], obs_dim: int, act_dim: int, reps: int, rounds: int, batch: int = 256
+    specs: list[str],
+    obs_dim: int,
+    act_dim: int,
+    reps: int,
+    rounds: int,
+    batch: int = 256,
+    device: str | None = None,
 ) -> dict[str, list[float]]:
     """Milliseconds per `agent.update` of each spec, one value per round; the specs alternate within each
     round (so background load hits all alike). Uses the calling process's torch thread setting."""
     allocator.tune()  # as every training run does (viac_bench.loop)
     gen = torch.Generator().manual_seed(0)
     batches = [random_batch(obs_dim, act_dim, batch, gen) for _ in range(16)]
-    agents = {s: agentspec.parse(s).build(obs_dim, act_dim, 0) for s in specs}
+    agents = {s: agentspec.parse(s).build(obs_dim, act_dim, 0, device) for s in specs}
     for a in agents.values():
         for b in batches[:4]:
             a.update(b)
