@@ -25,6 +25,7 @@ HUNDRED = Budget(steps=200, eval_every=200, eval_episodes=1, seeds=1, learning_s
     [
         ("td3", "classic/Pendulum-v1", None),
         ("sac", "classic/Pendulum-v1", None),
+        ("td3:precision=bf16+bon:n=8", "classic/Pendulum-v1", None),
         ("td3+expectile", "robotics/FetchReach-v1", "future:k=4"),
     ],
 )
