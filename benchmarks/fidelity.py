@@ -170,7 +170,7 @@ def report(out: str, seeds: int) -> str:
     lines = [
         f"final evaluation return, mean +- SEM over seeds ({EVAL_EPISODES} deterministic episodes per seed)",
         "",
-        f"{'task':30s} {'algo':4s} {'ours':>20s} {'SB3':>20s} {'SB3 95% CI':>22s} {'inside':>7s} "
+        f"{'task':30s} {'algo':8s} {'ours':>20s} {'SB3':>20s} {'SB3 95% CI':>22s} {'inside':>7s} "
         f"{'Welch p':>7s} {'ours s/run':>10s} {'SB3 s/run':>9s}",
     ]
     rows = [(task_id, algo, mine) for task_id in TASKS for algo in ("td3", "sac") for mine in SPEC_OF_LIB]
@@ -215,7 +215,7 @@ def report(out: str, seeds: int) -> str:
         st = f"{sum(sw) / len(sw):.0f}" if sw else "-"
         label = algo if mine == "ours" else f"{algo}/{mine.removeprefix('ours')}"
         lines.append(
-            f"{task_id:30s} {label:4s} {fmt(ours):>20s} {fmt(sb3):>20s} {ci:>22s} {inside:>7s} "
+            f"{task_id:30s} {label:8s} {fmt(ours):>20s} {fmt(sb3):>20s} {ci:>22s} {inside:>7s} "
             f"{welch:>7s} {ot:>10s} {st:>9s}"
         )
         incomplete = len(ours) < seeds or len(sb3) < seeds

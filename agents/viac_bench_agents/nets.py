@@ -12,6 +12,7 @@ and the actor loss reads the critics through detached weights, so it builds no g
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
@@ -82,7 +83,7 @@ def batched_mlp(params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor
         h = h.expand(members, -1, -1)
     last = len(params) // 2 - 1
     for i in range(last):
-        h = torch.relu(torch.baddbmm(params[2 * i + 1], h, params[2 * i]))
+        h = torch.baddbmm(params[2 * i + 1], h, params[2 * i]).relu_()  # in place: baddbmm keeps no output
     if torch.is_autocast_enabled(h.device.type):  # the output layer (Q-values, action means) stays fp32:
         with torch.autocast(h.device.type, enabled=False):  # bf16 would round a Q of 500 to steps of 2
             h = torch.baddbmm(params[-1], h.float(), params[-2])
@@ -91,11 +92,14 @@ def batched_mlp(params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor
     return h.reshape(members, *lead, h.shape[-1])
 
 
-def autocast(precision: str, device: torch.device | str = "cpu") -> torch.autocast:
+def autocast(
+    precision: str, device: torch.device | str = "cpu"
+) -> torch.autocast | contextlib.nullcontext[None]:
     """The forward-pass context of an update in `precision` (OffPolicyConfig.precision): bf16 autocast, or
-    a disabled one for fp32."""
-    device_type = torch.device(device).type
-    return torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16")
+    nothing for fp32 (a disabled torch.autocast still costs about 4 us to enter and leave)."""
+    if precision != "bf16":
+        return contextlib.nullcontext()
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
 
 
 #: Rows per member from which a no-grad evaluation on CPU takes `_fused_mlp` (best-of-n's n x B candidates;
