@@ -98,3 +98,21 @@ def test_cli_lists_builtins_with_their_package(what, reg, capsys):
     assert set(rows) == set(reg.names())
     for name in ("td3", "sac") if what == "agents" else ("none", "expectile", "bon", "pg"):
         assert rows[name]["package"] == "viac-bench-agents" and rows[name]["status"] == "ok"
+
+
+def test_a_field_added_later_keeps_old_run_keys_at_its_default():
+    """`precision` came after runs were stored: at fp32 it is not part of the run's identity (the key of a
+    td3 run is what it was before the field existed), bf16 is; `resolved()` (what `viac-bench agent`
+    prints) shows it either way."""
+    from viac_bench import registry, runner
+
+    plain, bf16 = agentspec.parse("td3"), agentspec.parse("td3:precision=bf16")
+    assert plain.resolved()["algorithm_config"]["precision"] == "fp32"
+    assert "precision" not in plain.identity()["algorithm_config"]
+    assert bf16.identity()["algorithm_config"]["precision"] == "bf16"
+    classic = registry.get_suite("classic")
+    pendulum = classic.task("Pendulum")
+    budget = classic.budget("smoke", pendulum)
+    keys = [runner.grid("classic", [pendulum], [a], [3], lambda t: budget)[0].key for a in (plain, bf16)]
+    assert keys[0] == "bf45e7343b2c2e15"  # the key tests/test_her.py pins from before HER and precision
+    assert keys[1] != keys[0]

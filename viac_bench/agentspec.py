@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from viac_bench import registry
+from viac_bench.api import KEY_OMITS_DEFAULT
 from viac_bench.errors import UnknownNameError, UsageError, unknown_name_message
 
 #: Names that stand for an algorithm and an operator together (the paper's names for its headline agents).
@@ -67,6 +68,16 @@ class AgentSpec:
                 f.name: _json(getattr(self.operator_config, f.name)) for f in _fields(self.operator_config)
             },
         }
+
+    def identity(self) -> dict[str, Any]:
+        """`resolved()` without the fields declared `KEY_OMITS_DEFAULT` that hold their default: what a run's
+        key hashes and the store keeps (`viac_bench.runner.grid`)."""
+        out = self.resolved()
+        for part, cfg in (("algorithm_config", self.config), ("operator_config", self.operator_config)):
+            for f in _fields(cfg):
+                if f.metadata.get(KEY_OMITS_DEFAULT) and getattr(cfg, f.name) == f.default:
+                    out[part].pop(f.name)
+        return out
 
     @property
     def supports_seed_axis(self) -> bool:

@@ -286,6 +286,13 @@ if TYPE_CHECKING:
     from viac_bench.buffer import Batch
 
 
+#: Metadata key of a config field added after runs were stored
+#: (`field(default=..., metadata={KEY_OMITS_DEFAULT: True})`): at its default value the field is left out of a
+#: run's identity (its key and stored config), so runs stored before the field existed keep their keys and are
+#: neither rerun nor duplicated. Any other value enters the identity as usual. `viac-bench agent` shows it.
+KEY_OMITS_DEFAULT = "viac_bench.key_omits_default"
+
+
 def check_range(
     owner: str,
     name: str,

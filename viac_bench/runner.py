@@ -107,7 +107,7 @@ def grid(
 
     def config(agent: Any, task: TaskSpec) -> dict[str, Any]:
         her = her_for(task) if her_for is not None else None
-        return agent.resolved() if her is None else {**agent.resolved(), "her": her}
+        return agent.identity() if her is None else {**agent.identity(), "her": her}
 
     return [
         RunSpec(suite, task, agent.canonical, config(agent, task), seed, budget_for(task))

@@ -6,9 +6,9 @@ are checked in `__post_init__`, so a spec string, the CLI and code all get the s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from viac_bench.api import UsageError, check_range
+from viac_bench.api import KEY_OMITS_DEFAULT, UsageError, check_range
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -31,7 +31,7 @@ class OffPolicyConfig:
     """Env steps of uniform random actions before the first update (the paper's 1e4; their code 5e3)."""
     replay_ratio: float = 1.0
     """Gradient updates per env step; fractional or > 1 (the paper's compute-matched baseline, Fig. 7)."""
-    precision: str = "fp32"
+    precision: str = field(default="fp32", metadata={KEY_OMITS_DEFAULT: True})  # added after runs were stored
     """Matmul precision of the update's forward passes: `fp32`, or `bf16` (autocast: hidden layers in bfloat16
     on fp32 weights, the output layer, losses, gradients and Adam in fp32). bf16 about halves the update of
     several batched seeds on CPUs with AMX (benchmarks/results/throughput.md) and is checked against SB3 by
