@@ -16,8 +16,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
-import queue as queue_mod
+import pickle
 import signal
 import sys
 from abc import ABC, abstractmethod
@@ -173,7 +174,20 @@ def _worker(spec: Job, options: RunOptions, events: Any, stop: Any, parent: int)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if os.getppid() != parent:  # the driver died before we got here
         return
-    execute_job(spec, options, events.put, stop.is_set)
+    execute_job(spec, options, events.send, stop.is_set)
+    events.close()
+
+
+@dataclass
+class _LocalWorker:
+    """One attempt's process and the read end of its own pipe. Each worker writes only to its own pipe: a
+    worker SIGKILLed in the middle of a write can break nothing but that pipe (with one queue shared by all
+    workers, it died holding the queue's lock and every later worker blocked on it forever)."""
+
+    proc: Any
+    reader: Any
+    ended: bool = False
+    """Its pipe reached end of file (the worker exited, or its last message was cut short)."""
 
 
 class LocalExecutor(PoolExecutor):
@@ -187,7 +201,6 @@ class LocalExecutor(PoolExecutor):
         """Torch threads per run that keep the machine from being oversubscribed (`viac-bench run`)."""
         self._ctx = mp.get_context("spawn")
         self._stop = self._ctx.Event()
-        self._events: Any = None
 
     @classmethod
     def from_args(cls, args: Any, runs: int) -> LocalExecutor:
@@ -203,47 +216,41 @@ class LocalExecutor(PoolExecutor):
     def stopping(self) -> bool:
         return self._stop.is_set()
 
-    def run(self, specs: Sequence[Job], options: RunOptions) -> Iterator[Event]:
-        self._events = self._ctx.Queue()
-        return super().run(specs, options)
-
-    def _launch(self, spec: Job, options: RunOptions, number: int) -> Any:
+    def _launch(self, spec: Job, options: RunOptions, number: int) -> _LocalWorker:
+        reader, writer = self._ctx.Pipe(duplex=False)
         proc = self._ctx.Process(
             target=_worker,
-            args=(spec, options, self._events, self._stop, os.getpid()),
+            args=(spec, options, writer, self._stop, os.getpid()),
             name=f"viac-run-{spec.key}",
         )
         proc.start()
-        return proc
+        writer.close()  # the worker holds the only write end: its exit is the reader's end of file
+        return _LocalWorker(proc, reader)
 
     def _collect(self, active: dict[str, Attempt], timeout: float) -> Iterator[Event | WorkerDied]:
-        try:
-            yield self._events.get(timeout=timeout)
-            return
-        except queue_mod.Empty:
-            pass
-        # Workers that died without a `Finished` (OOM killer, SIGKILL): drain what they sent first.
-        dead = [k for k, a in active.items() if not a.handle.is_alive()]
-        if not dead:
-            return
-        while True:
+        readers = {a.handle.reader: key for key, a in active.items() if not a.handle.ended}
+        for reader in mp_connection.wait(list(readers), timeout=timeout):
+            worker = active[readers[reader]].handle
             try:
-                yield self._events.get_nowait()
-            except queue_mod.Empty:
-                break
-        for key in dead:
-            if key in active:  # not finished after all
-                proc = active[key].handle
-                proc.join()
-                code = proc.exitcode
-                why = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-                yield WorkerDied(key, why)
+                while reader.poll():  # everything it sent so far, in order
+                    yield reader.recv()
+            except (EOFError, OSError, pickle.UnpicklingError):
+                worker.ended = True  # it exited (or died mid-message): nothing more will come
+        # A worker whose pipe ended with no `Finished` died (OOM killer, SIGKILL): after every event it sent.
+        for key in [k for k, a in active.items() if a.handle.ended]:
+            worker = active[key].handle
+            worker.proc.join()
+            code = worker.proc.exitcode
+            why = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            yield WorkerDied(key, why)
 
     def _release(self, handle: Any) -> None:
-        handle.join()
+        handle.proc.join()
+        handle.reader.close()
 
     def _abort(self, handles: list[Any]) -> None:
-        for proc in handles:
-            if proc.is_alive():
-                proc.terminate()
-            proc.join(timeout=10)
+        for worker in handles:
+            if worker.proc.is_alive():
+                worker.proc.terminate()
+            worker.proc.join(timeout=10)
+            worker.reader.close()
