@@ -35,7 +35,7 @@ class OffPolicyConfig:
     """Matmul precision of the update's forward passes: `fp32`, or `bf16` (autocast: hidden layers in bfloat16
     on fp32 weights, the output layer, losses, gradients and Adam in fp32). bf16 about halves the update of
     several batched seeds on CPUs with AMX (benchmarks/results/throughput.md) and is checked against SB3 by
-    benchmarks/fidelity.py --precision bf16; acting and evaluation stay fp32."""
+    benchmarks/fidelity.py --impls oursbf16-td3,oursbf16-sac; acting and evaluation stay fp32."""
 
     def __post_init__(self) -> None:
         owner = type(self).__name__.removesuffix("Config").lower()  # "td3", "sac"

@@ -126,18 +126,19 @@ def _fused_mlp(params: Sequence[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
     bf16 = torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
     dtype = torch.bfloat16 if bf16 else h.dtype
     linear = torch.ops.mkldnn._linear_pointwise
-    layers = [
-        (w.transpose(1, 2).to(dtype).contiguous(), b.reshape(b.shape[0], -1).to(dtype))
-        for w, b in zip(params[0::2], params[1::2], strict=True)
-    ]
-    layers[-1] = (layers[-1][0].float(), layers[-1][1].float())  # the output layer in fp32 (batched_mlp)
+
+    def layer(w: torch.Tensor, b: torch.Tensor, to: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        return w.transpose(1, 2).to(to).contiguous(), b.reshape(b.shape[0], -1).to(to)
+
+    hidden = [layer(w, b, dtype) for w, b in zip(params[0:-2:2], params[1:-2:2], strict=True)]
+    w_out, b_out = layer(params[-2], params[-1], torch.float32)  # the output layer in fp32, as in batched_mlp
     x = h.to(dtype)
     out = []
     for e in range(params[0].shape[0]):
         y = x[e if x.shape[0] > 1 else 0]
-        for w, b in layers[:-1]:
+        for w, b in hidden:
             y = linear(y, w[e], b[e], "relu", [], "")
-        out.append(linear(y.float(), layers[-1][0][e], layers[-1][1][e], "none", [], ""))
+        out.append(linear(y.float(), w_out[e], b_out[e], "none", [], ""))
     return torch.stack(out)
 
 
