@@ -96,15 +96,13 @@ class AgentSpec:
         algo = registry.agents.get(self.algorithm)
         op = registry.operators.get(self.operator)
         kwargs: dict[str, Any] = {}
-        if device is not None and device != "cpu":
-            if not self.supports_device:
-                raise UsageError(
-                    f"agent {self.algorithm!r} trains on the CPU only (it does not declare supports_device); "
-                    f"device={device!r} is not available to it; valid: cpu"
-                )
-            kwargs["device"] = device
-        elif self.supports_device:
-            kwargs["device"] = "cpu"
+        if self.supports_device:
+            kwargs["device"] = device or "cpu"
+        elif device not in (None, "cpu"):
+            raise UsageError(
+                f"agent {self.algorithm!r} trains on the CPU only (it does not declare supports_device); "
+                f"device={device!r} is not available to it; valid: cpu"
+            )
         return algo.build(obs_dim, act_dim, self.config, op.build(self.operator_config), seed, **kwargs)
 
 

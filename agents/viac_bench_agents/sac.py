@@ -76,8 +76,8 @@ class SAC:
         self.device = torch.device(device)
         self.seed_axis = SeedAxis(seed, self.device)
         gens, n_seeds = self.seed_axis.init_gens, self.seed_axis.size
-        self.actor = EnsembleMLP(n_seeds, [obs_dim, *config.hidden, 2 * act_dim], gens)  # mean | log_std
-        self.actor = self.actor.to(self.device)
+        sizes = [obs_dim, *config.hidden, 2 * act_dim]  # outputs: mean | log_std
+        self.actor = EnsembleMLP(n_seeds, sizes, gens).to(self.device)
         self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens).to(self.device)
         self.critic_target = frozen_copy(self.critic)
         self.log_alpha = torch.full(
