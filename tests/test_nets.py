@@ -1,9 +1,12 @@
 """The batched networks: each ensemble member is an ordinary MLP; members of several seeds are the members
 one-seed networks draw; actor losses build no critic gradients."""
 
+import copy
+from typing import Any
+
 import torch
 from viac_bench_agents import nets
-from viac_bench_agents.nets import EnsembleMLP, TwinCritic
+from viac_bench_agents.nets import EnsembleMLP, TwinCritic, adam, adam_step, clear_grads
 
 
 def test_ensemble_members_are_independent_mlps():
@@ -91,3 +94,58 @@ def test_output_layer_stays_fp32_under_bf16_autocast():
     assert q.dtype == torch.float32
     assert torch.allclose(q, net(x), atol=0.5)  # hidden layers in bf16: close to fp32, not rounded to 2
     assert not torch.equal(q, q.round())
+
+
+def _adam_pair(fused: bool = True) -> tuple[list[torch.Tensor], list[torch.Tensor], Any, Any]:
+    gen = torch.Generator().manual_seed(0)
+    ours = [torch.randn(2, 5, 7, generator=gen).requires_grad_(True), torch.randn(2, 1, 7, generator=gen)]
+    ours[1].requires_grad_(True)
+    theirs = [p.detach().clone().requires_grad_(True) for p in ours]
+    make = adam if fused else (lambda ps, lr: torch.optim.Adam(ps, lr=lr))
+    return ours, theirs, make(ours, 1e-2), make(theirs, 1e-2)
+
+
+def _step_both(
+    ours: list[torch.Tensor], theirs: list[torch.Tensor], opt_ours: Any, opt_theirs: Any, seed: int = 0
+) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(5):
+        for p, q in zip(ours, theirs, strict=True):
+            q.grad = torch.randn(q.shape, generator=gen)
+            p.grad = q.grad.clone()
+        adam_step(opt_ours)
+        opt_theirs.step()
+        clear_grads(opt_ours)
+        assert all(p.grad is None for p in ours)
+        opt_theirs.zero_grad(set_to_none=True)
+
+
+def test_adam_step_is_torchs_fused_step_bitwise_from_the_first_step_and_after_a_reload():
+    ours, theirs, opt_ours, opt_theirs = _adam_pair()
+    _step_both(ours, theirs, opt_ours, opt_theirs)  # step 1 has no state yet: torch's own step builds it
+    for p in ours:
+        p.grad = torch.ones_like(p)
+    assert nets._fast_adam_params(opt_ours) is not None  # the later steps took the fast path
+    opt_ours.load_state_dict(copy.deepcopy(opt_theirs.state_dict()))  # fresh state tensors
+    _step_both(ours, theirs, opt_ours, opt_theirs, seed=1)
+    opt_ours.param_groups[0]["lr"] = opt_theirs.param_groups[0]["lr"] = 3e-3  # a changed lr is read
+    _step_both(ours, theirs, opt_ours, opt_theirs, seed=2)
+    for p, q in zip(ours, theirs, strict=True):
+        assert torch.equal(p, q)
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(opt_ours.state[p][key], opt_theirs.state[q][key])
+    assert float(opt_ours.state[ours[0]]["step"]) == 15
+
+
+def test_adam_step_leaves_what_it_does_not_cover_to_torch():
+    ours, theirs, opt_ours, opt_theirs = _adam_pair(fused=False)  # not fused: torch's foreach step
+    _step_both(ours, theirs, opt_ours, opt_theirs)
+    assert all(torch.equal(p, q) for p, q in zip(ours, theirs, strict=True))
+    ours, theirs, opt_ours, opt_theirs = _adam_pair()
+    calls: list[int] = []
+    opt_ours.register_step_post_hook(lambda *_: calls.append(1))  # hooks run: torch's step, not the fast one
+    _step_both(ours, theirs, opt_ours, opt_theirs)
+    for p in ours:
+        p.grad = torch.ones_like(p)
+    assert nets._fast_adam_params(opt_ours) is None
+    assert len(calls) == 5 and all(torch.equal(p, q) for p, q in zip(ours, theirs, strict=True))

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+import torch.optim.optimizer as _optim
 from torch import nn
 
 from viac_bench.buffer import Batch
@@ -62,8 +63,16 @@ class EnsembleMLP(nn.Module):
         return out
 
     def params(self) -> list[torch.Tensor]:
-        """Weights and biases interleaved, the order `forward_with` takes."""
-        return [p for pair in zip(self.weights, self.biases, strict=True) for p in pair]
+        """Weights and biases interleaved, the order `forward_with` takes.
+
+        Read from the ParameterLists' own dicts (insertion-ordered, always the live Parameters): iterating a
+        ParameterList goes through `Module.__getattr__` once per entry, about 10 us for 3 layers, and an
+        update asks for four or five of these lists."""
+        return [
+            p
+            for pair in zip(self.weights._parameters.values(), self.biases._parameters.values(), strict=True)
+            for p in pair
+        ]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_with(self.params(), x)
@@ -187,6 +196,75 @@ def frozen_copy(module: nn.Module) -> nn.Module:
 def adam(params: Sequence[torch.Tensor], lr: float) -> torch.optim.Adam:
     """Fused Adam (one kernel for all parameters; available on CPU since torch 2.4)."""
     return torch.optim.Adam(list(params), lr=lr, fused=True)
+
+
+def adam_step(opt: torch.optim.Optimizer) -> None:
+    """`opt.step()` for an Adam that `adam` built: the one fused kernel call torch's step makes for a single
+    group on one device, without the Python around it (step hooks, profiler scope, regrouping by device and
+    dtype: about 45 us of a 115 us step at these sizes; TD3 steps 1.5 times per update, SAC 3 times). The
+    numbers are torch's, bitwise (tests/test_nets.py). Anything this fast path does not cover (another
+    optimizer, several groups, devices or dtypes, a parameter without gradient or state yet, hooks, a grad
+    scaler, amsgrad, maximize) takes `opt.step()` itself."""
+    params = _fast_adam_params(opt)
+    if params is None:
+        opt.step()
+        return
+    group = opt.param_groups[0]
+    states = [opt.state[p] for p in params]
+    steps = [s["step"] for s in states]
+    beta1, beta2 = group["betas"]
+    with torch.no_grad():
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            params,
+            [p.grad for p in params],
+            [s["exp_avg"] for s in states],
+            [s["exp_avg_sq"] for s in states],
+            [],
+            steps,
+            amsgrad=False,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=group["weight_decay"],
+            eps=group["eps"],
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
+
+
+def _fast_adam_params(opt: torch.optim.Optimizer) -> list[torch.Tensor] | None:
+    """The parameters `adam_step` may step directly, or None where only `opt.step()` is right."""
+    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
+        return None
+    group = opt.param_groups[0]
+    flags = ("amsgrad", "maximize", "capturable", "differentiable", "decoupled_weight_decay")
+    if not group.get("fused") or any(group.get(f) for f in flags):
+        return None
+    if opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks:
+        return None
+    if _optim._global_optimizer_pre_hooks or _optim._global_optimizer_post_hooks:
+        return None
+    if getattr(opt, "grad_scale", None) is not None or getattr(opt, "found_inf", None) is not None:
+        return None
+    if isinstance(group["lr"], torch.Tensor) or any(isinstance(b, torch.Tensor) for b in group["betas"]):
+        return None
+    params: list[torch.Tensor] = group["params"]
+    first = params[0]
+    for p in params:
+        if p.grad is None or p not in opt.state or p.device != first.device or p.dtype != first.dtype:
+            return None
+        if p.grad.is_sparse or torch.is_complex(p):
+            return None
+    return params
+
+
+def clear_grads(opt: torch.optim.Optimizer) -> None:
+    """`opt.zero_grad(set_to_none=True)` without its profiler scope (the same effect: every grad None)."""
+    for group in opt.param_groups:
+        for p in group["params"]:
+            p.grad = None
 
 
 def optimizer_state(opt: torch.optim.Optimizer) -> dict[str, Any]:

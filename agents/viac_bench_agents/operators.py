@@ -25,6 +25,7 @@ import torch
 from viac_bench.api import OperatorPlugin, UsageError, ValueModel, check_range
 from viac_bench.buffer import Batch
 from viac_bench.targets import expectile_loss
+from viac_bench_agents.nets import adam_step, clear_grads
 
 
 def default_next_value(
@@ -227,9 +228,9 @@ class PolicyGradient:
         with torch.enable_grad():
             for _ in range(self.config.k):
                 loss = model.improvement_loss(self._copy, batch.obs)
-                self._opt.zero_grad(set_to_none=True)
+                clear_grads(self._opt)
                 loss.backward()
-                self._opt.step()
+                adam_step(self._opt)
         with torch.no_grad():
             return default_next_value(model, batch.next_obs, [p.detach() for p in self._copy])
 

@@ -29,8 +29,10 @@ from viac_bench_agents.nets import (
     SeedAxis,
     TwinCritic,
     adam,
+    adam_step,
     autocast,
     batched_mlp,
+    clear_grads,
     clone_tree,
     frozen_copy,
     load_optimizer_state,
@@ -168,9 +170,9 @@ class SAC:
         if cfg.autotune:
             log_alpha = self.seed_axis.per_seed(self.log_alpha, batch.reward)
             alpha_loss = -(log_alpha * (logp_pi.detach() + self.target_entropy)).mean(dim=-1)
-            self.alpha_opt.zero_grad(set_to_none=True)
+            clear_grads(self.alpha_opt)
             alpha_loss.sum().backward()
-            self.alpha_opt.step()
+            adam_step(self.alpha_opt)
             metrics["alpha_loss"] = alpha_loss
 
         with autocast(cfg.precision, self.device):
@@ -178,18 +180,18 @@ class SAC:
             target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
             q = self.critic(batch.obs, batch.action)  # [2, S, B]
             critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics, seeds
-        self.critic_opt.zero_grad(set_to_none=True)
+        clear_grads(self.critic_opt)
         critic_loss.backward()
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
 
         # The updated critics, read through detached weights: no gradient for critic weights here.
         with autocast(cfg.precision, self.device):
             q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
             actor_loss = (alpha * logp_pi - q_pi).mean(dim=-1)
-        self.actor_opt.zero_grad(set_to_none=True)
+        clear_grads(self.actor_opt)
         actor_loss.sum().backward()
-        self.actor_opt.step()
-        polyak_update(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.polyak)
+        adam_step(self.actor_opt)
+        polyak_update(self.critic_target.net.params(), self.critic.net.params(), cfg.polyak)
 
         metrics.update(
             critic_loss=self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, q, target),

@@ -27,8 +27,10 @@ from viac_bench_agents.nets import (
     SeedAxis,
     TwinCritic,
     adam,
+    adam_step,
     autocast,
     batched_mlp,
+    clear_grads,
     clone_tree,
     frozen_copy,
     load_optimizer_state,
@@ -148,9 +150,9 @@ class TD3:
             target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
             q = self.critic(batch.obs, batch.action)  # [2, S, B]
             critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics, seeds
-        self.critic_opt.zero_grad(set_to_none=True)
+        clear_grads(self.critic_opt)
         critic_loss.backward()
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
 
         metrics = {
             "critic_loss": self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, q, target),
@@ -163,11 +165,11 @@ class TD3:
             with autocast(cfg.precision, self.device):
                 q_pi = self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs))  # [S, B]
                 actor_loss = -q_pi.mean(dim=-1)
-            self.actor_opt.zero_grad(set_to_none=True)
+            clear_grads(self.actor_opt)
             actor_loss.sum().backward()
-            self.actor_opt.step()
-            polyak_update(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.polyak)
-            polyak_update(list(self.actor_target.parameters()), list(self.actor.parameters()), cfg.polyak)
+            adam_step(self.actor_opt)
+            polyak_update(self.critic_target.net.params(), self.critic.net.params(), cfg.polyak)
+            polyak_update(self.actor_target.params(), self.actor.params(), cfg.polyak)
             metrics["actor_loss"] = actor_loss
         return self.seed_axis.metrics(metrics)
 
