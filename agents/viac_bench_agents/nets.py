@@ -19,6 +19,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 import torch.optim.optimizer as _optim
 from torch import nn
@@ -316,6 +317,10 @@ class SeedAxis:
         """A float32 tensor on the agent's device from a numpy array or a tensor (no copy where it fits)."""
         return torch.as_tensor(x, dtype=torch.float32, device=self.device)
 
+    def numpy(self, x: torch.Tensor) -> np.ndarray:
+        """x as a numpy array (on the CPU: a view, no copy; `.cpu()` there would still cost a dispatch)."""
+        return x.numpy() if x.device.type == "cpu" else x.cpu().numpy()
+
     def lead(self, x: torch.Tensor, feature_dims: int = 1) -> torch.Tensor:
         """x with the seed axis first: [S, -1, *features] (a view; S = 1 adds the axis)."""
         return x.reshape(self.size, -1, *x.shape[x.dim() - feature_dims :])
@@ -352,7 +357,9 @@ class SeedAxis:
     def metrics(self, values: dict[str, torch.Tensor]) -> dict[str, Any]:
         """Per-seed metric tensors [S] as floats (S = 1) or lists of S floats (one `tolist` for all)."""
         keys = list(values)
-        rows = torch.stack([values[k].detach().reshape(self.size).float() for k in keys]).tolist()
+        with torch.no_grad():  # no graph, so no detach per metric (each op counts: see `EnsembleMLP.params`)
+            rows = torch.stack([v.reshape(self.size) for v in values.values()])
+        rows = (rows if rows.dtype == torch.float32 else rows.float()).tolist()
         if self.size == 1:
             return {k: row[0] for k, row in zip(keys, rows, strict=True)}
         return dict(zip(keys, rows, strict=True))

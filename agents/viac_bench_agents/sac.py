@@ -121,7 +121,7 @@ class SAC:
             a = self._sample(self.actor.params(), self.seed_axis.lead(x))[0]
         else:
             a = torch.tanh(self._gaussian(self.actor.params(), self.seed_axis.lead(x))[0])
-        return a.reshape(*x.shape[:-1], self.act_dim).cpu().numpy()
+        return self.seed_axis.numpy(a.reshape(*x.shape[:-1], self.act_dim))
 
     @torch.no_grad()
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:

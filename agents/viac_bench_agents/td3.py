@@ -101,9 +101,9 @@ class TD3:
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         x = self.seed_axis.tensor(obs)
         a = self._pi(self.actor.params(), self.seed_axis.lead(x))
-        if explore:
-            a = (a + self._noise(a.shape, self.config.exploration_noise, None)).clamp(-1.0, 1.0)
-        return a.reshape(*x.shape[:-1], self.act_dim).cpu().numpy()
+        if explore:  # in place on the fresh tanh output: the same numbers, two allocations fewer per step
+            a = a.add_(self.seed_axis.randn(a.shape).mul_(self.config.exploration_noise)).clamp_(-1.0, 1.0)
+        return self.seed_axis.numpy(a.reshape(*x.shape[:-1], self.act_dim))
 
     @torch.no_grad()
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
