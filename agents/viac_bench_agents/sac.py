@@ -117,10 +117,10 @@ class SAC:
     @torch.no_grad()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         x = self.seed_axis.tensor(obs)
-        if explore:
-            a = self._sample(self.actor.params(), self.seed_axis.lead(x))[0]
-        else:
-            a = torch.tanh(self._gaussian(self.actor.params(), self.seed_axis.lead(x))[0])
+        u, log_std = self._gaussian(self.actor.params(), self.seed_axis.lead(x))
+        if explore:  # `_sample`'s u = mean + std * eps (the same draw, the same numbers) without its log-prob
+            u = log_std.exp_().mul_(self.seed_axis.randn(u.shape)).add_(u)
+        a = torch.tanh(u)
         return self.seed_axis.numpy(a.reshape(*x.shape[:-1], self.act_dim))
 
     @torch.no_grad()
