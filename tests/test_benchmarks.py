@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,3 +32,27 @@ def test_throughput_script_runs_every_measurement_and_prints_its_summary():
     assert list(values) == keys, summary
     assert all(re.fullmatch(r"\d+\.\d\d", v) and float(v) > 0 for v in values.values()), summary
     assert "RSS growth after filling" in proc.stdout
+
+
+def test_update_fingerprints_repeat_and_see_a_one_ulp_change(monkeypatch: pytest.MonkeyPatch):
+    """benchmarks/update_hash.py is the check that a speed change kept the numbers bitwise: it must give the
+    same fingerprint twice, and another one when a single weight moves by one ulp."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import update_hash
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    first = update_hash.fingerprint("td3", [0, 1], updates=3)
+    assert update_hash.fingerprint("td3", [0, 1], updates=3) == first
+    from viac_bench_agents import td3
+
+    build = td3.TD3.__init__
+
+    def nudged(self, *args, **kwargs):
+        build(self, *args, **kwargs)
+        w = self.critic.net.weights[0]
+        with torch.no_grad():
+            w.view(-1)[0] = torch.nextafter(w.view(-1)[0], torch.tensor(1.0))
+
+    monkeypatch.setattr(td3.TD3, "__init__", nudged)
+    assert update_hash.fingerprint("td3", [0, 1], updates=3) != first

@@ -1,0 +1,73 @@
+"""Fingerprints of what agents compute, to show that a speed change left the numbers alone, bitwise.
+
+    python benchmarks/update_hash.py [SPEC ...] > new.txt
+    git worktree add /tmp/old REV && (cd /tmp/old && PYTHONPATH=.:agents:tasks python \\
+        /path/to/benchmarks/update_hash.py) > old.txt && diff old.txt new.txt
+
+For each spec, once as one seed and once as three batched seeds: 30 updates on fixed random batches, an
+exploring and a greedy `act` after each, then every network weight; one SHA-1 over the metrics, the actions
+and the weights. Equal lines mean equal numbers to the last bit (on the same machine and torch build: other
+CPUs may pick other kernels). The script imports whatever `viac_bench` and `viac_bench_agents` are first on
+the path, so the same file fingerprints an older checkout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+
+import numpy as np
+import torch
+
+from viac_bench import agentspec
+from viac_bench.buffer import Batch
+from viac_bench.testing import random_batch
+
+DEFAULT = [
+    "td3",
+    "sac",
+    "td3+expectile",
+    "td3+pg",
+    "sac+pg:k=2",
+    "td3+bon:n=8",
+    "sac+bon:n=8",
+    "td3:precision=bf16",
+    "sac:precision=bf16+pg",
+]
+
+
+def fingerprint(
+    spec: str, seeds: int | list[int], updates: int = 30, obs_dim: int = 17, act_dim: int = 6
+) -> str:
+    n = 1 if isinstance(seeds, int) else len(seeds)
+    gen = torch.Generator().manual_seed(0)
+    agent = agentspec.parse(spec).build(obs_dim, act_dim, seeds, None)
+    h = hashlib.sha1()
+    for i in range(updates):
+        b = random_batch(obs_dim, act_dim, 64, gen)
+        if n > 1:  # the same transitions for every seed, on the seed axis
+            b = Batch(**{f.name: torch.stack([getattr(b, f.name)] * n) for f in dataclasses.fields(b)})
+        h.update(repr(sorted(agent.update(b).items())).encode())
+        obs = np.random.default_rng(i).standard_normal((obs_dim,) if n == 1 else (n, obs_dim))
+        h.update(agent.act(obs.astype(np.float32), True).tobytes())
+        h.update(agent.act(obs.astype(np.float32), False).tobytes())
+    for net in agent.state_dict()["nets"].values():
+        for t in net.values():
+            h.update(t.numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("specs", nargs="*", default=DEFAULT)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    for spec in args.specs:
+        for seeds in (0, [0, 1, 2]):
+            print(f"{spec:28s} seeds={seeds!s:10s} {fingerprint(spec, seeds)}")
+
+
+if __name__ == "__main__":
+    main()
