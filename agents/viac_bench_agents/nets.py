@@ -169,8 +169,12 @@ class TwinCritic(nn.Module):
     def forward_with(
         self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor
     ) -> torch.Tensor:
-        lead = torch.broadcast_shapes(obs.shape[:-1], action.shape[:-1])  # [S, 1, B] meets [S, n, B]
-        x = torch.cat([obs.expand(*lead, obs.shape[-1]), action.expand(*lead, action.shape[-1])], dim=-1)
+        lead = obs.shape[:-1]
+        if action.shape[:-1] == lead:  # the usual case; torch.broadcast_shapes alone costs about 9 us
+            x = torch.cat([obs, action], dim=-1)
+        else:
+            lead = torch.broadcast_shapes(lead, action.shape[:-1])  # [S, 1, B] meets [S, n, B]
+            x = torch.cat([obs.expand(*lead, obs.shape[-1]), action.expand(*lead, action.shape[-1])], dim=-1)
         groups = params[0].shape[0] // self.seeds  # 2: both critics; 1: the first alone
         if self.seeds > 1:  # members are critic-major: repeat the inputs once per critic (S = 1: broadcast)
             x = x.unsqueeze(0).expand(groups, *x.shape).reshape(groups * self.seeds, *lead[1:], x.shape[-1])
