@@ -32,6 +32,8 @@ DEFAULT = [
     "sac+pg:k=2",
     "td3+bon:n=8",
     "sac+bon:n=8",
+    "td3+bon:n=64",  # 64 x 64 candidate rows: the fused evaluation (nets._fused_mlp)
+    "sac+bon:n=64,rank=fp32",
     "td3:precision=bf16",
     "sac:precision=bf16+pg",
 ]
