@@ -127,7 +127,7 @@ class SAC:
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """min(Q1, Q2)(s, a), without the entropy bonus."""
         o, a, lead = self.seed_axis.tensor(obs), self.seed_axis.tensor(action), self.seed_axis.lead
-        return self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]).cpu().numpy()
+        return self.seed_axis.numpy(self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]))
 
     # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
     def target_actions(
