@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+import torch
 
-from viac_bench import registry
+from viac_bench import agentspec, registry
 from viac_bench.api import Budget
 from viac_bench.loop import EvalRecord, TrainRecord, discounted_returns, run_one
 from viac_bench.testing import check_agent, check_operator
@@ -98,3 +99,20 @@ def test_an_unknown_precision_names_the_valid_ones():
 
     with pytest.raises(UsageError, match=r"precision='fp16'.*valid: fp32, bf16"):
         agentspec.parse("td3:precision=fp16")
+
+
+@pytest.mark.parametrize("batch", [256, 100])
+def test_sac_temperature_gradient_is_autograds_bitwise(batch):
+    """SAC sets log_alpha's gradient by hand (no backward pass for one scalar per seed): it must be the
+    gradient autograd gives for the temperature loss, to the last bit, for any batch size."""
+    agent = agentspec.parse("sac").build(5, 2, [0, 1, 2], None)
+    with torch.no_grad():
+        agent.log_alpha.copy_(torch.tensor([-0.3, 0.1, -2.0]))
+    logp = torch.randn(3, batch, generator=torch.Generator().manual_seed(batch)) * 3.0
+    loss = agent._temperature_grad(logp)
+    mine = agent.log_alpha.grad.clone()
+    agent.log_alpha.grad = None
+    theirs = -(agent.log_alpha.reshape(3, 1) * (logp + agent.target_entropy)).mean(dim=-1)
+    theirs.sum().backward()
+    assert torch.equal(mine, agent.log_alpha.grad)
+    assert torch.equal(loss, theirs.detach())

@@ -149,3 +149,25 @@ def test_adam_step_leaves_what_it_does_not_cover_to_torch():
         p.grad = torch.ones_like(p)
     assert nets._fast_adam_params(opt_ours) is None
     assert len(calls) == 5 and all(torch.equal(p, q) for p, q in zip(ours, theirs, strict=True))
+
+
+def test_adam_step_of_several_optimizers_equals_their_own_steps_bitwise():
+    """Optimizers stepped together share one fused kernel call when their hyperparameters agree (SAC's actor
+    and temperature); with another lr each keeps its own. Either way each moves as its own torch step."""
+    for lr_b in (1e-2, 3e-3):  # 1e-2: one shared call; 3e-3: separate calls
+        a, a_ref, opt_a, opt_a_ref = _adam_pair()
+        gen = torch.Generator().manual_seed(7)
+        b = [torch.randn(3, generator=gen).requires_grad_(True)]
+        b_ref = [b[0].detach().clone().requires_grad_(True)]
+        opt_b, opt_b_ref = adam(b, lr_b), adam(b_ref, lr_b)
+        assert nets._can_share_kernel([(opt_a, a), (opt_b, b)]) == (lr_b == 1e-2)
+        for _ in range(4):  # the first step builds the state through torch's own step
+            for p, q in zip(a + b, a_ref + b_ref, strict=True):
+                q.grad = torch.randn(q.shape, generator=gen)
+                p.grad = q.grad.clone()
+            adam_step(opt_a, opt_b)
+            opt_a_ref.step()
+            opt_b_ref.step()
+        for p, q in zip(a + b, a_ref + b_ref, strict=True):
+            assert torch.equal(p, q)
+        assert float(opt_b.state[b[0]]["step"]) == 4

@@ -203,19 +203,44 @@ def adam(params: Sequence[torch.Tensor], lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(list(params), lr=lr, fused=True)
 
 
-def adam_step(opt: torch.optim.Optimizer) -> None:
-    """`opt.step()` for an Adam that `adam` built: the one fused kernel call torch's step makes for a single
+def adam_step(*opts: torch.optim.Optimizer) -> None:
+    """`opt.step()` for each Adam that `adam` built: the one fused kernel call torch's step makes for a single
     group on one device, without the Python around it (step hooks, profiler scope, regrouping by device and
-    dtype: about 45 us of a 115 us step at these sizes; TD3 steps 1.5 times per update, SAC 3 times). The
-    numbers are torch's, bitwise (tests/test_nets.py). Anything this fast path does not cover (another
-    optimizer, several groups, devices or dtypes, a parameter without gradient or state yet, hooks, a grad
-    scaler, amsgrad, maximize) takes `opt.step()` itself."""
-    params = _fast_adam_params(opt)
-    if params is None:
-        opt.step()
-        return
-    group = opt.param_groups[0]
-    states = [opt.state[p] for p in params]
+    dtype: about 45 us of a 115 us step at these sizes; TD3 steps 1.5 times per update, SAC twice). The
+    numbers are torch's, bitwise (tests/test_nets.py). Optimizers given together with the same
+    hyperparameters and no parameter in common share one kernel call (the kernel treats every tensor on its
+    own, so the numbers are those of separate steps; SAC steps its temperature with its actor). Anything this
+    fast path does not cover (another optimizer, several groups, devices or dtypes, a parameter without
+    gradient or state yet, hooks, a grad scaler, amsgrad, maximize) takes `opt.step()` itself."""
+    fast: list[tuple[torch.optim.Optimizer, list[torch.Tensor]]] = []
+    for opt in opts:
+        params = _fast_adam_params(opt)
+        if params is None:
+            opt.step()
+        else:
+            fast.append((opt, params))
+    if len(fast) > 1 and not _can_share_kernel(fast):
+        for opt, params in fast:
+            _fused_adam(params, [opt.state[p] for p in params], opt.param_groups[0])
+    elif fast:
+        params = [p for _, ps in fast for p in ps]
+        states = [opt.state[p] for opt, ps in fast for p in ps]
+        _fused_adam(params, states, fast[0][0].param_groups[0])
+
+
+def _can_share_kernel(fast: Sequence[tuple[torch.optim.Optimizer, list[torch.Tensor]]]) -> bool:
+    first = fast[0][0].param_groups[0]
+    same = all(
+        all(opt.param_groups[0][k] == first[k] for k in ("lr", "betas", "eps", "weight_decay"))
+        for opt, _ in fast[1:]
+    )
+    params = [p for _, ps in fast for p in ps]
+    device, dtype = params[0].device, params[0].dtype
+    uniform = all(p.device == device and p.dtype == dtype for p in params)
+    return same and uniform and len({id(p) for p in params}) == len(params)
+
+
+def _fused_adam(params: list[torch.Tensor], states: list[dict[str, Any]], group: dict[str, Any]) -> None:
     steps = [s["step"] for s in states]
     beta1, beta2 = group["betas"]
     with torch.no_grad():

@@ -168,12 +168,7 @@ class SAC:
             a_pi, logp_pi = self._sample(self.actor.params(), batch.obs)
         metrics = {"alpha": self.alpha}
         if cfg.autotune:
-            log_alpha = self.seed_axis.per_seed(self.log_alpha, batch.reward)
-            alpha_loss = -(log_alpha * (logp_pi.detach() + self.target_entropy)).mean(dim=-1)
-            clear_grads(self.alpha_opt)
-            alpha_loss.sum().backward()
-            adam_step(self.alpha_opt)
-            metrics["alpha_loss"] = alpha_loss
+            metrics["alpha_loss"] = self._temperature_grad(logp_pi.detach())  # stepped with the actor below
 
         with autocast(cfg.precision, self.device):
             next_value = self.operator.next_value(self, batch).detach()  # operator hook: soft V(s')
@@ -190,7 +185,9 @@ class SAC:
             actor_loss = (alpha * logp_pi - q_pi).mean(dim=-1)
         clear_grads(self.actor_opt)
         actor_loss.sum().backward()
-        adam_step(self.actor_opt)
+        # The temperature's step, here rather than before the critics' (nothing in between reads log_alpha:
+        # this update uses `self.alpha`), shares the actor's Adam kernel call.
+        adam_step(self.actor_opt, *([self.alpha_opt] if cfg.autotune else []))
         polyak_update(self.critic_target.net.params(), self.critic.net.params(), cfg.polyak)
 
         metrics.update(
@@ -202,6 +199,19 @@ class SAC:
             entropy=-mean_per_seed(logp_pi.detach()),
         )
         return self.seed_axis.metrics(metrics)
+
+    def _temperature_grad(self, logp: torch.Tensor) -> torch.Tensor:
+        """Set log_alpha's gradient for the temperature loss -(log_alpha * (logp + H)).mean() (per seed,
+        summed over seeds) and return that loss [S]. The gradient, -(logp + H).mean(), is written out with the
+        ops autograd's backward would run (each term times the float32 -1/B, summed over the batch), so it is
+        the same to the last bit without a backward pass for one scalar per seed."""
+        with torch.no_grad():
+            x = logp + self.target_entropy  # [S, B]
+            log_alpha = self.seed_axis.per_seed(self.log_alpha, x)  # [S, 1]
+            loss = -(log_alpha * x).mean(dim=-1)
+            scale = float(np.float32(-1.0) / np.float32(x.shape[-1]))  # autograd's -1 / B, rounded in float32
+            self.log_alpha.grad = x.mul(scale).sum(dim=-1)
+        return loss
 
     # --- checkpointing ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
