@@ -4,6 +4,7 @@ one-seed networks draw; actor losses build no critic gradients."""
 import copy
 from typing import Any
 
+import pytest
 import torch
 from viac_bench_agents import nets
 from viac_bench_agents.nets import EnsembleMLP, TwinCritic, adam, adam_step, clear_grads
@@ -171,3 +172,31 @@ def test_adam_step_of_several_optimizers_equals_their_own_steps_bitwise():
         for p, q in zip(a + b, a_ref + b_ref, strict=True):
             assert torch.equal(p, q)
         assert float(opt_b.state[b[0]]["step"]) == 4
+
+
+def test_best_of_n_output_layer_is_one_compiled_fp32_kernel_and_falls_back_to_eager(monkeypatch):
+    """On bf16 activations with one output (best-of-n's ranking), `_fused_mlp`'s output layer is a compiled
+    kernel that reads bf16 and sums in fp32: fp32's numbers up to the order of the sums. If compiling
+    fails it warns once and takes the eager fp32 layer; VIAC_BENCH_COMPILE=0 skips the attempt."""
+    gen = torch.Generator().manual_seed(0)
+    y = torch.randn(nets.FUSED_MIN_ROWS, 64, generator=gen).relu_().bfloat16()
+    w, b = torch.randn(1, 64, generator=gen), torch.full((1,), 300.0)
+    eager = torch.ops.mkldnn._linear_pointwise(y.float(), w, b, "none", [], "")
+    monkeypatch.delitem(nets._COMPILED, "dot", raising=False)
+    monkeypatch.setenv("VIAC_BENCH_COMPILE", "1")
+    compiled = nets._output_layer(y, w, b)
+    assert nets._COMPILED["dot"] is not None  # compiled and ran (a C++ compiler is on this machine)
+    assert compiled.dtype == torch.float32 and compiled.shape == eager.shape
+    assert torch.allclose(compiled, eager, rtol=1e-6, atol=1e-4)
+    assert not torch.equal(compiled, compiled.bfloat16().float())  # not rounded to bf16 anywhere
+
+    def broken(*_: Any) -> torch.Tensor:
+        raise RuntimeError("no C++ compiler")
+
+    monkeypatch.setitem(nets._COMPILED, "dot", broken)
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+        assert torch.equal(nets._output_layer(y, w, b), eager)
+    assert nets._COMPILED["dot"] is None  # given up: later calls take the eager layer without warning
+    monkeypatch.delitem(nets._COMPILED, "dot")
+    monkeypatch.setenv("VIAC_BENCH_COMPILE", "0")
+    assert torch.equal(nets._output_layer(y, w, b), eager) and nets._COMPILED["dot"] is None
