@@ -156,42 +156,50 @@ def _fused_mlp(params: Sequence[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
 
 def _output_layer(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """`_fused_mlp`'s output layer in fp32, y [M, in] @ w.T [in, out] + b. For one output (a Q-value) on bf16
-    activations (best-of-n's ranking) it runs as one compiled kernel (`_compiled_dot`) that reads the bf16
+    activations (best-of-n's ranking) it runs as one compiled kernel (`_bf16_dot`) that reads the bf16
     activations and accumulates in fp32: the eager way first writes all of y as fp32 (16 MB for 64 x 256
     candidates) and reads it back, 0.85 -> 0.24 ms per critic on this project's 2-core CPU. Its sums run in
     another order than oneDNN's, so its Q-values can differ from the eager path's in the last bits of fp32
     (the same precision: fp32 products and sums of the same bf16 inputs); without a C++ compiler, or with
     VIAC_BENCH_COMPILE=0, the eager way is taken."""
     if y.dtype == torch.bfloat16 and w.shape[0] == 1:
-        dot = _compiled_dot()
+        if "dot" not in _COMPILED:
+            on = os.environ.get("VIAC_BENCH_COMPILE", "1") != "0"
+            _COMPILED["dot"] = (
+                _try(lambda: torch.compile(_bf16_dot, dynamic=True, fullgraph=True)) if on else None
+            )
+        dot = _COMPILED["dot"]
         if dot is not None:
-            try:
-                return dot(y, w, b)
-            except Exception as exc:  # noqa: BLE001 - any compile failure: warn once, take the eager way
-                _COMPILED["dot"] = None
-                warnings.warn(
-                    f"viac_bench_agents: the compiled best-of-n output layer failed ({type(exc).__name__}: "
-                    f"{str(exc)[:200]}); using the eager one (set VIAC_BENCH_COMPILE=0 to skip the attempt)",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
+            q = _try(lambda: dot(y, w, b))  # compiles on the first call
+            if q is not None:
+                return q
     return torch.ops.mkldnn._linear_pointwise(y.float(), w, b, "none", [], "")
 
 
 def _bf16_dot(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """One output unit in fp32 on bf16 activations; torch.compile (inductor's C++ backend) fuses the cast, the
+    product and the sum into one pass."""
     return (y.float() * w).sum(dim=-1, keepdim=True) + b
 
 
+#: "dot": the compiled `_bf16_dot` once tried (None: off or failed, the eager layer from then on).
 _COMPILED: dict[str, Any] = {}
 
 
-def _compiled_dot() -> Any:
-    """`_bf16_dot` compiled by torch.compile (inductor's C++ backend: the cast, product and sum fused in one
-    pass), built on first use; None when VIAC_BENCH_COMPILE=0 or after a failure."""
-    if "dot" not in _COMPILED:
-        off = os.environ.get("VIAC_BENCH_COMPILE", "1") == "0"
-        _COMPILED["dot"] = None if off else torch.compile(_bf16_dot, dynamic=True, fullgraph=True)
-    return _COMPILED["dot"]
+def _try(build: Any) -> Any:
+    """build(), or None after a warning if it raises (no C++ compiler, a Python torch.compile does not
+    support, ...): the compiled kernel is an optimization, never a requirement."""
+    try:
+        return build()
+    except Exception as exc:  # noqa: BLE001 - any failure of the optional compiled path
+        _COMPILED["dot"] = None
+        warnings.warn(
+            f"viac_bench_agents: the compiled best-of-n output layer failed ({type(exc).__name__}: "
+            f"{str(exc)[:200]}); using the eager one (set VIAC_BENCH_COMPILE=0 to skip the attempt)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
 
 
 class TwinCritic(nn.Module):
