@@ -127,10 +127,13 @@ def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_p
 @pytest.mark.parametrize("executor", EXECUTORS)
 def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, executor: str) -> None:
     store = tmp_path / "r.db"
-    p = popen_run(store, "--executor", executor)
+    # Training from step 1000 keeps the run busy for seconds after its first checkpoint (step 200): with
+    # random actions only, the run can end before the Ctrl-C reaches it (seen on a loaded machine).
+    learning = ("--learning-starts", "1000")
+    p = popen_run(store, *learning, "--executor", executor)
     deadline = time.time() + 120
     while time.time() < deadline and not list((tmp_path / "checkpoints").glob("*.pt")):
-        time.sleep(0.2)  # wait until the run has checkpointed once, then Ctrl-C
+        time.sleep(0.05)  # wait until the run has checkpointed once, then Ctrl-C
     os.killpg(p.pid, signal.SIGINT)
     out, _ = p.communicate(timeout=120)
     assert p.returncode == 1, out
@@ -140,7 +143,7 @@ def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, execut
         assert run.status == "interrupted" and run.error == "stopped by the user", run  # not abandoned
         done = [e["step"] for e in s.evaluations()]
     assert list((tmp_path / "checkpoints").glob("*.pt"))
-    proc = cli("run", *RUN_ARGS, "--store", str(store))
+    proc = cli("run", *RUN_ARGS, *learning, "--store", str(store))
     assert proc.returncode == 0, proc.stdout
     with Store(store) as s:
         steps = [e["step"] for e in s.evaluations()]
@@ -202,7 +205,7 @@ def test_bad_stores_are_refused_and_left_untouched(tmp_path: Path) -> None:
 
 def test_a_second_driver_on_the_same_store_is_refused(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
-    p = popen_run(store)
+    p = popen_run(store, "--steps", "50000")  # still running when the second driver tries (killed below)
     try:
         deadline = time.time() + 60
         while time.time() < deadline and not (tmp_path / "r.db.lock").exists():
