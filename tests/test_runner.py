@@ -90,20 +90,22 @@ def _returns(db: Path) -> list[float]:
 
 
 def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_path: Path) -> None:
-    # 6000 steps: long enough that every wall-clock kill below lands mid-run even on an idle machine
-    # (about 15 s of training there; far longer under load).
-    args = [a if a != "2000" else "6000" for a in RUN_ARGS]
+    # 20000 steps of random actions (learning starts at the end): about 8 s on an idle machine, so every
+    # wall-clock kill below (2.5-4.5 s after the start) lands mid-run; 6000 steps took 4.2 s, and a kill
+    # could come after the end.
+    longer = ("--steps", "20000", "--learning-starts", "20000")  # the later flag wins over RUN_ARGS' 2000
+    args = [*RUN_ARGS, *longer]
     reference = tmp_path / "ref" / "r.db"
     proc = cli("run", *args, "--store", str(reference))
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    expected = list(range(200, 6001, 200))
+    expected = list(range(200, 20001, 200))
     assert sorted(eval_steps(reference)) == expected
 
     store = tmp_path / "killed" / "r.db"
     rng = random.Random(7)
     kills = 0
     for _ in range(3):
-        p = popen_run(store, "--steps", "6000")
+        p = popen_run(store, *longer)
         time.sleep(rng.uniform(2.5, 4.5))
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)  # the driver and its workers, at once
