@@ -203,3 +203,28 @@ def test_truncated_bootstraps_terminated_does_not(algo):
     expected = b.reward.mean().item() + 0.99 * m["bootstrap_mean"]
     assert m["target_mean"] == pytest.approx(expected, abs=1e-5)
     assert abs(m["bootstrap_mean"]) > 1e-6
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac"])  # the built-in agents with precision=bf16
+def test_pg_steps_under_bf16_autocast_see_the_copy_they_just_moved(algo):
+    """Under precision=bf16 the update runs pg inside one autocast region, and autocast caches the bf16
+    casts of leaf weights that need grad for the whole region: without clearing that cache, steps 2..k
+    of the copy would be computed at the weights of step 1. Each step must equal a step taken in its own
+    autocast region."""
+    from viac_bench_agents.nets import adam_step, clear_grads
+
+    agent, batch = _trained(f"{algo}:precision=bf16+pg:k=3"), _batch()
+    batch, op = _lead(agent, batch), agent.operator
+    state = _gen(agent).get_state()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        op.next_value(agent, batch)
+    in_one_region = [p.detach().clone() for p in op._copy]
+    _gen(agent).set_state(state)
+    op._reseed()
+    for _ in range(3):  # as next_value takes them (backward too under the update's autocast), one region each
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            loss = agent.improvement_loss(op._copy, batch.obs)
+            clear_grads(op._opt)
+            loss.backward()
+            adam_step(op._opt)
+    assert all(torch.equal(a, b) for a, b in zip(in_one_region, op._copy, strict=True))

@@ -231,6 +231,10 @@ class PolicyGradient:
                 clear_grads(self._opt)
                 loss.backward()
                 adam_step(self._opt)
+                # The copy's weights changed in place: under autocast (precision=bf16) the next step would
+                # reuse their casts from before this step (autocast caches the casts of leaf tensors that
+                # need grad until its outermost region ends, whatever happens to them in between).
+                torch.clear_autocast_cache()
         with torch.no_grad():
             return default_next_value(model, batch.next_obs, [p.detach() for p in self._copy])
 
