@@ -163,16 +163,12 @@ def _output_layer(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Te
     (the same precision: fp32 products and sums of the same bf16 inputs); without a C++ compiler, or with
     VIAC_BENCH_COMPILE=0, the eager way is taken."""
     if y.dtype == torch.bfloat16 and w.shape[0] == 1:
-        if "dot" not in _COMPILED:
-            on = os.environ.get("VIAC_BENCH_COMPILE", "1") != "0"
-            _COMPILED["dot"] = (
-                _try(lambda: torch.compile(_bf16_dot, dynamic=True, fullgraph=True)) if on else None
-            )
-        dot = _COMPILED["dot"]
+        dot = _compiled_dot()
         if dot is not None:
-            q = _try(lambda: dot(y, w, b))  # compiles on the first call
-            if q is not None:
-                return q
+            try:
+                return dot(y, w, b)  # compiles on the first call
+            except Exception as exc:  # noqa: BLE001 - any failure of the optional compiled path
+                _give_up(exc)
     return torch.ops.mkldnn._linear_pointwise(y.float(), w, b, "none", [], "")
 
 
@@ -186,20 +182,28 @@ def _bf16_dot(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor
 _COMPILED: dict[str, Any] = {}
 
 
-def _try(build: Any) -> Any:
-    """build(), or None after a warning if it raises (no C++ compiler, a Python torch.compile does not
-    support, ...): the compiled kernel is an optimization, never a requirement."""
-    try:
-        return build()
-    except Exception as exc:  # noqa: BLE001 - any failure of the optional compiled path
+def _compiled_dot() -> Any:
+    """The compiled `_bf16_dot`, wrapped on first use; None when VIAC_BENCH_COMPILE=0 or after a failure."""
+    if "dot" not in _COMPILED:
         _COMPILED["dot"] = None
-        warnings.warn(
-            f"viac_bench_agents: the compiled best-of-n output layer failed ({type(exc).__name__}: "
-            f"{str(exc)[:200]}); using the eager one (set VIAC_BENCH_COMPILE=0 to skip the attempt)",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-        return None
+        if os.environ.get("VIAC_BENCH_COMPILE", "1") != "0":
+            try:
+                _COMPILED["dot"] = torch.compile(_bf16_dot, dynamic=True, fullgraph=True)
+            except Exception as exc:  # noqa: BLE001 - e.g. a Python that torch.compile does not support
+                _give_up(exc)
+    return _COMPILED["dot"]
+
+
+def _give_up(exc: Exception) -> None:
+    """Take the eager output layer from now on, after one warning: the compiled kernel is an optimization,
+    never a requirement (no C++ compiler, an unsupported Python, ...)."""
+    _COMPILED["dot"] = None
+    warnings.warn(
+        f"viac_bench_agents: the compiled best-of-n output layer failed ({type(exc).__name__}: "
+        f"{str(exc)[:200]}); using the eager one (set VIAC_BENCH_COMPILE=0 to skip the attempt)",
+        RuntimeWarning,
+        stacklevel=4,
+    )
 
 
 class TwinCritic(nn.Module):
