@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import secrets
+import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
@@ -14,6 +18,24 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # Read by Ray once, when imported: the node's IP is then the loopback address, so every Ray server a test
 # starts (in process or in a subprocess, which inherits this) listens on 127.0.0.1 only.
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+
+def _ray_token_for_tests() -> None:
+    """Ray 2.61 turns token authentication on by default: `ray start --head` refuses to start without a
+    token, and `ray.init()` writes one to ~/.ray/auth_token when none is there. Every Ray process of the
+    tests (in process, heads and drivers in subprocesses, which inherit the variable) shares one token of
+    their own instead, so a fresh machine needs none and the user's ~/.ray is never written."""
+    if "RAY_AUTH_TOKEN_PATH" in os.environ or "RAY_AUTH_TOKEN" in os.environ:
+        return
+    folder = Path(tempfile.mkdtemp(prefix="vb-ray-token-"))
+    token = folder / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+
+
+_ray_token_for_tests()
 
 import torch  # noqa: E402
 

@@ -270,3 +270,27 @@ def test_setup_and_ci_install_the_ray_extra() -> None:
     extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     assert any(req.startswith("ray>=") for req in extras["ray"])
     assert "-e '.[dev,ray]'" in (REPO / "scripts" / "setup.sh").read_text()
+
+
+@needs_ray
+@pytest.mark.parametrize("token", ["missing", "wrong"])
+def test_driver_without_the_clusters_token_is_one_line_exit_2(
+    ray_head: str, tmp_path: Path, token: str
+) -> None:
+    """The head runs with token authentication (Ray's default); a driver with no token or another one."""
+    store = tmp_path / "r.db"
+    env = dict(os.environ, HOME=str(tmp_path))  # no ~/.ray/auth_token to fall back on
+    del env["RAY_AUTH_TOKEN_PATH"]
+    if token == "wrong":
+        (tmp_path / "other").write_text("0" * 64)
+        env["RAY_AUTH_TOKEN_PATH"] = str(tmp_path / "other")
+    proc = cli(
+        "run", *RUN_ARGS, "--store", str(store), "--executor", "ray", "--ray-address", ray_head, env=env
+    )
+    last = proc.stderr.strip().splitlines()[-1]  # Ray's own C++ log may come first (a wrong token)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert last.startswith(f"viac-bench: error: cannot connect to the Ray cluster at {ray_head}: "), last
+    assert "ray get-auth-token" in last and "RAY_AUTH_TOKEN_PATH" in last, last
+    if store.exists():  # opened before the connection was tried: empty, and nothing in it was touched
+        with Store(store) as s:
+            assert s.runs() == [] and s.integrity_check() == "ok"
