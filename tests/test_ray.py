@@ -279,8 +279,11 @@ def test_driver_without_the_clusters_token_is_one_line_exit_2(
 ) -> None:
     """The head runs with token authentication (Ray's default); a driver with no token or another one."""
     store = tmp_path / "r.db"
+    if os.environ.get("RAY_AUTH_MODE", "token") != "token":
+        pytest.skip(f"RAY_AUTH_MODE={os.environ['RAY_AUTH_MODE']}: the test head runs without tokens")
     env = dict(os.environ, HOME=str(tmp_path))  # no ~/.ray/auth_token to fall back on
-    del env["RAY_AUTH_TOKEN_PATH"]
+    for name in ("RAY_AUTH_TOKEN_PATH", "RAY_AUTH_TOKEN"):
+        env.pop(name, None)
     if token == "wrong":
         (tmp_path / "other").write_text("0" * 64)
         env["RAY_AUTH_TOKEN_PATH"] = str(tmp_path / "other")
