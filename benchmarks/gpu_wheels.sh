@@ -46,10 +46,17 @@ tmp.replace(src)
 print(f"dm_control repacked: {src.stat().st_size / 2**20:.1f} MiB")
 EOF
 
+# The pinned numpy (<2.4, ../shared/reference/stack-pins.txt), apart: gpu_check.sh installs it only if the
+# stack fails its smoke check on the device's own numpy (2.5 there in 2026-11; this machine's Python 3.11
+# cannot install numpy 2.5, so that pairing is untried here).
+mkdir -p "$DEST/numpy"
+python3 -m pip download -q --no-deps --only-binary=:all: --python-version "$PYVER" --implementation cp \
+  "${PLATFORMS[@]}" -d "$DEST/numpy" numpy==2.3.5
+
 # Ours: pure Python, built here.
 python3 -m pip wheel -q --no-deps -w "$DEST" . ./agents ./tasks
-du -ch "$DEST"/*.whl | tail -1
-total=$(du -cb "$DEST"/*.whl | tail -1 | cut -f1)
+du -ch "$DEST"/*.whl "$DEST"/numpy/*.whl | tail -1
+total=$(du -cb "$DEST"/*.whl "$DEST"/numpy/*.whl | tail -1 | cut -f1)
 if [ "$total" -gt $((60 * 1024 * 1024)) ]; then
   echo "gpu_wheels: $DEST holds $((total / 1024 / 1024)) MiB, over what the device tool carries (64 MiB with the tree)" >&2
   exit 1
