@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The speed issue's device check, prepared to run in one call of the device tool (about 5 minutes there, ROUNDS=1):
+# The speed issue's device check, prepared to run in one call of the device tool (about 5 minutes there,
+# ROUNDS=1):
 # our agents on CUDA against Stable-Baselines3 on the same GPU, through benchmarks/throughput.py.
 #
 # Here, once:   bash benchmarks/gpu_wheels.sh      (wheels for the device's Python into .whl/, git-ignored)
@@ -26,11 +27,14 @@ SITE="${SITE:-/tmp/site}"
 mkdir -p "$OUT"
 LOG="$OUT/gpu_check.log"
 
-install() { python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" "$@"; }
+install() {
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" "$@"
+}
 install .whl/*.whl || exit 1
 export PYTHONPATH="$SITE" MUJOCO_GL=egl PYTHONUNBUFFERED=1
 
-# Everything the measurement touches, once and quickly: both tasks step, SB3 builds, one td3 update on $DEVICE.
+# Everything the measurement touches, once and quickly: both tasks step, SB3 learns, one td3 update on
+# $DEVICE.
 smoke() {
   python3 - "$DEVICE" <<'PY'
 import sys
@@ -64,7 +68,10 @@ PY
     install .whl/numpy/*.whl && smoke
   fi
 } 2>&1 | tee "$LOG"
-grep -q "^smoke ok" "$LOG" || { echo "gpu_check: the smoke check failed twice, nothing measured" | tee -a "$LOG"; exit 1; }
+if ! grep -q "^smoke ok" "$LOG"; then
+  echo "gpu_check: the smoke check failed twice, nothing measured" | tee -a "$LOG"
+  exit 1
+fi
 
 # One invocation, every measurement: the single-seed runs are the longest (2 algos x 2 tasks x 2 libraries
 # x ROUNDS spawned processes). --threads 2 as on the 2-core CPU, so the CPU side of each run stays alike.

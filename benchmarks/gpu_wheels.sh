@@ -58,6 +58,7 @@ python3 -m pip wheel -q --no-deps -w "$DEST" . ./agents ./tasks
 du -ch "$DEST"/*.whl "$DEST"/numpy/*.whl | tail -1
 total=$(du -cb "$DEST"/*.whl "$DEST"/numpy/*.whl | tail -1 | cut -f1)
 if [ "$total" -gt $((60 * 1024 * 1024)) ]; then
-  echo "gpu_wheels: $DEST holds $((total / 1024 / 1024)) MiB, over what the device tool carries (64 MiB with the tree)" >&2
+  echo "gpu_wheels: $DEST holds $((total / 1024 / 1024)) MiB, over what the device tool carries" \
+    "(64 MiB with the tree)" >&2
   exit 1
 fi
