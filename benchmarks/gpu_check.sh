@@ -43,11 +43,13 @@ import torch
 import stable_baselines3
 from viac_bench import agentspec, registry
 from viac_bench.testing import random_batch
+sys.path.insert(0, "benchmarks")
+from throughput import TASKS  # the tasks the measurement runs
 print("python", sys.version.split()[0], "torch", torch.__version__, "cuda", torch.cuda.is_available(),
       torch.cuda.get_device_name(0) if torch.cuda.is_available() else "", "numpy", np.__version__,
       "sb3", stable_baselines3.__version__)
 print("tasks:", len(registry.task_index()[0]))
-for task_id in ("mujoco/HalfCheetah-v1", "dmc/cheetah-run-v1"):
+for task_id in TASKS:
     env = registry.get_task(task_id).make(0)
     env.reset(seed=0)
     for _ in range(20):
@@ -64,7 +66,7 @@ PY
   echo "device $DEVICE, steps $STEPS, rounds $ROUNDS, cpus $(nproc)"
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>&1 || true
   if ! smoke; then
-    echo "smoke check failed on this machine's numpy: again with the pinned numpy 2.3.5"
+    echo "smoke check failed on this machine's numpy: again with the pinned one, $(ls .whl/numpy)"
     install .whl/numpy/*.whl && smoke
   fi
 } 2>&1 | tee "$LOG"

@@ -17,10 +17,18 @@ PYVER="${PYVER:-3.12}"
 DEST=.whl
 rm -rf "$DEST" && mkdir -p "$DEST"
 
-# The stack pins (../shared/reference/stack-pins.txt) where the device has no copy of its own; numpy stays
-# the device's (its scipy, pandas and matplotlib are built against it).
-PKGS=(gymnasium==1.4.0 farama-notifications==0.0.6 mujoco==3.3.0 glfw==2.11.1 pyopengl==3.1.10
-  dm-control==1.0.28 shimmy==2.1.0 dm-env==2.0 dm-tree==0.1.10 labmaze==1.0.6 stable-baselines3==2.9.2)
+# The repo's own pins (constraints.txt; SB3's in agents/pyproject.toml's `bench` extra) where the device has
+# no copy of its own; their small needs that the repo does not pin are named here. numpy stays the device's
+# (its scipy, pandas and matplotlib are built against it), the pinned one goes apart (below).
+pin() {  # NAME -> NAME==VERSION as pinned in constraints.txt; fails if it is not pinned there
+  local version
+  version=$(sed -n "s/^$1==\([^ #]*\).*/\1/p" constraints.txt)
+  [ -n "$version" ] || { echo "gpu_wheels: $1 is not pinned in constraints.txt" >&2; return 1; }
+  echo "$1==$version"
+}
+SB3=$(grep -o 'stable-baselines3==[^"]*' agents/pyproject.toml)
+PKGS=("$(pin gymnasium)" "$(pin mujoco)" "$(pin dm-control)" "$(pin shimmy)" "$SB3"
+  farama-notifications==0.0.6 glfw==2.11.1 pyopengl==3.1.10 dm-env==2.0 dm-tree==0.1.10 labmaze==1.0.6)
 PLATFORMS=()
 for p in manylinux_2_28_x86_64 manylinux_2_27_x86_64 manylinux_2_24_x86_64 manylinux_2_17_x86_64 \
   manylinux2014_x86_64 manylinux1_x86_64; do
@@ -51,14 +59,13 @@ EOF
 # cannot install numpy 2.5, so that pairing is untried here).
 mkdir -p "$DEST/numpy"
 python3 -m pip download -q --no-deps --only-binary=:all: --python-version "$PYVER" --implementation cp \
-  "${PLATFORMS[@]}" -d "$DEST/numpy" numpy==2.3.5
+  "${PLATFORMS[@]}" -d "$DEST/numpy" "$(pin numpy)"
 
 # Ours: pure Python, built here.
 python3 -m pip wheel -q --no-deps -w "$DEST" . ./agents ./tasks
-du -ch "$DEST"/*.whl "$DEST"/numpy/*.whl | tail -1
 total=$(du -cb "$DEST"/*.whl "$DEST"/numpy/*.whl | tail -1 | cut -f1)
+echo "gpu_wheels: $(ls "$DEST"/*.whl "$DEST"/numpy/*.whl | wc -l) wheels, $((total / 1024 / 1024)) MiB in $DEST"
 if [ "$total" -gt $((60 * 1024 * 1024)) ]; then
-  echo "gpu_wheels: $DEST holds $((total / 1024 / 1024)) MiB, over what the device tool carries" \
-    "(64 MiB with the tree)" >&2
+  echo "gpu_wheels: over what the device tool carries (64 MiB with the tree)" >&2
   exit 1
 fi
