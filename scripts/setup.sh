@@ -5,8 +5,14 @@
 # plugin (examples/plugin-agent), so the tests of the plugin path run against a really installed package.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# setuptools' editable installs print an information-only notice ("Editable installation. Please be careful
+# with folders in your working directory with the same name as your package"), once per package, relayed by
+# pip as a warning: nothing to act on (no folder shadows a package here), so that one notice is hidden by
+# name. Every other warning, deprecations included, still shows (tests/test_packaging.py checks the builds
+# print none).
+export PYTHONWARNINGS="ignore:Editable installation:UserWarning"
 python3 -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q --upgrade pip 'setuptools>=77'
 .venv/bin/python -m pip install -q torch==2.13.0
 .venv/bin/python -m pip install -q -c constraints.txt -e '.[dev,ray]' -e 'tasks[all]' -e 'agents[bench]' \
     -e examples/plugin-agent

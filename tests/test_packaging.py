@@ -5,6 +5,7 @@ That holds for viac-bench's three and for the example third-party plugin (exampl
 from __future__ import annotations
 
 import importlib.metadata as md
+import os
 import subprocess
 import sys
 import zipfile
@@ -69,9 +70,9 @@ def test_plugin_folders_hold_no_init() -> None:
 
 
 @pytest.mark.parametrize("dist", sorted(DISTS))
-def test_built_wheel_contains_only_its_own_package(dist: str, tmp_path: Path) -> None:
+def test_built_wheel_contains_only_its_own_package_and_builds_quietly(dist: str, tmp_path: Path) -> None:
     source = SOURCES[dist]
-    subprocess.run(
+    proc = subprocess.run(
         [
             sys.executable,
             "-m",
@@ -86,9 +87,17 @@ def test_built_wheel_contains_only_its_own_package(dist: str, tmp_path: Path) ->
         ],
         check=True,
         capture_output=True,
+        text=True,
+        env={k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"},  # every warning shows
     )
+    # pip relays the build backend's warnings (a `license = {text = ...}` table printed a
+    # SetuptoolsDeprecationWarning block per package and build step); a build prints none
+    output = proc.stdout + proc.stderr
+    assert "BuildBackendWarning" not in output and "eprecat" not in output, output
     (wheel,) = tmp_path.glob(f"{dist.replace('-', '_')}-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
+    metadata = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith(".dist-info/METADATA")))
+    assert b"License-Expression: MIT" in metadata and any(n.endswith("licenses/LICENSE") for n in names)
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert tops == {DISTS[dist]}
     if dist in ENTRY_POINT_GROUPS:  # plugins (built-in or not) register through entry points only
