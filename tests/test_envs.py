@@ -12,7 +12,7 @@ from viac_bench.errors import UsageError
 def test_uneven_action_bounds_map_affinely_from_unit_box() -> None:
     env = registry.get_task("dmc/quadruped-run-v1").make(0)
     env.reset()
-    dm = env.unwrapped._env  # the dm_control env under shimmy
+    dm = env.env.unwrapped._env  # the dm_control env under shimmy
     low, high = dm.action_spec().minimum, dm.action_spec().maximum
     assert not np.allclose(low, -high), "quadruped's bounds are uneven: the test needs that"
     for a, expected in ((1.0, high), (-1.0, low), (0.0, (low + high) / 2), (3.0, high), (-7.0, low)):
@@ -27,7 +27,7 @@ def test_goal_conditioned_observation_layout_and_batched_reward() -> None:
     np.testing.assert_array_equal(obs[env.goal_slice], info["desired_goal"])
     achieved = np.stack([info["desired_goal"], info["achieved_goal"]])
     desired = np.stack([info["desired_goal"], info["desired_goal"]])
-    np.testing.assert_array_equal(env.compute_reward(achieved, desired, None), [0.0, -1.0])
+    np.testing.assert_array_equal(env.goal_reward(achieved, desired, None), [0.0, -1.0])
 
 
 def test_maze_terminates_on_success() -> None:
@@ -50,7 +50,7 @@ def test_dmc_episode_is_truncated_never_terminated() -> None:
 
 
 def test_metaworld_success_is_a_bool_and_the_seed_picks_the_goal() -> None:
-    spec = registry.get_task("metaworld/reach-v1")
+    spec = registry.get_task("metaworld/reach-v2")
     first = [spec.make(s).reset()[0] for s in (0, 0, 1)]
     np.testing.assert_array_equal(first[0], first[1])
     assert not np.array_equal(first[0], first[2])

@@ -270,7 +270,7 @@ def test_fetch_relabeled_rewards_equal_the_envs_compute_reward() -> None:
     b = sampler.relabel(idx, 204)
     achieved, desired = buf.goals(idx)
     goal = b.obs[:, env.goal_slice]
-    expected = env.compute_reward(achieved.numpy(), goal.numpy(), None)
+    expected = env.goal_reward(achieved.numpy(), goal.numpy(), None)
     np.testing.assert_array_equal(b.reward.numpy(), expected)
     assert torch.equal(b.next_obs[:, env.goal_slice], goal)
     assert torch.equal(goal[204:], desired[204:])  # unrelabeled rows keep their goal
@@ -289,8 +289,8 @@ def test_maze_compute_terminated_is_row_by_row_and_matches_success() -> None:
     env = registry.get_task("robotics/PointMaze_UMaze-v1").make(0)
     a = np.array([[0.0, 0.0], [1.0, 1.0], [0.2, 0.1]])
     g = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
-    assert env.compute_terminated(a, g).tolist() == [True, False, True]
-    assert env.compute_reward(a, g, None).tolist() == [1.0, 0.0, 1.0]
+    assert env.goal_terminated(a, g).tolist() == [True, False, True]
+    assert env.goal_reward(a, g, None).tolist() == [1.0, 0.0, 1.0]
     st = _collect("robotics/PointMaze_UMaze-v1", 40)
     assert st.her is not None and st.her.compute_terminated is not None
 

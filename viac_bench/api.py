@@ -196,15 +196,25 @@ class TaskSpec:
         """The import names in `requires` that are not installed (found without importing them)."""
         return [m for m in self.requires if importlib.util.find_spec(m.split(".")[0]) is None]
 
-    def make(self, seed: int) -> gymnasium.Env:
-        """Build the task's env in the standard interface; its first `reset()` is seeded with `seed`."""
+    def make(self, seed: int | None, goal_env: bool = False) -> gymnasium.Env:
+        """Build the task's env in the standard interface; its first `reset()` is seeded with `seed`.
+
+        `seed=None` (a plain `gymnasium.make` of the task's Gymnasium id) leaves the first reset and the
+        spaces unseeded; the builder is then given 0, so what an upstream env fixes at construction (Meta-World's
+        50 goal variations) is the same in every process. `goal_env=True` gives a goal-conditioned task in its
+        Dict form (`viac_bench.envs.GoalTaskEnv`) instead of the flat one the runner uses."""
         missing = self.missing_requirements()
         if missing:
             hint = f"; install: {self.install}" if self.install else ""
             raise UsageError(f"task {self.id} needs {', '.join(missing)}, which is not installed{hint}")
-        from viac_bench.envs import TaskEnv
+        from viac_bench.envs import GoalTaskEnv, TaskEnv
 
-        return TaskEnv(self.builder(self, seed), self, seed)
+        if goal_env and not self.goal_conditioned:
+            raise UsageError(
+                f"task {self.id} is not goal-conditioned (no {GOAL_CONDITIONED!r} tag): it has no goal_env form"
+            )
+        upstream = self.builder(self, 0 if seed is None else seed)
+        return (GoalTaskEnv if goal_env else TaskEnv)(upstream, self, seed)
 
 
 def _rebuild_task(fields: dict[str, Any]) -> TaskSpec:

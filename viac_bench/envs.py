@@ -1,16 +1,25 @@
-"""The standard env interface every task is wrapped into (one wrapper, so a step pays one layer).
+"""The standard env interface every task is wrapped into (one layer, so a step pays one call).
 
 - observation: a flat float32 Box. Goal-conditioned Dict observations become `observation` followed by
   `desired_goal` (the goal is the last `goal_dim` entries, `goal_slice`), and both goals are kept in
   `info["achieved_goal"]` / `info["desired_goal"]` at every reset and step for hindsight relabeling, with
-  `compute_reward(achieved, desired, info)` delegating to the upstream env (vectorized where it is).
+  `goal_reward(achieved, desired, info)` delegating to the upstream env's reward (vectorized where it is).
   Other Dict observations are concatenated in the order of the observation space's keys.
 - action: Box(-1, 1); clipped there, then mapped affinely onto the upstream bounds (DMC quadruped's are
   uneven).
 - `terminated` and `truncated` are passed through apart; never merged into a `done`.
 - `info["success"]` (bool) at every reset and step when the task has a success signal.
 - the first `reset()` without a seed uses the seed the env was made with; action and observation spaces are
-  seeded too, so `make(seed)` alone fixes everything the env draws.
+  seeded too, so `make(seed)` alone fixes everything the env draws. A seed given to `reset` is honoured on
+  every family (the builders see to upstream envs that ignore it, such as Meta-World's).
+
+`TaskEnv` is a `gymnasium.Env` of its own, not a wrapper: `env.unwrapped` is the task, so libraries that
+inspect the unwrapped env (Stable-Baselines3 takes any env whose unwrapped one has `compute_reward` for a
+GoalEnv and asserts a Dict space) see the flat interface; the upstream env is `env.env`. The flat form has
+no `compute_reward`. `GoalTaskEnv` (`TaskSpec.make(seed, goal_env=True)`) is the goal-conditioned form
+other libraries expect (Stable-Baselines3's HER, Gymnasium-Robotics' GoalEnv): a Dict observation
+`observation` / `achieved_goal` / `desired_goal` and `compute_reward(achieved_goal, desired_goal, info)`,
+otherwise the same env.
 """
 
 from __future__ import annotations
@@ -26,13 +35,15 @@ if TYPE_CHECKING:
 _GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
 
-class TaskEnv(gym.Wrapper):
-    """Wraps an upstream env into the standard interface described in the module docstring."""
+class TaskEnv(gym.Env):
+    """An upstream env (`self.env`) in the standard interface described in the module docstring."""
 
-    def __init__(self, env: gym.Env, spec: TaskSpec, seed: int) -> None:
-        super().__init__(env)
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, env: gym.Env, spec: TaskSpec, seed: int | None) -> None:
+        self.env = env
         self.task = spec
-        self._seed = int(seed)
+        self._seed = None if seed is None else int(seed)
         self._reset_once = False
 
         space = env.observation_space
@@ -66,19 +77,22 @@ class TaskEnv(gym.Wrapper):
         self.action_space = gym.spaces.Box(-1.0, 1.0, act.shape, np.float32, seed=self._seed)
         self._success_key = spec.success_key
 
+    def __str__(self) -> str:
+        return f"<TaskEnv {self.task.id} of {self.env}>"
+
     @property
     def goal_slice(self) -> slice | None:
         """Where the desired goal sits in the flat observation (None for tasks without goals)."""
         n = self.observation_space.shape[0]
         return slice(n - self.goal_dim, n) if self.goal_dim else None
 
-    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+    def goal_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """The upstream goal-conditioned reward (batched over leading axes where upstream supports it)."""
         if not self.goal_dim:
             raise TypeError(f"task {self.task.id} is not goal-conditioned")
         return self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info)
 
-    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+    def goal_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
         """The upstream `compute_terminated` of each row of a batch [N, goal_dim] -> [N] bool.
 
         Row by row: Gymnasium-Robotics' maze version reduces over the whole array, so a batched call would
@@ -92,12 +106,13 @@ class TaskEnv(gym.Wrapper):
         d = np.asarray(desired_goal).reshape(-1, self.goal_dim)
         return np.fromiter((bool(fn(x, y, None)) for x, y in zip(a, d, strict=True)), bool, len(a))
 
-    def _flat(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
+    def _observe(self, obs: Any, info: dict[str, Any]) -> Any:
+        """The observation in this env's form (a fresh array: upstream buffers are never handed out)."""
         if self._keys is None:
-            return np.asarray(obs, dtype=np.float32).reshape(-1)
+            return np.array(obs, dtype=np.float32).reshape(-1)
         if self.goal_dim:
-            info["achieved_goal"] = np.asarray(obs["achieved_goal"], dtype=np.float32).reshape(-1)
-            info["desired_goal"] = np.asarray(obs["desired_goal"], dtype=np.float32).reshape(-1)
+            info["achieved_goal"] = np.array(obs["achieved_goal"], dtype=np.float32).reshape(-1)
+            info["desired_goal"] = np.array(obs["desired_goal"], dtype=np.float32).reshape(-1)
         return np.concatenate([np.asarray(obs[k], dtype=np.float32).reshape(-1) for k in self._keys])
 
     def _info(self, info: dict[str, Any], stepped: bool) -> dict[str, Any]:
@@ -115,23 +130,53 @@ class TaskEnv(gym.Wrapper):
                 info["success"] = False
         return info
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         if seed is None and not self._reset_once:
             seed = self._seed
         self._reset_once = True
+        super().reset(seed=seed)  # this env's own np_random, which Gymnasium's checker inspects
         obs, info = self.env.reset(seed=seed, options=options)
         info = self._info(info, stepped=False)
-        return self._flat(obs, info), info
+        return self._observe(obs, info), info
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(self.action_space.shape), -1.0, 1.0)
         if self._rescale:
             a = self._low + (a + 1.0) * self._half_range
         obs, reward, terminated, truncated, info = self.env.step(a.astype(self._act_dtype, copy=False))
         info = self._info(info, stepped=True)
-        return self._flat(obs, info), float(reward), bool(terminated), bool(truncated), info
+        return self._observe(obs, info), float(reward), bool(terminated), bool(truncated), info
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class GoalTaskEnv(TaskEnv):
+    """The goal-conditioned form of a task: a Dict observation with `observation`, `achieved_goal` and
+    `desired_goal` (float32, flat each) and `compute_reward`, as Stable-Baselines3's HER and
+    Gymnasium-Robotics' GoalEnv expect. Actions, rewards, `terminated`/`truncated`, success and seeding are
+    the flat form's."""
+
+    def __init__(self, env: gym.Env, spec: TaskSpec, seed: int | None) -> None:
+        super().__init__(env, spec, seed)
+        if not self.goal_dim:
+            raise TypeError(f"task {spec.id} has no achieved/desired goals: it has no goal-conditioned form")
+        up = env.observation_space
+        assert isinstance(up, gym.spaces.Dict)
+        self.observation_space = gym.spaces.Dict(
+            {
+                k: gym.spaces.Box(-np.inf, np.inf, (int(np.prod(up[k].shape)),), np.float32)
+                for k in _GOAL_KEYS
+            },
+            seed=self._seed,
+        )
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        """The reward of reaching `achieved_goal` when `desired_goal` is asked (batched over leading axes)."""
+        return self.goal_reward(achieved_goal, desired_goal, info)
+
+    def _observe(self, obs: Any, info: dict[str, Any]) -> dict[str, np.ndarray]:
+        return {k: np.array(obs[k], dtype=np.float32).reshape(-1) for k in _GOAL_KEYS}
 
 
 class CentralizedParallelEnv(gym.Env):
@@ -178,7 +223,7 @@ class CentralizedParallelEnv(gym.Env):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         obs, infos = self.env.reset(seed=seed, options=options)
-        return self._flat(obs), {"agents": infos}
+        return self._flat(obs), {"agents": _copy_infos(infos)}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         flat = np.asarray(action).reshape(-1)
@@ -193,7 +238,12 @@ class CentralizedParallelEnv(gym.Env):
         reward = float(np.mean([rewards[a] for a in rewards])) if rewards else 0.0
         terminated = any(terms.values())
         truncated = not terminated and (any(truncs.values()) or not self.env.agents)
-        return self._flat(obs), reward, terminated, truncated, {"agents": infos}
+        return self._flat(obs), reward, terminated, truncated, {"agents": _copy_infos(infos)}
 
     def close(self) -> None:
         self.env.close()
+
+
+def _copy_infos(infos: dict[str, Any]) -> dict[str, Any]:
+    """Per-agent infos as fresh dicts: PettingZoo hands out the same dict objects at every call."""
+    return {agent: dict(info) for agent, info in infos.items()}

@@ -27,15 +27,15 @@ survive: no goal ever comes from another episode. Positions are counted from the
 episode numbers are nondecreasing, so an episode's last row is one `searchsorted`.
 
 A relabeled row gets the new goal in `obs` and `next_obs` (the layout is observation ++ desired goal:
-`goal_slice`) and the reward `compute_reward(achieved_goal, new_goal, None)` from the env itself, vectorized
-(Gymnasium-Robotics' Fetch, hand and maze rewards take batches and ignore `info`). `truncated` stays as stored
-(a time limit does not depend on the goal). `terminated`: on tasks tagged ``terminates-on-success``
-(`viac_bench.api.TERMINATES_ON_SUCCESS`: the mazes with `continuing_task=False`, whose only termination is
-reaching the goal) it is recomputed as the env's `compute_terminated(achieved_goal, new_goal)` row by row:
-a relabeled transition that reaches the new goal is terminal, and the stored episode's final transition,
-terminal under its original goal, bootstraps under another. Everywhere else it stays as stored: Fetch and
-the hand never terminate (their `compute_terminated` is always False), and a termination that is not
-success does not depend on the goal.
+`goal_slice`) and the reward `goal_reward(achieved_goal, new_goal, None)` from the env itself (the upstream
+`compute_reward`), vectorized (Gymnasium-Robotics' Fetch, hand and maze rewards take batches and ignore
+`info`). `truncated` stays as stored (a time limit does not depend on the goal). `terminated`: on tasks tagged
+``terminates-on-success`` (`viac_bench.api.TERMINATES_ON_SUCCESS`: the mazes with `continuing_task=False`,
+whose only termination is reaching the goal) it is recomputed as the env's `goal_terminated(achieved_goal,
+new_goal)` (the upstream `compute_terminated`) row by row: a relabeled transition that reaches the new goal is
+terminal, and the stored episode's final transition, terminal under its original goal, bootstraps under
+another. Everywhere else it stays as stored: Fetch and the hand never terminate (their `compute_terminated` is
+always False), and a termination that is not success does not depend on the goal.
 """
 
 from __future__ import annotations
@@ -318,8 +318,8 @@ def sampler_for(task: TaskSpec, spec: HerSpec, buffer: ReplayBuffer, env: Any, s
     """The sampler of a run on `task`, whose env `env` (a `TaskEnv`, never stepped) computes the rewards."""
     from viac_bench.api import TERMINATES_ON_SUCCESS
 
-    terminated = env.compute_terminated if TERMINATES_ON_SUCCESS in task.tags else None
-    return HindsightSampler(spec, buffer, env.goal_slice, env.compute_reward, terminated, seed)
+    terminated = env.goal_terminated if TERMINATES_ON_SUCCESS in task.tags else None
+    return HindsightSampler(spec, buffer, env.goal_slice, env.goal_reward, terminated, seed)
 
 
 __all__ = [

@@ -120,10 +120,8 @@ def _check_task(
             f"{where}: terminated and truncated must be bools",
         )
         if spec.goal_conditioned and "achieved_goal" in info:
-            r = env.compute_reward(info["achieved_goal"], info["desired_goal"], info)
-            expect(
-                np.isclose(float(r), reward), f"{where}: compute_reward gives {float(r)}, step gave {reward}"
-            )
+            r = env.goal_reward(info["achieved_goal"], info["desired_goal"], info)
+            expect(np.isclose(float(r), reward), f"{where}: goal_reward gives {float(r)}, step gave {reward}")
         if terminated or truncated:
             obs, info = env.reset()
             check_obs(obs, f"reset after {where}")

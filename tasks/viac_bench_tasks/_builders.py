@@ -34,25 +34,71 @@ def dmc_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
 def robotics_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
     """A Gymnasium-Robotics env (Fetch, Shadow hand, mazes, Adroit)."""
     import gymnasium as gym
-    import gymnasium_robotics
 
-    gym.register_envs(gymnasium_robotics)
+    gym.register_envs(_import_robotics(spec.upstream_id))
     return gym.make(spec.upstream_id, max_episode_steps=spec.horizon, disable_env_checker=True, **spec.kwargs)
+
+
+def _import_robotics(upstream_id: str) -> object:
+    """gymnasium_robotics, imported without its release notice unless the notice concerns `upstream_id`.
+
+    On import, gymnasium-robotics 1.2.1-1.4.2 prints a notice (from farama_notifications) that the rewards of
+    AdroitHand{Relocate,Hammer,Door}Dense-v1 (registered as `AdroitHand{...}-v1`) changed without a version
+    bump. The Sparse-v1 variants the `sparse` suite uses pay 10 on success and -0.1 otherwise, a branch the change
+    did not touch (and the suite scores success, not reward), so for them the notice is noise. It is shown
+    when a task it names is made; anything else written to stderr during the import passes through.
+    """
+    import contextlib
+    import io
+    import sys
+
+    global _robotics_notice
+    if "gymnasium_robotics" not in sys.modules:
+        captured = io.StringIO()
+        with contextlib.redirect_stderr(captured):
+            import gymnasium_robotics
+        text = captured.getvalue()
+        notice = _release_notice("gymnasium_robotics", gymnasium_robotics.__version__)
+        if notice and notice in text:
+            text = text.replace(notice + "\n", "", 1)
+            _robotics_notice = notice
+        sys.stderr.write(text)
+    dense = upstream_id.replace("-v", "Dense-v")  # the notice's name of a dense Adroit id
+    if _robotics_notice and (upstream_id in _robotics_notice or dense in _robotics_notice):
+        print(_robotics_notice, file=sys.stderr)
+        _robotics_notice = ""  # once per process, as upstream prints it
+    return sys.modules["gymnasium_robotics"]
+
+
+_robotics_notice = ""
+
+
+def _release_notice(package: str, version: str) -> str:
+    try:
+        from farama_notifications import notifications
+    except ImportError:
+        return ""
+    return str(notifications.get(package, {}).get(version, ""))
 
 
 def metaworld_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
     """A Meta-World v3 task as MT1: each reset draws one of the task's 50 goal variations.
 
-    Meta-World ignores reset seeds for its task sampling: the seed must go to `gymnasium.make`.
+    The variations are fixed by the seed given to `gymnasium.make`. Meta-World ignores a seed passed to
+    `reset` (`SawyerXYZEnv.reset` says so) and draws the variation before resetting, so `SeedsResets`
+    seeds the env's generator first: a reset with a seed is then a function of that seed alone.
     """
     import gymnasium as gym
     import metaworld
 
+    from viac_bench_tasks._wrappers import SeedsResets
+
     gym.register_envs(metaworld)
     # upstream_id is the Meta-World env name (e.g. `reach-v3`); MT1 applies its own 500-step time limit.
-    return gym.make(
+    env = gym.make(
         "Meta-World/MT1", env_name=spec.upstream_id, seed=seed, disable_env_checker=True, **spec.kwargs
     )
+    return SeedsResets(env)
 
 
 def pettingzoo_env(spec: TaskSpec, seed: int) -> gymnasium.Env:

@@ -1,7 +1,9 @@
 """`metaworld`: the ten MT10 tasks, each as a single-task Meta-World v3 env (MT1, 500-step episodes).
 
-Each reset draws one of the task's 50 goal variations (Meta-World's MT1 protocol); the seed goes to
-`gymnasium.make` because Meta-World ignores reset seeds. Scored by success rate: `info["success"]` at any
+Each reset draws one of the task's 50 goal variations (Meta-World's MT1 protocol); the make seed fixes the 50
+variations (it goes to `gymnasium.make`), and a seed given to `reset` fixes the episode's variation and start.
+Version 2: version 1 ignored reset seeds (Meta-World does), so its evaluation episodes drew their variations
+from the generator's history instead of their own seeds. Scored by success rate: `info["success"]` at any
 step of an episode. Episodes never terminate on success during training (Meta-World's default).
 Budgets (`paper`): 1M env steps per task, an evaluation every 10000 steps over 10 episodes, 10 seeds; chosen
 here (Meta-World's own paper trains MT10 jointly), at the scale of single-task results in its literature.
@@ -29,7 +31,7 @@ TASKS = tuple(
     TaskSpec(
         family="metaworld",
         name=name,
-        version=1,
+        version=2,
         upstream_id=f"{name}-v3",
         builder=metaworld_env,
         horizon=500,
