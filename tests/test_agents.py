@@ -1,5 +1,8 @@
 """Every registered (algorithm, operator) pair: the agent contract, and a short run through run_one."""
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -12,9 +15,18 @@ from viac_bench.testing import check_agent, check_operator
 PAIRS = [(a, o) for a in registry.agents.names() for o in registry.operators.names()]
 
 
+def _spec(algo: str, op: str, **options: str) -> str:
+    """`algo+op` with those of `options` the algorithm's config declares. These tests run over every
+    installed algorithm, third parties' too, whose configs promise only the five fields the env loop reads:
+    a smaller network (`hidden`) is asked for only where there is such a field."""
+    fields = {f.name for f in dataclasses.fields(registry.agents.get(algo).config)}
+    given = ",".join(f"{k}={v}" for k, v in options.items() if k in fields)
+    return f"{algo}{':' + given if given else ''}+{op}"
+
+
 @pytest.mark.parametrize(("algo", "op"), PAIRS)
 def test_pair_keeps_the_agent_contract(algo, op):
-    check_agent(f"{algo}:hidden=32x32+{op}", updates=10)
+    check_agent(_spec(algo, op, hidden="32x32"), updates=10)
 
 
 def test_check_operator_runs_every_algorithm():
@@ -24,14 +36,14 @@ def test_check_operator_runs_every_algorithm():
 @pytest.mark.parametrize(("algo", "op"), PAIRS)
 def test_pair_runs_pendulum_through_run_one(algo, op):
     task = registry.get_task("classic/Pendulum-v1")
-    spec = f"{algo}:hidden=64x64,batch_size=64+{op}"
+    spec = _spec(algo, op, hidden="64x64", batch_size="64")
     records = list(
         run_one(task, spec, seed=0, budget=Budget(300, 200, 2, 1, learning_starts=150), train_every=100)
     )
     evals = [r for r in records if isinstance(r, EvalRecord)]
     trains = [r for r in records if isinstance(r, TrainRecord)]
     assert [e.step for e in evals] == [200, 300]
-    assert evals[-1].updates == 150
+    assert evals[-1].updates == math.floor(150 * agentspec.parse(spec).config.replay_ratio + 1e-9)
     assert len(evals[-1].returns) == 2 and evals[-1].lengths == [200, 200]
     assert evals[-1].successes is None and np.isfinite(evals[-1].q_bias)
     assert np.isfinite(evals[-1].mean_return)

@@ -2,6 +2,7 @@
 
 import copy
 
+import numpy as np
 import pytest
 import torch
 
@@ -31,20 +32,17 @@ def _plain_mlp(net, x: torch.Tensor, member: int) -> torch.Tensor:
     return x
 
 
+# The built-in td3 and sac, checked against formulas written out here, through their own internals.
+
+
 def _lead(agent, batch):
-    """The batch as the agent's operator sees it inside update: [1, B] for an agent with a seed axis (td3,
-    sac), unchanged for one without (a plugin's)."""
-    return agent.seed_axis.batch(batch) if hasattr(agent, "seed_axis") else batch
-
-
-def _unlead(agent, x):
-    """An operator-side tensor without the agent's seed axis (if it has one)."""
-    return x[0] if hasattr(agent, "seed_axis") else x
+    """The batch as a built-in agent's operator sees it inside update: [1, B] (td3 and sac: a seed axis)."""
+    return agent.seed_axis.batch(batch)
 
 
 def _gen(agent):
-    """The generator of every random draw of a one-seed agent."""
-    return agent.seed_axis.gens[0] if hasattr(agent, "seed_axis") else agent.gen
+    """The generator of every random draw of a one-seed built-in agent."""
+    return agent.seed_axis.gens[0]
 
 
 def _trained(spec: str):
@@ -99,26 +97,92 @@ def test_none_equals_a_directly_written_sac_target():
     assert torch.allclose(ours, direct, atol=1e-3)
 
 
+# --- over every registered algorithm: the documented contract only (viac_bench.api.ValueModel, Agent) ------
+#
+# These run over third parties' algorithms too, so they use nothing an algorithm does not promise: no
+# attribute of the built-ins (their generators, networks, seed axis), no config field beyond the five the
+# env loop reads, and tolerances relative to the values' own scale. The operator is called on the batch the
+# agent itself handed it inside an update (its own shapes, a leading seed axis or none), through a
+# `ValueModel` that records the candidates, so the check needs no control over the agent's random numbers.
+
+
+class _Recorder:
+    """The agent as a `ValueModel`, keeping what `target_actions` gave (and the policy it was given)."""
+
+    def __init__(self, model):
+        self.model, self.calls = model, []
+
+    def target_actions(self, next_obs, n, policy=None):
+        out = self.model.target_actions(next_obs, n, policy)
+        self.calls.append((n, policy, out))
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+
+class _Capture:
+    """An operator that delegates to `inner` and keeps the model and batch of the last update."""
+
+    def __init__(self, inner):
+        self.inner, self.model, self.batch = inner, None, None
+
+    def setup(self, model):
+        self.inner.setup(model)
+
+    def next_value(self, model, batch):
+        self.model, self.batch = model, batch
+        return self.inner.next_value(model, batch)
+
+    def critic_loss(self, td_error):
+        return self.inner.critic_loss(td_error)
+
+    def state_dict(self):
+        return self.inner.state_dict()
+
+    def load_state_dict(self, state):
+        self.inner.load_state_dict(state)
+
+
+def _captured(spec: str):
+    """The agent of `spec` after 4 updates (targets, optimizers and temperatures away from their initial
+    values), its operator, and the batch it handed the operator in the last update."""
+    parsed = agentspec.parse(spec)
+    op = registry.operators.get(parsed.operator).build(parsed.operator_config)
+    capture = _Capture(op)
+    agent = registry.agents.get(parsed.algorithm).build(OBS, ACT, parsed.config, capture, 0)
+    with torch.enable_grad():
+        for i in range(4):
+            agent.update(_batch(100 + i))
+    assert capture.model is agent
+    return agent, op, capture.batch
+
+
+def _candidate_values(model, batch, actions, logp):
+    """min over critics of the target Q of each candidate, [*lead, n, B], and its soft value."""
+    q = model.target_q(batch.next_obs.unsqueeze(-3), actions).min(dim=0).values
+    return q, model.soft_value(q, logp)
+
+
+def _close(a, b, rtol=1e-5):
+    return torch.allclose(a, b, rtol=rtol, atol=rtol * max(1.0, float(b.abs().max())))
+
+
 @pytest.mark.parametrize("algo", ALGORITHMS)
 @torch.no_grad()
 def test_bon_bootstraps_from_the_best_candidate(algo):
-    """The paper's definition, exactly: candidates ranked in fp32 (the default `rank=fp32`)."""
-    agent, batch = _trained(f"{algo}+bon:n=7"), _batch()
-    state = _gen(agent).get_state()
-    sb = _lead(agent, batch)
-    value = _unlead(agent, agent.operator.next_value(agent, sb))
-    _gen(agent).set_state(state)
-    actions, logp = agent.target_actions(sb.next_obs, 7)  # [(S=1,) 7, B, A]
-    q = _unlead(agent, agent.target_q(sb.next_obs.unsqueeze(-3), actions).min(dim=0).values)  # [7, B]
-    actions, logp = _unlead(agent, actions), None if logp is None else _unlead(agent, logp)
-    assert actions.shape == (7, B, ACT) and q.shape == (7, B)
-    if logp is None:  # deterministic policy: the paper's max over candidates of min(Q1', Q2')
-        assert torch.allclose(value, q.max(dim=0).values)
-        assert torch.all(value >= q.mean(dim=0) - 1e-6)
-    else:  # SAC: the soft value of the candidate with the largest min-Q
-        best = q.argmax(dim=0)
-        cols = torch.arange(B)
-        assert torch.allclose(value, q[best, cols] - agent.alpha * logp[best, cols])
+    """The paper's definition, exactly: candidates ranked by min(Q1', Q2') in fp32 (the default `rank=fp32`);
+    the bootstrap is the soft value (the value itself for a deterministic policy) of the best one."""
+    agent, op, batch = _captured(f"{algo}+bon:n=7")
+    model = _Recorder(agent)
+    value = op.next_value(model, batch)
+    ((n, policy, (actions, logp)),) = model.calls
+    assert n == 7 and policy is None and actions.shape[-3] == 7
+    q, soft = _candidate_values(agent, batch, actions, logp)
+    best = soft.gather(-2, q.argmax(dim=-2, keepdim=True)).squeeze(-2)
+    assert value.shape == batch.reward.shape and _close(value, best)
+    if logp is None:  # a deterministic policy: the max over candidates, never below their mean
+        assert bool(torch.all(value >= q.mean(dim=-2) - 1e-6 * max(1.0, float(q.abs().max()))))
 
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
@@ -126,19 +190,17 @@ def test_bon_bootstraps_from_the_best_candidate(algo):
 def test_bon_ranked_in_bf16_bootstraps_from_the_exact_value_of_a_near_best_candidate(algo):
     """The opt-in `rank=bf16`: the bootstrap is the fp32 value of one of the candidates (never a bf16
     number), and that candidate's min-Q is the best one's up to bf16 rounding (8 mantissa bits)."""
-    agent, batch = _trained(f"{algo}+bon:n=7,rank=bf16"), _batch()
-    state = _gen(agent).get_state()
-    sb = _lead(agent, batch)
-    value = _unlead(agent, agent.operator.next_value(agent, sb))
-    _gen(agent).set_state(state)
-    actions, logp = agent.target_actions(sb.next_obs, 7)
-    q = _unlead(agent, agent.target_q(sb.next_obs.unsqueeze(-3), actions).min(dim=0).values)  # fp32 [7, B]
-    soft = q if logp is None else q - _unlead(agent, agent.seed_axis.per_seed(agent.alpha, logp) * logp)
-    distance = (soft - value.unsqueeze(0)).abs().min(dim=0).values
-    assert torch.all(distance < 1e-5), "the bootstrap is not the fp32 value of any candidate"
-    chosen = (soft - value.unsqueeze(0)).abs().argmin(dim=0)
-    q_chosen, q_best = q[chosen, torch.arange(B)], q.max(dim=0).values
-    assert torch.all(q_chosen >= q_best - 2**-7 * q_best.abs() - 1e-6)
+    agent, op, batch = _captured(f"{algo}+bon:n=7,rank=bf16")
+    model = _Recorder(agent)
+    value = op.next_value(model, batch)
+    ((_, _, (actions, logp)),) = model.calls
+    q, soft = _candidate_values(agent, batch, actions, logp)  # fp32
+    distance = (soft - value.unsqueeze(-2)).abs()
+    scale = max(1.0, float(soft.abs().max()))
+    assert bool(torch.all(distance.min(dim=-2).values < 1e-5 * scale)), "not the fp32 value of any candidate"
+    chosen = distance.argmin(dim=-2, keepdim=True)
+    q_chosen, q_best = q.gather(-2, chosen).squeeze(-2), q.max(dim=-2).values
+    assert bool(torch.all(q_chosen >= q_best - 2**-7 * q_best.abs() - 1e-6 * scale))
 
 
 @torch.no_grad()
@@ -152,57 +214,54 @@ def test_bon_of_one_is_the_plain_target():
     assert torch.allclose(a, b)
 
 
-def _snapshot(agent):
-    return (
-        [p.detach().clone() for p in agent.actor.parameters()],
-        copy.deepcopy(agent.actor_opt.state_dict()),
-    )
-
-
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
-    agent, batch = _trained(f"{algo}+pg:k=5"), _batch()
-    batch = _lead(agent, batch)
+    """pg's k Adam steps lower the improvement loss of its copy below that of the policy it started from,
+    bootstrap from the copy, and leave the acting actor, its optimizer and the improvement source alone."""
+    agent, op, batch = _captured(f"{algo}+pg:k=5")
     source = [p.detach().clone() for p in agent.improvement_params()]
-    params_before, opt_before = _snapshot(agent)
+    opt_before = copy.deepcopy(agent.improvement_optimizer().state_dict())
     assert opt_before["state"], "the acting optimizer should have stepped already"
+    obs = np.random.default_rng(0).standard_normal((3, OBS)).astype(np.float32)
+    acts_before = agent.act(obs[0], explore=False)
+    state = copy.deepcopy(agent.state_dict())  # with the random generators: one noise for every loss below
 
-    def objective(policy):  # the deterministic part of the improvement objective: Q1'(s, pi(s)) for TD3
-        if algo == "td3":
-            return agent.critic_target.q1(batch.obs, agent._pi(policy, batch.obs)).mean().item()
-        g = _gen(agent).get_state()
-        loss = agent.improvement_loss(policy, batch.obs).item()
-        _gen(agent).set_state(g)
-        return -loss
+    def loss(policy):  # a stochastic policy's loss draws samples: each evaluation from the same state
+        with torch.enable_grad():
+            out = agent.improvement_loss(policy, batch.obs).item()
+        agent.load_state_dict(state)
+        return out
 
-    state = _gen(agent).get_state()
-    before = objective(source)
-    _gen(agent).set_state(state)
-    agent.operator.next_value(agent, batch)
-    _gen(agent).set_state(state)
-    after = objective([p.detach() for p in agent.operator._copy])
-    assert after > before
-    params_after, opt_after = _snapshot(agent)
-    assert all(torch.equal(x, y) for x, y in zip(params_before, params_after, strict=True))
+    before = loss(source)
+    model = _Recorder(agent)
+    with torch.no_grad():
+        op.next_value(model, batch)  # its first step draws what `loss` drew
+    improved = [policy for _, policy, _ in model.calls if policy is not None]
+    assert improved, "pg must build the target from its improved copy (target_actions(..., policy=copy))"
+    assert np.array_equal(acts_before, agent.act(obs[0], explore=False))
+    opt_after = agent.improvement_optimizer().state_dict()
     for k, st in opt_before["state"].items():
         for name, v in st.items():
             assert torch.equal(v, opt_after["state"][k][name]), f"actor optimizer state {k}.{name} changed"
     assert all(torch.equal(x, y) for x, y in zip(source, agent.improvement_params(), strict=True))
+    copy_params = [p.detach().clone() for p in improved[-1]]
+    agent.load_state_dict(state)
+    assert loss(copy_params) < before
 
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_truncated_bootstraps_terminated_does_not(algo):
-    agent = _agent(algo)
+    agent, _, _ = _captured(algo)
     b = _batch()
     ones, zeros = torch.ones(B), torch.zeros(B)
     ended = type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=ones, truncated=zeros)
     m = agent.update(ended)
-    assert m["target_mean"] == pytest.approx(b.reward.mean().item(), abs=1e-6)
+    assert m["target_mean"] == pytest.approx(b.reward.mean().item(), rel=1e-5, abs=1e-6)
     cut = type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=zeros, truncated=ones)
     m = agent.update(cut)
-    expected = b.reward.mean().item() + 0.99 * m["bootstrap_mean"]
-    assert m["target_mean"] == pytest.approx(expected, abs=1e-5)
-    assert abs(m["bootstrap_mean"]) > 1e-6
+    expected = b.reward.mean().item() + agent.config.gamma * m["bootstrap_mean"]
+    assert m["target_mean"] == pytest.approx(expected, rel=1e-5, abs=1e-6)
+    assert m["bootstrap_mean"] != 0.0, "a zero bootstrap cannot tell truncation from termination"
 
 
 @pytest.mark.parametrize("algo", ["td3", "sac"])  # the built-in agents with precision=bf16

@@ -132,7 +132,9 @@ SUITE_MODULE = """
 """
 
 
-def test_same_suite_name_from_two_packages_names_both(tmp_path, monkeypatch, restore_suites) -> None:
+def test_a_builtin_suite_name_stays_the_builtins(tmp_path, monkeypatch, restore_suites) -> None:
+    """A third party's `classic` is refused with a warning naming both packages; the built-in keeps the name.
+    Chosen by its qualified name, it may not redefine the built-in's task ids (one id, one meaning)."""
     root = make_distribution(
         tmp_path,
         "acme-suites",
@@ -141,9 +143,12 @@ def test_same_suite_name_from_two_packages_names_both(tmp_path, monkeypatch, res
         {"acme_suites.py": SUITE_MODULE},
     )
     _fresh_registry(monkeypatch, root)
-    with pytest.raises(DuplicateNameError) as err:
-        registry.get_suite("classic")
-    assert "viac-bench-tasks" in str(err.value) and "acme-suites 2.0" in str(err.value)
+    with pytest.warns(registry.PluginClashWarning, match=r"suite 'classic' of acme-suites 2.0 .* is refused"):
+        suite = registry.get_suite("classic")
+    assert registry.suites.entry("classic").provider.package == "viac-bench-tasks"
+    assert suite.task("Pendulum").normalizer.source != "test"  # the built-in's, not acme's
+    with pytest.raises(DuplicateNameError, match=r"'classic/Pendulum-v1' is defined differently by suite "):
+        registry.get_suite("acme-suites/classic")
     assert registry.get_suite("dmc").name == "dmc"  # everything else stays usable
 
 

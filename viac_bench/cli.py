@@ -10,6 +10,7 @@ import argparse
 import importlib.metadata as md
 import json
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
@@ -106,6 +107,16 @@ def _cmd_list(args: argparse.Namespace) -> int:
                     "description": _doc_line(loaded[name]) if name in loaded else "",
                 }
             )
+            for qualified, p, obj, status in _qualified_rows(reg, name):
+                rows.append(
+                    {
+                        "name": qualified,
+                        "package": p.package,
+                        "version": p.version,
+                        "status": status,
+                        "description": _doc_line(obj) if obj is not None else "",
+                    }
+                )
         _emit(rows, ("name", "package", "version", "status", "description"), args.format)
         return 0
 
@@ -135,6 +146,17 @@ def _cmd_list(args: argparse.Namespace) -> int:
                     "description": suite.description if suite else "",
                 }
             )
+            for qualified, p, other, status in _qualified_rows(registry.suites, name):
+                rows.append(
+                    {
+                        "name": qualified,
+                        "tasks": len(other.tasks) if other is not None else "",
+                        "package": p.package,
+                        "version": p.version,
+                        "status": _suite_status(other, args.check) if other is not None else status,
+                        "description": other.description if other is not None else "",
+                    }
+                )
         _emit(rows, ("name", "tasks", "package", "version", "status", "description"), args.format)
         return 0
 
@@ -162,6 +184,22 @@ def _cmd_list(args: argparse.Namespace) -> int:
         )
     _emit(rows, ("id", "suites", "upstream", "horizon", "metric", "tags", "package", "status"), args.format)
     return 0
+
+
+def _qualified_rows(reg: Any, name: str) -> list[tuple[str, Any, Any, str]]:
+    """For a name several packages register: each provider by its qualified name `PACKAGE/NAME`, with what
+    it loads to (None if it fails) and its status, so `list` shows how to reach every one of them."""
+    entry = reg.entry(name)
+    if len(entry.providers) < 2:
+        return []
+    out = []
+    for p in entry.providers:
+        qualified = entry.qualified(p)
+        try:
+            out.append((qualified, p, reg.get(qualified), "ok"))
+        except ViacError as exc:
+            out.append((qualified, p, None, f"error: {exc}"))
+    return out
 
 
 def _suite_status(suite: Any, check: bool) -> str:
@@ -249,7 +287,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message: Any, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+    """viac-bench's own warnings (a refused plugin entry) as one `viac-bench: warning:` line."""
+    if issubclass(category, registry.PluginClashWarning):
+        _warn(str(message))
+    else:
+        _show_other_warning(message, category, *args, **kwargs)
+
+
+_show_other_warning = warnings.showwarning
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    warnings.showwarning = _show_warning
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

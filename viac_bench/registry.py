@@ -3,19 +3,24 @@
 Nothing is imported when this module is: a registry reads entry-point *metadata* on its first lookup and
 imports a plugin's module only when one of its names is loaded. Rules:
 
-- a name registered by two packages is an error naming both (raised when that name is looked up, and listed
-  by `viac-bench list`); the same entry point seen twice (one distribution on two sys.path entries) is not;
+- a name registered by two packages: if one of them is viac-bench's own (`BUILTIN_PACKAGES`), the built-in
+  keeps the name, and the other package's entry is refused with one warning (`PluginClashWarning`) naming
+  both; otherwise the name is an error naming both (raised when it is looked up, and listed by
+  `viac-bench list`). Either way every provider stays reachable by its qualified name `PACKAGE/NAME`
+  (`acme-plugin/td3`), which is also the name its results are stored under. The same entry point seen
+  twice (one distribution on two sys.path entries) is no clash;
 - an unknown name lists the valid names and the close matches;
 - a plugin whose import fails is reported with its package, version and exception, and only its own names
   become unusable.
 
 The framework never imports a plugin by name: built-ins (viac-bench-tasks, viac-bench-agents) are reached
-through their entry points exactly like a third party's.
+through their entry points exactly like a third party's; `BUILTIN_PACKAGES` only decides who keeps a name.
 """
 
 from __future__ import annotations
 
 import importlib.metadata as md
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
@@ -25,6 +30,22 @@ from viac_bench.errors import DuplicateNameError, PluginLoadError, UnknownNameEr
 T = TypeVar("T")
 
 GROUPS = {"tasks": "viac_bench.tasks", "agents": "viac_bench.agents", "operators": "viac_bench.operators"}
+
+#: viac-bench's own distributions: a name one of them registers stays theirs when a third party's package
+#: registers it too (the other entry is refused, with a warning, and reachable as `PACKAGE/NAME`).
+BUILTIN_PACKAGES = frozenset({"viac-bench", "viac-bench-tasks", "viac-bench-agents"})
+
+#: Separates a package from a registered name in a qualified name: `acme-plugin/td3`.
+QUALIFIER = "/"
+
+
+class PluginClashWarning(UserWarning):
+    """A third party's entry point was refused because a built-in already registers its name."""
+
+
+def _canonical_package(name: str) -> str:
+    """A distribution name as pip compares them (PEP 503: case, `_` and `.` do not matter)."""
+    return "-".join(name.replace("_", "-").replace(".", "-").lower().split("-"))
 
 
 @dataclass(frozen=True)
@@ -36,18 +57,45 @@ class Provider:
     value: str
     """`module:attr` of an entry point, or `<runtime>` for an object registered in process."""
 
+    @property
+    def builtin(self) -> bool:
+        return _canonical_package(self.package) in BUILTIN_PACKAGES
+
 
 @dataclass
-class Entry(Generic[T]):
-    name: str
-    providers: list[Provider]
+class _Source(Generic[T]):
+    """One provider of a name and what loading it gave."""
+
+    provider: Provider
     loader: Callable[[], Any] | None = None
     obj: T | None = None
     error: Exception | None = field(default=None, repr=False)
 
+
+@dataclass
+class Entry(Generic[T]):
+    """A registered name and every package that provides it (the one that keeps the name first)."""
+
+    name: str
+    sources: list[_Source[T]]
+    refused: list[Provider] = field(default_factory=list)
+    """Third-party providers set aside because a built-in keeps the name (reachable as `PACKAGE/NAME`)."""
+
+    @property
+    def providers(self) -> list[Provider]:
+        return [s.provider for s in self.sources]
+
     @property
     def provider(self) -> Provider:
-        return self.providers[0]
+        return self.sources[0].provider
+
+    @property
+    def contenders(self) -> list[Provider]:
+        """The providers that claim the bare name (all of them, unless a built-in keeps it)."""
+        return [p for p in self.providers if p not in self.refused]
+
+    def qualified(self, provider: Provider) -> str:
+        return f"{provider.package}{QUALIFIER}{self.name}"
 
 
 class Registry(Generic[T]):
@@ -65,6 +113,8 @@ class Registry(Generic[T]):
                 dist = getattr(ep, "dist", None)
                 prov = Provider(dist.name if dist else "?", dist.version if dist else "?", ep.value)
                 self._add(entries, ep.name, prov, ep.load)
+            for entry in entries.values():
+                self._settle(entry)
             self._entries = entries
         return self._entries
 
@@ -72,11 +122,28 @@ class Registry(Generic[T]):
     def _add(
         entries: dict[str, Entry[T]], name: str, prov: Provider, loader: Callable[[], Any] | None
     ) -> None:
-        if name in entries:
-            if prov not in entries[name].providers:
-                entries[name].providers.append(prov)
+        if name not in entries:
+            entries[name] = Entry(name, [])
+        if prov not in entries[name].providers:
+            entries[name].sources.append(_Source(prov, loader))
+
+    def _settle(self, entry: Entry[T]) -> None:
+        """Who keeps a name that several packages register: a single built-in does, with a warning about each
+        refused third party; otherwise nobody (looking the bare name up is an error naming them all)."""
+        builtin = [s for s in entry.sources if s.provider.builtin]
+        if len(entry.sources) < 2 or len(builtin) != 1:
             return
-        entries[name] = Entry(name, [prov], loader)
+        entry.sources.sort(key=lambda s: not s.provider.builtin)  # the built-in first
+        keeper = entry.provider
+        for other in entry.providers[1:]:
+            entry.refused.append(other)
+            warnings.warn(
+                f"{self.kind} {entry.name!r} of {other.package} {other.version} ({other.value}) is refused: "
+                f"{keeper.package} {keeper.version} registers {entry.name!r} and keeps it; to use "
+                f"{other.package}'s, name it {entry.qualified(other)!r}",
+                PluginClashWarning,
+                stacklevel=4,
+            )
 
     def register(self, name: str, obj: Any, package: str = "<runtime>", version: str = "") -> None:
         """Register an object in this process (tests, notebooks). A name already taken is an error."""
@@ -87,7 +154,8 @@ class Registry(Generic[T]):
                 f"{self.kind} {name!r} is already registered by {other.package} {other.version} "
                 f"({other.value}); cannot register it again from {package}"
             )
-        entries[name] = Entry(name, [Provider(package, version, "<runtime>")], None, self._check(name, obj))
+        source: _Source[T] = _Source(Provider(package, version, "<runtime>"), None, self._check(name, obj))
+        entries[name] = Entry(name, [source])
 
     def unregister(self, name: str) -> None:
         """Drop a name registered in this process (the undo of `register`, for tests and notebooks)."""
@@ -99,39 +167,69 @@ class Registry(Generic[T]):
 
     # --- lookup ----------------------------------------------------------------------------------
     def names(self) -> list[str]:
+        """The registered (bare) names."""
         return sorted(self._scan())
 
+    def qualified_names(self) -> list[str]:
+        """`PACKAGE/NAME` of every provider of every name."""
+        return sorted(e.qualified(p) for e in self._scan().values() for p in e.providers)
+
     def __contains__(self, name: object) -> bool:
-        return name in self._scan()
+        if not isinstance(name, str):
+            return False
+        try:
+            self._find(name)
+        except UnknownNameError:
+            return False
+        return True
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.names())
 
     def entry(self, name: str) -> Entry[T]:
+        """The entry of a bare or qualified name."""
+        return self._find(name)[0]
+
+    def _find(self, name: str) -> tuple[Entry[T], _Source[T] | None]:
+        """The entry of `name` and, for a qualified name, the source it selects."""
         entries = self._scan()
-        if name not in entries:
-            raise UnknownNameError(self.kind, name, entries)
-        return entries[name]
+        package, sep, bare = name.rpartition(QUALIFIER)
+        if not sep:
+            if name not in entries:
+                raise UnknownNameError(self.kind, name, entries)
+            return entries[name], None
+        entry = entries.get(bare)
+        for source in entry.sources if entry is not None else []:
+            if _canonical_package(source.provider.package) == _canonical_package(package):
+                return entry, source  # type: ignore[return-value]
+        raise UnknownNameError(self.kind, name, [*entries, *self.qualified_names()])
 
     def get(self, name: str) -> T:
-        entry = self.entry(name)
-        if len(entry.providers) > 1:
-            both = " and ".join(f"{p.package} {p.version} ({p.value})" for p in entry.providers)
-            raise DuplicateNameError(f"{self.kind} {name!r} is registered by two packages: {both}")
-        if entry.obj is None and entry.error is None:
+        """The object registered as `name`, or as `PACKAGE/NAME` by that package."""
+        entry, source = self._find(name)
+        if source is None:
+            contenders = sorted(entry.contenders, key=lambda p: _canonical_package(p.package))
+            if len(contenders) > 1:
+                both = " and ".join(f"{p.package} {p.version} ({p.value})" for p in contenders)
+                choose = ", ".join(repr(entry.qualified(p)) for p in contenders)
+                raise DuplicateNameError(
+                    f"{self.kind} {name!r} is registered by two packages: {both}; name one: {choose}"
+                )
+            source = entry.sources[0]
+        if source.obj is None and source.error is None:
             try:
-                assert entry.loader is not None
-                entry.obj = self._check(name, entry.loader())
+                assert source.loader is not None
+                source.obj = self._check(entry.name, source.loader())
             except Exception as exc:  # noqa: BLE001 - any plugin failure is isolated and reported
-                entry.error = exc
-        if entry.error is not None:
-            p = entry.provider
+                source.error = exc
+        if source.error is not None:
+            p = source.provider
             raise PluginLoadError(
                 f"{self.kind} {name!r} from {p.package} {p.version} ({p.value}) failed to load: "
-                f"{type(entry.error).__name__}: {entry.error}"
-            ) from entry.error
-        assert entry.obj is not None
-        return entry.obj
+                f"{type(source.error).__name__}: {source.error}"
+            ) from source.error
+        assert source.obj is not None
+        return source.obj
 
     def load_all(self) -> tuple[dict[str, T], dict[str, Exception]]:
         """Every name that loads, and the error of every one that does not (for `list`)."""
@@ -197,8 +295,19 @@ operators: Registry[Any] = Registry(
 
 
 def get_suite(name: str) -> Any:
-    """The `viac_bench.api.Suite` registered as `name`."""
-    return suites.get(name)
+    """The `viac_bench.api.Suite` registered as `name` (or as `PACKAGE/NAME`: a provider that does not keep
+    the bare name). A suite chosen by its qualified name must not redefine a task id of the suites that do
+    keep their names: results stored under one id must mean one thing."""
+    suite = suites.get(name)
+    if QUALIFIER in name:
+        specs, owners = task_index()
+        for t in suite.tasks:
+            if t.id in specs and specs[t.id] != t:
+                raise DuplicateNameError(
+                    f"task {t.id!r} is defined differently by suite {name!r} and suite {owners[t.id][0]!r} "
+                    f"({suites.entry(owners[t.id][0]).provider.package})"
+                )
+    return suite
 
 
 def task_index() -> tuple[dict[str, Any], dict[str, list[str]]]:

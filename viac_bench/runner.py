@@ -411,11 +411,15 @@ def _execute(
 ) -> None:
     """The worker side of one run or one group of seeds (`keys`: seed -> run key): checkpoint, resume,
     relay records as events, stop on request, turn failures into `Finished(failed)` for every run."""
+    import warnings
+
     import torch
 
-    from viac_bench import loop
+    from viac_bench import loop, registry
     from viac_bench.provenance import provenance
 
+    # A refused plugin entry is the driver's to report (once); workers rescan the registry.
+    warnings.filterwarnings("ignore", category=registry.PluginClashWarning)
     torch.set_num_threads(max(1, options.torch_threads))
     allocator.tune()  # before provenance is taken: Started records what the run trained under
     path = checkpoint_path(options.checkpoint_dir, ckpt_key)

@@ -1,20 +1,75 @@
-"""Conformance checks a plugin author runs on their own tasks, agents and operators.
+"""Conformance checks a plugin author runs on their own tasks, agents and operators, and the helpers their
+tests need (so a plugin's tests import nothing of viac-bench beyond this module and `viac_bench.api`).
 
-    from viac_bench.testing import check_task, check_agent, check_operator
+    from viac_bench.testing import check_task, check_agent, check_operator, names, registered
     check_task(MY_SUITE.task("my-task"))
     check_agent("my-algo+expectile")     # any registered algorithm, any operator
     check_operator("my-operator")        # with every registered algorithm
+    with registered(MY_VARIANT):         # an AgentPlugin, OperatorPlugin or Suite, not installed
+        check_agent(f"{MY_VARIANT.name}+bon:n=4")
+    names("operators")                   # what is registered, e.g. to parametrize a test over it
 
 Each check raises `ConformanceError` listing every broken promise it found, not only the first.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any, Literal
 
 import numpy as np
 
-from viac_bench.api import Suite, TaskSpec
+from viac_bench.api import AgentPlugin, OperatorPlugin, Suite, TaskSpec
+
+Kind = Literal["suites", "agents", "operators"]
+
+
+def names(kind: Kind) -> list[str]:
+    """The names registered in `kind` (installed entry points and names registered in this process)."""
+    return sorted(_registry(kind).names())
+
+
+@contextmanager
+def registered(plugin: AgentPlugin | OperatorPlugin | Suite, package: str = "tests") -> Iterator[str]:
+    """Register `plugin` under its own `name` for the `with` block, as an installed entry point would, and
+    drop it afterwards: a plugin's tests check a variant (or the whole plugin) without installing it::
+
+        with registered(AgentPlugin("mini-noisy", MiniConfig, NoisyMini, "a variant")) as name:
+            check_agent(f"{name}+expectile")
+
+    `package` is the provider `viac-bench list` would show. A name already registered is an error
+    (`viac_bench.errors.DuplicateNameError`), as is what the entry point of its kind could not give."""
+    kind: Kind = (
+        "suites"
+        if isinstance(plugin, Suite)
+        else "agents"
+        if isinstance(plugin, AgentPlugin)
+        else ("operators")
+    )
+    reg = _registry(kind)
+    reg.register(plugin.name, plugin, package)
+    try:
+        yield plugin.name
+    finally:
+        reg.unregister(plugin.name)
+
+
+def build_agent(spec: str, obs_dim: int, act_dim: int, seed: int = 0) -> Any:
+    """The agent of spec string `spec` (`td3+bon:n=4`) for [obs_dim] observations and [act_dim] actions, built
+    as `viac-bench run` builds it (a `viac_bench.api.Agent`)."""
+    from viac_bench import agentspec
+
+    return agentspec.parse(spec).build(obs_dim, act_dim, seed)
+
+
+def _registry(kind: Kind) -> Any:
+    from viac_bench import registry
+
+    regs = {"suites": registry.suites, "agents": registry.agents, "operators": registry.operators}
+    if kind not in regs:
+        raise ValueError(f"unknown kind {kind!r}; valid: {', '.join(regs)}")
+    return regs[kind]
 
 
 class ConformanceError(AssertionError):
@@ -207,6 +262,8 @@ class _SpyOperator:
         self.inner = inner
         self.calls = {"setup": 0, "next_value": 0, "critic_loss": 0}
         self.model: Any = None
+        self.problems: dict[str, str] = {}
+        """The first problem seen with what each hook gave (the agent's own shapes, inside a real update)."""
 
     def setup(self, model: Any) -> None:
         self.calls["setup"] += 1
@@ -215,11 +272,27 @@ class _SpyOperator:
 
     def next_value(self, model: Any, batch: Any) -> Any:
         self.calls["next_value"] += 1
-        return self.inner.next_value(model, batch)
+        value = self.inner.next_value(model, batch)
+        want, got = tuple(batch.reward.shape), tuple(getattr(value, "shape", ()))
+        if got != want:  # [B, 1] against a [B] reward broadcasts to a [B, B] target without an error
+            self.problems.setdefault(
+                "next_value",
+                f"inside update, operator.next_value gave shape {list(got)} for a batch whose reward is "
+                f"{list(want)}: the TD target would broadcast it silently; the operator, or the ValueModel "
+                "methods it calls (target_actions, target_q, soft_value), give a wrong shape",
+            )
+        return value
 
     def critic_loss(self, td_error: Any) -> Any:
         self.calls["critic_loss"] += 1
-        return self.inner.critic_loss(td_error)
+        loss = self.inner.critic_loss(td_error)
+        if getattr(loss, "shape", None) != ():
+            self.problems.setdefault(
+                "critic_loss",
+                f"inside update, operator.critic_loss gave shape {list(getattr(loss, 'shape', []))} for TD "
+                f"errors {list(td_error.shape)}; it must be a scalar",
+            )
+        return loss
 
     def state_dict(self) -> dict[str, Any]:
         return self.inner.state_dict()
@@ -234,14 +307,17 @@ def check_agent(
     """Check that the agent of `spec` keeps the contract of `viac_bench.api.Agent`.
 
     Builds it for small random observations, then checks: it calls `operator.setup(agent)` once when built,
-    and `operator.next_value` and `operator.critic_loss` once per update (the operator hook is really used);
+    and `operator.next_value` and `operator.critic_loss` once per update (the operator hook is really used),
+    the first giving the batch reward's shape and the second a scalar (a [B, 1] next value broadcasts against
+    a [B] reward without an error);
     `act` gives float32 [act_dim] actions in [-1, 1], deterministic acting is repeatable; `update` returns
     finite floats including the required metrics (and `actor_loss` within `updates` updates); `q_value` gives
     finite [N]; the same seed builds the same agent; the critic target is `td_target`'s: with every
     transition terminated, `target_mean` is the mean reward, and with every transition truncated (not
     terminated) it is the mean reward plus gamma * `bootstrap_mean`; and the state_dict round trip is exact:
     an agent restored (through `torch.save` and `torch.load(weights_only=True)`) into a differently seeded
-    instance makes the same next `updates` updates, metrics, actions and values as the agent never saved.
+    instance makes the same next `updates` updates, metrics, actions and values as the agent never saved (a
+    mismatch names the first metric that differs).
     An algorithm that declares `supports_seed_axis` is also built with two seeds at once: each seed's
     metrics over `updates` updates, actions and values must equal those of the agent built with that seed
     alone (float tolerance), which is what `viac-bench run --vectorize-seeds` relies on.
@@ -371,6 +447,7 @@ def _check_agent(
             f"{updates} updates called operator.{hook} {spy.calls[hook]} time(s); the critic target must go "
             "through the operator hook once per update",
         )
+    problems.extend(spy.problems.values())
 
     q = agent.q_value(
         rng.standard_normal((7, obs_dim)).astype(np.float32),
@@ -391,19 +468,39 @@ def _check_agent(
     for i, b in enumerate(batches[updates:]):
         m1, m2 = agent.update(b), restored.update(b)
         if m1 != m2:
-            expect(False, f"after load_state_dict, update {i} differs: {m1} vs {m2}")
+            expect(
+                False,
+                f"after load_state_dict, update {i} differs first in {_first_difference(m1, m2)} "
+                f"(the agent never saved vs the restored one); {_RESTORE_HINT}",
+            )
             break
     for explore in (False, True):
         expect(
             np.array_equal(agent.act(obs, explore), restored.act(obs, explore)),
-            f"after load_state_dict and {updates} updates, act(explore={explore}) differs",
+            f"after load_state_dict and {updates} updates, act(explore={explore}) differs; {_RESTORE_HINT}",
         )
     qo = rng.standard_normal((7, obs_dim)).astype(np.float32)
     qa = rng.uniform(-1, 1, (7, act_dim)).astype(np.float32)
     expect(
         np.array_equal(agent.q_value(qo, qa), restored.q_value(qo, qa)),
-        "after load_state_dict q_value differs",
+        f"after load_state_dict q_value differs; {_RESTORE_HINT}",
     )
+
+
+_RESTORE_HINT = (
+    "the usual cause: state_dict() leaves out an optimizer's state or a random generator's state (or "
+    "load_state_dict does not restore it)"
+)
+
+
+def _first_difference(a: dict[str, Any], b: dict[str, Any]) -> str:
+    """The first metric (in `a`'s order) whose value differs between two updates' metrics, and both values."""
+    for key in [*a, *(k for k in b if k not in a)]:
+        if key not in b or key not in a:
+            return f"{key!r} (reported by only one of them)"
+        if a[key] != b[key]:
+            return f"{key!r}: {a[key]!r} vs {b[key]!r}"
+    return "nothing"
 
 
 def _check_target(parsed: Any, obs_dim: int, act_dim: int, seed: int, size: int, expect: Any) -> None:

@@ -22,9 +22,8 @@ from viac_bench_example.delayed import DELAY, SUITE
 from viac_bench_example.delayed_reward import DelayedReward
 from viac_bench_example.softmax import softmax_bootstrap
 
-from viac_bench import agentspec, registry
-from viac_bench.buffer import stack_batches
-from viac_bench.testing import check_agent, check_operator, check_suite, random_batch
+from viac_bench import registry
+from viac_bench.testing import build_agent, check_agent, check_operator, check_suite, names, random_batch
 
 torch.set_num_threads(1)  # small tensors: one intra-op thread is faster and keeps shared machines usable
 
@@ -47,7 +46,7 @@ def test_delayed_suite_conforms() -> None:
     check_suite(SUITE)
 
 
-@pytest.mark.parametrize("operator", registry.operators.names())
+@pytest.mark.parametrize("operator", names("operators"))
 def test_ddpg_conforms_with_every_operator(operator: str) -> None:
     check_agent(f"ddpg:hidden=32x32+{operator}")
 
@@ -132,14 +131,16 @@ def test_softmax_bootstrap_by_hand() -> None:
     assert softmax_bootstrap(q * 1e4, q, 1.0).item() == pytest.approx(3.0)  # no overflow at large beta * q
 
 
-@pytest.mark.parametrize("algo", registry.agents.names())
-@torch.no_grad()
+@pytest.mark.parametrize("algo", names("agents"))
 def test_softmax_at_infinite_beta_is_bon(algo: str) -> None:
-    soft = agentspec.parse(f"{algo}:hidden=16x16+softmax:n=7,beta=inf").build(4, 2, 0)
-    bon = agentspec.parse(f"{algo}:hidden=16x16+bon:n=7").build(4, 2, 0)  # bon's default: the fp32 argmax
-    # td3 and sac carry a leading seed axis: their operators see [S=1, B] batches
-    batch = stack_batches([random_batch(4, 2, 8, torch.Generator().manual_seed(1))])
-    assert torch.equal(soft.operator.next_value(soft, batch), bon.operator.next_value(bon, batch))
+    """With every installed algorithm (third parties' too, so only the agent contract is used): an update of
+    the agent built with softmax at beta=inf is the update of the same agent built with bon, to the bit (the
+    same candidates, drawn from the same seed, and the same chosen one)."""
+    soft = build_agent(f"{algo}+softmax:n=7,beta=inf", 4, 2, 0)
+    bon = build_agent(f"{algo}+bon:n=7", 4, 2, 0)  # bon's default: the fp32 argmax
+    for i in range(3):
+        batch = random_batch(4, 2, 8, torch.Generator().manual_seed(i))
+        assert soft.update(batch) == bon.update(batch)
 
 
 # --- ddpg -----------------------------------------------------------------------------------------------
@@ -147,7 +148,7 @@ def test_softmax_at_infinite_beta_is_bon(algo: str) -> None:
 
 @torch.no_grad()
 def test_ddpg_target_is_one_critic_at_the_target_actors_action() -> None:
-    agent = agentspec.parse("ddpg:hidden=8x8").build(4, 2, 0)
+    agent = build_agent("ddpg:hidden=8x8", 4, 2, 0)
     for i in range(3):  # move the targets away from the online networks' initial copies
         with torch.enable_grad():
             agent.update(random_batch(4, 2, 16, torch.Generator().manual_seed(10 + i)))
@@ -160,7 +161,7 @@ def test_ddpg_target_is_one_critic_at_the_target_actors_action() -> None:
 
 @torch.no_grad()
 def test_ddpg_candidates_keep_the_target_action_first() -> None:
-    agent = agentspec.parse("ddpg:hidden=8x8").build(4, 2, 0)
+    agent = build_agent("ddpg:hidden=8x8", 4, 2, 0)
     s = torch.randn(5, 4, generator=torch.Generator().manual_seed(2))
     actions, logp = agent.target_actions(s, 6)
     assert actions.shape == (6, 5, 2) and logp is None
