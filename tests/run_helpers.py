@@ -23,7 +23,8 @@ EXECUTORS = ["local", pytest.param("ray", marks=needs_ray)]
 TINY = Budget(steps=600, eval_every=300, eval_episodes=1, seeds=1, learning_starts=200)
 PENDULUM = registry.get_task("classic/Pendulum-v1")
 
-#: A short real run: Pendulum, td3, one seed, 2000 steps, an evaluation every 200.
+#: A short real run: Pendulum, td3, one seed, 2000 steps, an evaluation every 200, learning from step 399
+#: (the tests cut the steps down to 400 or 600; a run that never updates is refused).
 RUN_ARGS = [
     "--suite",
     "classic",
@@ -39,6 +40,8 @@ RUN_ARGS = [
     "200",
     "--eval-episodes",
     "1",
+    "--learning-starts",
+    "399",
     "--workers",
     "1",
     "--no-probe",

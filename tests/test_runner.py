@@ -90,10 +90,10 @@ def _returns(db: Path) -> list[float]:
 
 
 def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_path: Path) -> None:
-    # 20000 steps of random actions (learning starts at the end): about 8 s on an idle machine, so every
-    # wall-clock kill below (2.5-4.5 s after the start) lands mid-run; 6000 steps took 4.2 s, and a kill
-    # could come after the end.
-    longer = ("--steps", "20000", "--learning-starts", "20000")  # the later flag wins over RUN_ARGS' 2000
+    # 20000 steps of random actions (learning starts at the last step): about 8 s on an idle machine, so
+    # every wall-clock kill below (2.5-4.5 s after the start) lands mid-run; 6000 steps took 4.2 s, and a
+    # kill could come after the end.
+    longer = ("--steps", "20000", "--learning-starts", "19999")  # later flags win over RUN_ARGS' ones
     args = [*RUN_ARGS, *longer]
     reference = tmp_path / "ref" / "r.db"
     proc = cli("run", *args, "--store", str(reference))

@@ -113,7 +113,33 @@ def make_plan(args: argparse.Namespace) -> Plan:
     default_seeds = suite.presets[preset].seeds
     seeds = parse_seeds(args.seeds, args.seed_list, default_seeds)
     her = her_.for_tasks(tasks, getattr(args, "her", None), tasks_named=bool(args.tasks))
-    return Plan(suite, tasks, agents, seeds, preset, overrides, her)
+    plan = Plan(suite, tasks, agents, seeds, preset, overrides, her)
+    check_learning_starts(plan)
+    return plan
+
+
+def check_learning_starts(plan: Plan) -> None:
+    """Refuse a run that would never update: random actions for every one of its env steps, then evaluations
+    of the untrained policy (no random-policy baseline either: evaluation acts with the policy)."""
+    for task in plan.tasks:
+        budget = plan.budget_for(task)
+        for agent in plan.agents:
+            own = budget.learning_starts is None
+            starts = agent.config.learning_starts if own else budget.learning_starts
+            if starts < budget.steps:
+                continue
+            if "learning_starts" in plan.overrides:
+                where = "--learning-starts"
+            elif own:
+                where = f"{agent.algorithm}'s default"
+            else:
+                where = f"preset {plan.preset}"
+            steps = "--steps" if "steps" in plan.overrides else f"preset {plan.preset}"
+            raise UsageError(
+                f"{agent.canonical} on {task.id} would never update: learning_starts={starts} ({where}) is "
+                f"not below steps={budget.steps} ({steps}); give --learning-starts N with N < {budget.steps} "
+                f"(e.g. --learning-starts {max(0, budget.steps // 10)}) or more --steps"
+            )
 
 
 @contextmanager
@@ -241,7 +267,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             + (f"; ETA {eta}" if eta else ""),
             flush=True,
         )
-        reporter = make_reporter(todo, interval=args.log_every, stream=sys.stdout)
+        groups = [[s.key for s in runner.members(job)] for job in jobs]
+        reporter = make_reporter(todo, interval=args.log_every, stream=sys.stdout, groups=groups)
         t0 = time.time()
         try:
             summary = runner.drive(specs, store, executor, options, force=args.force, reporter=reporter)

@@ -1,7 +1,14 @@
 """Progress while `viac-bench run` works, and the timing probe behind its ETA.
 
 On a terminal: rich progress bars, one overall and one per active run (steps/s, last evaluation return and
-success). Elsewhere (CI, logs, pipes): a plain line every `interval` seconds and one per finished run.
+success, with the step it was taken at). Elsewhere (CI, logs, pipes): a plain block every `interval` seconds
+and one line per finished run.
+
+A run's line shows its last consistent state: a training record at an evaluation step arrives just before
+that evaluation, and seeds trained together in one process (`--vectorize-seeds`) report one after the
+other, so the newest records alone would pair a step with the evaluation before it, and show some seeds of
+a batch a step behind the others. A run's (or a batch's) line moves on only once its evaluation of the step
+has arrived and every seed of the batch has reached that step.
 """
 
 from __future__ import annotations
@@ -14,27 +21,36 @@ from typing import Any, TextIO
 from viac_bench.runner import Evaluated, Finished, Log, RunSpec, Started, Trained
 
 
-def _fmt_eval(ret: float | None, success: float | None) -> str:
+def _fmt_eval(ret: float | None, success: float | None, step: int | None = None) -> str:
     if ret is None:
         return "no eval yet"
-    return f"eval {ret:.1f}" + (f", success {success:.0%}" if success is not None else "")
+    at = f" at step {step}" if step is not None else ""
+    return f"eval {ret:.1f}" + (f", success {success:.0%}" if success is not None else "") + at
 
 
 class _State:
-    def __init__(self, specs: Sequence[RunSpec]) -> None:
+    def __init__(self, specs: Sequence[RunSpec], groups: Sequence[Sequence[str]] = ()) -> None:
+        self.specs = {s.key: s for s in specs}
         self.total = sum(s.budget.steps for s in specs) or 1
         self.done_steps: dict[str, int] = {}
         self.rate: dict[str, float] = {}
-        self.last_eval: dict[str, tuple[float, float | None]] = {}
+        self.last_eval: dict[str, tuple[float, float | None, int]] = {}
         self.finished: dict[str, str] = {}
         self.active: set[str] = set()
         self.node: dict[str, str] = {}
+        self.started_at: dict[str, int] = {}
+        self.group_of = {k: [k] for k in self.specs}
+        for g in groups:
+            for k in g:
+                self.group_of[k] = list(g)
+        self.shown: dict[str, tuple[int, float, tuple[float, float | None, int] | None]] = {}
+        """Per run: the step, rate and last evaluation of its last consistent state (what a line shows)."""
 
     def update(self, spec: RunSpec, event: Any) -> None:
         key = spec.key
         if isinstance(event, Started):
             self.active.add(key)
-            self.done_steps[key] = event.resumed_from
+            self.done_steps[key] = self.started_at[key] = event.resumed_from
             self.node[key] = event.node
         elif isinstance(event, Trained):
             self.done_steps[key] = event.record.step
@@ -42,12 +58,46 @@ class _State:
         elif isinstance(event, Evaluated):
             r = event.record
             self.done_steps[key] = r.step
-            self.last_eval[key] = (r.mean_return, r.success_rate)
+            self.last_eval[key] = (r.mean_return, r.success_rate, r.step)
         elif isinstance(event, Finished):
             self.active.discard(key)
             self.finished[key] = event.status
             if event.status == "completed":
                 self.done_steps[key] = spec.budget.steps
+        self._settle(key)
+
+    def _settle(self, key: str) -> None:
+        """Take the state of `key`'s batch as shown once every active member's is consistent."""
+        members = [k for k in self.group_of.get(key, [key]) if k in self.active or k == key]
+        if any(self._eval_pending(k) for k in members):
+            return
+        if len({self.done_steps.get(k, 0) for k in members if k in self.active}) > 1:
+            return
+        for k in members:
+            self.shown[k] = (self.done_steps.get(k, 0), self.rate.get(k, 0.0), self.last_eval.get(k))
+
+    def _eval_pending(self, key: str) -> bool:
+        """The run reached an evaluation step whose evaluation has not arrived yet."""
+        budget, step = self.specs[key].budget, self.done_steps.get(key, 0)
+        if step == self.started_at.get(key, 0) or not (step % budget.eval_every == 0 or step == budget.steps):
+            return False
+        return self.last_eval.get(key, (0.0, None, -1))[2] != step
+
+    def shown_step(self, key: str) -> int:
+        """The env step of the run's last consistent state."""
+        return self.shown.get(key, (self.started_at.get(key, 0), 0.0, None))[0]
+
+    def info(self, key: str) -> str:
+        """`rate steps/s, last evaluation` of the run's last consistent state."""
+        _, rate, ev = self.shown.get(key, (0, 0.0, None))
+        return f"{rate:.0f} steps/s, {_fmt_eval(*ev) if ev else 'no eval yet'}"
+
+    def line(self, key: str) -> str:
+        return f"{self.shown_step(key)}/{self.specs[key].budget.steps} steps, {self.info(key)}"
+
+    def eval_text(self, key: str) -> str:
+        ev = self.last_eval.get(key)
+        return _fmt_eval(*ev) if ev else "no eval yet"
 
     def on(self, key: str) -> str:
         return f" on {self.node[key]}" if key in self.node else ""
@@ -60,11 +110,15 @@ class _State:
 class PlainReporter:
     """Periodic plain lines (for logs and CI)."""
 
-    def __init__(self, specs: Sequence[RunSpec], interval: float, stream: TextIO) -> None:
+    def __init__(
+        self, specs: Sequence[RunSpec], interval: float, stream: TextIO, groups: Sequence[Sequence[str]] = ()
+    ) -> None:
         self.specs = {s.key: s for s in specs}
-        self.state = _State(specs)
+        self.state = _State(specs, groups)
         self.interval, self.stream = interval, stream
-        self._last = time.monotonic()
+        self.clock = time.monotonic
+        """Seconds on a monotonic clock (a test gives its own)."""
+        self._last = self.clock()
 
     def _print(self, text: str) -> None:
         print(f"[{time.strftime('%H:%M:%S')}] {text}", file=self.stream, flush=True)
@@ -78,22 +132,16 @@ class PlainReporter:
         if isinstance(event, Log):
             self._print(f"{spec.label}: {event.message}")
         if isinstance(event, Finished):
-            last = st.last_eval.get(spec.key)
-            detail = _fmt_eval(*last) if last else ""
             err = f": {event.error}" if event.error else ""
+            detail = st.eval_text(spec.key) if spec.key in st.last_eval else ""
             self._print(f"{event.status} {spec.label} ({detail}){st.on(spec.key)}{err}")
-        now = time.monotonic()
+        now = self.clock()
         if now - self._last >= self.interval:
             self._last = now
             pct = 100.0 * st.steps / st.total
             self._print(f"{len(st.finished)}/{len(self.specs)} runs done, {pct:.1f}% of env steps")
             for key in sorted(st.active):
-                s = self.specs[key]
-                ev = st.last_eval.get(key)
-                self._print(
-                    f"  {s.label}: {st.done_steps.get(key, 0)}/{s.budget.steps} steps, "
-                    f"{st.rate.get(key, 0.0):.0f} steps/s, {_fmt_eval(*ev) if ev else 'no eval yet'}"
-                )
+                self._print(f"  {self.specs[key].label}: {st.line(key)}")
 
     def close(self) -> None:
         pass
@@ -102,12 +150,14 @@ class PlainReporter:
 class RichReporter:
     """Live rich progress bars on a terminal."""
 
-    def __init__(self, specs: Sequence[RunSpec], stream: TextIO) -> None:
+    def __init__(
+        self, specs: Sequence[RunSpec], stream: TextIO, groups: Sequence[Sequence[str]] = ()
+    ) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         self.specs = {s.key: s for s in specs}
-        self.state = _State(specs)
+        self.state = _State(specs, groups)
         self.progress = Progress(
             TextColumn("{task.description}"),
             BarColumn(),
@@ -131,18 +181,15 @@ class RichReporter:
             self.bars[key] = self.progress.add_task(spec.label, total=spec.budget.steps, info="")
         if isinstance(event, Log):
             self.progress.console.print(f"{spec.label}: {event.message}")
-        if key in self.bars:
-            ev = st.last_eval.get(key)
-            info = f"{st.rate.get(key, 0.0):.0f} steps/s, {_fmt_eval(*ev) if ev else 'no eval yet'}"
-            self.progress.update(self.bars[key], completed=st.done_steps.get(key, 0), info=info)
+        for k in st.group_of.get(key, [key]):  # a batch's bars move together, once it is consistent
+            if k in self.bars:
+                self.progress.update(self.bars[k], completed=st.shown_step(k), info=st.info(k))
         if isinstance(event, Finished):
             if key in self.bars:
                 self.progress.remove_task(self.bars.pop(key))
-            last = st.last_eval.get(key)
             err = f": {event.error}" if event.error else ""
-            self.progress.console.print(
-                f"{event.status} {spec.label} ({_fmt_eval(*last) if last else ''}){st.on(key)}{err}"
-            )
+            detail = st.eval_text(key) if key in st.last_eval else ""
+            self.progress.console.print(f"{event.status} {spec.label} ({detail}){st.on(key)}{err}")
         self.progress.update(
             self.overall, completed=st.steps, info=f"{len(st.finished)}/{len(self.specs)} runs"
         )
@@ -151,26 +198,59 @@ class RichReporter:
         self.progress.stop()
 
 
-def make_reporter(specs: Sequence[RunSpec], interval: float, stream: TextIO = sys.stdout) -> Any:
+def make_reporter(
+    specs: Sequence[RunSpec],
+    interval: float,
+    stream: TextIO = sys.stdout,
+    groups: Sequence[Sequence[str]] = (),
+) -> Any:
+    """Rich bars on a terminal, plain lines elsewhere. `groups`: the keys of runs trained together."""
     if stream.isatty():
-        return RichReporter(specs, stream)
-    return PlainReporter(specs, interval, stream)
+        return RichReporter(specs, stream, groups)
+    return PlainReporter(specs, interval, stream, groups)
 
 
 # --- the ETA probe ------------------------------------------------------------------------------------
 
 
-def _fmt_duration(seconds: float) -> str:
+#: Past this, the plan line says the plan is long and names what shortens it.
+LONG_PLAN_S = 86_400.0
+LONG_PLAN_LEVERS = (
+    "fewer steps with --preset quick (or smoke), seeds batched in one process with --vectorize-seeds S, "
+    "more machines with --executor ray"
+)
+
+
+def fmt_duration(seconds: float) -> str:
+    """`~40 s`, `~12 min`, `~5 h 20 min`, `~3 d 4 h`: the two largest units that matter."""
     if seconds < 90:
         return f"~{seconds:.0f} s"
-    if seconds < 5400:
-        return f"~{seconds / 60:.0f} min"
-    return f"~{seconds / 3600:.1f} h"
+    minutes = round(seconds / 60)
+    if minutes < 90:
+        return f"~{minutes} min"
+    hours, minutes = divmod(minutes, 60)
+    if hours < 24:
+        return f"~{hours} h" + (f" {minutes} min" if minutes else "")
+    days, hours = divmod(round(seconds / 3600), 24)
+    return f"~{days} d" + (f" {hours} h" if hours else "")
+
+
+def eta_text(seconds: float) -> str:
+    """The plan line's ETA; a plan longer than a day says so and names the levers."""
+    text = fmt_duration(seconds) + " (timing probe)"
+    if seconds >= LONG_PLAN_S:
+        text += f"; more than a day: {LONG_PLAN_LEVERS}"
+    return text
 
 
 def probe_eta(specs: Sequence[RunSpec], workers: int, threads: int) -> str:
-    """A rough ETA from a short timing probe: per task, 200 env steps; per agent spec, 10 updates and 50
-    actions on the first task's shapes. Costs a second or two per distinct task and agent."""
+    """`eta_text` of `probe_seconds`."""
+    return eta_text(probe_seconds(specs, workers, threads))
+
+
+def probe_seconds(specs: Sequence[RunSpec], workers: int, threads: int) -> float:
+    """A rough ETA in seconds from a short timing probe: per task, 200 env steps; per agent spec, 10 updates
+    and 50 actions on the first task's shapes. Costs a second or two per distinct task and agent."""
     import numpy as np
     import torch
 
@@ -229,4 +309,4 @@ def probe_eta(specs: Sequence[RunSpec], workers: int, threads: int) -> str:
         total += (
             s.budget.steps * step + updates * upd + evals * s.budget.eval_episodes * s.task.horizon * step
         )
-    return _fmt_duration(total / max(1, min(workers, len(specs)))) + " (timing probe)"
+    return total / max(1, min(workers, len(specs)))
