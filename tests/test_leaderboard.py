@@ -204,7 +204,8 @@ def test_escaping_in_markdown_and_html() -> None:
     row = next(line for line in md.splitlines() if line.startswith("| a\\|"))
     assert row.count("|") - row.count("\\|") == 3 and "**1** \u2605" in row and "<script>" not in md
     page = render("html", [t], meta, [])
-    assert "<script>" not in page and "&lt;script&gt;" in page and "<b>1</b>" in page
+    assert "&lt;script&gt;" in page and "<b>1</b>" in page
+    assert page.count("<script>") == 1 and page.index("<script>") > page.index("&lt;script&gt;")  # ours, last
 
 
 def test_exports_parse_back_and_name_their_provenance(classic_store: Path) -> None:

@@ -1,6 +1,7 @@
 """Exports: Markdown and HTML (sections), CSV and JSON (records). Every name is escaped for its format.
 
-Markdown links the plots by path; HTML embeds them (base64 PNG), so one HTML file is the whole leaderboard.
+Markdown links the plots by path; HTML embeds them (base64 PNG) beside their tables, with its style and its
+one script (sortable columns) inline, so one HTML file is the whole leaderboard and fetches nothing.
 """
 
 from __future__ import annotations
@@ -90,47 +91,163 @@ def _relative(path: Path, base: Path | None) -> str:
     return Path(os.path.relpath(path.resolve(), base.resolve())).as_posix()
 
 
-_CSS = (
-    "body{font-family:sans-serif;margin:2em;max-width:80em}table{border-collapse:collapse;margin:1em 0}"
-    "td,th{border:1px solid #bbb;padding:.25em .6em;text-align:left}th{background:#eee}"
-    "caption{caption-side:top;text-align:left;color:#333;padding:.3em 0}img{max-width:100%}"
-)
+#: Which plots stand beside which table in the HTML page (plots of no table close the page).
+PLOTS_BESIDE = {
+    "normalized": ("aggregate_curve",),
+    "final": ("learning_curves",),
+    "aggregates": ("performance_profiles", "probability_of_improvement"),
+}
+
+_CSS = """
+body{font:15px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;color:#1b1b1b;margin:0 auto;
+  padding:1.2em 2em 3em;max-width:100em}
+h1{margin:.2em 0}h2{margin:.2em 0 .4em;font-size:1.25em}
+header p{margin:.15em 0;color:#3b3b3b}
+nav{background:#f6f6f6;border:1px solid #ddd;padding:.4em 1.2em;margin:1em 0;display:inline-block}
+nav ul{margin:.3em 0;padding-left:1.2em;columns:2;column-gap:3em}
+section{border-top:1px solid #ddd;margin-top:1.8em;padding-top:.5em}
+.pair{display:flex;flex-wrap:wrap;gap:1.2em 2em;align-items:flex-start}
+.table{flex:0 1 auto;min-width:0;max-width:100%;overflow-x:auto}
+figure{flex:1 1 26em;margin:0;max-width:100%}
+img{max-width:100%;height:auto}
+figcaption{color:#444;font-size:.9em}
+table{border-collapse:collapse;margin:.3em 0;font-variant-numeric:tabular-nums}
+td,th{border:1px solid #c8c8c8;padding:.25em .6em;text-align:left;vertical-align:top}
+th{background:#eee;white-space:nowrap}
+.caption{color:#333;margin:.2em 0 .5em;max-width:70em}
+th button{font:inherit;font-weight:bold;background:none;border:0;padding:0;cursor:pointer;color:inherit}
+th button::after{content:" \\2195";color:#888}
+th[aria-sort=ascending] button::after{content:" \\2191";color:#000}
+th[aria-sort=descending] button::after{content:" \\2193";color:#000}
+.note{font-style:italic;color:#444}
+details{margin-top:1em}summary{cursor:pointer;font-weight:bold}
+@media (max-width:45em){body{padding:.6em;font-size:14px}nav{display:block}nav ul{columns:1}
+  .pair{display:block}figure{margin-top:.8em}}
+@media print{body{max-width:none;padding:0;font-size:9.5pt;color:#000}nav{display:none}
+  th button::after{content:""}section{break-before:auto}figure,tr{break-inside:avoid}
+  .pair{display:block}.table{overflow:visible}a{color:inherit;text-decoration:none}}
+"""
+
+#: Sortable columns (a click sorts by that column; again, the other way; numbers by value, the rest as
+#: text, empty cells last) and the provenance unfolded for printing. No network, no library.
+_SCRIPT = """
+(function () {
+  "use strict";
+  function number(text) {
+    var m = text.trim().match(/^[-+\\u2212]?(\\d+\\.?\\d*|\\.\\d+)(e[-+]?\\d+)?/i);
+    return m ? parseFloat(m[0].replace("\\u2212", "-")) : null;
+  }
+  function empty(text) {
+    var t = text.trim();
+    return t === "" || t === "\\u2014";
+  }
+  document.querySelectorAll("table.sortable").forEach(function (table) {
+    var heads = Array.prototype.slice.call(table.tHead.rows[0].cells);
+    heads.forEach(function (th, col) {
+      var button = document.createElement("button");
+      button.type = "button";
+      button.textContent = th.textContent;
+      button.title = "sort by " + th.textContent;
+      th.textContent = "";
+      th.appendChild(button);
+      button.addEventListener("click", function () {
+        var ascending = th.getAttribute("aria-sort") !== "ascending";
+        heads.forEach(function (h) { h.removeAttribute("aria-sort"); });
+        th.setAttribute("aria-sort", ascending ? "ascending" : "descending");
+        var body = table.tBodies[0];
+        var rows = Array.prototype.slice.call(body.rows);
+        rows.sort(function (a, b) {
+          var x = a.cells[col].textContent, y = b.cells[col].textContent;
+          if (empty(x) || empty(y)) { return empty(x) - empty(y); }
+          var nx = number(x), ny = number(y), order;
+          if (nx !== null && ny !== null) { order = nx - ny; } else { order = x.localeCompare(y); }
+          return ascending ? order : -order;
+        });
+        rows.forEach(function (r) { body.appendChild(r); });
+      });
+    });
+    table.setAttribute("data-sortable", "ready");
+  });
+  window.addEventListener("beforeprint", function () {
+    document.querySelectorAll("details").forEach(function (d) { d.open = true; });
+  });
+})();
+"""
+
+
+def _figure(name: str, caption: str, png: bytes) -> str:
+    data = base64.b64encode(png).decode("ascii")
+    return (
+        f"<figure id='plot-{html_escape(name)}'><img alt='{html_escape(caption)}' "
+        f"src='data:image/png;base64,{data}'><figcaption>{html_escape(caption)}</figcaption></figure>"
+    )
+
+
+def _summary(meta: Mapping[str, Any]) -> str:
+    """The header's one line: what is ranked, how, and from which store."""
+    parts = []
+    for key, word in (("agents", "agents"), ("tasks", "tasks"), ("seeds", "seeds")):
+        if isinstance(meta.get(key), list | tuple):
+            parts.append(f"{len(meta[key])} {word}")
+    if "normalize" in meta:
+        parts.append(f"normalized: {meta['normalize']}")
+    if "runs_counted" in meta:
+        parts.append(str(meta["runs_counted"]))
+    if "store" in meta:
+        parts.append(f"store {meta['store']}")
+    return " \u00b7 ".join(html_escape(p) for p in parts)
 
 
 def html_page(tables: list[Table], meta: Mapping[str, Any], plots: list[Plot]) -> str:
+    """One self-contained page (plots embedded, style and script inline, nothing fetched): a contents list,
+    the headline table and the learning curves first, each plot beside the table it belongs to, sortable
+    columns, the provenance folded at the end; readable on a narrow screen and in print."""
     title = f"Leaderboard: suite {html_escape(meta['suite'])}"
+    by_name = {p[0]: p for p in plots}
+    placed = {name for names in PLOTS_BESIDE.values() for name in names if name in by_name}
+    rest = [p for p in plots if p[0] not in placed]
     out = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{title}</title><style>{_CSS}</style></head><body>",
-        f"<h1>{title}</h1>",
-        "<section id='provenance'><ul>",
+        f"<header><h1>{title}</h1><p>{_summary(meta)}</p></header>",
+        "<nav aria-label='contents'><b>Contents</b><ul>",
     ]
-    out += [f"<li><b>{html_escape(k)}</b>: {html_escape(v)}</li>" for k, v in _meta_lines(meta)]
-    out.append("</ul></section>")
+    out += [f"<li><a href='#{html_escape(t.key)}'>{html_escape(t.title)}</a></li>" for t in tables]
+    if rest:
+        out.append("<li><a href='#plots'>More plots</a></li>")
+    out.append("<li><a href='#provenance'>Provenance</a></li></ul></nav>")
     for t in tables:
-        out.append(f"<section id='{html_escape(t.key)}'><h2>{html_escape(t.title)}</h2>")
-        out += [f"<p><i>{html_escape(n)}</i></p>" for n in t.notes]
+        key = html_escape(t.key)
+        out.append(f"<section id='{key}'><h2>{html_escape(t.title)}</h2>")
+        # the caption as a paragraph over the table and its plots: it wraps to the page, not to the table
+        out.append(f"<p class='caption' id='caption-{key}'>{html_escape(t.caption)}</p>")
+        out += [f"<p class='note'>{html_escape(n)}</p>" for n in t.notes]
+        beside = [by_name[name] for name in PLOTS_BESIDE.get(t.key, ()) if name in by_name]
+        out.append("<div class='pair'>" if beside else "")
         if t.rows:
-            out.append(f"<table><caption>{html_escape(t.caption)}</caption><thead><tr>")
-            out += [f"<th>{html_escape(c)}</th>" for c in t.columns]
-            out.append("</tr></thead><tbody>")
-            out += ["<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in row) + "</tr>" for row in t.rows]
-            out.append("</tbody></table>")
-        else:
-            out.append(f"<p>{html_escape(t.caption)}</p>")
-        out.append("</section>")
-    if plots:
-        out.append("<section id='plots'><h2>Plots</h2>")
-        for name, caption, png, _ in plots:
-            data = base64.b64encode(png).decode("ascii")
+            out.append(f"<div class='table'><table class='sortable' aria-describedby='caption-{key}'>")
             out.append(
-                f"<figure id='plot-{html_escape(name)}'><img alt='{html_escape(caption)}' "
-                f"src='data:image/png;base64,{data}'><figcaption>{html_escape(caption)}</figcaption></figure>"
+                "<thead><tr>" + "".join(f"<th>{html_escape(c)}</th>" for c in t.columns) + "</tr></thead>"
             )
-        out.append("</section>")
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"
+            out.append("<tbody>")
+            out += ["<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in row) + "</tr>" for row in t.rows]
+            out.append("</tbody></table></div>")
+        out += [_figure(name, caption, png) for name, caption, png, _ in beside]
+        out.append("</div></section>" if beside else "</section>")
+    if rest:
+        out.append("<section id='plots'><h2>More plots</h2><div class='pair'>")
+        out += [_figure(name, caption, png) for name, caption, png, _ in rest]
+        out.append("</div></section>")
+    out.append(
+        "<section id='provenance'><details><summary>Provenance: store, budgets, seeds, package versions, "
+    )
+    out.append("git commits and hosts</summary><ul>")
+    out += [f"<li><b>{html_escape(k)}</b>: {html_escape(v)}</li>" for k, v in _meta_lines(meta)]
+    out.append("</ul></details></section>")
+    out.append(f"<script>{_SCRIPT}</script></body></html>")
+    return "\n".join(x for x in out if x) + "\n"
 
 
 def json_doc(tables: list[Table], meta: Mapping[str, Any]) -> str:
