@@ -143,3 +143,30 @@ def test_check_catches_a_missing_success_signal() -> None:
         ConformanceError, match="declares success key 'is_success', but the env's step info lacks it"
     ):
         check_task(_broken(gym_env, success_key="is_success"), horizon=False)
+
+
+# --- a quiet run: upstream notices only where they apply ------------------------------------------------
+
+
+def _stderr_of(code: str) -> str:
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return proc.stderr
+
+
+@pytest.mark.heavy
+def test_the_dense_adroit_notice_shows_only_for_a_task_it_concerns() -> None:
+    """gymnasium-robotics 1.4.2 prints, on import, that the Dense Adroit envs' rewards changed without a
+    version bump; the sparse suite (FetchReach, the Sparse Adroit variants) is not concerned."""
+    notice = "AdroitHandDoorDense-v1 environment's reward functions were updated"
+    made = "from viac_bench import registry; registry.get_task({!r}).make(0)"
+    assert notice not in _stderr_of(made.format("robotics/FetchReach-v1"))
+    assert notice not in _stderr_of(made.format("robotics/AdroitHandDoor-v1"))
+    dense = (
+        "import dataclasses; from viac_bench import registry;"
+        "t = registry.get_task('robotics/AdroitHandDoor-v1');"
+        "dataclasses.replace(t, upstream_id='AdroitHandDoor-v1').make(0)"
+    )
+    assert _stderr_of(dense).count(notice) == 1  # AdroitHandDoor-v1 is the dense variant
