@@ -184,5 +184,5 @@ def test_sb3_her_trains_on_the_dict_form_of_a_goal_task() -> None:
         policy_kwargs={"net_arch": [32, 32]},
         seed=0,
     )
-    model.learn(total_timesteps=300)  # HER relabels with the env's compute_reward, reached through SB3's VecEnv
+    model.learn(total_timesteps=300)  # HER relabels with the env's compute_reward, through SB3's VecEnv
     assert model.num_timesteps == 300 and model._n_updates > 0

@@ -200,9 +200,10 @@ class TaskSpec:
         """Build the task's env in the standard interface; its first `reset()` is seeded with `seed`.
 
         `seed=None` (a plain `gymnasium.make` of the task's Gymnasium id) leaves the first reset and the
-        spaces unseeded; the builder is then given 0, so what an upstream env fixes at construction (Meta-World's
-        50 goal variations) is the same in every process. `goal_env=True` gives a goal-conditioned task in its
-        Dict form (`viac_bench.envs.GoalTaskEnv`) instead of the flat one the runner uses."""
+        spaces unseeded; the builder is then given 0, so what an upstream env fixes at construction
+        (Meta-World's 50 goal variations) is the same in every process. `goal_env=True` gives a
+        goal-conditioned task in its Dict form (`viac_bench.envs.GoalTaskEnv`) instead of the flat one the
+        runner uses."""
         missing = self.missing_requirements()
         if missing:
             hint = f"; install: {self.install}" if self.install else ""
@@ -211,7 +212,8 @@ class TaskSpec:
 
         if goal_env and not self.goal_conditioned:
             raise UsageError(
-                f"task {self.id} is not goal-conditioned (no {GOAL_CONDITIONED!r} tag): it has no goal_env form"
+                f"task {self.id} is not goal-conditioned (no {GOAL_CONDITIONED!r} tag): it has no goal_env "
+                "form"
             )
         upstream = self.builder(self, 0 if seed is None else seed)
         return (GoalTaskEnv if goal_env else TaskEnv)(upstream, self, seed)

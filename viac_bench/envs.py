@@ -130,7 +130,9 @@ class TaskEnv(gym.Env):
                 info["success"] = False
         return info
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
         if seed is None and not self._reset_once:
             seed = self._seed
         self._reset_once = True

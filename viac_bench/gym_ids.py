@@ -1,7 +1,7 @@
-"""Every registered task as a Gymnasium id, for code that does not use viac-bench's runner (SB3, CleanRL, ...).
+"""Every registered task as a Gymnasium id, for code that does not use viac-bench's runner (SB3, CleanRL).
 
     import gymnasium as gym
-    import viac_bench.gym_ids  # registers every installed suite's tasks; gym.register_envs(viac_bench.gym_ids)
+    import viac_bench.gym_ids  # registers every installed suite's tasks (as gym.register_envs would)
 
     env = gym.make("viac_bench/dmc-cheetah-run-v1")
     obs, info = env.reset(seed=0)
@@ -52,7 +52,9 @@ def register() -> list[str]:
     for task_id, spec in specs.items():
         gid = gym_id(spec)
         if gid in mine:
-            raise DuplicateNameError(f"tasks {mine[gid]!r} and {task_id!r} both map to the Gymnasium id {gid!r}")
+            raise DuplicateNameError(
+                f"tasks {mine[gid]!r} and {task_id!r} both map to the Gymnasium id {gid!r}"
+            )
         mine[gid] = task_id
         held = gym.registry.get(gid)
         if held is not None:
@@ -66,7 +68,11 @@ def register() -> list[str]:
         # Gymnasium's and SB3's checkers (tests/test_gym_ids.py), and whose methods (the Dict form's
         # `compute_reward`) are then reachable as SB3 expects.
         gym.register(
-            gid, entry_point=ENTRY_POINT, kwargs={"task": task_id}, disable_env_checker=True, order_enforce=False
+            gid,
+            entry_point=ENTRY_POINT,
+            kwargs={"task": task_id},
+            disable_env_checker=True,
+            order_enforce=False,
         )
     return sorted(mine)
 

@@ -42,11 +42,12 @@ def robotics_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
 def _import_robotics(upstream_id: str) -> object:
     """gymnasium_robotics, imported without its release notice unless the notice concerns `upstream_id`.
 
-    On import, gymnasium-robotics 1.2.1-1.4.2 prints a notice (from farama_notifications) that the rewards of
-    AdroitHand{Relocate,Hammer,Door}Dense-v1 (registered as `AdroitHand{...}-v1`) changed without a version
-    bump. The Sparse-v1 variants the `sparse` suite uses pay 10 on success and -0.1 otherwise, a branch the change
-    did not touch (and the suite scores success, not reward), so for them the notice is noise. It is shown
-    when a task it names is made; anything else written to stderr during the import passes through.
+    On import, gymnasium-robotics 1.2.1-1.4.2 prints a notice (from farama_notifications) that the rewards
+    of AdroitHand{Relocate,Hammer,Door}Dense-v1 (registered as `AdroitHand{...}-v1`) changed without a
+    version bump. The Sparse-v1 variants the `sparse` suite uses pay 10 on success and -0.1 otherwise, a
+    branch the change did not touch (and the suite scores success, not reward), so for them the notice is
+    noise. It is shown when a task it names is made; anything else written to stderr during the import
+    passes through.
     """
     import contextlib
     import io

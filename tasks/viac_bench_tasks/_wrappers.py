@@ -1,4 +1,4 @@
-"""Wrappers the builders put around upstream envs. gymnasium is imported here, so only builders import this."""
+"""Wrappers the builders put around upstream envs (this module imports gymnasium: only builders import it)."""
 
 from __future__ import annotations
 
