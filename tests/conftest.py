@@ -48,8 +48,12 @@ REPO = Path(__file__).resolve().parents[1]
 def cli(
     *args: str, cwd: Path | None = None, env: dict[str, str] | None = None
 ) -> subprocess.CompletedProcess[str]:
-    """Run the real `viac-bench` console script of this environment."""
+    """Run the real `viac-bench` console script of this environment. Its OpenMP threads wait passively
+    (`OMP_WAIT_POLICY`, unless the caller sets it): spinning threads of parallel tests on a small machine
+    otherwise starve each other far past the timeout; the numbers computed do not depend on it."""
     exe = Path(sys.executable).with_name("viac-bench")
+    env = dict(os.environ if env is None else env)
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     return subprocess.run(
         [str(exe), *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=300, check=False
     )
