@@ -56,3 +56,26 @@ def test_update_fingerprints_repeat_and_see_a_one_ulp_change(monkeypatch: pytest
 
     monkeypatch.setattr(td3.TD3, "__init__", nudged)
     assert update_hash.fingerprint("td3", [0, 1], updates=3) != first
+
+
+def test_time_to_leaderboard_plans_each_setting_as_the_runner_does():
+    cmd = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "time_to_leaderboard.py"),
+        *("--suite", "classic", "--preset", "quick", "--tasks", "Pendulum", "--steps", "1200"),
+        *("--agents", "td3", "td3+bon:n=4", "--seeds", "3", "--repeats", "1", "--workers", "2"),
+    ]
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=600, env=os.environ | {"OMP_WAIT_POLICY": "PASSIVE"}
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = {
+        line.split()[0]: line.split()
+        for line in proc.stdout.splitlines()
+        if line.split() and line.split()[0] in ("default", "unbatched", "default-bf16", "unbatched-bf16")
+    }
+    assert list(rows) == ["default", "unbatched", "default-bf16", "unbatched-bf16"], proc.stdout
+    # auto: two (task, agent) buckets of 3 seeds for 2 workers, so each bucket is one job of S=3
+    assert rows["default"][1:3] == ["2", "3"] and rows["unbatched"][1:3] == ["6", "1"], proc.stdout
+    assert all(float(r[-3]) > 0 for r in rows.values()), proc.stdout  # the ETA in hours, before the spread
+    assert re.search(r"classic/Pendulum-v1: [\d,]+ env steps/s on one core", proc.stdout), proc.stdout
