@@ -180,7 +180,8 @@ def test_the_readmes_first_command_is_the_learning_job_it_describes() -> None:
     from conftest import REPO
 
     from viac_bench.cli import build_parser
-    from viac_bench.cli_run import make_plan
+    from viac_bench.cli_run import auto_seed_batch, make_plan
+    from viac_bench.runner import grid
 
     readme = (REPO / "README.md").read_text()
     block = readme.split("## Two commands for a newcomer", 1)[1].split("```sh\n", 1)[1].split("\n```", 1)[0]
@@ -188,7 +189,9 @@ def test_the_readmes_first_command_is_the_learning_job_it_describes() -> None:
     args = build_parser().parse_args(shlex.split(run)[1:])
     plan = make_plan(args)
     assert [t.id for t in plan.tasks] == ["classic/Pendulum-v1"] and plan.seeds == [0, 1]
-    assert [a.canonical for a in plan.agents] == ["td3", "td3+expectile"] and args.vectorize_seeds == 2
+    assert [a.canonical for a in plan.agents] == ["td3", "td3+expectile"] and args.vectorize_seeds == "auto"
+    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
+    assert auto_seed_batch(specs, workers=2) == 2  # the "2 jobs of 2 seeds" the README promises
     budget = plan.budget_for(plan.tasks[0])
     assert (budget.steps, budget.learning_starts, budget.eval_every) == (10_000, 1_000, 1_000)
     assert "4 runs, 40,000 env steps, 2 jobs of 2 seeds" in readme
