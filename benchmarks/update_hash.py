@@ -4,7 +4,8 @@
     git worktree add /tmp/old REV && (cd /tmp/old && PYTHONPATH=.:agents:tasks python \\
         /path/to/benchmarks/update_hash.py) > old.txt && diff old.txt new.txt
 
-For each spec, once as one seed and once as three batched seeds: 30 updates on fixed random batches, an
+For each spec, once as one seed and once as three batched seeds (where the algorithm batches seeds; td7 does
+not: `update_hash.py td7 td7+expectile` fingerprints it alone): 30 updates on fixed random batches, an
 exploring and a greedy `act` after each, then every network weight; one SHA-1 over the metrics, the actions
 and the weights. Equal lines mean equal numbers to the last bit (on the same machine and torch build: other
 CPUs may pick other kernels). The script imports whatever `viac_bench` and `viac_bench_agents` are first on
@@ -70,7 +71,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     for spec in args.specs:
-        for seeds in (0, [0, 1, 2]):
+        batched = agentspec.parse(spec).supports_seed_axis  # td7 trains each seed alone
+        for seeds in (0, [0, 1, 2]) if batched else (0,):
             print(f"{spec:28s} seeds={seeds!s:10s} {fingerprint(spec, seeds)}")
 
 

@@ -45,6 +45,20 @@ RUN_ARGS = [
 ]
 
 
+def sized(algo: str, width: int) -> str:
+    """`algo` with networks `width` wide, for fast tests: its `hidden` (td3, sac, ddpg: `hidden=WxW`), or
+    every width td7 has."""
+    import dataclasses
+
+    fields = {f.name for f in dataclasses.fields(registry.agents.get(algo).config)}
+    if "hidden" in fields:
+        return f"{algo}:hidden={width}x{width}"
+    widths = [n for n in ("zs_dim", "encoder_hidden", "critic_hidden", "actor_hidden") if n in fields]
+    if not widths:
+        raise ValueError(f"sized: no width field known for {algo} (fields: {sorted(fields)})")
+    return f"{algo}:" + ",".join(f"{n}={width}" for n in widths)
+
+
 def specs(tasks, agents=("td3",), seeds=(0,), budget=TINY):
     return grid("classic", list(tasks), [agentspec.parse(a) for a in agents], list(seeds), lambda t: budget)
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from run_helpers import sized
 
 from viac_bench import agentspec, registry
 from viac_bench.api import Budget
@@ -14,7 +15,7 @@ PAIRS = [(a, o) for a in registry.agents.names() for o in registry.operators.nam
 
 @pytest.mark.parametrize(("algo", "op"), PAIRS)
 def test_pair_keeps_the_agent_contract(algo, op):
-    check_agent(f"{algo}:hidden=32x32+{op}", updates=10)
+    check_agent(f"{sized(algo, 32)}+{op}", updates=10)
 
 
 def test_check_operator_runs_every_algorithm():
@@ -23,19 +24,21 @@ def test_check_operator_runs_every_algorithm():
 
 @pytest.mark.parametrize(("algo", "op"), PAIRS)
 def test_pair_runs_pendulum_through_run_one(algo, op):
+    """400 steps, learning from step 150: 250 updates by the end, made every step or, by an agent that defers
+    them to its episode ends (td7), at the end of the episode [200, 400)."""
     task = registry.get_task("classic/Pendulum-v1")
-    spec = f"{algo}:hidden=64x64,batch_size=64+{op}"
+    spec = f"{sized(algo, 64)},batch_size=64+{op}"
     records = list(
-        run_one(task, spec, seed=0, budget=Budget(300, 200, 2, 1, learning_starts=150), train_every=100)
+        run_one(task, spec, seed=0, budget=Budget(400, 200, 2, 1, learning_starts=150), train_every=100)
     )
     evals = [r for r in records if isinstance(r, EvalRecord)]
     trains = [r for r in records if isinstance(r, TrainRecord)]
-    assert [e.step for e in evals] == [200, 300]
-    assert evals[-1].updates == 150
+    assert [e.step for e in evals] == [200, 400]
+    assert evals[-1].updates == 250
     assert len(evals[-1].returns) == 2 and evals[-1].lengths == [200, 200]
     assert evals[-1].successes is None and np.isfinite(evals[-1].q_bias)
     assert np.isfinite(evals[-1].mean_return)
-    assert trains[-1].step == 300 and np.isfinite(trains[-1].metrics["critic_loss"])
+    assert trains[-1].step == 400 and np.isfinite(trains[-1].metrics["critic_loss"])
 
 
 def test_replay_ratio_is_exact_for_fractions():

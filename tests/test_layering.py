@@ -12,6 +12,7 @@ GROUND_FLOOR = {
     "viac_bench.api",
     "viac_bench.targets",
     "viac_bench.buffer",
+    "viac_bench.prioritized",
     "viac_bench.testing",
 }
 

@@ -133,12 +133,18 @@ def test_bon_ranked_in_bf16_bootstraps_from_the_exact_value_of_a_near_best_candi
     _gen(agent).set_state(state)
     actions, logp = agent.target_actions(sb.next_obs, 7)
     q = _unlead(agent, agent.target_q(sb.next_obs.unsqueeze(-3), actions).min(dim=0).values)  # fp32 [7, B]
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # the values bon ranks by
+        q16 = _unlead(agent, agent.target_q(sb.next_obs.unsqueeze(-3), actions).min(dim=0).values).float()
     soft = q if logp is None else q - _unlead(agent, agent.seed_axis.per_seed(agent.alpha, logp) * logp)
     distance = (soft - value.unsqueeze(0)).abs().min(dim=0).values
     assert torch.all(distance < 1e-5), "the bootstrap is not the fp32 value of any candidate"
     chosen = (soft - value.unsqueeze(0)).abs().argmin(dim=0)
     q_chosen, q_best = q[chosen, torch.arange(B)], q.max(dim=0).values
-    assert torch.all(q_chosen >= q_best - 2**-7 * q_best.abs() - 1e-6)
+    # the argmax of the bf16 values is the best fp32 one up to twice their error (bf16's 8 mantissa bits,
+    # relative to the activations: near Q = 0 that is more than 2^-7 of Q)
+    err = (q16 - q).abs().max(dim=0).values
+    assert torch.all(q_chosen >= q_best - 2 * err - 1e-6)
+    assert torch.all(err <= 2**-5 * q.abs().max(dim=0).values + 2e-3)  # bf16 error, not a broken ranking
 
 
 @torch.no_grad()
@@ -192,7 +198,8 @@ def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_truncated_bootstraps_terminated_does_not(algo):
-    agent = _agent(algo)
+    # td7 clips bootstraps to the range of targets seen up to its last target update, [0, 0] before the first
+    agent = _agent("td7:target_update_every=1" if algo == "td7" else algo)
     b = _batch()
     ones, zeros = torch.ones(B), torch.zeros(B)
     ended = type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=ones, truncated=zeros)

@@ -6,8 +6,8 @@ Grammar (whitespace ignored)::
     OVERRIDES := KEY "=" VALUE ("," KEY "=" VALUE)*
 
 e.g. ``td3``, ``td3+expectile:tau=0.9``, ``td3:lr=0.001+bon:n=16``, ``sac+pg:k=2``. Aliases name an algorithm
-and an operator at once: ``vi-td3`` = ``td3+expectile``, ``vi-sac`` = ``sac+expectile`` (an alias's overrides
-go to whichever of the two declares the key).
+and an operator at once: ``vi-td3`` = ``td3+expectile``, ``vi-sac`` = ``sac+expectile``, ``vi-td7`` =
+``td7+expectile`` (an alias's overrides go to whichever of the two declares the key).
 
 The canonical string is the agent's name in every table: overrides sorted by key, values equal to the default
 left out, values normalized through their type (``lr=1e-3`` and ``lr=0.001`` both print ``lr=0.001``; floats
@@ -31,7 +31,11 @@ from viac_bench.api import KEY_OMITS_DEFAULT
 from viac_bench.errors import UnknownNameError, UsageError, ViacError, unknown_name_message
 
 #: Names that stand for an algorithm and an operator together (the paper's names for its headline agents).
-ALIASES: dict[str, tuple[str, str]] = {"vi-td3": ("td3", "expectile"), "vi-sac": ("sac", "expectile")}
+ALIASES: dict[str, tuple[str, str]] = {
+    "vi-td3": ("td3", "expectile"),
+    "vi-sac": ("sac", "expectile"),
+    "vi-td7": ("td7", "expectile"),
+}
 
 #: The operator a spec without "+OPERATOR" gets; left out of canonical strings.
 DEFAULT_OPERATOR = "none"
@@ -83,6 +87,11 @@ class AgentSpec:
     def supports_seed_axis(self) -> bool:
         """Whether the algorithm can hold several seeds on a leading axis (`build` with a list of seeds)."""
         return bool(getattr(registry.agents.get(self.algorithm).build, "supports_seed_axis", False))
+
+    @property
+    def seed_axis_note(self) -> str:
+        """Why the algorithm cannot batch seeds, where its class says (`seed_axis_note`), else empty."""
+        return str(getattr(registry.agents.get(self.algorithm).build, "seed_axis_note", ""))
 
     @property
     def supports_device(self) -> bool:

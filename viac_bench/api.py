@@ -341,6 +341,22 @@ class Agent(Protocol):
     """What the env loop and the contract checks (`viac_bench.testing.check_agent`) use of an agent.
 
     Observations are flat float32 arrays and actions lie in [-1, 1] (the task interface of viac_bench.envs).
+
+    Optional members (looked up with `getattr`; an agent without them behaves as td3 and sac do; TD7 has all
+    of them, viac_bench_agents/td7.py):
+
+    - ``make_replay_buffer(obs_dim, act_dim, capacity, seed, goal_dim) -> ReplayBuffer``: the buffer the env
+      loop fills, samples and checkpoints for this agent (e.g. a `viac_bench.prioritized` one, whose
+      batches carry their rows so the agent can write priorities back); default: a uniform one.
+    - ``defers_updates: bool`` and ``end_episode(episode_return) -> bool``: the loop calls `end_episode` after
+      each training episode that began at or after `learning_starts`; an agent that defers updates gets the
+      updates the replay ratio owes it only at such an episode end where `end_episode` returned True, all at
+      once (TD7's policy checkpoints). Seeds batched on a leading axis cannot defer (their episodes end
+      apart).
+    - ``evaluation_policy() -> dict``: which policy `act(obs, explore=False)` runs now, for agents that
+      evaluate another policy than the one they train (TD7: its checkpoint); stored with each evaluation.
+      `q_value` should then be the value estimate that belongs to that policy, so that the overestimation
+      bias compares a policy's value estimate with its own return.
     """
 
     config: AgentConfig
@@ -410,8 +426,14 @@ class ValueModel(Protocol):
 
     def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
         """Scalar loss whose descent improves `policy` against the target critic Q1' on states `obs`:
-        TD3 -Q1'(s, pi(s)); SAC alpha * log pi(a|s) - Q1'(s, a), a ~ pi(s) reparameterized."""
+        TD3 -Q1'(s, pi(s)); SAC alpha * log pi(a|s) - Q1'(s, a), a ~ pi(s) reparameterized; TD7 its actor loss
+        -mean(Q1', Q2')(s, pi(s))."""
         ...
+
+    # Optional: ``own_critic_loss(td_error) -> Tensor``, the algorithm's own critic loss from TD errors
+    # [n_critics, B] where it is not the mean squared error (TD7: LAP's Huber loss). Operators that change
+    # only the target (none, bon, pg) use it; without it they take the mean squared error, summed over
+    # critics.
 
 
 @runtime_checkable

@@ -200,7 +200,9 @@ def configure_agent(sub: argparse._SubParsersAction) -> None:
         description="Parse an agent spec such as 'td3', 'vi-td3', 'td3+bon:n=16' or 'sac:lr=1e-3+pg:k=2' and "
         "print its canonical string (the agent's name in every table) and all resolved hyperparameters.",
     )
-    p.add_argument("spec", help="ALGORITHM[:KEY=VALUE,...][+OPERATOR[:KEY=VALUE,...]], or vi-td3 / vi-sac")
+    p.add_argument(
+        "spec", help="ALGORITHM[:KEY=VALUE,...][+OPERATOR[:KEY=VALUE,...]], or vi-td3 / vi-sac / vi-td7"
+    )
     p.add_argument("--format", choices=("table", "json"), default="table")
     p.set_defaults(func=_cmd_agent)
 

@@ -20,7 +20,8 @@ def _cmd_results(args: argparse.Namespace) -> int:
     else:
         writer = csv.DictWriter(sys.stdout, fieldnames=RESULT_COLUMNS, lineterminator="\n")
         writer.writeheader()
-        writer.writerows(rows)
+        for row in rows:  # the policy (a JSON object, or empty) as its JSON text
+            writer.writerow({**row, "policy": "" if row["policy"] is None else json.dumps(row["policy"])})
     return 0
 
 

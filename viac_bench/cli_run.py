@@ -167,13 +167,14 @@ def _vectorize_seeds(args: argparse.Namespace, agents: Sequence[Any]) -> int:
     if size < 1:
         raise UsageError(f"--vectorize-seeds must be >= 1, got {size}")
     if size > 1:
-        unable = sorted({a.algorithm for a in agents if not a.supports_seed_axis})
+        unable = {a.algorithm: a.seed_axis_note for a in agents if not a.supports_seed_axis}
         if unable:
             able = sorted({a.algorithm for a in agents if a.supports_seed_axis})
+            why = "; ".join(f"{name}: {note}" for name, note in sorted(unable.items()) if note)
+            why = why or "their class does not set supports_seed_axis"
             raise UsageError(
-                f"--vectorize-seeds {size}: algorithm(s) {', '.join(unable)} cannot batch seeds (their class "
-                f"does not set supports_seed_axis); able here: {', '.join(able) or 'none'}; use "
-                "--vectorize-seeds 1 for them"
+                f"--vectorize-seeds {size}: algorithm(s) {', '.join(sorted(unable))} cannot batch seeds "
+                f"({why}); able here: {', '.join(able) or 'none'}; use --vectorize-seeds 1 for them"
             )
     return size
 

@@ -8,10 +8,15 @@ Protocol (DESIGN.md sections 1 and 3):
   agent's exploring action; every transition is stored with `terminated` and `truncated` apart, so a
   time-limit truncation still bootstraps;
 - from step `learning_starts` on, gradient updates at the agent's replay ratio: after env step t the run has
-  done floor((t + 1 - learning_starts) * replay_ratio) updates in all (exact for fractional ratios);
+  done floor((t + 1 - learning_starts) * replay_ratio) updates in all (exact for fractional ratios). An agent
+  that `defers_updates` (TD7's policy checkpoints) gets them later, all owed ones at once, at the end of a
+  training episode where its `end_episode(return)` says so; the loop calls `end_episode` after every
+  training episode that began at or after `learning_starts` (whose every action was the agent's);
+- the agent's own buffer where it makes one (`make_replay_buffer`: TD7's prioritized one), else a uniform one;
 - an evaluation runs K episodes of the deterministic policy on its own env (made with a seed apart from
   training's), episode k of every evaluation reset with the same seed, so evaluations differ only by the
-  agent. Per episode: return, length and success (at any step, where the task has success). The
+  agent. Per episode: return, length and success (at any step, where the task has success); an agent that
+  evaluates another policy than the one it trains says which (`evaluation_policy()`, kept in the record). The
   overestimation bias is the mean over all evaluation states of Q(s_t, a_t) minus the discounted
   Monte-Carlo return from s_t within the episode (the VIAC code's Q-bias; at a time-limit truncation the
   return is cut off, which biases it towards overestimation near the end of an episode alike for all agents).
@@ -67,6 +72,9 @@ class EvalRecord:
     """Mean over evaluation states of Q(s, a) - discounted Monte-Carlo return from s."""
     wall_s: float
     """Seconds since the run (this call of run_one) started."""
+    policy: dict[str, Any] | None = None
+    """Which policy ran, from agents that evaluate another one than they train (`evaluation_policy()`;
+    TD7: its checkpoint, e.g. `{"policy": "checkpoint", "updates": 38000, ...}`); None: the current one."""
 
     @property
     def mean_return(self) -> float:
@@ -202,7 +210,13 @@ def _replay(
     obs_dim, act_dim = _dims(env)
     capacity = min(agent.config.buffer_size, budget.steps)
     goal_dim = int(env.goal_dim) if her_spec is not None else 0
-    buffer = ReplayBuffer(obs_dim, act_dim, capacity, seed=seed, goal_dim=goal_dim)
+    make = getattr(
+        agent, "make_replay_buffer", None
+    )  # an agent's own buffer (TD7: prioritized), else uniform
+    if make is None:
+        buffer = ReplayBuffer(obs_dim, act_dim, capacity, seed=seed, goal_dim=goal_dim)
+    else:
+        buffer = make(obs_dim, act_dim, capacity, seed, goal_dim)
     if her_spec is None:
         env.close()
         return buffer, None
@@ -258,7 +272,9 @@ def run_one(
     obs, _ = env.reset(seed=None if st.step == 0 else seed + st.step)
     if st.step:
         buffer.end_episode()  # resumed: the env restarts, so the buffer's episode ends here too
-    ep_return = 0.0
+    ep_return, ep_start = 0.0, st.step
+    end_episode = getattr(agent, "end_episode", None)
+    defers = bool(getattr(agent, "defers_updates", False))
     while st.step < budget.steps:
         t = st.step
         if t < learning_starts:
@@ -269,14 +285,17 @@ def run_one(
         _store(buffer, obs, action, reward, next_obs, terminated, truncated, info)
         ep_return += reward
         obs = next_obs
+        train_now = not defers
         if terminated or truncated:
+            if end_episode is not None and ep_start >= learning_starts:  # every action was the agent's
+                train_now = bool(end_episode(ep_return)) or train_now
             obs, _ = env.reset()
             st.episodes += 1
             window.finished.append(ep_return)
-            ep_return = 0.0
+            ep_return, ep_start = 0.0, t + 1
         st.step += 1
 
-        if t >= learning_starts:
+        if t >= learning_starts and train_now:
             due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
             while st.updates < due:
                 window.add(agent.update(st.sample(cfg.batch_size)))
@@ -300,6 +319,7 @@ def evaluate(
 ) -> EvalRecord:
     """K deterministic episodes on `env`; returns, lengths, success and the overestimation bias."""
     gamma = agent.config.gamma
+    policy = getattr(agent, "evaluation_policy", None)
     returns, lengths, successes, biases = [], [], [], []
     for k in range(episodes):
         obs, _ = env.reset(seed=eval_reset_seed(seed, k))
@@ -328,6 +348,7 @@ def evaluate(
         successes=successes if task.has_success else None,
         q_bias=float(np.mean(np.concatenate(biases))),
         wall_s=wall_s,
+        policy=None if policy is None else policy(),
     )
 
 
@@ -443,6 +464,8 @@ def run_seeds(
     allocator.tune()
     st = state if state is not None else new_seeds_state(task, agent_spec, list(seeds), budget, her, device)
     agent, cfg, n = st.agent, st.agent.config, len(seeds)
+    if getattr(agent, "defers_updates", False):  # its seeds' episodes end apart: no shared update step
+        raise ValueError(f"{agent_spec}: an agent that defers updates to its episode ends cannot batch seeds")
     assert st.episodes is not None
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
     envs = [task.make(s) for s in seeds]

@@ -620,6 +620,7 @@ def _record(store: Any, spec: RunSpec, event: Event, summary: Summary) -> None:
             lengths=r.lengths,
             successes=r.successes,
             q_bias=r.q_bias,
+            policy=r.policy,
         )
         store.set_progress(key, r.step, event.wall_s)
     elif isinstance(event, Trained):

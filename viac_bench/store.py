@@ -5,7 +5,8 @@ Only the driver process writes (workers, local or Ray, send records back). Table
 - `runs`: one row per run key (task x agent x seed x budget): status, error, timings, the full resolved
   config and the provenance (package versions, git commit, host, CPU/GPU, torch threads) as JSON.
 - `evaluations`: one row per (run, env step): per-episode returns, lengths and successes as JSON lists,
-  their mean/std, the success rate where the task has success, and the overestimation bias. (`evaluations()`
+  their mean/std, the success rate where the task has success, the overestimation bias, and the policy that
+  ran where it was not the agent's current one (TD7's checkpoint, JSON). (`evaluations()`
   joins each with its run, including the run's HER spec, `her` in its config, None when off.)
   `(run_key, step)` is the primary key, so an evaluation can be replaced but never duplicated.
 - `train_metrics`: training metrics at a coarser interval, one JSON object per (run, step).
@@ -78,6 +79,11 @@ MIGRATIONS: tuple[str, ...] = (
         PRIMARY KEY (run_key, step)
     ) WITHOUT ROWID;
     """,
+    # 2: which policy an evaluation ran, as JSON, from agents that evaluate another policy than the one they
+    # train (TD7's checkpoints: `viac_bench.loop.EvalRecord.policy`); NULL: the agent's current policy.
+    """
+    ALTER TABLE evaluations ADD COLUMN policy TEXT;
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -99,6 +105,7 @@ RESULT_COLUMNS = (
     "updates",
     "wall_s",
     "episodes",
+    "policy",
 )
 
 
@@ -309,8 +316,10 @@ class Store:
         lengths: Sequence[int],
         successes: Sequence[bool] | None = None,
         q_bias: float | None = None,
+        policy: Mapping[str, Any] | None = None,
     ) -> None:
-        """Store one evaluation; one already stored at the same step is replaced (a resumed run)."""
+        """Store one evaluation; one already stored at the same step is replaced (a resumed run). `policy`:
+        which policy ran, where it was not the agent's current one (None)."""
         if not returns or len(returns) != len(lengths):
             raise ValueError("an evaluation needs one length per episode return, and at least one episode")
         n = len(returns)
@@ -321,7 +330,7 @@ class Store:
             db.execute(
                 """INSERT OR REPLACE INTO evaluations
                    (run_key, step, updates, wall_s, returns, lengths, successes, return_mean, return_std,
-                    success_rate, q_bias) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)""",
+                    success_rate, q_bias, policy) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)""",
                 (
                     run_key,
                     step,
@@ -334,6 +343,7 @@ class Store:
                     std,
                     rate,
                     _finite_or_none(q_bias),
+                    None if policy is None else json.dumps(dict(policy), sort_keys=True),
                 ),
             )
 
@@ -362,7 +372,7 @@ class Store:
         rows = []
         for r in self._db.execute(sql + " ORDER BY r.suite, r.task_id, r.agent, r.seed, e.step", args):
             d = dict(r)
-            for k in ("returns", "lengths", "successes"):
+            for k in ("returns", "lengths", "successes", "policy"):
                 d[k] = json.loads(d[k]) if d[k] is not None else None
             d["episodes"] = len(d["returns"])
             rows.append(d)

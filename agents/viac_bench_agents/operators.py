@@ -1,6 +1,6 @@
 """The value-improvement operators: how the critic target's next-state value and the critic loss are built.
 
-Each works with every algorithm through the `viac_bench.api.ValueModel` the agent offers (TD3 and SAC
+Each works with every algorithm through the `viac_bench.api.ValueModel` the agent offers (TD3, SAC and TD7
 alike). Shapes are read from the right: the batch axis is last, candidates the one before it, and any
 leading axes (the seed axis of batched seeds) are carried through untouched.
 
@@ -8,15 +8,19 @@ Definitions follow the VIAC paper (arXiv 2406.01423); where its public code diff
 variant is an option named in the docstring.
 
 - `none`: the algorithm's own target: one target-policy action at s', min of the twin target critics (SAC:
-  minus alpha * log-prob); mean squared TD error.
+  minus alpha * log-prob), and its own critic loss: the mean squared TD error (TD7: LAP's Huber loss).
 - `expectile(tau)`: the same target, both critics trained with the expectile loss (tau > 0.5 leans up).
 - `bon(n)`: best of n target-policy actions at s'.
 - `pg(k)`: k Adam steps of policy improvement on a copy of the policy, then the target from the copy.
+
+`bon` and `pg` change only the target and keep the algorithm's own critic loss (`own_critic_loss`);
+`expectile` replaces the loss.
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,9 +46,17 @@ def mse_loss(td_error: torch.Tensor) -> torch.Tensor:
     return td_error.square().mean(dim=-1).sum()
 
 
+def own_critic_loss(model: ValueModel) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The algorithm's own critic loss, which operators that change only the target keep: the agent's
+    `own_critic_loss` where it has one (TD7: LAP's Huber loss), else `mse_loss` (TD3, SAC, DDPG)."""
+    return getattr(model, "own_critic_loss", mse_loss)
+
+
 class _Stateless:
+    _loss: Callable[[torch.Tensor], torch.Tensor] = staticmethod(mse_loss)
+
     def setup(self, model: ValueModel) -> None:
-        pass
+        self._loss = own_critic_loss(model)
 
     def state_dict(self) -> dict[str, Any]:
         return {}
@@ -62,7 +74,7 @@ class NoneConfig:
 
 
 class NoOperator(_Stateless):
-    """The algorithm's own critic target and mean squared error."""
+    """The algorithm's own critic target and critic loss."""
 
     def __init__(self, config: NoneConfig) -> None:
         self.config = config
@@ -72,7 +84,7 @@ class NoOperator(_Stateless):
         return default_next_value(model, batch.next_obs)
 
     def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        return mse_loss(td_error)
+        return self._loss(td_error)
 
 
 # --- expectile ------------------------------------------------------------------------------------
@@ -158,7 +170,7 @@ class BestOfN(_Stateless):
         return model.soft_value(model.target_q(s, chosen).min(dim=0).values, logp_best)
 
     def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        return mse_loss(td_error)
+        return self._loss(td_error)
 
 
 # --- policy gradient ------------------------------------------------------------------------------
@@ -184,8 +196,10 @@ class PolicyGradient:
         self.config = config
         self._copy: list[torch.Tensor] = []
         self._opt: torch.optim.Adam | None = None
+        self._loss: Callable[[torch.Tensor], torch.Tensor] = mse_loss
 
     def setup(self, model: ValueModel) -> None:
+        self._loss = own_critic_loss(model)
         # The acting optimizer's parameters must be listed in the order of `improvement_params()`: the i-th
         # state entry belongs to the i-th policy parameter.
         src = model.improvement_params()
@@ -241,7 +255,7 @@ class PolicyGradient:
             return default_next_value(model, batch.next_obs, [p.detach() for p in self._copy])
 
     def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        return mse_loss(td_error)
+        return self._loss(td_error)
 
     def state_dict(self) -> dict[str, Any]:
         # The copy is rebuilt from the agent at every update, so nothing carries over between updates;

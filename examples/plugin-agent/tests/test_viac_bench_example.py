@@ -10,6 +10,7 @@ import os
 # `conftest` module would shadow tests/conftest.py. Headless MuJoCo must be chosen before mujoco's import.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import dataclasses
 import math
 from typing import Any
 
@@ -132,11 +133,17 @@ def test_softmax_bootstrap_by_hand() -> None:
     assert softmax_bootstrap(q * 1e4, q, 1.0).item() == pytest.approx(3.0)  # no overflow at large beta * q
 
 
+def _small(algo: str) -> str:
+    """The algorithm with 16-wide networks where its config has `hidden` (td3, sac, ddpg), else as it is."""
+    fields = {f.name for f in dataclasses.fields(registry.agents.get(algo).config)}
+    return f"{algo}:hidden=16x16" if "hidden" in fields else algo
+
+
 @pytest.mark.parametrize("algo", registry.agents.names())
 @torch.no_grad()
 def test_softmax_at_infinite_beta_is_bon(algo: str) -> None:
-    soft = agentspec.parse(f"{algo}:hidden=16x16+softmax:n=7,beta=inf").build(4, 2, 0)
-    bon = agentspec.parse(f"{algo}:hidden=16x16+bon:n=7").build(4, 2, 0)  # bon's default: the fp32 argmax
+    soft = agentspec.parse(f"{_small(algo)}+softmax:n=7,beta=inf").build(4, 2, 0)
+    bon = agentspec.parse(f"{_small(algo)}+bon:n=7").build(4, 2, 0)  # bon's default: the fp32 argmax
     # td3 and sac carry a leading seed axis: their operators see [S=1, B] batches
     batch = stack_batches([random_batch(4, 2, 8, torch.Generator().manual_seed(1))])
     assert torch.equal(soft.operator.next_value(soft, batch), bon.operator.next_value(bon, batch))
