@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         str(exe),
         "run",
         "--suite",
-        "mujoco",
+        args.suite,
         "--tasks",
         args.task,
         "--agents",
@@ -125,6 +125,7 @@ def main() -> int:
         p = sub.add_parser(name)
         p.add_argument("--store", type=Path, default=DEFAULT_STORE)
         if name == "run":
+            p.add_argument("--suite", default="mujoco")
             p.add_argument("--task", default="HalfCheetah")
             p.add_argument("--agents", nargs="+", default=list(AGENTS))
             p.add_argument("--steps", type=int, default=50_000)

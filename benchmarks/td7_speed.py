@@ -1,7 +1,7 @@
 """Training throughput of td7 against td3, side by side: env steps per second through the product's loop.
 
     MUJOCO_GL=egl python benchmarks/td7_speed.py [--steps 6000] [--learning-starts 1000] [--rounds 3]
-        [--threads 1] [--tasks mujoco/HalfCheetah-v1,dmc/cheetah-run-v1] [--agents td3,td7,td7+expectile]
+        [--threads 1] [--tasks mujoco/HalfCheetah-v1,dmc/cheetah-run-v1] [--agents td3 td7 td7+expectile]
     # smoke test (proves it runs, measures nothing): --steps 2200 --rounds 1
 
 RUN IT ON AN IDLE MACHINE (benchmarks/throughput.py says why). Each timed run is a fresh spawned process
@@ -38,10 +38,12 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--tasks", default="mujoco/HalfCheetah-v1,dmc/cheetah-run-v1")
-    parser.add_argument("--agents", default="td3,td7,td7+expectile", help="specs; ratios are to the first")
+    parser.add_argument(
+        "--agents", nargs="+", default=["td3", "td7", "td7+expectile"], help="ratios: to the first"
+    )
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
-    tasks, agents = args.tasks.split(","), args.agents.split(",")
+    tasks, agents = args.tasks.split(","), args.agents
     print(f"load average at start: {os.getloadavg()}", flush=True)
     rate: dict[tuple[str, str], list[float]] = {}
     for r in range(args.rounds):

@@ -56,3 +56,43 @@ def test_update_fingerprints_repeat_and_see_a_one_ulp_change(monkeypatch: pytest
 
     monkeypatch.setattr(td3.TD3, "__init__", nudged)
     assert update_hash.fingerprint("td3", [0, 1], updates=3) != first
+
+
+def _script(name: str, *args: str) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, str(ROOT / "benchmarks" / name), *args]
+    return subprocess.run(
+        cmd, capture_output=True, text=True, timeout=900, env=os.environ | {"MUJOCO_GL": "egl"}
+    )
+
+
+TD7_SMALL = "td7:zs_dim=16,encoder_hidden=16,critic_hidden=16,actor_hidden=16,batch_size=32"
+
+
+def test_td7_speed_script_times_td7_beside_td3():
+    """Pendulum's 200-step episodes: td7's updates at its episode ends (400, 600) fall inside the window."""
+    proc = _script(
+        "td7_speed.py",
+        *("--steps", "600", "--learning-starts", "200", "--rounds", "1", "--tasks", "classic/Pendulum-v1"),
+        *("--agents", "td3:hidden=16x16,batch_size=32", TD7_SMALL),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [line for line in proc.stdout.splitlines() if line.strip().startswith("classic/Pendulum-v1")]
+    assert len(rows) == 2 and rows[0].rstrip().endswith("1.00x"), proc.stdout
+    assert re.search(r"td7:\S+\s+\d+\.\d steps/s\s+\d+\.\d\dx", rows[1]), rows[1]
+
+
+def test_td7_learning_script_runs_into_a_store_and_reports(tmp_path: Path):
+    store = str(tmp_path / "r.db")
+    proc = _script(
+        "td7_learning.py",
+        "run",
+        *("--suite", "classic", "--task", "Pendulum", "--steps", "600", "--eval-every", "300"),
+        *("--eval-episodes", "1", "--seeds", "1", "--learning-starts", "200", "--workers", "1"),
+        *("--agents", TD7_SMALL, "td3:hidden=16x16,batch_size=32", "--store", store),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    table = [
+        line for line in proc.stdout.splitlines() if line.startswith("| 300 |") or line.startswith("| 600 |")
+    ]
+    assert len(table) == 2 and all("(n=1)" in line for line in table), proc.stdout
+    assert "evaluated checkpoint" in proc.stdout and "0/0" in proc.stdout  # step 300: the initial networks

@@ -110,6 +110,25 @@ def test_an_older_schema_is_migrated(tmp_path: Path) -> None:
         _declare(store)
 
 
+def test_a_schema_1_store_gains_the_policy_column_and_keeps_its_evaluations(tmp_path: Path) -> None:
+    """Schema 2 added `evaluations.policy` (which policy ran: td7's checkpoint). A store made before it keeps
+    every evaluation, each read with policy None, and takes new evaluations with a policy."""
+    path = tmp_path / "r.db"
+    with Store(path) as store:
+        _declare(store)
+        _evaluate(store, "k1", 1000, 1.0)
+    db = sqlite3.connect(path)  # back to schema 1: the same tables without the column
+    db.executescript("ALTER TABLE evaluations DROP COLUMN policy; PRAGMA user_version=1;")
+    db.close()
+    with Store(path) as store:
+        assert store.schema_version == SCHEMA_VERSION
+        policy = {"policy": "checkpoint", "updates": 750, "episodes": 1, "min_return": -3.5}
+        store.add_evaluation(
+            "k1", step=2000, updates=1000, wall_s=1.0, returns=[2.0], lengths=[200], policy=policy
+        )
+        assert [r["policy"] for r in store.evaluations("k1")] == [None, policy]
+
+
 def test_a_file_that_is_not_sqlite_is_refused_and_left_untouched(tmp_path: Path) -> None:
     path = tmp_path / "notes.txt"
     path.write_text("my precious notes\n")

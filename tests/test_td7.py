@@ -406,3 +406,19 @@ def test_vi_td7_is_td7_with_expectile():
         agentspec.canonical("vi-td7:tau=0.9,learning_starts=5000")
         == "td7:learning_starts=5000+expectile:tau=0.9"
     )
+
+
+def test_the_cli_lists_td7_and_resolves_every_hyperparameter():
+    import dataclasses
+    import json
+
+    from viac_bench_agents.td7 import TD7Config
+
+    listed = cli("list", "agents", "--format", "json")
+    assert listed.returncode == 0 and "td7" in {a["name"] for a in json.loads(listed.stdout)}
+    proc = cli("agent", "td7+expectile", "--format", "json")
+    assert proc.returncode == 0, proc.stderr
+    resolved = json.loads(proc.stdout)
+    assert resolved["spec"] == "td7+expectile" and resolved["operator_config"] == {"tau": 0.75}
+    fields = {f.name: f.default for f in dataclasses.fields(TD7Config)}
+    assert resolved["algorithm_config"] == fields

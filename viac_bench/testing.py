@@ -246,7 +246,10 @@ def check_agent(
     instance makes the same next `updates` updates, metrics, actions and values as the agent never saved.
     An algorithm that declares `supports_seed_axis` is also built with two seeds at once: each seed's
     metrics over `updates` updates, actions and values must equal those of the agent built with that seed
-    alone (float tolerance), which is what `viac-bench run --vectorize-seeds` relies on.
+    alone (float tolerance), which is what `viac-bench run --vectorize-seeds` relies on. The optional members
+    (viac_bench.api.Agent), where the agent has them: `make_replay_buffer` gives a `ReplayBuffer` whose
+    batches the agent updates on with finite metrics; an agent that `defers_updates` has an `end_episode`
+    that returns a bool; `evaluation_policy()` is a JSON object.
 
     A bad spec raises `UsageError` as everywhere; anything the agent raises is reported as a problem.
     """
@@ -384,6 +387,7 @@ def _check_agent(
         expect(bool(np.all(np.isfinite(q))), "q_value gave non-finite values")
 
     _check_target(parsed, obs_dim, act_dim, seed, batch_size, expect)
+    _check_optional_members(parsed, obs_dim, act_dim, seed, batch_size, updates, expect)
 
     buf = io.BytesIO()
     torch.save(agent.state_dict(), buf)
@@ -406,6 +410,51 @@ def _check_agent(
         np.array_equal(agent.q_value(qo, qa), restored.q_value(qo, qa)),
         "after load_state_dict q_value differs",
     )
+
+
+def _check_optional_members(
+    parsed: Any, obs_dim: int, act_dim: int, seed: int, size: int, updates: int, expect: Any
+) -> None:
+    """The agent's optional members (viac_bench.api.Agent), where it has them: its own buffer is a
+    `ReplayBuffer` it trains from; an agent that defers updates has `end_episode` returning a bool; and
+    `evaluation_policy()` is a JSON object (the store keeps it)."""
+    import json
+
+    from viac_bench.buffer import ReplayBuffer
+
+    agent = parsed.build(obs_dim, act_dim, seed)
+    make = getattr(agent, "make_replay_buffer", None)
+    if make is not None:
+        buf = make(obs_dim, act_dim, 4 * size, seed, 0)
+        expect(
+            isinstance(buf, ReplayBuffer), f"make_replay_buffer gave {type(buf).__name__}, not a ReplayBuffer"
+        )
+        if isinstance(buf, ReplayBuffer):
+            rng = np.random.default_rng(seed)
+            for _ in range(4 * size):
+                o, o2 = rng.standard_normal((2, obs_dim)).astype(np.float32)
+                a = rng.uniform(-1, 1, act_dim).astype(np.float32)
+                buf.add(o, a, float(rng.standard_normal()), o2, False, False)
+            for i in range(updates):  # the batches of its own buffer, as the loop samples them
+                m = agent.update(buf.sample(size))
+                bad = {k: v for k, v in m.items() if not (isinstance(v, float) and np.isfinite(v))}
+                expect(
+                    not bad, f"update {i} on its own buffer's batches: metrics must be finite floats: {bad}"
+                )
+    if getattr(agent, "defers_updates", False):
+        end = getattr(agent, "end_episode", None)
+        expect(callable(end), "an agent that defers_updates needs end_episode(episode_return) -> bool")
+        if callable(end):
+            verdict = end(0.0)
+            expect(isinstance(verdict, bool), f"end_episode must return a bool, got {verdict!r}")
+    policy = getattr(agent, "evaluation_policy", None)
+    if policy is not None:
+        p = policy()
+        try:
+            ok = isinstance(p, dict) and json.loads(json.dumps(p)) == p
+        except (TypeError, ValueError):
+            ok = False
+        expect(ok, f"evaluation_policy() must give a JSON object (the store keeps it), got {p!r}")
 
 
 def _check_target(parsed: Any, obs_dim: int, act_dim: int, seed: int, size: int, expect: Any) -> None:
