@@ -29,7 +29,6 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import torch
 
 from viac_bench.buffer import Batch, ReplayBuffer
@@ -52,20 +51,10 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self.max_priority = 1.0
         """What a newly stored row gets (TD7's initial 1)."""
 
-    def add(
-        self,
-        obs: np.ndarray,
-        action: np.ndarray,
-        reward: float,
-        next_obs: np.ndarray,
-        terminated: bool,
-        truncated: bool,
-        achieved_goal: np.ndarray | None = None,
-        desired_goal: np.ndarray | None = None,
-    ) -> None:
-        """Store one transition at priority `max_priority` (it is drawn soon, then re-prioritized)."""
+    def add(self, *args: Any, **kwargs: Any) -> None:
+        """`ReplayBuffer.add`; the new row starts at `max_priority` (drawn soon, then re-prioritized)."""
         row = self.ptr
-        super().add(obs, action, reward, next_obs, terminated, truncated, achieved_goal, desired_goal)
+        super().add(*args, **kwargs)
         self.priority[row] = self.max_priority
 
     def probabilities(self) -> torch.Tensor:

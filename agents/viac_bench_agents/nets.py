@@ -361,6 +361,26 @@ def load_optimizer_state(opt: torch.optim.Optimizer, state: dict[str, Any]) -> N
     opt.load_state_dict(copy.deepcopy(state))
 
 
+def learner_state(owner: Any, nets: Sequence[str], opts: Sequence[str]) -> dict[str, Any]:
+    """The checkpoint of an agent's networks, optimizers, operator and update count, by attribute name (a
+    snapshot: every tensor cloned). `load_learner_state` restores it."""
+    return {
+        "nets": {k: clone_tree(getattr(owner, k).state_dict()) for k in nets},
+        "optimizers": {k: optimizer_state(getattr(owner, k)) for k in opts},
+        "operator": clone_tree(owner.operator.state_dict()),
+        "updates": owner.updates,
+    }
+
+
+def load_learner_state(owner: Any, nets: Sequence[str], opts: Sequence[str], state: dict[str, Any]) -> None:
+    for k in nets:
+        getattr(owner, k).load_state_dict(state["nets"][k])
+    for k in opts:
+        load_optimizer_state(getattr(owner, k), state["optimizers"][k])
+    owner.operator.load_state_dict(state["operator"])
+    owner.updates = int(state["updates"])
+
+
 def clone_tree(tree: Any) -> Any:
     """Tensors cloned (detached) inside nested dicts and lists: a snapshot of live state."""
     if isinstance(tree, torch.Tensor):

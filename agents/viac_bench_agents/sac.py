@@ -33,11 +33,10 @@ from viac_bench_agents.nets import (
     autocast,
     batched_mlp,
     clear_grads,
-    clone_tree,
     frozen_copy,
-    load_optimizer_state,
+    learner_state,
+    load_learner_state,
     mean_per_seed,
-    optimizer_state,
 )
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as in SB3 and the SAC authors' code
@@ -216,23 +215,15 @@ class SAC:
     # --- checkpointing ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
-            "nets": {k: clone_tree(getattr(self, k).state_dict()) for k in _NETS},
+            **learner_state(self, _NETS, _OPTS),
             "log_alpha": self.log_alpha.detach().clone(),
-            "optimizers": {k: optimizer_state(getattr(self, k)) for k in _OPTS},
-            "operator": clone_tree(self.operator.state_dict()),
-            "updates": self.updates,
             "rng": self.seed_axis.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for k in _NETS:
-            getattr(self, k).load_state_dict(state["nets"][k])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"].reshape(self.log_alpha.shape))  # older: a scalar
-        for k in _OPTS:
-            load_optimizer_state(getattr(self, k), state["optimizers"][k])
-        self.operator.load_state_dict(state["operator"])
-        self.updates = int(state["updates"])
+        load_learner_state(self, _NETS, _OPTS, state)
         self.seed_axis.load_state_dict(state["rng"])
         self.alpha = self.log_alpha.detach().exp()
 

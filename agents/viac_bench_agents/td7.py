@@ -102,10 +102,9 @@ from viac_bench_agents.nets import (
     adam,
     adam_step,
     clear_grads,
-    clone_tree,
     frozen_copy,
-    load_optimizer_state,
-    optimizer_state,
+    learner_state,
+    load_learner_state,
 )
 
 CHECKPOINT_MODES = ("on", "schedule", "off")
@@ -613,10 +612,7 @@ class TD7:
     # --- checkpointing ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
-            "nets": {k: clone_tree(getattr(self, k).state_dict()) for k in _NETS},
-            "optimizers": {k: optimizer_state(getattr(self, k)) for k in _OPTS},
-            "operator": clone_tree(self.operator.state_dict()),
-            "updates": self.updates,
+            **learner_state(self, _NETS, _OPTS),
             "value_clip": asdict(self.value_clip),
             "checkpoint_rule": asdict(self.checkpoint_rule),
             "checkpoint_info": dict(self.checkpoint_info),
@@ -624,12 +620,7 @@ class TD7:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for k in _NETS:
-            getattr(self, k).load_state_dict(state["nets"][k])
-        for k in _OPTS:
-            load_optimizer_state(getattr(self, k), state["optimizers"][k])
-        self.operator.load_state_dict(state["operator"])
-        self.updates = int(state["updates"])
+        load_learner_state(self, _NETS, _OPTS, state)
         self.value_clip = ValueClip(**state["value_clip"])
         self.checkpoint_rule = CheckpointRule(**state["checkpoint_rule"])
         self.checkpoint_info = dict(state["checkpoint_info"])
