@@ -1,10 +1,14 @@
-"""Replay sampling speed: viac_bench.buffer.ReplayBuffer against a numpy six-array buffer (SB3's layout).
+"""Replay sampling speed: viac_bench.buffer.ReplayBuffer against a numpy six-array buffer (SB3's layout), and
+the prioritized buffer's round trip (viac_bench.prioritized: td7's LAP).
 
     python benchmarks/buffer_sampling.py [--size 1000000] [--obs 17] [--act 6] [--batch 256] [--reps 2000]
 
 Fills both buffers with `size` random transitions, then times `sample(batch)` (indices drawn, rows gathered,
 float32 torch tensors out) in alternating rounds so background load hits both alike. Prints the median
-microseconds per call of each and their ratio; one torch thread.
+microseconds per call of each and their ratio; one torch thread. Then, in the same rounds, a
+`PrioritizedReplayBuffer` of `size` rows at random priorities: `sample(batch)` (a float64 running sum over
+every row, then a search) followed by `update_priority` of the batch's rows, what each td7 update costs
+its buffer.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 import torch
 
 from viac_bench.buffer import ReplayBuffer
+from viac_bench.prioritized import PrioritizedReplayBuffer
 
 
 class NumpyBuffer:
@@ -71,16 +76,27 @@ def main() -> None:
         small.add(o, a, 0.0, o, False, False)
     add_us = (time.perf_counter() - t_add) / 10_000 * 1e6
 
-    a_times, b_times = [], []
+    lap = PrioritizedReplayBuffer(args.obs, args.act, args.size)
+    lap._data.copy_(ours._data)
+    lap.size = args.size
+    lap.priority.copy_(torch.rand(args.size) + 1.0)
+    new_priority = torch.rand(args.batch) + 1.0
+
+    def lap_round_trip() -> None:
+        lap.update_priority(lap.sample(args.batch).index, new_priority)
+
+    a_times, b_times, c_times = [], [], []
     for _ in range(args.rounds):
         a_times.append(_time(lambda: ours.sample(args.batch), args.reps))
         b_times.append(_time(lambda: theirs.sample(args.batch), args.reps))
-    a, b = statistics.median(a_times), statistics.median(b_times)
+        c_times.append(_time(lap_round_trip, max(1, args.reps // 10)))
+    a, b, c = statistics.median(a_times), statistics.median(b_times), statistics.median(c_times)
     shape = f"buffer {args.size} x (obs {args.obs}, act {args.act}), batch {args.batch}"
     print(f"{shape}, {args.rounds} rounds of {args.reps}")
     print(f"  viac_bench ReplayBuffer.sample (packed index_select): {a:8.1f} us  (median)")
     print(f"  numpy six-array gather + torch.from_numpy:              {b:8.1f} us  (median)")
     print(f"  ratio numpy / ours: {b / a:.2f}x;  ReplayBuffer.add: {add_us:.1f} us per transition")
+    print(f"  PrioritizedReplayBuffer.sample + update_priority:      {c:8.1f} us  (median)")
 
 
 if __name__ == "__main__":
