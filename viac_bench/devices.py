@@ -3,7 +3,7 @@
 The device is how a run executes, not what it is: it is not part of a run's key, and the provenance each
 run stores records the device it trained on (numbers differ across devices by float reassociation and by
 the device's own random-number streams). An algorithm trains on a device other than the CPU only if it
-declares `supports_device` (the built-in td3 and sac do); `AgentSpec.build` refuses the others.
+declares `supports_device` (the built-in td3, sac and td7 do); `AgentSpec.build` refuses the others.
 """
 
 from __future__ import annotations
