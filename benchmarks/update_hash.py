@@ -5,11 +5,15 @@
         /path/to/benchmarks/update_hash.py) > old.txt && diff old.txt new.txt
 
 For each spec, once as one seed and once as three batched seeds (where the algorithm batches seeds; td7 does
-not: `update_hash.py td7 td7+expectile` fingerprints it alone): 30 updates on fixed random batches, an
-exploring and a greedy `act` after each, then every network weight; one SHA-1 over the metrics, the actions
-and the weights. Equal lines mean equal numbers to the last bit (on the same machine and torch build: other
-CPUs may pick other kernels). The script imports whatever `viac_bench` and `viac_bench_agents` are first on
-the path, so the same file fingerprints an older checkout.
+not): 30 updates on fixed random batches, an exploring and a greedy `act` after each, then every network
+weight; one SHA-1 over the metrics, the actions and the weights. Equal lines mean equal numbers to the last
+bit (on the same machine and torch build: other CPUs may pick other kernels). The script imports whatever
+`viac_bench` and `viac_bench_agents` are first on the path, so the same file fingerprints an older checkout.
+
+td7 clips every bootstrap to [0, 0] until its first target update (250 updates), so 30 updates at its
+defaults fingerprint no operator's target (`td7` and `td7+pg` print the same line); fingerprint it with the
+clip opened early: `update_hash.py td7:target_update_every=10 td7:target_update_every=10+expectile
+td7:target_update_every=10+bon:n=8 td7:target_update_every=10+pg`.
 """
 
 from __future__ import annotations
