@@ -4,11 +4,16 @@
     git worktree add /tmp/old REV && (cd /tmp/old && PYTHONPATH=.:agents:tasks python \\
         /path/to/benchmarks/update_hash.py) > old.txt && diff old.txt new.txt
 
-For each spec, once as one seed and once as three batched seeds: 30 updates on fixed random batches, an
-exploring and a greedy `act` after each, then every network weight; one SHA-1 over the metrics, the actions
-and the weights. Equal lines mean equal numbers to the last bit (on the same machine and torch build: other
-CPUs may pick other kernels). The script imports whatever `viac_bench` and `viac_bench_agents` are first on
-the path, so the same file fingerprints an older checkout.
+For each spec, once as one seed and once as three batched seeds (where the algorithm batches seeds; td7 does
+not): 30 updates on fixed random batches, an exploring and a greedy `act` after each, then every network
+weight; one SHA-1 over the metrics, the actions and the weights. Equal lines mean equal numbers to the last
+bit (on the same machine and torch build: other CPUs may pick other kernels). The script imports whatever
+`viac_bench` and `viac_bench_agents` are first on the path, so the same file fingerprints an older checkout.
+
+td7 clips every bootstrap to [0, 0] until its first target update (250 updates), so 30 updates at its
+defaults fingerprint no operator's target (`td7` and `td7+pg` print the same line); fingerprint it with the
+clip opened early: `update_hash.py td7:target_update_every=10 td7:target_update_every=10+expectile
+td7:target_update_every=10+bon:n=8 td7:target_update_every=10+pg`.
 """
 
 from __future__ import annotations
@@ -70,7 +75,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     for spec in args.specs:
-        for seeds in (0, [0, 1, 2]):
+        batched = agentspec.parse(spec).supports_seed_axis  # td7 trains each seed alone
+        for seeds in (0, [0, 1, 2]) if batched else (0,):
             print(f"{spec:28s} seeds={seeds!s:10s} {fingerprint(spec, seeds)}")
 
 

@@ -24,9 +24,16 @@ def _spec(algo: str, op: str, **options: str) -> str:
     return f"{algo}{':' + given if given else ''}+{op}"
 
 
+def _width(width: int) -> dict[str, str]:
+    """Networks `width` wide, under each name a built-in config uses for a width (td3, sac: `hidden`; td7:
+    its encoder, critic and actor widths and the embedding size)."""
+    names = ("zs_dim", "encoder_hidden", "critic_hidden", "actor_hidden")
+    return {"hidden": f"{width}x{width}", **dict.fromkeys(names, str(width))}
+
+
 @pytest.mark.parametrize(("algo", "op"), PAIRS)
 def test_pair_keeps_the_agent_contract(algo, op):
-    check_agent(_spec(algo, op, hidden="32x32"), updates=10)
+    check_agent(_spec(algo, op, **_width(32)), updates=10)
 
 
 def test_check_operator_runs_every_algorithm():
@@ -35,19 +42,21 @@ def test_check_operator_runs_every_algorithm():
 
 @pytest.mark.parametrize(("algo", "op"), PAIRS)
 def test_pair_runs_pendulum_through_run_one(algo, op):
+    """400 steps, learning from step 150: 250 updates by the end, made every step or, by an agent that defers
+    them to its episode ends (td7), at the end of the episode [200, 400)."""
     task = registry.get_task("classic/Pendulum-v1")
-    spec = _spec(algo, op, hidden="64x64", batch_size="64")
+    spec = _spec(algo, op, **_width(64), batch_size="64")
     records = list(
-        run_one(task, spec, seed=0, budget=Budget(300, 200, 2, 1, learning_starts=150), train_every=100)
+        run_one(task, spec, seed=0, budget=Budget(400, 200, 2, 1, learning_starts=150), train_every=100)
     )
     evals = [r for r in records if isinstance(r, EvalRecord)]
     trains = [r for r in records if isinstance(r, TrainRecord)]
-    assert [e.step for e in evals] == [200, 300]
-    assert evals[-1].updates == math.floor(150 * agentspec.parse(spec).config.replay_ratio + 1e-9)
+    assert [e.step for e in evals] == [200, 400]
+    assert evals[-1].updates == math.floor(250 * agentspec.parse(spec).config.replay_ratio + 1e-9)
     assert len(evals[-1].returns) == 2 and evals[-1].lengths == [200, 200]
     assert evals[-1].successes is None and np.isfinite(evals[-1].q_bias)
     assert np.isfinite(evals[-1].mean_return)
-    assert trains[-1].step == 300 and np.isfinite(trains[-1].metrics["critic_loss"])
+    assert trains[-1].step == 400 and np.isfinite(trains[-1].metrics["critic_loss"])
 
 
 def test_replay_ratio_is_exact_for_fractions():

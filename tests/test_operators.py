@@ -251,7 +251,8 @@ def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_truncated_bootstraps_terminated_does_not(algo):
-    agent, _, _ = _captured(algo)
+    # td7 clips bootstraps to the range of targets seen up to its last target update, [0, 0] before the first
+    agent, _, _ = _captured("td7:target_update_every=1" if algo == "td7" else algo)
     b = _batch()
     ones, zeros = torch.ones(B), torch.zeros(B)
     ended = type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=ones, truncated=zeros)
