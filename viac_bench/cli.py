@@ -1,7 +1,9 @@
 """The `viac-bench` command line.
 
-Every error a user can cause is one line on stderr and exit status 2, never a traceback. Each command has
-a `configure(subparsers)` (listed in `CONFIGURES`) that adds its parser and sets `func` (args -> status).
+Every error a user can cause is one line on stderr and exit status 2, never a traceback; a fault of the
+machine or of a file (a full disk, a locked or damaged store, the OS refusing a process) is one line and
+exit status 1; a Ctrl-C outside a run's own handling, one line and 130. Each command has a
+`configure(subparsers)` (listed in `CONFIGURES`) that adds its parser and sets `func` (args -> status).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any, NoReturn
 
 import viac_bench
 from viac_bench import cli_leaderboard, cli_results, cli_run, registry
-from viac_bench.errors import UsageError, ViacError
+from viac_bench.errors import FaultError, UsageError, ViacError, machine_limit, machine_limit_error
 
 
 class _Parser(argparse.ArgumentParser):
@@ -256,10 +258,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args))
+        try:
+            return int(args.func(args))
+        except (OSError, RuntimeError, MemoryError) as exc:
+            if isinstance(exc, BrokenPipeError) or machine_limit(exc) is None:
+                raise
+            raise machine_limit_error(exc, f"running `viac-bench {args.command}`") from exc
+    except FaultError as exc:  # the machine's or a file's fault: one line, exit 1 (130: aborted)
+        sys.stderr.write(f"viac-bench: error: {exc}\n")
+        return exc.exit_status
     except ViacError as exc:  # UsageError and registry errors alike: one line, exit 2
         sys.stderr.write(f"viac-bench: error: {exc}\n")
         return 2
+    except KeyboardInterrupt:  # Ctrl-C before a run installed its own handling (planning, a read command)
+        sys.stderr.write("viac-bench: interrupted (Ctrl-C); nothing stored was lost\n")
+        return 130
     except BrokenPipeError:  # `viac-bench list tasks | head`
         return 0
 

@@ -14,6 +14,9 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     from viac_bench.leaderboard import build_tables, load, metadata, render
     from viac_bench.leaderboard.plots import make_plots
 
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        refuse_store_as_output(out, Path(args.store))
     board = load(
         args.store,
         suite=args.suite,
@@ -23,7 +26,6 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         all_runs=args.all_runs,
     )
     tables = build_tables(board)
-    out = Path(args.out) if args.out else None
     plots_dir = Path(args.plots) if args.plots else None
     if plots_dir is not None and plots_dir.exists() and not plots_dir.is_dir():
         raise UsageError(f"--plots {str(plots_dir)!r} is a file; give a folder")
@@ -40,6 +42,23 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UsageError(f"cannot write --out {str(out)!r}: {exc}") from exc
     return 0
+
+
+def refuse_store_as_output(out: Path, store: Path) -> None:
+    """`--out` must not be the store, its `-wal`/`-shm`/`-journal`, or any other SQLite file: writing the
+    leaderboard there would destroy results (`UsageError`, exit 2, before anything is written)."""
+    names = [store] + [store.with_name(store.name + suffix) for suffix in ("-wal", "-shm", "-journal")]
+    for path in names:
+        if out.resolve() == path.resolve() or (out.exists() and path.exists() and out.samefile(path)):
+            raise UsageError(
+                f"--out {str(out)!r} is the store {str(store)!r} or one of its files; give another"
+            )
+    if out.is_file():
+        with out.open("rb") as f:
+            if f.read(16) == b"SQLite format 3\x00":
+                raise UsageError(
+                    f"--out {str(out)!r} is a SQLite database (a store?); refusing to overwrite it"
+                )
 
 
 def configure(sub: argparse._SubParsersAction) -> None:

@@ -1,26 +1,25 @@
-"""`viac-bench results` (one row per evaluation) and `viac-bench status` (runs by status, progress)."""
+"""`viac-bench results` (one row per evaluation), `viac-bench status` (runs by status, progress) and
+`viac-bench backup` (a consistent copy of a store). All three open the store read-only."""
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from collections import Counter
 from typing import Any
 
-from viac_bench.store import DEFAULT_STORE, RESULT_COLUMNS, STATUSES, Store
+from viac_bench.csvsafe import write_rows
+from viac_bench.store import DEFAULT_STORE, RESULT_COLUMNS, STATUSES, Store, writer_active
 
 
 def _cmd_results(args: argparse.Namespace) -> int:
-    with Store(args.store, create=False) as store:
+    with Store(args.store, read_only=True) as store:
         rows = [{c: r[c] for c in RESULT_COLUMNS} for r in store.evaluations() if _wanted(r, args)]
     if args.format == "json":
         print(json.dumps(rows, indent=2))
     else:
-        writer = csv.DictWriter(sys.stdout, fieldnames=RESULT_COLUMNS, lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
+        write_rows(sys.stdout, RESULT_COLUMNS, rows)  # cells a spreadsheet would run as formulas neutralized
     return 0
 
 
@@ -35,35 +34,61 @@ def _cmd_status(args: argparse.Namespace) -> int:
     from viac_bench.cli import render_table
     from viac_bench.her import label_suffix
 
-    with Store(args.store, create=False) as store:
+    with Store(args.store, read_only=True) as store:
         runs = store.runs(suite=args.suite)
-    counts = Counter(r.status for r in runs)
-    rows = [
-        {
-            "key": r.key,
-            "suite": r.suite,
-            "task": r.task_id,
-            # as the leaderboard's rows: today's canonical spec (td3+bon:rank=bf16 for an old bon run), |her
-            "agent": relabel(r.agent, r.config) + label_suffix(r.config.get("her")),
-            "seed": r.seed,
-            "status": r.status,
-            "progress": f"{r.progress_step}/{r.steps}",
-            "wall_s": round(r.wall_s, 1),
-            "node": r.node or "",
-            "error": (f"step {r.error_step}: " if r.error_step is not None else "") + (r.error or ""),
-        }
-        for r in runs
-    ]
+        coverage = store.coverage([r.key for r in runs])
+    driver = writer_active(args.store)  # after the connection closed (see `writer_active`)
+    rows = []
+    for r in runs:
+        cov = coverage[r.key]
+        status = r.status
+        error = (f"step {r.error_step}: " if r.error_step is not None else "") + (r.error or "")
+        if status == "running" and not driver:  # its driver was killed: the run resumes at the next run
+            status = "interrupted"
+            error = "its driver is gone (killed?); resumes at the next `viac-bench run`"
+        if status == "completed" and not cov.complete:
+            missing = ", ".join(map(str, cov.missing))
+            lacking = cov.expected - cov.stored
+            error = f"INCOMPLETE: misses {lacking} evaluation(s) (steps {missing}); a rerun redoes them"
+        rows.append(
+            {
+                "key": r.key,
+                "suite": r.suite,
+                "task": r.task_id,
+                # as the leaderboard's rows: today's canonical spec (td3+bon:rank=bf16 for old bon runs), |her
+                "agent": relabel(r.agent, r.config) + label_suffix(r.config.get("her")),
+                "seed": r.seed,
+                "status": status,
+                "progress": f"{r.progress_step}/{r.steps}",
+                "evals": f"{cov.stored}/{cov.expected}",
+                "complete": cov.complete,
+                "wall_s": round(r.wall_s, 1),
+                "node": r.node or "",
+                "error": error,
+            }
+        )
+    counts = Counter(row["status"] for row in rows)
+    incomplete = sum(1 for row in rows if row["status"] == "completed" and not row["complete"])
     if args.format == "json":
-        print(json.dumps({"counts": {s: counts.get(s, 0) for s in STATUSES}, "runs": rows}, indent=2))
+        doc = {"counts": {s: counts.get(s, 0) for s in STATUSES}, "incomplete": incomplete, "runs": rows}
+        print(json.dumps(doc, indent=2))
         return 0
     total_steps = sum(r.steps for r in runs)
     done_steps = sum(min(r.progress_step, r.steps) for r in runs)
     summary = ", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES)
     pct = 100.0 * done_steps / total_steps if total_steps else 0.0
-    print(f"{len(runs)} runs: {summary}; {done_steps:,}/{total_steps:,} env steps ({pct:.1f}%)")
+    flag = f"; {incomplete} completed run(s) INCOMPLETE (missing evaluations)" if incomplete else ""
+    print(f"{len(runs)} runs: {summary}; {done_steps:,}/{total_steps:,} env steps ({pct:.1f}%){flag}")
     if runs:
-        print(render_table(rows, ("key", "task", "agent", "seed", "status", "progress", "wall_s", "error")))
+        columns = ("key", "task", "agent", "seed", "status", "progress", "evals", "wall_s", "error")
+        print(render_table(rows, columns))
+    return 0
+
+
+def _cmd_backup(args: argparse.Namespace) -> int:
+    with Store(args.store, read_only=True) as store:
+        store.backup(args.dest)
+    print(f"copied {args.store} (with its WAL) to {args.dest}")
     return 0
 
 
@@ -88,3 +113,13 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--format", choices=("table", "json"), default="table")
     p.add_argument("--suite", help="only this suite")
     p.set_defaults(func=_cmd_status)
+
+    p = sub.add_parser(
+        "backup",
+        help="copy a store safely (its WAL included), also while a run writes it",
+        description="Copy the store, main file and WAL, into one new self-contained SQLite file through "
+        "SQLite's backup API. A plain copy of results.db alone can miss what its results.db-wal holds.",
+    )
+    p.add_argument("dest", help="the new file (must not exist)")
+    p.add_argument("--store", default=str(DEFAULT_STORE), help=f"results file (default {DEFAULT_STORE})")
+    p.set_defaults(func=_cmd_backup)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import difflib
+import errno
+import re
 from collections.abc import Iterable
 
 
@@ -48,3 +50,59 @@ def unknown_name_message(kind: str, name: str, valid: Iterable[str], where: str 
     if close:
         msg += f"; did you mean: {', '.join(close)}?"
     return msg
+
+
+class FaultError(ViacError):
+    """A fault of the machine or of a file, not of the input: a full disk, a store locked or damaged, the OS
+    refusing a process. The CLI prints it as one line and exits with `exit_status` (1); nothing stored is
+    lost, and the message says how to go on."""
+
+    exit_status = 1
+
+
+class MachineLimitError(FaultError):
+    """The OS refused a new process or thread, or memory (a ulimit, the machine's memory): the machine's
+    limit, never a plugin's failure to load."""
+
+
+class Aborted(FaultError):
+    """The user asked twice to stop (a second Ctrl-C or SIGTERM): active runs were ended at once."""
+
+    exit_status = 130
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
+
+
+def one_line(text: str, limit: int = 400) -> str:
+    """`text` as one plain line: ANSI escape codes removed, its first non-empty line, at most `limit`
+    characters. What a stored error message or a log line holds."""
+    lines = [line.strip() for line in _ANSI.sub("", text).splitlines() if line.strip()]
+    first = lines[0] if lines else ""
+    return first if len(first) <= limit else first[: limit - 3] + "..."
+
+
+def machine_limit(exc: BaseException) -> str | None:
+    """What limit of the machine `exc` reports (a process, a thread, memory, file descriptors), or None when
+    it is something else."""
+    if isinstance(exc, MemoryError):
+        return "out of memory"
+    if isinstance(exc, RuntimeError) and "can't start new thread" in str(exc):
+        return "the OS refused a new thread"
+    if isinstance(exc, OSError):
+        if exc.errno == errno.EAGAIN:
+            return "the OS refused a new process or thread (EAGAIN)"
+        if exc.errno == errno.ENOMEM:
+            return "out of memory (ENOMEM)"
+        if exc.errno in (errno.EMFILE, errno.ENFILE):
+            return "too many open files"
+    return None
+
+
+def machine_limit_error(exc: BaseException, doing: str) -> MachineLimitError:
+    """The one-line error for `exc` (a `machine_limit`) met while `doing` something."""
+    why = machine_limit(exc) or type(exc).__name__
+    return MachineLimitError(
+        f"the machine's limit, while {doing}: {why} ({type(exc).__name__}: {one_line(str(exc))}); raise the "
+        "limit (ulimit -u, ulimit -n, memory) or run fewer workers; nothing stored was lost"
+    )

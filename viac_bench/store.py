@@ -11,13 +11,34 @@ Only the driver process writes (workers, local or Ray, send records back). Table
 - `train_metrics`: training metrics at a coarser interval, one JSON object per (run, step).
 
 A store written by a newer schema is refused (nothing is changed); an older one is migrated in place.
+
+Safety rules (each tested in tests/test_store.py and tests/test_reliability.py):
+- One writer: a writing `Store` holds an exclusive `flock` on the store file itself, so every path to it (a
+  symlink, a hard link, a bind mount) meets the same lock; a second writer is refused in one line. The lock
+  is taken before SQLite opens the file and released after SQLite closed it (closing any other descriptor of
+  the file would drop SQLite's own POSIX locks).
+- Readers never write: `Store(path, read_only=True)` opens `file:...?mode=ro` (no journal, no schema, no
+  journal-mode switch); a WAL store in a read-only folder whose WAL was checkpointed is read `immutable`.
+- A file that is not viac-bench's (another program's SQLite database, a device, a newer or a negative
+  schema version) is refused in one line, untouched.
+- A store is the main file *and* its `-wal`: a writer checkpoints the WAL into the main file when it closes,
+  and `backup()` (`viac-bench backup`) copies a live store through SQLite's backup API.
+- Faults are one line (`viac_bench.errors.FaultError`, exit 1): a full disk, a write lock held elsewhere for
+  more than `lock_timeout` seconds (writes retry with backoff until then), a damaged file. A failed write
+  is rolled back whole, so what was stored before stays.
+- A run's evaluations follow the budget's schedule (`evaluation_steps`): `coverage()` says which a run
+  holds, so "completed" can mean every evaluation of the budget is stored.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
+import os
 import sqlite3
+import stat
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -25,7 +46,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from viac_bench.errors import UsageError
+from viac_bench.errors import FaultError, UsageError, one_line
 
 #: Status values of a run. `interrupted` (Ctrl-C, a lost worker) and `failed` runs are resumable.
 STATUSES = ("pending", "running", "completed", "failed", "interrupted")
@@ -83,6 +104,11 @@ SCHEMA_VERSION = len(MIGRATIONS)
 
 DEFAULT_STORE = Path("viac-results") / "results.db"
 
+#: Seconds a write waits for a write lock that another process holds (retrying with backoff) before the
+#: store reports a fault; `VIAC_BENCH_STORE_TIMEOUT` overrides it.
+LOCK_TIMEOUT = 300.0
+TIMEOUT_VAR = "VIAC_BENCH_STORE_TIMEOUT"
+
 #: Columns of `viac-bench results`, one row per evaluation.
 RESULT_COLUMNS = (
     "run_key",
@@ -132,70 +158,205 @@ def _finite_or_none(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-class Store:
-    """A handle on one results file. Use as a context manager or call `close()`."""
+def evaluation_steps(steps: int, eval_every: int, upto: int | None = None) -> list[int]:
+    """The env steps at which a run of `steps` evaluates (`viac_bench.loop.run_one`): every `eval_every`
+    steps and at the end; only those <= `upto` when given."""
+    last = steps if upto is None else min(upto, steps)
+    out = list(range(eval_every, last + 1, eval_every))
+    if last == steps and steps % eval_every:
+        out.append(steps)
+    return out
 
-    def __init__(self, path: str | Path, *, create: bool = True) -> None:
+
+@dataclass(frozen=True)
+class Coverage:
+    """Which of its budget's evaluations a run holds in the store."""
+
+    stored: int
+    """Evaluations of the schedule that are stored."""
+    expected: int
+    """Evaluations the budget defines (`evaluation_steps`)."""
+    covered_step: int
+    """The largest env step up to which every evaluation is stored (0: not even the first)."""
+    missing: tuple[int, ...]
+    """The first few missing evaluation steps (empty when complete)."""
+
+    @property
+    def complete(self) -> bool:
+        return self.stored == self.expected
+
+
+def _coverage(budget: Mapping[str, Any], have: set[int]) -> Coverage:
+    if "eval_every" not in budget:  # a run declared without a schedule: what is stored is all there is
+        return Coverage(len(have), len(have), max(have, default=0), ())
+    schedule = evaluation_steps(int(budget["steps"]), int(budget["eval_every"]))
+    missing = [s for s in schedule if s not in have]
+    if not missing:
+        return Coverage(len(schedule), len(schedule), schedule[-1] if schedule else 0, ())
+    first = schedule.index(missing[0])
+    covered = schedule[first - 1] if first else 0
+    return Coverage(len(schedule) - len(missing), len(schedule), covered, tuple(missing[:5]))
+
+
+def store_timeout() -> float:
+    """`LOCK_TIMEOUT`, or `VIAC_BENCH_STORE_TIMEOUT` (seconds) when set; a bad value is a `UsageError`."""
+    raw = os.environ.get(TIMEOUT_VAR)
+    if raw is None:
+        return LOCK_TIMEOUT
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not math.isfinite(value) or value < 0:
+        raise UsageError(f"{TIMEOUT_VAR}={raw!r} must be a number of seconds >= 0, e.g. {LOCK_TIMEOUT:g}")
+    return value
+
+
+class Store:
+    """A handle on one results file. Use as a context manager or call `close()`.
+
+    `read_only=True` (every read command) opens it with SQLite's `mode=ro` and changes nothing, not even
+    its journal mode; otherwise the handle writes, holds the one-writer lock (`UsageError` when another
+    process has it) and creates the file when `create` (default)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        create: bool = True,
+        read_only: bool = False,
+        lock_timeout: float | None = None,
+    ) -> None:
         self.path = Path(path)
-        if self.path.exists() and self.path.is_dir():
-            raise UsageError(f"store path {str(self.path)!r} is a directory; give a file such as results.db")
-        if not self.path.exists():
-            if not create:
-                raise UsageError(f"no store at {str(self.path)!r}; `viac-bench run` creates it")
+        self.read_only = read_only
+        self.lock_timeout = store_timeout() if lock_timeout is None else lock_timeout
+        self._lock_fd: int | None = None
+        _check_path(self.path, create=create and not read_only)
+        if read_only:
+            self._db = _connect_read_only(self.path)
+        else:
+            self._lock_fd = _lock_writer(self.path)
             try:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise UsageError(
-                    f"cannot create the store's folder {str(self.path.parent)!r}: {exc}"
-                ) from exc
-        elif not _looks_like_sqlite(self.path):
-            raise UsageError(f"{str(self.path)!r} is not a SQLite store (refusing to touch it)")
+                self._db = sqlite3.connect(
+                    self.path, timeout=min(5.0, self.lock_timeout), isolation_level=None
+                )
+            except sqlite3.Error as exc:
+                self._unlock()
+                raise UsageError(f"cannot open the store {str(self.path)!r}: {exc}") from exc
         try:
-            self._db = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-            self._db.execute("PRAGMA journal_mode=WAL")
-        except sqlite3.Error as exc:
-            raise UsageError(f"cannot open the store {str(self.path)!r}: {exc}") from exc
-        self._db.execute("PRAGMA foreign_keys=ON")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.row_factory = sqlite3.Row
-        self._migrate()
+            with self._guard():
+                self._db.row_factory = sqlite3.Row
+                self._check_schema()
+                if not read_only:
+                    self._db.execute("PRAGMA journal_mode=WAL")
+                    self._db.execute("PRAGMA synchronous=NORMAL")
+                self._db.execute("PRAGMA foreign_keys=ON")
+                if not read_only:
+                    self._migrate()
+        except BaseException:
+            self.close(checkpoint=False)
+            raise
 
     # --- schema -----------------------------------------------------------------------------------
-    def _migrate(self) -> None:
-        version = self._db.execute("PRAGMA user_version").fetchone()[0]
+    def _check_schema(self) -> None:
+        """Refuse, before anything is written, a file that is not a viac-bench store or is newer."""
+        version = int(self._db.execute("PRAGMA user_version").fetchone()[0])
+        tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        where = f"{str(self.path)!r}"
         if version > SCHEMA_VERSION:
-            self._db.close()
             raise UsageError(
-                f"store {str(self.path)!r} has schema version {version}, newer than this viac-bench reads "
+                f"store {where} has schema version {version}, newer than this viac-bench reads "
                 f"({SCHEMA_VERSION}); upgrade viac-bench (nothing was changed)"
             )
+        if version < 0 or (version > 0 and "runs" not in tables):
+            raise UsageError(
+                f"{where} is not a viac-bench store (schema version {version}, tables: "
+                f"{', '.join(sorted(tables)) or 'none'}); refusing to touch it"
+            )
+        if version == 0 and tables:
+            raise UsageError(
+                f"{where} is a SQLite database of another program (tables: {', '.join(sorted(tables)[:5])}), "
+                "not a viac-bench store; refusing to touch it"
+            )
+        if version == 0 and self.read_only:
+            raise UsageError(
+                f"{where} is an empty file, not a viac-bench store yet; `viac-bench run` fills it"
+            )
+        if version < SCHEMA_VERSION and self.read_only:
+            raise UsageError(
+                f"store {where} has the older schema version {version}; a `viac-bench run` on it migrates it "
+                "in place (read commands never write)"
+            )
+
+    def _migrate(self) -> None:
+        version = self._db.execute("PRAGMA user_version").fetchone()[0]
         if version == SCHEMA_VERSION:
             return
-        try:
-            with self.transaction():
-                for i in range(version, SCHEMA_VERSION):
-                    for statement in _statements(MIGRATIONS[i]):
-                        self._db.execute(statement)
-                self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-        except sqlite3.OperationalError as exc:
-            raise UsageError(f"cannot write the store {str(self.path)!r}: {exc}") from exc
+        with self.transaction():
+            for i in range(version, SCHEMA_VERSION):
+                for statement in _statements(MIGRATIONS[i]):
+                    self._db.execute(statement)
+            self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
     @property
     def schema_version(self) -> int:
-        return int(self._db.execute("PRAGMA user_version").fetchone()[0])
+        with self._guard():
+            return int(self._db.execute("PRAGMA user_version").fetchone()[0])
+
+    @contextmanager
+    def _guard(self) -> Iterator[None]:
+        """SQLite's errors as one-line `FaultError`s naming the store (`_fault`)."""
+        try:
+            yield
+        except sqlite3.Error as exc:
+            raise _fault(self.path, exc, self.lock_timeout) from exc
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        self._db.execute("BEGIN IMMEDIATE")
+        """One write transaction (BEGIN IMMEDIATE), committed whole or rolled back whole. A write lock held
+        by another process is waited for, retrying with backoff, up to `lock_timeout` seconds."""
+        if self.read_only:
+            raise RuntimeError("a read-only store handle cannot write")
+        self._begin()
         try:
-            yield self._db
+            with self._guard():
+                yield self._db
+                self._db.execute("COMMIT")
         except BaseException:
-            self._db.execute("ROLLBACK")
+            if self._db.in_transaction:  # SQLite may already have rolled back (a full disk does)
+                with contextlib.suppress(sqlite3.Error):
+                    self._db.execute("ROLLBACK")
             raise
-        self._db.execute("COMMIT")
 
-    def close(self) -> None:
-        self._db.close()
+    def _begin(self) -> None:
+        deadline = time.monotonic() + self.lock_timeout
+        pause = 0.05
+        while True:
+            try:
+                self._db.execute("BEGIN IMMEDIATE")
+                return
+            except sqlite3.OperationalError as exc:
+                busy = getattr(exc, "sqlite_errorname", "").startswith(("SQLITE_BUSY", "SQLITE_LOCKED"))
+                if not busy or time.monotonic() >= deadline:
+                    raise _fault(self.path, exc, self.lock_timeout) from exc
+            time.sleep(min(pause, max(0.0, deadline - time.monotonic())))
+            pause = min(pause * 2, 2.0)
+
+    def close(self, *, checkpoint: bool = True) -> None:
+        """Close; a writer first copies the WAL into the main file (so the main file alone is the store)."""
+        db = getattr(self, "_db", None)
+        if db is not None:
+            if checkpoint and not self.read_only:
+                with contextlib.suppress(sqlite3.Error):  # a reader still open keeps part of it: harmless
+                    db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            db.close()
+            self._db = None  # type: ignore[assignment]
+        self._unlock()
+
+    def _unlock(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # after SQLite closed the file: see the module docstring
+            self._lock_fd = None
 
     def __enter__(self) -> Store:
         return self
@@ -204,7 +365,28 @@ class Store:
         self.close()
 
     def integrity_check(self) -> str:
-        return str(self._db.execute("PRAGMA integrity_check").fetchone()[0])
+        with self._guard():
+            return str(self._db.execute("PRAGMA integrity_check").fetchone()[0])
+
+    def backup(self, dest: str | Path) -> None:
+        """A consistent copy of the store (main file and WAL) as one new file at `dest`, through SQLite's
+        backup API: safe while a run writes. `dest` must not exist; it is written beside and renamed."""
+        dest = Path(dest)
+        if dest.exists():
+            raise UsageError(f"{str(dest)!r} exists; give a new file for the copy")
+        tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
+        try:
+            out = sqlite3.connect(tmp)
+            try:
+                with self._guard():
+                    self._db.backup(out)
+                out.execute("PRAGMA journal_mode=DELETE")  # one self-contained file
+            finally:
+                out.close()
+            os.replace(tmp, dest)
+        except (OSError, sqlite3.Error) as exc:
+            tmp.unlink(missing_ok=True)
+            raise FaultError(f"cannot write the copy {str(dest)!r}: {one_line(str(exc))}") from exc
 
     # --- runs -------------------------------------------------------------------------------------
     def upsert_run(
@@ -246,18 +428,7 @@ class Store:
         self, key: str, *, node: str | None = None, provenance: Mapping[str, Any] | None = None
     ) -> None:
         with self.transaction() as db:
-            db.execute(
-                """UPDATE runs SET status = 'running', attempts = attempts + 1,
-                       error = NULL, error_step = NULL, started_at = COALESCE(started_at, ?),
-                       node = COALESCE(?, node), provenance = COALESCE(?, provenance)
-                   WHERE key = ?""",
-                (
-                    time.time(),
-                    node,
-                    json.dumps(dict(provenance), sort_keys=True) if provenance else None,
-                    key,
-                ),
-            )
+            _mark_running(db, key, node, provenance)
 
     def set_progress(self, key: str, step: int, wall_s: float) -> None:
         with self.transaction() as db:
@@ -268,6 +439,7 @@ class Store:
     ) -> None:
         if status not in STATUSES:
             raise ValueError(f"unknown status {status!r}; valid: {', '.join(STATUSES)}")
+        error = None if error is None else one_line(error)  # one plain line, whatever raised it
         with self.transaction() as db:
             db.execute(
                 "UPDATE runs SET status = ?, error = ?, error_step = ?, finished_at = ? WHERE key = ?",
@@ -286,7 +458,8 @@ class Store:
             )
 
     def run(self, key: str) -> RunRow | None:
-        row = self._db.execute("SELECT * FROM runs WHERE key = ?", (key,)).fetchone()
+        with self._guard():
+            row = self._db.execute("SELECT * FROM runs WHERE key = ?", (key,)).fetchone()
         return _run_row(row) if row else None
 
     def runs(self, *, suite: str | None = None, status: str | None = None) -> list[RunRow]:
@@ -295,7 +468,29 @@ class Store:
             sql, args = sql + " AND suite = ?", [*args, suite]
         if status is not None:
             sql, args = sql + " AND status = ?", [*args, status]
-        return [_run_row(r) for r in self._db.execute(sql + " ORDER BY suite, task_id, agent, seed", args)]
+        with self._guard():
+            rows = self._db.execute(sql + " ORDER BY suite, task_id, agent, seed", args).fetchall()
+        return [_run_row(r) for r in rows]
+
+    def coverage(self, keys: Sequence[str] | None = None) -> dict[str, Coverage]:
+        """Per run (of `keys`, default all): which evaluations of its budget's schedule are stored."""
+        with self._guard():
+            if keys is None:
+                budgets = dict(self._db.execute("SELECT key, budget FROM runs").fetchall())
+                found = self._db.execute("SELECT run_key, step FROM evaluations").fetchall()
+            else:
+                budgets, found = {}, []
+                for i in range(0, len(keys), 500):  # SQLite bounds the parameters of one statement
+                    chunk = list(keys[i : i + 500])
+                    marks = ", ".join("?" * len(chunk))
+                    sql = f"SELECT key, budget FROM runs WHERE key IN ({marks})"
+                    budgets.update(self._db.execute(sql, chunk).fetchall())
+                    sql = f"SELECT run_key, step FROM evaluations WHERE run_key IN ({marks})"
+                    found += self._db.execute(sql, chunk).fetchall()
+        stored: dict[str, set[int]] = {}
+        for key, step in found:
+            stored.setdefault(key, set()).add(int(step))
+        return {key: _coverage(json.loads(b), stored.get(key, set())) for key, b in budgets.items()}
 
     # --- evaluations ------------------------------------------------------------------------------
     def add_evaluation(
@@ -311,39 +506,40 @@ class Store:
         q_bias: float | None = None,
     ) -> None:
         """Store one evaluation; one already stored at the same step is replaced (a resumed run)."""
-        if not returns or len(returns) != len(lengths):
-            raise ValueError("an evaluation needs one length per episode return, and at least one episode")
-        n = len(returns)
-        mean = sum(returns) / n
-        std = math.sqrt(sum((r - mean) ** 2 for r in returns) / n)
-        rate = None if successes is None else sum(bool(s) for s in successes) / len(successes)
+        fields = {"step": step, "updates": updates, "wall_s": wall_s, "returns": returns, "lengths": lengths}
+        row = evaluation_row(run_key, {**fields, "successes": successes, "q_bias": q_bias})
         with self.transaction() as db:
-            db.execute(
-                """INSERT OR REPLACE INTO evaluations
-                   (run_key, step, updates, wall_s, returns, lengths, successes, return_mean, return_std,
-                    success_rate, q_bias) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)""",
-                (
-                    run_key,
-                    step,
-                    updates,
-                    wall_s,
-                    json.dumps([float(r) for r in returns]),
-                    json.dumps([int(x) for x in lengths]),
-                    None if successes is None else json.dumps([bool(s) for s in successes]),
-                    mean,
-                    std,
-                    rate,
-                    _finite_or_none(q_bias),
-                ),
-            )
+            db.execute(_INSERT_EVALUATION, row)
 
     def add_train_metrics(self, run_key: str, step: int, metrics: Mapping[str, float]) -> None:
-        clean = {k: _finite_or_none(float(v)) for k, v in metrics.items()}
         with self.transaction() as db:
-            db.execute(
-                "INSERT OR REPLACE INTO train_metrics (run_key, step, metrics) VALUES (?, ?, ?)",
-                (run_key, step, json.dumps(clean, sort_keys=True)),
-            )
+            db.execute(_INSERT_METRICS, metrics_row(run_key, step, metrics))
+
+    def resume_run(
+        self,
+        key: str,
+        step: int,
+        *,
+        evaluations: Sequence[Mapping[str, Any]] = (),
+        train_metrics: Sequence[tuple[int, Mapping[str, float]]] = (),
+        wall_s: float = 0.0,
+        node: str | None = None,
+        provenance: Mapping[str, Any] | None = None,
+    ) -> None:
+        """A run (re)starts from its checkpoint at env step `step`, in one transaction: what the store holds
+        after `step` goes (the run redoes it), the records the checkpoint carries up to `step` are stored
+        (replacing equal ones; `add_evaluation`'s keywords, and (step, metrics) pairs), and the run is marked
+        running at `step` after `wall_s` training seconds. So a store that lagged behind the checkpoint (a
+        driver killed, a lost WAL) catches up."""
+        with self.transaction() as db:
+            db.execute("DELETE FROM evaluations WHERE run_key = ? AND step > ?", (key, step))
+            db.execute("DELETE FROM train_metrics WHERE run_key = ? AND step > ?", (key, step))
+            for e in evaluations:
+                db.execute(_INSERT_EVALUATION, evaluation_row(key, e))
+            for s, metrics in train_metrics:
+                db.execute(_INSERT_METRICS, metrics_row(key, s, metrics))
+            db.execute("UPDATE runs SET progress_step = ?, wall_s = ? WHERE key = ?", (step, wall_s, key))
+            _mark_running(db, key, node, provenance)
 
     def truncate_after(self, run_key: str, step: int) -> int:
         """Drop what a run recorded after env step `step` (its checkpoint): a resumed run redoes it."""
@@ -360,7 +556,10 @@ class Store:
         if run_key is not None:
             sql, args = sql + " WHERE e.run_key = ?", [run_key]
         rows = []
-        for r in self._db.execute(sql + " ORDER BY r.suite, r.task_id, r.agent, r.seed, e.step", args):
+        with self._guard():
+            found = self._db.execute(sql + " ORDER BY r.suite, r.task_id, r.agent, r.seed, e.step", args)
+            found = found.fetchall()
+        for r in found:
             d = dict(r)
             for k in ("returns", "lengths", "successes"):
                 d[k] = json.loads(d[k]) if d[k] is not None else None
@@ -369,9 +568,10 @@ class Store:
         return rows
 
     def train_metrics(self, run_key: str) -> list[tuple[int, dict[str, float | None]]]:
-        cur = self._db.execute(
-            "SELECT step, metrics FROM train_metrics WHERE run_key = ? ORDER BY step", (run_key,)
-        )
+        with self._guard():
+            cur = self._db.execute(
+                "SELECT step, metrics FROM train_metrics WHERE run_key = ? ORDER BY step", (run_key,)
+            ).fetchall()
         return [(int(s), json.loads(m)) for s, m in cur]
 
 
@@ -408,13 +608,217 @@ def _statements(script: str) -> list[str]:
     return [s.strip() for s in script.split(";") if s.strip()]
 
 
-def _looks_like_sqlite(path: Path) -> bool:
+_INSERT_EVALUATION = """INSERT OR REPLACE INTO evaluations
+    (run_key, step, updates, wall_s, returns, lengths, successes, return_mean, return_std, success_rate,
+     q_bias) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"""
+_INSERT_METRICS = "INSERT OR REPLACE INTO train_metrics (run_key, step, metrics) VALUES (?, ?, ?)"
+
+
+def evaluation_row(run_key: str, e: Mapping[str, Any]) -> tuple[Any, ...]:
+    """The `evaluations` row of one evaluation, `e` holding `add_evaluation`'s keywords (KeyError, TypeError
+    or ValueError when they are malformed: what a resumed checkpoint carries is checked with it)."""
+    returns, lengths, successes = e["returns"], e["lengths"], e.get("successes")
+    if not returns or len(returns) != len(lengths):
+        raise ValueError("an evaluation needs one length per episode return, and at least one episode")
+    n = len(returns)
+    mean = sum(returns) / n
+    std = math.sqrt(sum((r - mean) ** 2 for r in returns) / n)
+    rate = None if successes is None else sum(bool(s) for s in successes) / len(successes)
+    return (
+        run_key,
+        e["step"],
+        e["updates"],
+        e["wall_s"],
+        json.dumps([float(r) for r in returns]),
+        json.dumps([int(x) for x in lengths]),
+        None if successes is None else json.dumps([bool(s) for s in successes]),
+        mean,
+        std,
+        rate,
+        _finite_or_none(e.get("q_bias")),
+    )
+
+
+def metrics_row(run_key: str, step: int, metrics: Mapping[str, float]) -> tuple[Any, ...]:
+    """The `train_metrics` row of one training record (TypeError or ValueError when malformed)."""
+    clean = {k: _finite_or_none(float(v)) for k, v in metrics.items()}
+    return (run_key, step, json.dumps(clean, sort_keys=True))
+
+
+def _mark_running(
+    db: sqlite3.Connection, key: str, node: str | None, provenance: Mapping[str, Any] | None
+) -> None:
+    db.execute(
+        """UPDATE runs SET status = 'running', attempts = attempts + 1,
+               error = NULL, error_step = NULL, started_at = COALESCE(started_at, ?),
+               node = COALESCE(?, node), provenance = COALESCE(?, provenance)
+           WHERE key = ?""",
+        (time.time(), node, json.dumps(dict(provenance), sort_keys=True) if provenance else None, key),
+    )
+
+
+def _check_path(path: Path, *, create: bool) -> None:
+    """Refuse, in one line, a path that cannot be a store: a folder, a device, a file of another format, a
+    missing file (unless `create`, which makes the folder)."""
+    where = str(path)
+    if path.is_dir():
+        raise UsageError(f"store path {where!r} is a directory; give a file such as results.db")
+    if not path.exists():
+        if not create:
+            raise UsageError(f"no store at {where!r}; `viac-bench run` creates it")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"cannot create the store's folder {str(path.parent)!r}: {exc}") from exc
+        return
+    if not stat.S_ISREG(path.stat().st_mode):
+        raise UsageError(
+            f"store path {where!r} is not a regular file (a device?); give a file such as results.db"
+        )
     try:
         with path.open("rb") as f:
             head = f.read(16)
     except OSError as exc:
-        raise UsageError(f"cannot read the store {str(path)!r}: {exc}") from exc
-    return head == b"SQLite format 3\x00" or head == b""
+        raise UsageError(f"cannot read the store {where!r}: {exc}") from exc
+    if head not in (b"SQLite format 3\x00", b""):
+        raise UsageError(f"{where!r} is not a SQLite store (refusing to touch it)")
+
+
+def _read_only_reason(path: Path) -> str | None:
+    """Why a writer could not write the store at `path` (None: it can): a read-only file system, file or
+    folder (SQLite writes its `-wal` and `-shm` beside the store)."""
+    folder = path.parent
+    try:
+        if os.statvfs(folder).f_flag & os.ST_RDONLY:
+            return "its file system is mounted read-only"
+    except OSError:
+        return None
+    if path.exists() and not os.access(path, os.W_OK):
+        return "the file is read-only"
+    if not os.access(folder, os.W_OK):
+        return "its folder is read-only"
+    return None
+
+
+def _lock_writer(path: Path) -> int:
+    """Take the one-writer lock: an exclusive `flock` on the store file itself (created empty if missing),
+    so that every path to the same file meets it. Returns the descriptor that holds it."""
+    why = _read_only_reason(path)
+    if why is not None:
+        raise UsageError(
+            f"the store {str(path)!r} is read-only ({why}); `viac-bench run` writes it: give a writable "
+            "--store (read commands work as they are; `viac-bench backup` copies it)"
+        )
+    try:
+        fd = os.open(path, os.O_RDONLY | (0 if path.exists() else os.O_CREAT), 0o644)
+    except OSError as exc:
+        raise UsageError(f"cannot open the store {str(path)!r}: {exc}") from exc
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError as exc:
+        holder = lock_holder(os.fstat(fd))
+        os.close(fd)
+        raise UsageError(
+            f"another viac-bench run (pid {holder or '?'}) is using the store {str(path)!r}"
+            " (one writer per store file, whatever path or link names it)"
+        ) from exc
+    return fd
+
+
+def lock_holder(st: os.stat_result) -> int | None:
+    """The pid that holds a `flock` on the file `st` describes (Linux' /proc/locks), or None."""
+    try:
+        lines = Path("/proc/locks").read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        fields = line.split()
+        if len(fields) < 6 or fields[1] != "FLOCK":  # "N: -> FLOCK ..." lines are waiters, not holders
+            continue
+        try:
+            major, minor, inode = fields[5].split(":")
+            if (int(major, 16), int(minor, 16), int(inode)) == (
+                os.major(st.st_dev),
+                os.minor(st.st_dev),
+                st.st_ino,
+            ):
+                return int(fields[4])
+        except ValueError:
+            continue
+    return None
+
+
+def writer_active(path: str | Path) -> bool:
+    """Whether a writer (a `viac-bench run`) holds the store at `path` now: read from /proc/locks, which
+    takes no lock; elsewhere a shared `flock` is tried and released, so call it with no SQLite connection to
+    the file open in this process (closing a descriptor of the file drops this process's POSIX locks)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    if Path("/proc/locks").exists():
+        return lock_holder(st) is not None
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+def _connect_read_only(path: Path) -> sqlite3.Connection:
+    """`mode=ro`: SQLite writes nothing (no journal, no -shm unless a writer made one). A WAL store in a
+    folder this process cannot write, with no `-wal` beside it (a writer checkpointed it on close), cannot
+    open its `-shm`: it is opened `immutable`, which is exact since no WAL holds anything more."""
+    uri = path.resolve().as_uri()
+    try:
+        db = sqlite3.connect(f"{uri}?mode=ro", uri=True, isolation_level=None)
+        db.execute("PRAGMA user_version").fetchone()
+        return db
+    except sqlite3.OperationalError as exc:
+        wal = path.with_name(path.name + "-wal")
+        if getattr(exc, "sqlite_errorname", "") != "SQLITE_CANTOPEN" or wal.exists():
+            raise _fault(path, exc, 0.0) from exc
+    except sqlite3.Error as exc:
+        raise _fault(path, exc, 0.0) from exc
+    try:
+        return sqlite3.connect(f"{uri}?immutable=1", uri=True, isolation_level=None)
+    except sqlite3.Error as exc:
+        raise _fault(path, exc, 0.0) from exc
+
+
+def _fault(path: Path, exc: sqlite3.Error, lock_timeout: float) -> FaultError:
+    """SQLite's error as one line that names the store, says what happened to what is stored and how to
+    go on."""
+    where = str(path)
+    name = getattr(exc, "sqlite_errorname", "") or ""
+    msg = one_line(str(exc))
+    if name.startswith("SQLITE_FULL") or "disk is full" in msg:
+        return FaultError(
+            f"the disk holding the store {where!r} is full ({msg}); what was stored before is intact: free "
+            "space and rerun `viac-bench run` to resume"
+        )
+    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in msg:
+        return FaultError(
+            f"the store {where!r} stayed locked by another process for {lock_timeout:g} s ({msg}: a sqlite3 "
+            f"shell or another program holding a write transaction?); nothing stored was lost: end that "
+            f"transaction and rerun to resume ({TIMEOUT_VAR} sets the wait)"
+        )
+    if name.startswith(("SQLITE_CORRUPT", "SQLITE_NOTADB")) or "malformed" in msg:
+        return FaultError(
+            f"the store {where!r} is damaged ({msg}); nothing more was written to it: restore it from a copy "
+            f"(`viac-bench backup` makes one) or salvage it with `sqlite3 {where} .recover`"
+        )
+    if name.startswith("SQLITE_READONLY"):
+        return FaultError(f"the store {where!r} cannot be written ({msg}); give a writable --store")
+    if name.startswith("SQLITE_CANTOPEN"):
+        return FaultError(f"cannot open the store {where!r} ({msg}): its folder or its -wal/-shm files?")
+    return FaultError(f"the store {where!r}: {type(exc).__name__}: {msg}")
 
 
 def _run_row(row: sqlite3.Row) -> RunRow:

@@ -233,9 +233,10 @@ def load(
     if last_k < 1:
         raise UsageError(f"--last-k must be >= 1, got {last_k}")
     path = Path(store_path)
-    with Store(path, create=False) as store:
+    with Store(path, read_only=True) as store:
         rows = store.runs()
         evals = store.evaluations()
+        coverage = store.coverage()
     if not rows:
         raise UsageError(f"the store {str(path)!r} holds no runs; `viac-bench run` fills it")
     suites = sorted({r.suite for r in rows})
@@ -252,8 +253,11 @@ def load(
     excluded: dict[str, int] = {}
     runs = []
     for r in rows:
-        if (r.status != "completed" and not all_runs) or r.key not in by_run:
+        # completed counts only with every evaluation of its budget (a store written before that rule)
+        incomplete = r.status == "completed" and not all_runs and not coverage[r.key].complete
+        if (r.status != "completed" and not all_runs) or r.key not in by_run or incomplete:
             why = r.status if r.status != "completed" or all_runs else "completed, no evaluations"
+            why = "completed, missing evaluations" if incomplete and r.key in by_run else why
             excluded[why] = excluded.get(why, 0) + 1
             continue
         runs.append(Run(r, label(r), _curve(sorted(by_run[r.key], key=lambda e: e["step"]))))

@@ -37,10 +37,16 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+def plain(text: str) -> str:
+    """A name from the store as matplotlib text, shown as written: matplotlib reads a pair of `$` as
+    mathtext (and fails on a lone one), so every `$` is escaped; nothing else in plain text is special."""
+    return text.replace("$", r"\$")
+
+
 def _label(board: Board, agent: str) -> str:
     """The agent's legend label, flagged when it lacks tasks (its curve averages over fewer of them)."""
     missing = len(board.missing_tasks(agent))
-    return agent + (f" ({len(board.tasks) - missing}/{len(board.tasks)} tasks)" if missing else "")
+    return plain(agent) + (f" ({len(board.tasks) - missing}/{len(board.tasks)} tasks)" if missing else "")
 
 
 def _band(ax, x: np.ndarray, rows: np.ndarray, label: str) -> None:
@@ -70,11 +76,11 @@ def learning_curves(board: Board) -> bytes:
             for i, r in enumerate(runs):
                 idx = np.searchsorted(steps, r.curve.steps)
                 rows[i, idx] = r.curve.score(metric)
-            _band(ax, steps, rows, a)
+            _band(ax, steps, rows, plain(a))
         if metric == "success":  # the levels whose first-reach times table 4 reports
             for level in REACH_LEVELS:
                 ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
-        ax.set_title(task, fontsize=9)
+        ax.set_title(plain(task), fontsize=9)
         ax.set_xlabel("env steps")
         ax.set_ylabel("success rate" if metric == "success" else "return")
     for ax in list(axes.flat)[n:]:
@@ -142,7 +148,7 @@ def improvement_bars(board: Board) -> bytes | None:
     err = np.array([[e.value - e.low, e.high - e.value] for e in ests]).T
     ax.barh(y, val, xerr=np.nan_to_num(err), color="tab:blue", alpha=0.7, capsize=3)
     ax.axvline(0.5, color="gray", linestyle="--")
-    ax.set_yticks(y, [f"P({a} > {b})" for a, b in pairs], fontsize=7)
+    ax.set_yticks(y, [plain(f"P({a} > {b})") for a, b in pairs], fontsize=7)
     ax.set_xlim(0, 1)
     ax.set_xlabel("probability of improvement (95% stratified-bootstrap interval)")
     return _png(fig)

@@ -6,7 +6,6 @@ Markdown links the plots by path; HTML embeds them (base64 PNG), so one HTML fil
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import io
 import json
@@ -16,6 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from viac_bench.csvsafe import write_rows
 from viac_bench.leaderboard.tables import BEST, Cell, Table
 
 FORMATS = ("markdown", "csv", "json", "html")
@@ -154,10 +154,7 @@ def csv_doc(tables: list[Table], meta: Mapping[str, Any]) -> str:
     for r in rows:
         fields += [k for k in r if k not in fields]
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
-    writer.writeheader()
-    for r in rows:
-        writer.writerow({k: "" if v is None else v for k, v in r.items()})
+    write_rows(buf, fields, rows)  # cells a spreadsheet would run as formulas are neutralized
     return buf.getvalue()
 
 
