@@ -33,6 +33,7 @@ TRIM_THRESHOLD = 1024 * 1024 * 1024
 TOP_PAD = 256 * 1024 * 1024
 
 ENV_VAR = "VIAC_BENCH_MALLOC"
+CHOICES = ("tuned", "default")
 _state: dict[str, Any] = {}
 
 
@@ -51,9 +52,7 @@ def tune() -> str:
     VIAC_BENCH_MALLOC=default) or `unsupported` (not glibc). Idempotent; safe to call from every run."""
     if "status" in _state:
         return str(_state["status"])
-    choice = os.environ.get(ENV_VAR, "tuned")
-    if choice not in ("tuned", "default"):
-        raise ValueError(f"{ENV_VAR}={choice!r} is not a choice; valid: tuned, default")
+    choice = check()
     libc = _libc()
     if choice == "default":
         status = "default"
@@ -71,6 +70,17 @@ def tune() -> str:
         status = "tuned" if ok else "unsupported"
     _state["status"] = status
     return status
+
+
+def check() -> str:
+    """The choice `VIAC_BENCH_MALLOC` makes (`tuned` when unset); a bad value is a one-line `UsageError`
+    (`viac-bench run` checks it before anything starts)."""
+    from viac_bench.errors import UsageError
+
+    choice = os.environ.get(ENV_VAR, "tuned")
+    if choice not in CHOICES:
+        raise UsageError(f"{ENV_VAR}={choice!r} is not a choice; valid: {', '.join(CHOICES)}")
+    return choice
 
 
 def status() -> str | None:

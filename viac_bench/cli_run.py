@@ -8,13 +8,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import fcntl
 import importlib
 import os
 import sys
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,15 +21,28 @@ from viac_bench.api import PRESETS, Budget, Suite, TaskSpec
 from viac_bench.errors import UsageError
 from viac_bench.store import DEFAULT_STORE, Store
 
+#: The largest count or seed a run takes: SQLite stores integers in 64 bits.
+MAX_INT = 2**63 - 1
+#: The most runs one `viac-bench run` plans (the grid is built in memory before anything starts).
+MAX_RUNS = 100_000
+#: The most episodes one evaluation runs (the paper's protocol uses 10).
+MAX_EVAL_EPISODES = 10_000
+#: `--torch-threads` at most this many times the cores (more only oversubscribes, and far more crashes).
+THREADS_PER_CORE = 4
+
 
 def _positive(name: str, value: int | None) -> None:
     if value is not None and value <= 0:
         raise UsageError(f"{name} must be > 0, got {value}")
+    if value is not None and value > MAX_INT:
+        raise UsageError(f"{name} must be at most 2^63 - 1 (SQLite's integers), got {value}")
 
 
 def parse_seeds(seeds: int | None, seed_list: str | None, default: int) -> list[int]:
     if seeds is not None and seed_list is not None:
         raise UsageError("give --seeds N or --seed-list, not both")
+    if seeds is not None and seeds > MAX_RUNS:
+        raise UsageError(f"--seeds {seeds} plans more runs than one `viac-bench run` takes ({MAX_RUNS:,})")
     if seed_list is not None:
         try:
             out = [int(s) for s in seed_list.split(",") if s.strip()]
@@ -51,7 +62,34 @@ def parse_seeds(seeds: int | None, seed_list: str | None, default: int) -> list[
     bad = [s for s in out if s < 0]
     if bad:
         raise UsageError(f"seeds must be >= 0, got {bad[0]}")
+    big = [s for s in out if s > MAX_INT]
+    if big:
+        raise UsageError(f"seeds must be at most 2^63 - 1 (SQLite's integers), got {big[0]}")
     return out
+
+
+def check_limits(args: argparse.Namespace) -> None:
+    """The flags of `viac-bench run` that `make_plan` does not read, in range (one line each, exit 2)."""
+    import math
+
+    from viac_bench import allocator
+
+    if args.eval_episodes is not None and args.eval_episodes > MAX_EVAL_EPISODES:
+        raise UsageError(f"--eval-episodes must be at most {MAX_EVAL_EPISODES:,}, got {args.eval_episodes}")
+    _positive("--checkpoint-every", args.checkpoint_every)
+    if not (math.isfinite(args.log_every) and args.log_every > 0):
+        raise UsageError(f"--log-every must be a number of seconds > 0, got {args.log_every}")
+    if args.torch_threads is not None:
+        cores = os.cpu_count() or 1
+        if args.executor == "ray" and args.cpus_per_run is not None:  # a run's node may have more cores
+            cores = max(cores, math.ceil(args.cpus_per_run))
+        most = THREADS_PER_CORE * cores
+        if not 1 <= args.torch_threads <= most:
+            raise UsageError(
+                f"--torch-threads must be between 1 and {most} ({THREADS_PER_CORE} x {cores} cores), got "
+                f"{args.torch_threads}"
+            )
+    allocator.check()
 
 
 @dataclasses.dataclass
@@ -109,31 +147,20 @@ def make_plan(args: argparse.Namespace) -> Plan:
     if args.learning_starts is not None:
         if args.learning_starts < 0:
             raise UsageError(f"--learning-starts must be >= 0, got {args.learning_starts}")
+        if args.learning_starts > MAX_INT:
+            raise UsageError(f"--learning-starts must be at most 2^63 - 1, got {args.learning_starts}")
         overrides["learning_starts"] = args.learning_starts
+    check_limits(args)
     default_seeds = suite.presets[preset].seeds
     seeds = parse_seeds(args.seeds, args.seed_list, default_seeds)
+    runs = len(tasks) * len(agents) * len(seeds)
+    if runs > MAX_RUNS:
+        raise UsageError(
+            f"the plan has {runs:,} runs ({len(tasks)} tasks x {len(agents)} agents x {len(seeds)} seeds), "
+            f"more than one `viac-bench run` takes ({MAX_RUNS:,}); split it"
+        )
     her = her_.for_tasks(tasks, getattr(args, "her", None), tasks_named=bool(args.tasks))
     return Plan(suite, tasks, agents, seeds, preset, overrides, her)
-
-
-@contextmanager
-def store_lock(path: Path) -> Iterator[None]:
-    """One driver per store: a second `viac-bench run` on the same store is refused, not interleaved."""
-    lock = path.with_name(path.name + ".lock")
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as exc:
-            other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
-            raise UsageError(
-                f"another viac-bench run (pid {other}) is using the store {str(path)!r}"
-            ) from exc
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
-        yield
-    finally:
-        os.close(fd)
 
 
 def _executor_class(args: argparse.Namespace) -> Any:
@@ -205,8 +232,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     vectorize = _vectorize_seeds(args, plan.agents)
     device = _device(args, plan.agents)
-    with Store(store_path) as store, store_lock(store_path), contextlib.ExitStack() as cleanup:
-        done = {s.key for s in specs if (r := store.run(s.key)) is not None and r.status == "completed"}
+    # The store holds the one-writer lock from here on (every path and link to its file meets it).
+    with Store(store_path) as store, contextlib.ExitStack() as cleanup:
+        coverage = store.coverage([s.key for s in specs])
+        done = {
+            s.key
+            for s in specs
+            if (r := store.run(s.key)) is not None and r.status == "completed" and coverage[s.key].complete
+        }
         todo = [s for s in specs if args.force or s.key not in done]
         checkpoint_dir = (
             Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"

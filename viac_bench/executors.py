@@ -5,8 +5,8 @@ how its events come back and how to tell that its worker died.
 
 A local worker process runs one job (a RunSpec, or a RunGroup of seeds) through
 `viac_bench.runner.execute_job` and sends its events back over a queue; the driver alone writes the store.
-Workers are started with the `spawn` method (no inherited torch or env state), ignore Ctrl-C (the driver asks
-them to stop through an event, so they checkpoint first), and on Linux die with the driver
+Workers are started with the `spawn` method (no inherited torch or env state), ignore Ctrl-C and SIGTERM
+(the driver asks them to stop through an event, so they checkpoint first), and on Linux die with the driver
 (PR_SET_PDEATHSIG): a driver killed with SIGKILL leaves no orphan to race the next `viac-bench run` over the
 same checkpoint.
 """
@@ -26,6 +26,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from viac_bench.errors import Aborted, machine_limit, machine_limit_error
 from viac_bench.runner import Event, Finished, Job, Log, RunOptions, execute_job, members
 
 #: Executors selectable by `viac-bench run --executor`; each value is `module:class`, a class with
@@ -76,6 +77,12 @@ class PoolExecutor(ABC):
             raise ValueError(f"max_retries must be >= 0, got {max_retries}")
         self.workers = workers
         self.max_retries = max_retries
+        self._abort_requested = False
+
+    def abort(self) -> None:
+        """Stop at once (a second Ctrl-C): `run` ends the active runs and raises `Aborted` at its next step.
+        Called from a signal handler: only sets a flag."""
+        self._abort_requested = True
 
     # --- what each executor says ---
 
@@ -116,10 +123,11 @@ class PoolExecutor(ABC):
                     job = waiting.pop(0)
                     keys = {s.key for s in members(job)}
                     owner.update(dict.fromkeys(keys, job.key))
-                    active[job.key] = Attempt(job, 1, self._launch(job, options, 1), keys)
+                    active[job.key] = Attempt(job, 1, self._start(job, options, 1), keys)
                 if self.stopping:
                     waiting.clear()  # never started: the driver marks them interrupted (resumable)
                 for item in self._collect(active, timeout=0.5):
+                    self._check_abort(len(active))
                     if isinstance(item, WorkerDied):
                         yield from self._died(active, item, options)
                         continue
@@ -135,9 +143,27 @@ class PoolExecutor(ABC):
                         yield dataclasses.replace(item, key=key)
                     if attempt is not None and not attempt.unfinished:
                         self._release(active.pop(attempt.spec.key).handle)
+                self._check_abort(len(active))
         finally:
             if active:
                 self._abort([a.handle for a in active.values()])
+
+    def _check_abort(self, active: int) -> None:
+        """Between events (never inside a store write of the driver): raise `Aborted` when asked to."""
+        if self._abort_requested:
+            raise Aborted(
+                f"aborted (asked twice to stop): {active} active job(s) ended at once; what is stored stays, "
+                "and each run resumes from its last checkpoint at the next `viac-bench run`"
+            )
+
+    def _start(self, spec: Job, options: RunOptions, number: int) -> Any:
+        """`_launch`, with the OS refusing a process or a thread said as the machine's limit."""
+        try:
+            return self._launch(spec, options, number)
+        except (OSError, RuntimeError, MemoryError) as exc:
+            if machine_limit(exc) is None:
+                raise
+            raise machine_limit_error(exc, f"starting a worker for {spec.label}") from exc
 
     def _died(self, active: dict[str, Attempt], died: WorkerDied, options: RunOptions) -> Iterator[Event]:
         attempt = active[died.key]
@@ -150,7 +176,7 @@ class PoolExecutor(ABC):
                     f"worker died ({died.why}); attempt {number} of {self.max_retries + 1} resumes from the "
                     "last checkpoint",
                 )
-            attempt.number, attempt.handle = number, self._launch(attempt.spec, options, number)
+            attempt.number, attempt.handle = number, self._start(attempt.spec, options, number)
             return
         del active[died.key]
         tries = f", attempt {attempt.number} of {attempt.number}" if attempt.number > 1 else ""
@@ -172,6 +198,7 @@ def _die_with_parent() -> None:
 def _worker(spec: Job, options: RunOptions, events: Any, stop: Any, parent: int) -> None:
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a `kill` of the whole group: the driver decides
     if os.getppid() != parent:  # the driver died before we got here
         return
     execute_job(spec, options, events.send, stop.is_set)
@@ -251,6 +278,6 @@ class LocalExecutor(PoolExecutor):
     def _abort(self, handles: list[Any]) -> None:
         for worker in handles:
             if worker.proc.is_alive():
-                worker.proc.terminate()
+                worker.proc.kill()  # workers ignore SIGTERM; a checkpoint write is atomic, so SIGKILL is safe
             worker.proc.join(timeout=10)
             worker.reader.close()

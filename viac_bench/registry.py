@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
+from viac_bench import errors
 from viac_bench.errors import DuplicateNameError, PluginLoadError, UnknownNameError, UsageError
 
 T = TypeVar("T")
@@ -123,6 +124,9 @@ class Registry(Generic[T]):
                 assert entry.loader is not None
                 entry.obj = self._check(name, entry.loader())
             except Exception as exc:  # noqa: BLE001 - any plugin failure is isolated and reported
+                # The OS refusing a thread or a process is the machine's limit, never the plugin's failure.
+                if errors.machine_limit(exc) is not None:
+                    raise errors.machine_limit_error(exc, f"loading {self.kind} {name!r}") from exc
                 entry.error = exc
         if entry.error is not None:
             p = entry.provider
