@@ -234,12 +234,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     device = _device(args, plan.agents)
     # The store holds the one-writer lock from here on (every path and link to its file meets it).
     with Store(store_path) as store, contextlib.ExitStack() as cleanup:
-        coverage = store.coverage([s.key for s in specs])
-        done = {
-            s.key
-            for s in specs
-            if (r := store.run(s.key)) is not None and r.status == "completed" and coverage[s.key].complete
-        }
+        done = store.completed([s.key for s in specs])
         todo = [s for s in specs if args.force or s.key not in done]
         checkpoint_dir = (
             Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"

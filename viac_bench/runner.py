@@ -849,14 +849,14 @@ def drive(
         )
     todo = []
     coverage = store.coverage([s.key for s in specs])
+    done = store.completed([s.key for s in specs])
     for s in specs:
+        if s.key in done and not force:
+            summary.skipped.append(s.key)
+            continue
         row = store.run(s.key)
-        if row is not None and row.status == "completed" and not force:
-            if coverage[s.key].complete:
-                summary.skipped.append(s.key)
-                continue
-            if reporter is not None:
-                reporter.message(f"{s.label}: marked completed but {_missing_text(coverage[s.key])}: redone")
+        if row is not None and row.status == "completed" and not force and reporter is not None:
+            reporter.message(f"{s.label}: marked completed but {_missing_text(coverage[s.key])}: redone")
         if force:
             store.reset_run(s.key)
             checkpoint_path(options.checkpoint_dir, s.key).unlink(missing_ok=True)

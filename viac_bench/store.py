@@ -18,7 +18,8 @@ Safety rules (each tested in tests/test_store.py and tests/test_reliability.py):
   is taken before SQLite opens the file and released after SQLite closed it (closing any other descriptor of
   the file would drop SQLite's own POSIX locks).
 - Readers never write: `Store(path, read_only=True)` opens `file:...?mode=ro` (no journal, no schema, no
-  journal-mode switch); a WAL store in a read-only folder whose WAL was checkpointed is read `immutable`.
+  journal-mode switch; beside a WAL store SQLite may create the empty `-wal`/`-shm` any reader needs); a WAL
+  store in a read-only folder whose WAL was checkpointed is read `immutable`.
 - A file that is not viac-bench's (another program's SQLite database, a device, a newer or a negative
   schema version) is refused in one line, untouched.
 - A store is the main file *and* its `-wal`: a writer checkpoints the WAL into the main file when it closes,
@@ -491,6 +492,17 @@ class Store:
         for key, step in found:
             stored.setdefault(key, set()).add(int(step))
         return {key: _coverage(json.loads(b), stored.get(key, set())) for key, b in budgets.items()}
+
+    def completed(self, keys: Sequence[str]) -> set[str]:
+        """The runs of `keys` that are complete: marked completed, and holding every evaluation of their
+        budget (a run marked completed with one missing is not: a store written before that rule)."""
+        coverage = self.coverage(keys)
+        done = set()
+        for key in coverage:
+            row = self.run(key)
+            if row is not None and row.status == "completed" and coverage[key].complete:
+                done.add(key)
+        return done
 
     # --- evaluations ------------------------------------------------------------------------------
     def add_evaluation(
