@@ -31,6 +31,12 @@ def safe_cell(value: Any) -> Any:
 def write_rows(stream: IO[str], fields: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> None:
     """A header and `rows` (missing fields empty, None empty) as CSV with every cell `safe_cell`."""
     writer = csv.DictWriter(stream, fieldnames=list(fields), lineterminator="\n")
+    # csv quotes a cell only for the line terminator's own characters: a bare CR in a cell would end the
+    # row for every reader that takes CR as a line end (spreadsheets, Python's csv). Such a row is quoted
+    # whole; quotes are CSV syntax, so its numbers still read as numbers.
+    quoted = csv.DictWriter(stream, fieldnames=list(fields), lineterminator="\n", quoting=csv.QUOTE_ALL)
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: "" if v is None else safe_cell(v) for k, v in row.items()})
+        cells = {k: "" if v is None else safe_cell(v) for k, v in row.items()}
+        has_cr = any(isinstance(v, str) and "\r" in v for v in cells.values())
+        (quoted if has_cr else writer).writerow(cells)
