@@ -72,8 +72,19 @@ def popen_run(store: Path, *extra: str) -> subprocess.Popen:
     )
 
 
+def read_store(db: Path, sql: str, *args: object) -> list[tuple]:
+    """Rows of `sql` from the store at `db`, opened read-only (it never blocks on a running driver, never
+    writes); none while the store or its tables do not exist yet."""
+    if not db.exists():
+        return []
+    con = sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True)
+    try:
+        return con.execute(sql, args).fetchall()
+    except sqlite3.OperationalError:
+        return []
+    finally:
+        con.close()
+
+
 def eval_steps(db: Path) -> list[int]:
-    con = sqlite3.connect(db)
-    steps = [s for (s,) in con.execute("SELECT step FROM evaluations ORDER BY step")]
-    con.close()
-    return steps
+    return [s for (s,) in read_store(db, "SELECT step FROM evaluations ORDER BY step")]

@@ -209,12 +209,11 @@ def test_a_second_driver_on_the_same_store_is_refused(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     p = popen_run(store, "--steps", "50000")  # still running when the second driver tries (killed below)
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline and not (tmp_path / "r.db.lock").exists():
+        deadline = time.time() + 120
+        while time.time() < deadline and not eval_steps(store):
             time.sleep(0.1)
-        time.sleep(1.0)
         proc = cli("run", *RUN_ARGS, "--store", str(store))
-        assert proc.returncode == 2 and "another viac-bench run" in proc.stderr, proc.stderr
+        assert proc.returncode == 2 and f"another viac-bench run (pid {p.pid})" in proc.stderr, proc.stderr
     finally:
         os.killpg(p.pid, signal.SIGKILL)
         p.wait()
