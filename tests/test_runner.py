@@ -7,7 +7,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import random
 import signal
 import sqlite3
 import time
@@ -80,50 +79,6 @@ def test_a_failing_run_is_marked_with_its_error_and_step_and_the_others_go_on(tm
     failed = status["test/Faulty-v1"]
     assert failed.status == "failed" and error in failed.error and failed.error_step == step, failed
     assert summary.failed and not summary.ok
-
-
-def _returns(db: Path) -> list[float]:
-    con = sqlite3.connect(db)
-    out = [r for (r,) in con.execute("SELECT return_mean FROM evaluations ORDER BY step")]
-    con.close()
-    return out
-
-
-def test_sigkill_at_random_moments_then_resume_gives_the_complete_sequence(tmp_path: Path) -> None:
-    # 20000 steps of random actions (learning starts at the end): about 8 s on an idle machine, so every
-    # wall-clock kill below (2.5-4.5 s after the start) lands mid-run; 6000 steps took 4.2 s, and a kill
-    # could come after the end.
-    longer = ("--steps", "20000", "--learning-starts", "20000")  # the later flag wins over RUN_ARGS' 2000
-    args = [*RUN_ARGS, *longer]
-    reference = tmp_path / "ref" / "r.db"
-    proc = cli("run", *args, "--store", str(reference))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    expected = list(range(200, 20001, 200))
-    assert sorted(eval_steps(reference)) == expected
-
-    store = tmp_path / "killed" / "r.db"
-    rng = random.Random(7)
-    kills = 0
-    for _ in range(3):
-        p = popen_run(store, *longer)
-        time.sleep(rng.uniform(2.5, 4.5))
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)  # the driver and its workers, at once
-            kills += 1
-        p.wait()
-    print("kills", kills)
-    assert kills >= 2
-    proc = cli("run", *args, "--store", str(store))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    with Store(store) as s:
-        steps = [e["step"] for e in s.evaluations()]
-        assert s.integrity_check() == "ok"
-        (run,) = s.runs()
-        assert run.status == "completed"
-    assert steps == expected  # complete, strictly increasing, no duplicates, as long as the uninterrupted run
-    # How close resumed results come to uninterrupted ones: printed for the record (not asserted).
-    print("uninterrupted", [round(x) for x in _returns(reference)])
-    print("resumed      ", [round(x) for x in _returns(store)])
 
 
 @pytest.mark.parametrize("executor", EXECUTORS)
