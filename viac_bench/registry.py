@@ -25,6 +25,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
+from viac_bench import errors
 from viac_bench.errors import DuplicateNameError, PluginLoadError, UnknownNameError, UsageError
 
 T = TypeVar("T")
@@ -221,6 +222,9 @@ class Registry(Generic[T]):
                 assert source.loader is not None
                 source.obj = self._check(entry.name, source.loader())
             except Exception as exc:  # noqa: BLE001 - any plugin failure is isolated and reported
+                # The OS refusing a thread or a process is the machine's limit, never the plugin's failure.
+                if errors.machine_limit(exc) is not None:
+                    raise errors.machine_limit_error(exc, f"loading {self.kind} {name!r}") from exc
                 source.error = exc
         if source.error is not None:
             p = source.provider
