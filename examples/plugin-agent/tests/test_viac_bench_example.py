@@ -10,7 +10,6 @@ import os
 # `conftest` module would shadow tests/conftest.py. Headless MuJoCo must be chosen before mujoco's import.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import dataclasses
 import math
 from typing import Any
 
