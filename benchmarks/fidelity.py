@@ -5,18 +5,25 @@
     python benchmarks/fidelity.py --report        # only print the table from the stored results
 
 Tasks and budgets: Pendulum-v1 15k env steps, InvertedPendulum-v5 30k env steps (the `classic` suite's
-specs, so both libraries see the same wrapped env). Hyperparameters: our defaults (DESIGN.md section 3)
-given to SB3 explicitly (256-256 nets, lr 3e-4, batch 256, gamma 0.99, polyak 0.005; TD3: policy delay 2,
-target noise 0.2 clipped at 0.5, Gaussian exploration noise 0.1; SAC: automatic temperature, target entropy
--|A|), one update per env step, and 1000 random-action steps before learning (both libraries), since the
-default 1e4 would leave Pendulum only 5k updates. The final policy is evaluated deterministically for 10
+specs, so both libraries see the same wrapped env); `--seeds-of TASK:ALGO=N` runs more seeds of one cell.
+Hyperparameters: our defaults (DESIGN.md section 3) given to SB3 explicitly (256-256 nets, lr 3e-4, batch
+256, gamma 0.99, polyak 0.005; TD3: policy delay 2, target noise 0.2 clipped at 0.5, Gaussian exploration
+noise 0.1; SAC: automatic temperature, target entropy -|A|), one update per env step, and 1000
+random-action steps before learning (both libraries), since the default 1e4 would leave Pendulum only 5k
+updates.
+
+Evaluation: every `EVAL_EVERY` env steps (after that step's update) the deterministic policy plays 10
 episodes on a separate env whose episodes are seeded as in `viac_bench.loop` (the same initial states for
-both libraries).
+both libraries and at every evaluation). Each run stores its whole curve. A seed's score is the mean of its
+last `--last-k` evaluations (default 5: the last 4000 env steps), which is less sensitive than the final
+evaluation alone to one transient dip at the scored step.
 
 Each run writes one JSON file under --out, so an interrupted benchmark resumes where it stopped and the two
-libraries can be run at different times. The table prints the mean +- SEM over seeds of the final
-evaluation return, SB3's 95% t-interval of the mean, whether our mean lies inside it, and the p-value of
-Welch's two-sample t-test (ours vs SB3; uses scipy when installed), which also counts our own spread.
+libraries can be run at different times. The table prints, per task and algorithm, the mean +- SEM over
+seeds of both libraries' scores, the difference (ours - SB3) with its 95% Welch interval, the two-sided
+p-value of Welch's t-test, Hedges' g (the difference in pooled standard deviations, small-sample
+corrected) and, since some scores are bimodal (a pole held or dropped), the two-sided Mann-Whitney U
+p-value.
 """
 
 from __future__ import annotations
@@ -26,26 +33,28 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 TASKS: dict[str, int] = {"classic/Pendulum-v1": 15_000, "classic/InvertedPendulum-v1": 30_000}
+ALGOS = ("td3", "sac")
 IMPLS = ("ours-td3", "ours-sac", "sb3-td3", "sb3-sac")
 #: Our agents with `precision=bf16` (bf16 autocast in the update); run only when named in --impls, and
 #: reported in rows of their own against the same SB3 runs.
 BF16_IMPLS = ("oursbf16-td3", "oursbf16-sac")
 SPEC_OF_LIB = {"ours": "{algo}", "oursbf16": "{algo}:precision=bf16"}
 LEARNING_STARTS = 1_000
+EVAL_EVERY = 1_000
 EVAL_EPISODES = 10
-# Student's t quantile 0.975 by degrees of freedom (n - 1), for the 95% interval of a mean of n seeds.
-T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+LAST_K = 5
 
 
-def _run_ours(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
+def _run_ours(algo: str, task_id: str, steps: int, seed: int, eval_every: int) -> dict[str, Any]:
     """One of our runs through the runner's worker path (`viac_bench.runner.execute_run`: the code every
-    `viac-bench run` executes, with its divergence checks), keeping the final evaluation."""
+    `viac-bench run` executes, with its divergence checks), keeping every evaluation."""
     import tempfile
 
     from viac_bench import agentspec, registry
@@ -53,7 +62,7 @@ def _run_ours(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
     from viac_bench.runner import Evaluated, Finished, RunOptions, execute_run, grid
 
     task = registry.get_task(task_id)
-    budget = Budget(steps, steps, EVAL_EPISODES, 1, learning_starts=LEARNING_STARTS)
+    budget = Budget(steps, eval_every, EVAL_EPISODES, 1, learning_starts=LEARNING_STARTS)
     (spec,) = grid("classic", [task], [agentspec.parse(algo)], [seed], lambda t: budget)
     events: list[Any] = []
     with tempfile.TemporaryDirectory() as ckpt:
@@ -61,8 +70,11 @@ def _run_ours(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
     finished = [e for e in events if isinstance(e, Finished)]
     if not finished or finished[-1].status != "completed":
         raise RuntimeError(f"{algo} {task_id} seed {seed} did not complete: {finished}")
-    last = [e.record for e in events if isinstance(e, Evaluated)][-1]
-    return {"returns": last.returns, "final_return": last.mean_return, "q_bias": last.q_bias}
+    evals = [e.record for e in events if isinstance(e, Evaluated)]
+    return {
+        "curve": [{"step": e.step, "returns": e.returns, "mean_return": e.mean_return} for e in evals],
+        "q_bias": evals[-1].q_bias,
+    }
 
 
 def sb3_model(algo: str, env: Any, steps: int, seed: int, learning_starts: int = LEARNING_STARTS) -> Any:
@@ -100,7 +112,7 @@ def sb3_model(algo: str, env: Any, steps: int, seed: int, learning_starts: int =
     return SAC("MlpPolicy", env, ent_coef="auto", target_entropy="auto", **common)
 
 
-def _run_sb3(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
+def _run_sb3(algo: str, task_id: str, steps: int, seed: int, eval_every: int) -> dict[str, Any]:
     import numpy as np
 
     from viac_bench import registry
@@ -108,56 +120,83 @@ def _run_sb3(algo: str, task_id: str, steps: int, seed: int) -> dict[str, Any]:
 
     task = registry.get_task(task_id)
     model = sb3_model(algo, task.make(seed), steps, seed)
-    model.learn(total_timesteps=steps)
-
     eval_env = task.make(eval_reset_seed(seed, 0))
-    returns = []
-    for k in range(EVAL_EPISODES):
-        obs, _ = eval_env.reset(seed=eval_reset_seed(seed, k))
-        total, done = 0.0, False
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, r, terminated, truncated, _ = eval_env.step(action)
-            total += r
-            done = terminated or truncated
-        returns.append(total)
-    return {"returns": returns, "final_return": float(np.mean(returns)), "q_bias": None}
+    curve = []
+    while model.num_timesteps < steps:
+        # learn() in chunks continues the same episode, buffer and counters (reset_num_timesteps=False);
+        # it returns after the chunk's last env step and that step's update, as our loop evaluates.
+        chunk = min(eval_every - model.num_timesteps % eval_every, steps - model.num_timesteps)
+        model.learn(total_timesteps=chunk, reset_num_timesteps=model.num_timesteps == 0)
+        returns = []
+        for k in range(EVAL_EPISODES):
+            obs, _ = eval_env.reset(seed=eval_reset_seed(seed, k))
+            total, done = 0.0, False
+            while not done:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, r, terminated, truncated, _ = eval_env.step(action)
+                total += float(r)
+                done = terminated or truncated
+            returns.append(total)
+        curve.append(
+            {"step": model.num_timesteps, "returns": returns, "mean_return": float(np.mean(returns))}
+        )
+    return {"curve": curve, "q_bias": None}
 
 
-def _job(args: tuple[str, str, int, int, str]) -> str:
-    impl, task_id, steps, seed, out = args
+def _job(args: tuple[str, str, int, int, str, int]) -> str:
+    impl, task_id, steps, seed, out, eval_every = args
     path = _path(out, impl, task_id, seed)
     lock = path.with_suffix(".lock")
     try:  # several invocations may share --out: a run another one has claimed is skipped
         os.close(os.open(lock, os.O_CREAT | os.O_EXCL))
     except FileExistsError:
-        return f"{impl:9s} {task_id:30s} seed {seed}: skipped, claimed by another process ({lock.name})"
+        return f"{impl:12s} {task_id:30s} seed {seed}: skipped, claimed by another process ({lock.name})"
     if path.exists():
         lock.unlink()
-        return f"{impl:9s} {task_id:30s} seed {seed}: already done"
+        return f"{impl:12s} {task_id:30s} seed {seed}: already done"
     import torch
 
     torch.set_num_threads(1)
     lib, algo = impl.split("-")
     t0 = time.perf_counter()
     if lib == "sb3":
-        result = _run_sb3(algo, task_id, steps, seed)
+        result = _run_sb3(algo, task_id, steps, seed, eval_every)
     else:
-        result = _run_ours(SPEC_OF_LIB[lib].format(algo=algo), task_id, steps, seed)
+        result = _run_ours(SPEC_OF_LIB[lib].format(algo=algo), task_id, steps, seed, eval_every)
     wall = time.perf_counter() - t0
-    result.update(impl=impl, task=task_id, steps=steps, seed=seed, wall_s=wall, steps_per_s=steps / wall)
+    result.update(
+        impl=impl,
+        task=task_id,
+        steps=steps,
+        seed=seed,
+        eval_every=eval_every,
+        final_return=result["curve"][-1]["mean_return"],
+        wall_s=wall,
+        steps_per_s=steps / wall,
+    )
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     tmp.replace(path)
     lock.unlink()
-    return f"{impl:9s} {task_id:30s} seed {seed}: final return {result['final_return']:9.2f}  ({wall:.0f} s)"
+    return f"{impl:12s} {task_id:30s} seed {seed}: final return {result['final_return']:9.2f}  ({wall:.0f} s)"
 
 
 def _path(out: str, impl: str, task_id: str, seed: int) -> Path:
     return Path(out) / f"{impl}__{task_id.replace('/', '_')}__{seed}.json"
 
 
-def _stats(values: list[float]) -> tuple[float, float]:
+# --- statistics (pure functions of the per-seed scores) ---------------------------------------------
+
+
+def seed_score(curve: Sequence[dict[str, Any]], last_k: int) -> float:
+    """A run's score: the mean of its last `last_k` evaluations' mean returns."""
+    if len(curve) < last_k:
+        raise ValueError(f"a curve of {len(curve)} evaluations has no last {last_k}")
+    tail = curve[-last_k:]
+    return sum(e["mean_return"] for e in tail) / last_k
+
+
+def mean_sem(values: Sequence[float]) -> tuple[float, float]:
     n = len(values)
     mean = sum(values) / n
     if n < 2:
@@ -166,70 +205,123 @@ def _stats(values: list[float]) -> tuple[float, float]:
     return mean, sd / math.sqrt(n)
 
 
-def report(out: str, seeds: int) -> str:
+def compare(ours: Sequence[float], theirs: Sequence[float]) -> dict[str, float]:
+    """Two samples of per-seed scores: the difference of means (ours - theirs) with its 95% Welch
+    interval, Welch's two-sided p-value, Hedges' g, and the two-sided Mann-Whitney U p-value.
+
+    Where both samples are constant the difference is exact (interval of width 0, p and g undefined: nan)."""
+    from scipy import stats
+
+    n1, n2 = len(ours), len(theirs)
+    m1, m2 = sum(ours) / n1, sum(theirs) / n2
+    v1 = sum((x - m1) ** 2 for x in ours) / (n1 - 1)
+    v2 = sum((x - m2) ** 2 for x in theirs) / (n2 - 1)
+    diff, se2 = m1 - m2, v1 / n1 + v2 / n2
+    nan = float("nan")
+    if se2 == 0:
+        return {"diff": diff, "low": diff, "high": diff, "welch_p": nan, "hedges_g": nan, "mwu_p": nan}
+    df = se2**2 / ((v1 / n1) ** 2 / (n1 - 1) + (v2 / n2) ** 2 / (n2 - 1))  # Welch-Satterthwaite
+    half = float(stats.t.ppf(0.975, df)) * math.sqrt(se2)
+    pooled = math.sqrt(((n1 - 1) * v1 + (n2 - 1) * v2) / (n1 + n2 - 2))
+    g = diff / pooled * (1 - 3 / (4 * (n1 + n2) - 9))  # Hedges' small-sample correction of Cohen's d
+    return {
+        "diff": diff,
+        "low": diff - half,
+        "high": diff + half,
+        "welch_p": float(stats.ttest_ind(ours, theirs, equal_var=False).pvalue),
+        "hedges_g": g,
+        "mwu_p": float(stats.mannwhitneyu(ours, theirs, alternative="two-sided").pvalue),
+    }
+
+
+def load_scores(out: str, impl: str, task_id: str, last_k: int) -> tuple[list[int], list[float], list[float]]:
+    """(seeds, scores, wall seconds) of every stored run of `impl` on `task_id`, by seed."""
+    seeds, scores, walls = [], [], []
+    for p in sorted(Path(out).glob(f"{impl}__{task_id.replace('/', '_')}__*.json")):
+        r = json.loads(p.read_text())
+        if "curve" not in r:
+            raise SystemExit(f"{p}: a run stored without its curve (made before curves were kept); rerun it")
+        seeds.append(int(r["seed"]))
+        scores.append(seed_score(r["curve"], last_k))
+        walls.append(float(r["wall_s"]))
+    order = sorted(range(len(seeds)), key=seeds.__getitem__)
+    return [seeds[i] for i in order], [scores[i] for i in order], [walls[i] for i in order]
+
+
+def report(out: str, last_k: int = LAST_K) -> str:
     lines = [
-        f"final evaluation return, mean +- SEM over seeds ({EVAL_EPISODES} deterministic episodes per seed)",
+        f"score per seed: mean return of its last {last_k} evaluations ({EVAL_EPISODES} deterministic "
+        f"episodes each); mean +- SEM over seeds; diff = ours - SB3 with its 95% Welch interval",
         "",
-        f"{'task':30s} {'algo':8s} {'ours':>20s} {'SB3':>20s} {'SB3 95% CI':>22s} {'inside':>7s} "
-        f"{'Welch p':>7s} {'ours s/run':>10s} {'SB3 s/run':>9s}",
+        f"{'task':28s} {'algo':9s} {'ours':>22s} {'SB3':>22s} {'diff [95% CI]':>28s} {'Welch p':>7s} "
+        f"{'g':>6s} {'MWU p':>6s} {'ours s':>7s} {'SB3 s':>6s}",
     ]
-    rows = [(task_id, algo, mine) for task_id in TASKS for algo in ("td3", "sac") for mine in SPEC_OF_LIB]
-    for task_id, algo, mine in rows:
-        if mine != "ours" and not any(
-            _path(out, f"{mine}-{algo}", task_id, s).exists() for s in range(seeds)
-        ):
-            continue  # a variant not run: no row
-        cells: dict[str, tuple[list[float], list[float]]] = {}
-        for lib in (mine, "sb3"):
-            rets, walls = [], []
-            for seed in range(seeds):
-                p = _path(out, f"{lib}-{algo}", task_id, seed)
-                if p.exists():
-                    r = json.loads(p.read_text())
-                    rets.append(r["final_return"])
-                    walls.append(r["wall_s"])
-            cells[lib] = (rets, walls)
-        (ours, ow), (sb3, sw) = cells[mine], cells["sb3"]
+    per_seed = []
+    for task_id in TASKS:
+        for algo in ALGOS:
+            for mine in SPEC_OF_LIB:
+                seeds, ours, ow = load_scores(out, f"{mine}-{algo}", task_id, last_k)
+                sseeds, sb3, sw = load_scores(out, f"sb3-{algo}", task_id, last_k)
+                if not ours:
+                    continue  # a variant not run: no row
+                label = algo if mine == "ours" else f"{algo}/{mine.removeprefix('ours')}"
+                per_seed.append((task_id, label, seeds, ours, sseeds, sb3))
 
-        def fmt(v: list[float]) -> str:
-            if not v:
-                return "-"
-            m, s = _stats(v)
-            return f"{m:8.1f} +- {s:6.1f} (n={len(v)})"
+                def cell(v: list[float]) -> str:
+                    if not v:
+                        return "-"
+                    m, s = mean_sem(v)
+                    return f"{m:7.1f} +- {s:5.1f} (n={len(v)})"
 
-        ci, inside = "-", "-"
-        if len(sb3) >= 2 and ours:
-            m, s = _stats(sb3)
-            half = T975.get(len(sb3) - 1, 1.96) * s
-            ci = f"[{m - half:8.1f}, {m + half:8.1f}]"
-            inside = "yes" if m - half <= _stats(ours)[0] <= m + half else "NO"
-        welch = "-"
-        if len(sb3) >= 2 and len(ours) >= 2:
-            try:
-                from scipy.stats import ttest_ind
-
-                welch = f"{ttest_ind(ours, sb3, equal_var=False).pvalue:.2f}"
-            except ImportError:
-                pass
-        ot = f"{sum(ow) / len(ow):.0f}" if ow else "-"
-        st = f"{sum(sw) / len(sw):.0f}" if sw else "-"
-        label = algo if mine == "ours" else f"{algo}/{mine.removeprefix('ours')}"
-        lines.append(
-            f"{task_id:30s} {label:8s} {fmt(ours):>20s} {fmt(sb3):>20s} {ci:>22s} {inside:>7s} "
-            f"{welch:>7s} {ot:>10s} {st:>9s}"
-        )
-        incomplete = len(ours) < seeds or len(sb3) < seeds
-        if incomplete:
-            lines[-1] += "  (incomplete)"
+                ci, welch, g, mwu = "-", "-", "-", "-"
+                if len(ours) >= 2 and len(sb3) >= 2:
+                    c = compare(ours, sb3)
+                    ci = f"{c['diff']:7.1f} [{c['low']:7.1f}, {c['high']:7.1f}]"
+                    welch, g, mwu = (f"{c[k]:.2f}" for k in ("welch_p", "hedges_g", "mwu_p"))
+                ot = f"{sum(ow) / len(ow):.0f}" if ow else "-"
+                st = f"{sum(sw) / len(sw):.0f}" if sw else "-"
+                lines.append(
+                    f"{task_id:28s} {label:9s} {cell(ours):>22s} {cell(sb3):>22s} {ci:>28s} {welch:>7s} "
+                    f"{g:>6s} {mwu:>6s} {ot:>7s} {st:>6s}"
+                )
+    lines += ["", "per seed (seed: score):"]
+    for task_id, label, seeds, ours, sseeds, sb3 in per_seed:
+        for lib, ss, vs in (("ours", seeds, ours), ("SB3", sseeds, sb3)):
+            text = ", ".join(f"{s}: {v:.1f}" for s, v in zip(ss, vs, strict=True))
+            lines.append(f"{task_id:28s} {label:9s} {lib:4s} {text}")
     return "\n".join(lines)
+
+
+def _seed_counts(default: int, given: Sequence[str]) -> dict[tuple[str, str], int]:
+    """Seeds per (task, algo): `default`, or N where `--seeds-of TASK:ALGO=N` says so."""
+    counts = {(t, a): default for t in TASKS for a in ALGOS}
+    for item in given:
+        cell, eq, n = item.rpartition("=")
+        task_id, _, algo = cell.rpartition(":")
+        if not eq or (task_id, algo) not in counts or not n.isdigit():
+            raise SystemExit(
+                f"--seeds-of {item!r}: expected TASK:ALGO=N with TASK in {list(TASKS)}, ALGO in {ALGOS}"
+            )
+        counts[(task_id, algo)] = int(n)
+    return counts
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--impls", default=",".join(IMPLS), help=f"comma-separated subset of {IMPLS}")
+    parser.add_argument(
+        "--impls", default=",".join(IMPLS), help=f"comma-separated subset of {IMPLS + BF16_IMPLS}"
+    )
     parser.add_argument("--tasks", default=",".join(TASKS))
-    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per cell (0 .. N-1)")
+    parser.add_argument(
+        "--seeds-of", action="append", default=[], metavar="TASK:ALGO=N", help="more seeds for one cell"
+    )
     parser.add_argument("--only-seeds", help="comma-separated subset of the seeds to run (to split the work)")
+    parser.add_argument(
+        "--steps", type=int, help="override every task's env steps (a quick check of the script)"
+    )
+    parser.add_argument("--eval-every", type=int, default=EVAL_EVERY)
+    parser.add_argument("--last-k", type=int, default=LAST_K, help="evaluations a seed's score averages")
     parser.add_argument("--jobs", type=int, default=2, help="processes at once (one torch thread each)")
     parser.add_argument("--out", default="benchmarks/results/fidelity")
     parser.add_argument("--report", action="store_true", help="only print the table of stored results")
@@ -240,14 +332,16 @@ def main() -> None:
         unknown = sorted(set(impls) - set(IMPLS) - set(BF16_IMPLS))
         if unknown:
             parser.error(f"unknown --impls {unknown}; valid: {', '.join(IMPLS + BF16_IMPLS)}")
-        seeds = [int(x) for x in args.only_seeds.split(",")] if args.only_seeds else range(args.seeds)
+        counts = _seed_counts(args.seeds, args.seeds_of)
+        only = {int(x) for x in args.only_seeds.split(",")} if args.only_seeds else None
         jobs = [
-            (impl, task_id, TASKS[task_id], seed, args.out)
-            for seed in seeds
+            (impl, task_id, args.steps or TASKS[task_id], seed, args.out, args.eval_every)
             for task_id in args.tasks.split(",")
             for impl in impls
-            if not _path(args.out, impl, task_id, seed).exists()
+            for seed in range(counts[(task_id, impl.split("-")[1])])
+            if (only is None or seed in only) and not _path(args.out, impl, task_id, seed).exists()
         ]
+        jobs.sort(key=lambda j: j[3])  # seed-major: every cell gains its seeds at the same pace
         print(f"{len(jobs)} runs to do with {args.jobs} processes", flush=True)
         if args.jobs == 1:
             for j in jobs:
@@ -258,7 +352,7 @@ def main() -> None:
             with mp.get_context("spawn").Pool(args.jobs, maxtasksperchild=1) as pool:
                 for line in pool.imap_unordered(_job, jobs):
                     print(line, flush=True)
-    print(report(args.out, args.seeds), flush=True)
+    print(report(args.out, args.last_k), flush=True)
 
 
 if __name__ == "__main__":
