@@ -32,6 +32,9 @@ from viac_bench.errors import UsageError
         ("vi-sac", "sac+expectile"),
         ("vi-td3:tau=0.9,lr=1e-3", "td3:lr=0.001+expectile:tau=0.9"),
         ("td3+bon:resample=true", "td3+bon:resample=true"),
+        ("vi-td3-bon", "td3+bon:resample=true"),
+        ("vi-td3-bon:n=16", "td3+bon:n=16,resample=true"),
+        ("vi-td3-bon:lr=1e-3,resample=false", "td3:lr=0.001+bon"),
     ],
 )
 def test_canonical(spec, canonical):
@@ -54,6 +57,8 @@ def test_canonical(spec, canonical):
         ("td3+bonn", ["'bonn'", "bon"]),
         ("td3+bon+pg", ["more than one operator"]),
         ("vi-td3+bon", ["vi-td3", "td3+expectile"]),
+        ("vi-td3-bon+pg", ["vi-td3-bon", "td3+bon:n=64,resample=true"]),
+        ("vi-td3-bon:m=3", ["'m'", "bon option"]),
         ("td3:lr", ["'lr'", "KEY=VALUE"]),
         ("", ["empty"]),
     ],
@@ -91,11 +96,47 @@ def test_cli_agent_bad_spec_exits_2_with_one_line(spec, capsys):
     assert err.startswith("viac-bench: error: ") and err.count("\n") == 1
 
 
+def test_aliases_expand_and_the_paper_codes_variant_is_known():
+    """An alias carries operator overrides (`vi-td3-bon` is bon with n=64 and resample); only the aliases
+    marked as the paper's public code name a variant the leaderboard marks."""
+    spec = agentspec.parse("vi-td3-bon")
+    assert (spec.algorithm, spec.operator) == ("td3", "bon")
+    assert spec.operator_config.n == 64 and spec.operator_config.resample is True
+    assert spec.identity() == agentspec.parse("td3+bon:n=64,resample=true").identity()  # same runs, same keys
+    assert agentspec.alias_of("vi-td3-bon:n=16")[0] == "vi-td3-bon" and agentspec.alias_of("td3+bon") is None
+    assert agentspec.paper_code_alias("td3+bon:resample=true") == "vi-td3-bon"
+    assert agentspec.paper_code_alias("td3+bon") is None
+    assert agentspec.paper_code_alias("td3+expectile") is None  # vi-td3 is the definition, not a variant
+    assert agentspec.paper_code_alias("td3+bon:n=16,resample=true") is None  # not what the code ran
+
+
+def test_cli_agent_names_the_alias(capsys):
+    assert main(["agent", "vi-td3-bon"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("alias      vi-td3-bon = td3+bon:n=64,resample=true")
+    assert "spec       td3+bon:resample=true" in text
+    assert main(["agent", "vi-td3-bon", "--format", "json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["spec"] == "td3+bon:resample=true" and out["operator_config"]["resample"] is True
+    assert out["alias"] == {
+        "name": "vi-td3-bon",
+        "means": "td3+bon:n=64,resample=true",
+        "description": agentspec.ALIASES["vi-td3-bon"].description,
+        "paper_code": True,
+    }
+    assert main(["agent", "td3+bon", "--format", "json"]) == 0
+    assert "alias" not in json.loads(capsys.readouterr().out)
+
+
 @pytest.mark.parametrize(("what", "reg"), [("agents", registry.agents), ("operators", registry.operators)])
 def test_cli_lists_builtins_with_their_package(what, reg, capsys):
     assert main(["list", what, "--format", "json"]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
-    assert set(rows) == set(reg.names())
+    aliases = set(agentspec.ALIASES) if what == "agents" else set()
+    assert set(rows) == set(reg.names()) | aliases
+    for name in aliases:
+        assert rows[name]["status"] == "ok" and rows[name]["package"] == "viac-bench (alias)"
+        assert rows[name]["description"].startswith(f"= {agentspec.canonical(name)}: ")
     for name in ("td3", "sac") if what == "agents" else ("none", "expectile", "bon", "pg"):
         assert rows[name]["package"] == "viac-bench-agents" and rows[name]["status"] == "ok"
 

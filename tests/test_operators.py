@@ -141,6 +141,36 @@ def test_bon_ranked_in_bf16_bootstraps_from_the_exact_value_of_a_near_best_candi
     assert torch.all(q_chosen >= q_best - 2**-7 * q_best.abs() - 1e-6)
 
 
+def _min_target_q(agent, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    x = torch.cat([obs, action], -1)
+    return torch.minimum(
+        _plain_mlp(agent.critic_target.net, x, 0), _plain_mlp(agent.critic_target.net, x, 1)
+    )[..., 0]
+
+
+@torch.no_grad()
+def test_bon_resample_is_the_paper_codes_renoised_best_candidate():
+    """The paper's public code (its `sampled_argmax`, here `resample=true`, the alias `vi-td3-bon`): n
+    candidates target actor + clipped noise, the best by min(Q1', Q2'), fresh clipped noise added to that
+    (already noisy) action and clamped to the bounds, and the bootstrap is min(Q1', Q2') at the re-noised
+    action, not the best candidate's own value. Written out with the same draws in the same order."""
+    n = 7
+    agent, batch = _trained(f"vi-td3-bon:n={n}"), _batch()
+    assert agent.operator.config.resample
+    state = _gen(agent).get_state()
+    value = agent.operator.next_value(agent, _lead(agent, batch))[0]
+    _gen(agent).set_state(state)
+    mu = torch.tanh(_plain_mlp(agent.actor_target, batch.next_obs, 0))  # [B, A]
+    noise = (torch.randn((1, n, B, ACT), generator=_gen(agent))[0] * 0.2).clamp(-0.5, 0.5)
+    candidates = (mu + noise).clamp(-1, 1)  # [n, B, A]
+    q = _min_target_q(agent, batch.next_obs.expand(n, B, OBS), candidates)  # [n, B]
+    best = candidates[q.argmax(dim=0), torch.arange(B)]  # [B, A]
+    again = (torch.randn((1, B, ACT), generator=_gen(agent))[0] * 0.2).clamp(-0.5, 0.5)
+    direct = _min_target_q(agent, batch.next_obs, (best + again).clamp(-1, 1))
+    assert torch.allclose(value, direct, atol=1e-5)
+    assert not torch.allclose(value, q.max(dim=0).values, atol=1e-3)  # not the definition's bootstrap
+
+
 @torch.no_grad()
 def test_bon_of_one_is_the_plain_target():
     agent, batch = _trained("td3+bon:n=1"), _batch()
@@ -188,6 +218,26 @@ def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
         for name, v in st.items():
             assert torch.equal(v, opt_after["state"][k][name]), f"actor optimizer state {k}.{name} changed"
     assert all(torch.equal(x, y) for x, y in zip(source, agent.improvement_params(), strict=True))
+
+
+@torch.no_grad()
+def test_pg_target_is_the_td3_target_of_the_improved_copy():
+    """pg's bootstrap: after its k steps, min(Q1', Q2') at the copy's action at s' plus clipped target noise
+    (the paper's definition and its code's `policy_gradient`, both with Q1' as the improvement critic)."""
+    agent, batch = _trained("td3+pg:k=2"), _batch()
+    state = _gen(agent).get_state()
+    value = agent.operator.next_value(agent, _lead(agent, batch))[0]
+    _gen(agent).set_state(state)
+    weights = [p.detach() for p in agent.operator._copy]  # w0, b0, w1, b1, ... as EnsembleMLP.params()
+    x, layers = batch.next_obs, len(weights) // 2
+    for i in range(layers):
+        x = x @ weights[2 * i][0] + weights[2 * i + 1][0][0]
+        x = torch.relu(x) if i < layers - 1 else x
+    noise = (torch.randn((1, B, ACT), generator=_gen(agent))[0] * 0.2).clamp(-0.5, 0.5)
+    direct = _min_target_q(agent, batch.next_obs, (torch.tanh(x) + noise).clamp(-1, 1))
+    assert torch.allclose(value, direct, atol=1e-5)
+    plain = torch.tanh(_plain_mlp(agent.actor_target, batch.next_obs, 0))
+    assert not torch.allclose(value, _min_target_q(agent, batch.next_obs, (plain + noise).clamp(-1, 1)))
 
 
 @pytest.mark.parametrize("algo", ALGORITHMS)

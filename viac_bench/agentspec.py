@@ -5,9 +5,11 @@ Grammar (whitespace ignored)::
     SPEC      := ALGORITHM [":" OVERRIDES] ["+" OPERATOR [":" OVERRIDES]]
     OVERRIDES := KEY "=" VALUE ("," KEY "=" VALUE)*
 
-e.g. ``td3``, ``td3+expectile:tau=0.9``, ``td3:lr=0.001+bon:n=16``, ``sac+pg:k=2``. Aliases name an algorithm
-and an operator at once: ``vi-td3`` = ``td3+expectile``, ``vi-sac`` = ``sac+expectile`` (an alias's overrides
-go to whichever of the two declares the key).
+e.g. ``td3``, ``td3+expectile:tau=0.9``, ``td3:lr=0.001+bon:n=16``, ``sac+pg:k=2``. Aliases (`ALIASES`)
+name an algorithm, an operator and overrides of either at once: ``vi-td3`` = ``td3+expectile``, ``vi-sac`` =
+``sac+expectile``, ``vi-td3-bon`` = ``td3+bon:n=64,resample=true`` (the paper's public code as run).
+Overrides written after an alias (``vi-td3-bon:n=16``) replace the alias's own and, like them, go to
+whichever of the two configs declares the key.
 
 The canonical string is the agent's name in every table: overrides sorted by key, values equal to the default
 left out, values normalized through their type (``lr=1e-3`` and ``lr=0.001`` both print ``lr=0.001``; floats
@@ -30,8 +32,44 @@ from viac_bench import registry
 from viac_bench.api import KEY_OMITS_DEFAULT
 from viac_bench.errors import UnknownNameError, UsageError, ViacError, unknown_name_message
 
-#: Names that stand for an algorithm and an operator together (the paper's names for its headline agents).
-ALIASES: dict[str, tuple[str, str]] = {"vi-td3": ("td3", "expectile"), "vi-sac": ("sac", "expectile")}
+
+@dataclass(frozen=True)
+class Alias:
+    """A name for an algorithm, an operator and overrides of either, written as in a spec."""
+
+    algorithm: str
+    operator: str
+    overrides: str = ""
+    """``KEY=VALUE,...`` as after a ':' in a spec; each key goes to the config (algorithm or operator) that
+    declares it."""
+    description: str = ""
+    paper_code: bool = False
+    """The VIAC paper's public code as it runs, where it differs from the paper's definition: the leaderboard
+    marks the rows of exactly this agent `PAPER_CODE_NOTE` (docs/fidelity.md)."""
+
+    @property
+    def expansion(self) -> str:
+        """The spec the alias stands for, as written here (`canonical(name)` is its canonical string)."""
+        over = ":" + self.overrides if self.overrides else ""
+        return f"{self.algorithm}+{self.operator}{over}"
+
+
+#: Names that stand for an agent spec: the paper's names for its headline agents, and the variants its
+#: public code (github.com/YanivO1123/viac) runs where they differ from the paper's text (docs/fidelity.md).
+ALIASES: dict[str, Alias] = {
+    "vi-td3": Alias("td3", "expectile", description="VI-TD3: TD3 with the expectile critic loss (tau=0.75)"),
+    "vi-sac": Alias("sac", "expectile", description="VI-SAC: SAC with the expectile critic loss (tau=0.75)"),
+    "vi-td3-bon": Alias(
+        "td3",
+        "bon",
+        "n=64,resample=true",
+        description="the paper code's bon (sampled_argmax): bootstrap from the re-noised best of 64",
+        paper_code=True,
+    ),
+}
+
+#: What the leaderboard appends to the row label of an agent that is the paper code's variant.
+PAPER_CODE_NOTE = " (paper code)"
 
 #: The operator a spec without "+OPERATOR" gets; left out of canonical strings.
 DEFAULT_OPERATOR = "none"
@@ -118,15 +156,18 @@ def parse(spec: str) -> AgentSpec:
     op_name, op_over = _split(parts[1], spec) if len(parts) == 2 else (DEFAULT_OPERATOR, {})
 
     if algo_name in ALIASES:
+        alias = ALIASES[algo_name]
         if len(parts) == 2:
-            a, o = ALIASES[algo_name]
             raise UsageError(
-                f"agent spec {spec!r}: alias {algo_name!r} already means {a}+{o}; write {a}+{op_name}"
+                f"agent spec {spec!r}: alias {algo_name!r} already means {alias.expansion}; write "
+                f"{alias.algorithm}+{op_name}"
             )
-        algo_name, op_name = ALIASES[algo_name]
+        own = _split(f"{algo_name}:{alias.overrides}", alias.expansion)[1] if alias.overrides else {}
+        given = {**own, **algo_over}  # the spec's own overrides win
+        algo_name, op_name = alias.algorithm, alias.operator
         algo_fields = {f.name for f in _fields(_plugin("algorithm", algo_name).config)}
-        op_over = {k: v for k, v in algo_over.items() if k not in algo_fields}
-        algo_over = {k: v for k, v in algo_over.items() if k in algo_fields}
+        op_over = {k: v for k, v in given.items() if k not in algo_fields}
+        algo_over = {k: v for k, v in given.items() if k in algo_fields}
 
     algo = _plugin("algorithm", algo_name)
     op = _plugin("operator", op_name)
@@ -141,6 +182,26 @@ def parse(spec: str) -> AgentSpec:
 def canonical(spec: str) -> str:
     """The canonical string of `spec` (see the module docstring)."""
     return parse(spec).canonical
+
+
+def alias_of(spec: str) -> tuple[str, Alias] | None:
+    """`(name, Alias)` when `spec` is written with an alias (as ``vi-td3-bon:n=16`` is), else None."""
+    name = "".join(str(spec).split()).partition("+")[0].partition(":")[0]
+    return (name, ALIASES[name]) if name in ALIASES else None
+
+
+def paper_code_alias(spec: str) -> str | None:
+    """The alias marked `paper_code` whose canonical string is `spec` (a canonical spec), or None: how the
+    leaderboard knows that a row is the paper code's variant. Aliases whose plugins are not installed are
+    skipped."""
+    for name, alias in ALIASES.items():
+        if alias.paper_code:
+            try:
+                if canonical(name) == spec:
+                    return name
+            except ViacError:
+                continue
+    return None
 
 
 def relabel(agent: str, config: dict[str, Any]) -> str:

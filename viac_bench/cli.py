@@ -86,6 +86,29 @@ def _doc_line(obj: Any) -> str:
     return doc.strip().splitlines()[0] if doc.strip() else ""
 
 
+def _alias_rows() -> list[dict[str, Any]]:
+    """`viac-bench list agents`' rows for the aliases (`viac_bench.agentspec.ALIASES`): what each stands for,
+    its canonical spec, and whether its algorithm and operator are installed."""
+    from viac_bench import agentspec
+
+    rows = []
+    for name, alias in agentspec.ALIASES.items():
+        try:
+            status, spec = "ok", agentspec.canonical(name)
+        except ViacError as exc:
+            status, spec = f"error: {exc}", alias.expansion
+        rows.append(
+            {
+                "name": name,
+                "package": "viac-bench (alias)",
+                "version": viac_bench.__version__,
+                "status": status,
+                "description": f"= {spec}: {alias.description}",
+            }
+        )
+    return rows
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     what: str = args.what
     if what in ("agents", "operators"):
@@ -106,6 +129,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
                     "description": _doc_line(loaded[name]) if name in loaded else "",
                 }
             )
+        if what == "agents":
+            rows += _alias_rows()
         _emit(rows, ("name", "package", "version", "status", "description"), args.format)
         return 0
 
@@ -177,9 +202,16 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from viac_bench import agentspec
 
     resolved = agentspec.parse(args.spec).resolved()
+    alias = agentspec.alias_of(args.spec)
     if args.format == "json":
+        if alias is not None:  # not part of `resolved()`, which run keys hash
+            name, a = alias
+            resolved["alias"] = {"name": name, "means": a.expansion, "description": a.description}
+            resolved["alias"]["paper_code"] = a.paper_code
         print(json.dumps(resolved, indent=2))
         return 0
+    if alias is not None:
+        print(f"alias      {alias[0]} = {alias[1].expansion}: {alias[1].description}")
     print(f"spec       {resolved['spec']}")
     print(f"algorithm  {resolved['algorithm']}")
     print(f"operator   {resolved['operator']}")
@@ -200,7 +232,9 @@ def configure_agent(sub: argparse._SubParsersAction) -> None:
         description="Parse an agent spec such as 'td3', 'vi-td3', 'td3+bon:n=16' or 'sac:lr=1e-3+pg:k=2' and "
         "print its canonical string (the agent's name in every table) and all resolved hyperparameters.",
     )
-    p.add_argument("spec", help="ALGORITHM[:KEY=VALUE,...][+OPERATOR[:KEY=VALUE,...]], or vi-td3 / vi-sac")
+    p.add_argument(
+        "spec", help="ALGORITHM[:KEY=VALUE,...][+OPERATOR[:KEY=VALUE,...]], or an alias such as vi-td3-bon"
+    )
     p.add_argument("--format", choices=("table", "json"), default="table")
     p.set_defaults(func=_cmd_agent)
 
