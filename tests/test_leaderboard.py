@@ -431,3 +431,54 @@ def test_bon_runs_stored_under_the_old_bf16_default_keep_their_meaning(tmp_path:
     final = table(build_tables(board), "final")
     assert record(final, agent="td3+bon:rank=bf16")["mean"] == pytest.approx(-300.0)
     assert record(final, agent="td3+bon")["mean"] == pytest.approx(-200.0)
+
+
+def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path) -> None:
+    """Runs of the paper code's best-of-64 (`vi-td3-bon`, which `dmc`'s paper preset runs) reach the board as
+    `td3+bon:resample=true (paper code)`, are tested against `td3` like any bon row, and tables 1 and 2 name
+    the alias; the definition's `td3+bon` is not marked."""
+    from viac_bench import agentspec, registry
+    from viac_bench.runner import grid
+
+    suite = registry.get_suite("dmc")
+    task = suite.task("cheetah-run")
+    finals = {
+        "td3": [100.0, 110.0, 120.0],
+        "vi-td3-bon": [300.0, 310.0, 320.0],
+        "td3+bon": [200.0, 200.0, 210.0],
+    }
+    with Store(tmp_path / "s.db") as store:
+        for agent, scores in finals.items():
+            for seed, final in enumerate(scores):
+                (run,) = grid(
+                    "dmc", [task], [agentspec.parse(agent)], [seed], lambda t: suite.presets["smoke"]
+                )
+                store.upsert_run(
+                    key=run.key,
+                    suite="dmc",
+                    task_id=task.id,
+                    task_version=1,
+                    agent=run.agent,
+                    config=run.config,
+                    seed=seed,
+                    budget=BUDGET,
+                )
+                store.mark_running(run.key)
+                store.finish_run(run.key, "completed")
+                store.add_evaluation(
+                    run.key, step=1000, updates=1000, wall_s=1.0, returns=[final], lengths=[1000]
+                )
+    marked = "td3+bon:resample=true (paper code)"
+    board = load(tmp_path / "s.db")
+    assert board.agents == ["td3", "td3+bon", marked]
+    assert board.baselines == {"td3": None, "td3+bon": "td3", marked: "td3"}
+    tables = build_tables(board)
+    final = table(tables, "final")
+    assert record(final, agent=marked)["mean"] == pytest.approx(310.0)
+    assert record(final, agent=marked)["significant"] and record(final, agent=marked)["baseline"] == "td3"
+    for key in ("final", "normalized"):
+        (note,) = [n for n in table(tables, key).notes if "paper code" in n]
+        assert "td3+bon:resample=true = vi-td3-bon" in note and "docs/fidelity.md" in note
+    # a --baseline spec given without the note finds the marked row
+    assert load(tmp_path / "s.db", baseline="td3+bon:resample=true").baselines["td3"] == marked
+    assert f"| {marked} |" in render("markdown", tables, metadata(board), [])

@@ -101,6 +101,24 @@ def test_none_equals_a_directly_written_sac_target():
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
 @torch.no_grad()
+def test_expectile_keeps_the_plain_target_and_weighs_each_critics_squared_error(algo):
+    """expectile(tau): the algorithm's own target (the same draws give the same bootstrap as `none`), and the
+    critic loss is the sum over critics of mean(|tau - 1[err < 0]| * err^2) (the paper's code: qf1_loss +
+    qf2_loss with its expectile_loss)."""
+    agent, batch = _trained(f"{algo}+expectile:tau=0.8"), _batch()
+    state = _gen(agent).get_state()
+    value = agent.operator.next_value(agent, _lead(agent, batch))
+    _gen(agent).set_state(state)
+    none = registry.operators.get("none")
+    assert torch.equal(value, none.build(none.config()).next_value(agent, _lead(agent, batch)))
+    err = torch.tensor([[0.5, -1.5, 3.0], [1.0, 2.0, -0.5]])  # [critics, B]
+    weights = torch.where(err > 0, 0.8, 0.2)
+    direct = sum((weights[c] * err[c].square()).mean() for c in range(2))
+    assert torch.isclose(agent.operator.critic_loss(err), direct)
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+@torch.no_grad()
 def test_bon_bootstraps_from_the_best_candidate(algo):
     """The paper's definition, exactly: candidates ranked in fp32 (the default `rank=fp32`)."""
     agent, batch = _trained(f"{algo}+bon:n=7"), _batch()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
 from typing import Any
 
@@ -12,7 +13,7 @@ from viac_bench_tasks._builders import gym_env
 
 from viac_bench import registry
 from viac_bench.api import Normalizer, TaskSpec
-from viac_bench.testing import ConformanceError, check_task
+from viac_bench.testing import ConformanceError, check_suite, check_task
 
 SPECS, OWNERS = registry.task_index()
 HEAVY_FAMILIES = {"metaworld"}  # about 4 s per task (MT1 builds 50 goal variations at every make)
@@ -46,6 +47,42 @@ def test_suites_have_the_promised_tasks() -> None:
     }
     assert len(registry.get_suite("sparse").tasks) >= 12
     assert len(registry.get_suite("metaworld").tasks) == 10
+
+
+def test_dmc_paper_compares_the_agents_of_the_papers_table_and_the_rest_the_default() -> None:
+    """`dmc`'s `paper` preset runs what produced the paper's table: the public code's best-of-64 (re-noised,
+    `vi-td3-bon`) where the default comparison has the definition; `--agents` still replaces it, and every
+    other suite and preset compares its `default_agents`."""
+    from viac_bench import agentspec, cli_run
+    from viac_bench.api import DEFAULT_AGENTS
+    from viac_bench.cli import build_parser
+
+    def planned(*argv: str) -> list[str]:
+        return [a.canonical for a in cli_run.make_plan(build_parser().parse_args(["run", *argv])).agents]
+
+    default = [agentspec.canonical(a) for a in DEFAULT_AGENTS]
+    assert "td3+bon" in default
+    assert planned("--suite", "dmc") == [("td3+bon:resample=true" if a == "td3+bon" else a) for a in default]
+    assert planned("--suite", "dmc", "--preset", "quick") == default
+    assert planned("--suite", "dmc", "--agents", "td3+bon:n=64") == ["td3+bon"]
+    for name in registry.suites.names():
+        suite = registry.get_suite(name)
+        for preset in suite.presets:
+            if (name, preset) != ("dmc", "paper"):
+                assert suite.comparison(preset) == suite.default_agents, (name, preset)
+    dmc = registry.get_suite("dmc")
+    assert pickle.loads(pickle.dumps(dmc)).comparison("paper") == dmc.comparison("paper")
+
+
+def test_a_suite_checks_its_per_preset_comparisons() -> None:
+    classic = registry.get_suite("classic")
+    with pytest.raises(ValueError, match="undeclared presets"):
+        dataclasses.replace(classic, preset_agents={"huge": ("td3",)})
+    broken = dataclasses.replace(
+        classic, tasks=classic.tasks[:1], preset_agents={"quick": ("td3", "td3+bonn")}
+    )
+    with pytest.raises(ConformanceError, match=r"preset 'quick' agent 'td3\+bonn'"):
+        check_suite(broken, seed=0, steps=20, compare=5)
 
 
 @pytest.mark.parametrize("suite_name", registry.suites.names())

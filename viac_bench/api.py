@@ -225,17 +225,25 @@ class Suite:
     default_agents: tuple[str, ...] = DEFAULT_AGENTS
     default_preset: str = "paper"
     tags: frozenset[str] = frozenset()
+    preset_agents: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    """Comparisons of single presets, in place of `default_agents` for them (`comparison(preset)`): e.g.
+    `dmc`'s `paper` preset runs the variants of the paper's public code that produced its tables."""
 
     def __post_init__(self) -> None:
         if not _NAME.match(self.name):
             raise ValueError(f"suite name {self.name!r} must be letters, digits, '-', '_' or '.'")
         object.__setattr__(self, "tasks", tuple(self.tasks))
         object.__setattr__(self, "presets", _frozen(self.presets))
+        comparisons = {k: tuple(v) for k, v in self.preset_agents.items()}
+        object.__setattr__(self, "preset_agents", _frozen(comparisons))
         missing = [p for p in PRESETS if p not in self.presets]
         if missing:
             raise ValueError(f"suite {self.name!r} lacks the presets {missing}")
         if self.default_preset not in self.presets:
             raise ValueError(f"suite {self.name!r}: default preset {self.default_preset!r} is not declared")
+        undeclared = sorted(set(self.preset_agents) - set(self.presets))
+        if undeclared:
+            raise ValueError(f"suite {self.name!r}: preset_agents names undeclared presets {undeclared}")
         names = [t.name for t in self.tasks]
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
@@ -248,7 +256,7 @@ class Suite:
 
     def __reduce__(self) -> tuple[Any, ...]:
         fields = {f: getattr(self, f) for f in self.__dataclass_fields__}
-        fields["presets"] = dict(self.presets)
+        fields["presets"], fields["preset_agents"] = dict(self.presets), dict(self.preset_agents)
         return (_rebuild_suite, (fields,))
 
     def task(self, name: str) -> TaskSpec:
@@ -257,6 +265,10 @@ class Suite:
             if name in (t.id, t.name, f"{t.name}-v{t.version}", t.upstream_id):
                 return t
         raise UnknownNameError("task", name, [t.name for t in self.tasks], where=f"in suite {self.name!r}")
+
+    def comparison(self, preset: str) -> tuple[str, ...]:
+        """The agents `viac-bench run` compares under `preset` when none are named."""
+        return tuple(self.preset_agents.get(preset, self.default_agents))
 
     def budget(self, preset: str, task: TaskSpec | str | None = None) -> Budget:
         """The budget of `preset` for `task` (its own override when it has one)."""

@@ -98,7 +98,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
             raise UsageError(
                 f"task {t.id} needs {', '.join(missing)}, which is not installed; install: {t.install}"
             )
-    agents = [agentspec.parse(a) for a in (args.agents or suite.default_agents)]
+    agents = [agentspec.parse(a) for a in (args.agents or suite.comparison(preset))]
     canon = [a.canonical for a in agents]
     dupes = sorted({c for c in canon if canon.count(c) > 1})
     if dupes:

@@ -155,17 +155,21 @@ def _check_task(
 
 def check_suite(suite: Suite, **kwargs: Any) -> None:
     """`check_task` (with `kwargs`) on every task of a suite, plus the suite's own promises: every preset's
-    budget resolves for every task, and the default agents are valid specs of registered agents.
+    budget resolves for every task, and the default agents (and each preset's own comparison,
+    `Suite.preset_agents`) are valid specs of registered agents.
 
     Raises one `ConformanceError` for the whole suite, listing every problem of every task."""
     from viac_bench import agentspec
 
     problems: list[str] = []
-    for spec in suite.default_agents:
-        try:
-            agentspec.parse(spec)
-        except Exception as exc:  # noqa: BLE001 - an unknown or broken agent is one more broken promise
-            problems.append(f"default agent {spec!r}: {type(exc).__name__}: {exc}")
+    comparisons = {"default agent": suite.default_agents}
+    comparisons.update({f"preset {p!r} agent": agents for p, agents in suite.preset_agents.items()})
+    for what, agents in comparisons.items():
+        for spec in agents:
+            try:
+                agentspec.parse(spec)
+            except Exception as exc:  # noqa: BLE001 - an unknown or broken agent is one more broken promise
+                problems.append(f"{what} {spec!r}: {type(exc).__name__}: {exc}")
     for t in suite.tasks:
         for preset in suite.presets:
             try:

@@ -3,7 +3,12 @@
 No action repeat; 1000-step episodes that always end in truncation (the dm_control time limit bootstraps:
 its discount at the last step is 1). Normalizer [0, 1000]: every DMC reward lies in [0, 1] per step (Tassa
 et al. 2018). Budgets (`paper`): 3M env steps, an evaluation every 5000 steps, 20 seeds, as in the VIAC
-paper (Oren et al., arXiv 2406.01423) and its code; 10 evaluation episodes.
+paper (Oren et al., arXiv 2406.01423) and its code; 10 evaluation episodes; learning starts at 10,000 env
+steps (the agents' default: the paper's and its README's commands; the code's scripts default to 5,000).
+
+The `paper` preset's comparison is the one that produced the paper's table, so its best-of-n is the public
+code's variant `vi-td3-bon` (= `td3+bon:n=64,resample=true`; the leaderboard marks it "paper code"); the other
+presets compare the definitions (`viac_bench.api.DEFAULT_AGENTS`). docs/fidelity.md has the differences.
 """
 
 from __future__ import annotations
@@ -56,6 +61,8 @@ _PRESETS = {
     "smoke": Budget(2_000, 1_000, 1, 2, learning_starts=500),
 }
 _SOURCE = "Oren et al. (arXiv 2406.01423) and its code: 3M steps, evaluation every 5000 steps, 20 seeds"
+#: The paper's table as its public code ran it: TD3, VI-TD3 (expectile), the code's best-of-64, SAC, VI-SAC.
+PAPER_COMPARISON = ("td3", "td3+expectile", "vi-td3-bon", "sac", "sac+expectile")
 
 SUITE = Suite(
     name="dmc",
@@ -63,6 +70,7 @@ SUITE = Suite(
     tasks=PAPER_TASKS,
     presets=_PRESETS,
     presets_source=_SOURCE,
+    preset_agents={"paper": PAPER_COMPARISON},
 )
 
 EASY_SUITE = Suite(

@@ -32,7 +32,9 @@ def split_spec(spec: str) -> tuple[str, list[str]]:
 
     A row label's variant suffix (``|her``: see `label`) stays with the algorithm, so
     ``'td3+expectile|her'`` -> ``('td3|her', ['expectile'])``: its baseline is ``td3|her``, not ``td3``.
+    A note after a space (``' (paper code)'``) is for readers only and left out.
     """
+    spec = spec.partition(" ")[0]
     spec, bar, variant = spec.partition("|")
     head, *ops = spec.split("+")
     return head + bar + variant, ops
@@ -57,11 +59,14 @@ def label(run: RunRow) -> str:
     stored when bon ranked in bf16 by default reads ``td3+bon:rank=bf16``), then ``|her`` when it used
     hindsight relabeling with the standard setting (future, k=4) or ``|her:<spec>`` with another
     (``td3+expectile|her:final``), so runs with and without HER are different rows
-    (`viac_bench.her.label_suffix`)."""
-    from viac_bench.agentspec import relabel
+    (`viac_bench.her.label_suffix`); last ``' (paper code)'`` when the agent is the variant of the paper's
+    public code that an alias names (`viac_bench.agentspec.paper_code_alias`: ``td3+bon:resample=true``)."""
+    from viac_bench.agentspec import PAPER_CODE_NOTE, paper_code_alias, relabel
     from viac_bench.her import label_suffix
 
-    return relabel(run.agent, run.config) + label_suffix(run.config.get("her"))
+    spec = relabel(run.agent, run.config)
+    note = PAPER_CODE_NOTE if paper_code_alias(spec) else ""
+    return spec + label_suffix(run.config.get("her")) + note
 
 
 # --- tasks ----------------------------------------------------------------------------------------
@@ -268,6 +273,8 @@ def load(
     info = {t: task_info(t, suite) for t in tasks}
     agents = sorted({r.agent for r in runs}, key=lambda a: (split_spec(a)[0], a != split_spec(a)[0], a))
 
+    if baseline is not None and baseline not in agents:  # a spec given without its label's note
+        baseline = next((a for a in agents if split_spec(a) == split_spec(baseline)), baseline)
     if baseline is not None and baseline not in agents:
         raise UsageError(f"baseline {baseline!r} has no runs in suite {suite!r}; agents: {', '.join(agents)}")
 

@@ -90,6 +90,21 @@ def _final_caption(board: Board) -> str:
     return f"Final performance: {_final_which(board)} of each seed (success rate on success-metric tasks)."
 
 
+def _paper_code_notes(board: Board) -> list[str]:
+    """A note naming the rows marked ``(paper code)`` (`viac_bench.leaderboard.data.label`), if any."""
+    from viac_bench.agentspec import PAPER_CODE_NOTE, paper_code_alias
+
+    marked = [a for a in board.agents if a.endswith(PAPER_CODE_NOTE)]
+    if not marked:
+        return []
+    specs = sorted({a.removesuffix(PAPER_CODE_NOTE).partition("|")[0] for a in marked})  # without |her
+    names = ", ".join(f"{spec} = {paper_code_alias(spec)}" for spec in specs)
+    return [
+        f"{PAPER_CODE_NOTE.strip()}: the variant the paper's public code runs where it differs from the "
+        f"paper's definition ({names}; docs/fidelity.md)."
+    ]
+
+
 def _aggregate_flag(board: Board, agent: str, rows_left_out: int = 0) -> str:
     parts = []
     missing = board.missing_tasks(agent)
@@ -120,6 +135,7 @@ def normalized_score(board: Board) -> Table:
         left_out = int(np.isfinite(m).any(axis=1).sum()) - ms.n
         results.append((a, ms, len(have), _aggregate_flag(board, a, left_out)))
     results.sort(key=lambda x: -x[1].mean if math.isfinite(x[1].mean) else math.inf)
+    t.notes += _paper_code_notes(board)
     for a, ms, ntasks, flag in results:
         t.rows.append(
             [
@@ -182,6 +198,7 @@ def final_performance(board: Board) -> Table:
     no_base = [a for a, b in board.baselines.items() if b is None and split_spec(a)[1]]
     if no_base:
         t.notes.append(f"No baseline in the store for: {', '.join(no_base)} (no test).")
+    t.notes += _paper_code_notes(board)
     return t
 
 

@@ -1,0 +1,60 @@
+"""docs/fidelity.md stays true: the defaults it lists are the agents' defaults, every spec it writes parses,
+every alias is in it with what it means, and every test it cites as pinning a definition exists."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+from conftest import REPO
+
+from viac_bench import agentspec
+
+DOC = (REPO / "docs" / "fidelity.md").read_text()
+
+
+def test_defaults_are_the_definitions() -> None:
+    """The paper's (and TD3's, SAC's) values, as docs/fidelity.md tabulates them."""
+    td3 = agentspec.parse("td3").config
+    assert (td3.hidden, td3.lr, td3.batch_size, td3.gamma, td3.polyak) == ((256, 256), 3e-4, 256, 0.99, 0.005)
+    assert (td3.policy_delay, td3.target_noise, td3.noise_clip, td3.exploration_noise) == (2, 0.2, 0.5, 0.1)
+    assert (td3.buffer_size, td3.learning_starts, td3.replay_ratio, td3.precision) == (
+        10**6,
+        10_000,
+        1.0,
+        "fp32",
+    )
+    sac = agentspec.parse("sac").config
+    assert (sac.hidden, sac.lr, sac.batch_size, sac.gamma, sac.polyak) == ((256, 256), 3e-4, 256, 0.99, 0.005)
+    assert (sac.alpha_init, sac.autotune, sac.target_entropy, sac.learning_starts) == (
+        1.0,
+        True,
+        None,
+        10_000,
+    )
+    assert agentspec.parse("td3+expectile").operator_config.tau == 0.75
+    bon = agentspec.parse("td3+bon").operator_config
+    assert (bon.n, bon.resample, bon.rank) == (64, False, "fp32")
+    assert agentspec.parse("td3+pg").operator_config.k == 1
+
+
+def test_every_alias_is_documented_with_what_it_means() -> None:
+    for name, alias in agentspec.ALIASES.items():
+        row = f"| `{name}` | `{alias.expansion}` | `{agentspec.canonical(name)}` |"
+        assert row in DOC, f"docs/fidelity.md lacks the row for alias {name}: {row}"
+
+
+@pytest.mark.parametrize(
+    "spec", sorted(set(re.findall(r"`((?:td3|sac|vi-[a-z0-9-]+)(?:[:+][^`\s]*)?)`", DOC)))
+)
+def test_every_spec_in_the_doc_parses(spec: str) -> None:
+    agentspec.parse(spec)
+
+
+CITED = sorted(set(re.findall(r"`(tests/\w+\.py)::(\w+)`", DOC)))
+
+
+@pytest.mark.parametrize(("path", "name"), CITED, ids=[f"{p}::{n}" for p, n in CITED])
+def test_every_cited_test_exists(path: str, name: str) -> None:
+    source = (REPO / path).read_text()
+    assert re.search(rf"^def {name}\(", source, re.M), f"{path} has no test {name}"
