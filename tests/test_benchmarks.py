@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import re
 import subprocess
@@ -56,3 +58,61 @@ def test_update_fingerprints_repeat_and_see_a_one_ulp_change(monkeypatch: pytest
 
     monkeypatch.setattr(td3.TD3, "__init__", nudged)
     assert update_hash.fingerprint("td3", [0, 1], updates=3) != first
+
+
+def _fidelity():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import fidelity
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    return fidelity
+
+
+def test_fidelity_scores_seeds_by_their_last_evaluations_and_compares_by_welch():
+    fidelity = _fidelity()
+    curve = [{"step": s, "mean_return": r} for s, r in ((1, -9.0), (2, 1.0), (3, 2.0), (4, 6.0))]
+    assert fidelity.seed_score(curve, 3) == 3.0 and fidelity.seed_score(curve, 1) == 6.0
+    with pytest.raises(ValueError):
+        fidelity.seed_score(curve, 5)
+    ours, theirs = [1.0, 2.0, 3.0, 4.0], [2.0, 4.0, 6.0, 8.0]
+    c = fidelity.compare(ours, theirs)
+    from scipy import stats
+
+    welch = stats.ttest_ind(ours, theirs, equal_var=False)
+    ci = welch.confidence_interval(0.95)
+    assert c["diff"] == -2.5 and c["welch_p"] == pytest.approx(welch.pvalue)
+    assert (c["low"], c["high"]) == (pytest.approx(ci.low), pytest.approx(ci.high))
+    # Hedges' g by hand: pooled SD sqrt((3 * 5/3 + 3 * 20/3) / 6) = sqrt(25/6); d = -2.5 / it; J = 1 - 3/23
+    assert c["hedges_g"] == pytest.approx(-2.5 / (25 / 6) ** 0.5 * (1 - 3 / 23))
+    assert c["mwu_p"] == pytest.approx(stats.mannwhitneyu(ours, theirs, alternative="two-sided").pvalue)
+    same = fidelity.compare([1000.0] * 3, [1000.0] * 4)  # both at a ceiling: the difference is exactly 0
+    assert (same["diff"], same["low"], same["high"]) == (0.0, 0.0, 0.0) and math.isnan(same["welch_p"])
+
+
+def test_fidelity_script_stores_curves_for_both_libraries_and_reports_them(tmp_path: Path):
+    """benchmarks/fidelity.py end to end on a tiny budget (it proves the script works, it measures nothing):
+    every run stores an evaluation every --eval-every steps, SB3's included, and the report scores them."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "fid"
+    cmd = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "fidelity.py"),
+        *("--impls", "ours-td3,sb3-td3", "--tasks", "classic/Pendulum-v1", "--seeds", "2"),
+        *("--steps", "1100", "--eval-every", "550", "--last-k", "2", "--jobs", "1", "--out", str(out)),
+    ]
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=600, env=os.environ | {"MUJOCO_GL": "egl"}
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    episodes = _fidelity().EVAL_EPISODES
+    for impl in ("ours-td3", "sb3-td3"):
+        for seed in (0, 1):
+            run = json.loads((out / f"{impl}__classic_Pendulum-v1__{seed}.json").read_text())
+            assert [e["step"] for e in run["curve"]] == [550, 1100]
+            assert all(len(e["returns"]) == episodes for e in run["curve"])
+            assert run["final_return"] == run["curve"][-1]["mean_return"]
+    row = next(line for line in proc.stdout.splitlines() if line.startswith("classic/Pendulum-v1 "))
+    assert row.count("(n=2)") == 2, row
+    again = subprocess.run([*cmd, "--report"], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and row in again.stdout  # the table comes from the stored runs alone
