@@ -58,3 +58,32 @@ CITED = sorted(set(re.findall(r"`(tests/\w+\.py)::(\w+)`", DOC)))
 def test_every_cited_test_exists(path: str, name: str) -> None:
     source = (REPO / path).read_text()
     assert re.search(rf"^def {name}\(", source, re.M), f"{path} has no test {name}"
+
+
+#: The `quick` budgets whose learning start is 1,000 (docs/fidelity.md, "Learning starts by preset"):
+#: every task of these suites, or only the tasks named.
+QUICK_AT_1000: dict[str, set[str] | None] = {
+    "classic": None,
+    "delayed": None,
+    "sparse": {"robotics/FetchReach-v1"},
+    "multiagent": {"pettingzoo/simple_spread-v1", "pettingzoo/simple_speaker_listener-v1"},
+}
+
+
+@pytest.mark.parametrize(
+    "suite", ["dmc", "dmc-easy", "mujoco", "metaworld", "sparse", "multiagent", "classic", "delayed"]
+)
+def test_learning_starts_by_preset_are_the_documented_ones(suite: str) -> None:
+    """`paper` 10,000 everywhere, `smoke` 500, `quick` 1,000 on the small budgets the table names and the
+    paper's 10,000 elsewhere; a budget without its own value runs the agents' default (10,000)."""
+    from viac_bench import registry
+
+    default = agentspec.parse("td3").config.learning_starts
+    assert default == agentspec.parse("sac").config.learning_starts == 10_000
+    s = registry.get_suite(suite)
+    for task in s.tasks:
+        starts = {p: s.budget(p, task).learning_starts for p in ("paper", "quick", "smoke")}
+        effective = {p: default if v is None else v for p, v in starts.items()}
+        named = QUICK_AT_1000.get(suite, set())
+        quick = 1_000 if suite in QUICK_AT_1000 and (named is None or task.id in named) else 10_000
+        assert effective == {"paper": 10_000, "quick": quick, "smoke": 500}, task.id
