@@ -16,18 +16,23 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_throughput_script_runs_every_measurement_and_prints_its_summary():
-    pytest.importorskip("stable_baselines3")
-    cmd = [
-        sys.executable,
-        str(ROOT / "benchmarks" / "throughput.py"),
-        *("--steps", "1100", "--learning-starts", "1000", "--rounds", "1", "--reps", "3", "--seeds", "2"),
-        *("--tasks", "classic/Pendulum-v1", "--capacity", "2000", "--threads", "1"),
-    ]
+def _run_benchmark(script: str, *args: str) -> subprocess.CompletedProcess[str]:
+    """benchmarks/`script` with `args`, as a user runs it; it must exit 0."""
+    cmd = [sys.executable, str(ROOT / "benchmarks" / script), *args]
     proc = subprocess.run(
         cmd, capture_output=True, text=True, timeout=600, env=os.environ | {"MUJOCO_GL": "egl"}
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_throughput_script_runs_every_measurement_and_prints_its_summary():
+    pytest.importorskip("stable_baselines3")
+    proc = _run_benchmark(
+        "throughput.py",
+        *("--steps", "1100", "--learning-starts", "1000", "--rounds", "1", "--reps", "3", "--seeds", "2"),
+        *("--tasks", "classic/Pendulum-v1", "--capacity", "2000", "--threads", "1"),
+    )
     summary = proc.stdout.strip().splitlines()[-1]
     keys = ["single_td3", "single_sac", "batched2_td3", "bon64_cost", "pg1_cost", "batched2_td3_fp32"]
     values = dict(kv.split("=") for kv in summary.removeprefix("SUMMARY ").split())
@@ -95,16 +100,11 @@ def test_fidelity_script_stores_curves_for_both_libraries_and_reports_them(tmp_p
     every run stores an evaluation every --eval-every steps, SB3's included, and the report scores them."""
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "fid"
-    cmd = [
-        sys.executable,
-        str(ROOT / "benchmarks" / "fidelity.py"),
+    args = [
         *("--impls", "ours-td3,sb3-td3", "--tasks", "classic/Pendulum-v1", "--seeds", "2"),
         *("--steps", "1100", "--eval-every", "550", "--last-k", "2", "--jobs", "1", "--out", str(out)),
     ]
-    proc = subprocess.run(
-        cmd, capture_output=True, text=True, timeout=600, env=os.environ | {"MUJOCO_GL": "egl"}
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = _run_benchmark("fidelity.py", *args)
     episodes = _fidelity().EVAL_EPISODES
     for impl in ("ours-td3", "sb3-td3"):
         for seed in (0, 1):
@@ -114,5 +114,5 @@ def test_fidelity_script_stores_curves_for_both_libraries_and_reports_them(tmp_p
             assert run["final_return"] == run["curve"][-1]["mean_return"]
     row = next(line for line in proc.stdout.splitlines() if line.startswith("classic/Pendulum-v1 "))
     assert row.count("(n=2)") == 2, row
-    again = subprocess.run([*cmd, "--report"], capture_output=True, text=True, timeout=120)
-    assert again.returncode == 0 and row in again.stdout  # the table comes from the stored runs alone
+    again = _run_benchmark("fidelity.py", *args, "--report")
+    assert row in again.stdout  # the table comes from the stored runs alone
