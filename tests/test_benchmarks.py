@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import re
 import subprocess
@@ -14,18 +16,23 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_throughput_script_runs_every_measurement_and_prints_its_summary():
-    pytest.importorskip("stable_baselines3")
-    cmd = [
-        sys.executable,
-        str(ROOT / "benchmarks" / "throughput.py"),
-        *("--steps", "1100", "--learning-starts", "1000", "--rounds", "1", "--reps", "3", "--seeds", "2"),
-        *("--tasks", "classic/Pendulum-v1", "--capacity", "2000", "--threads", "1"),
-    ]
+def _run_benchmark(script: str, *args: str) -> subprocess.CompletedProcess[str]:
+    """benchmarks/`script` with `args`, as a user runs it; it must exit 0."""
+    cmd = [sys.executable, str(ROOT / "benchmarks" / script), *args]
     proc = subprocess.run(
-        cmd, capture_output=True, text=True, timeout=600, env=os.environ | {"MUJOCO_GL": "egl"}
+        cmd, capture_output=True, text=True, timeout=900, env=os.environ | {"MUJOCO_GL": "egl"}
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_throughput_script_runs_every_measurement_and_prints_its_summary():
+    pytest.importorskip("stable_baselines3")
+    proc = _run_benchmark(
+        "throughput.py",
+        *("--steps", "1100", "--learning-starts", "1000", "--rounds", "1", "--reps", "3", "--seeds", "2"),
+        *("--tasks", "classic/Pendulum-v1", "--capacity", "2000", "--threads", "1"),
+    )
     summary = proc.stdout.strip().splitlines()[-1]
     keys = ["single_td3", "single_sac", "batched2_td3", "bon64_cost", "pg1_cost", "batched2_td3_fp32"]
     values = dict(kv.split("=") for kv in summary.removeprefix("SUMMARY ").split())
@@ -59,16 +66,11 @@ def test_update_fingerprints_repeat_and_see_a_one_ulp_change(monkeypatch: pytest
 
 
 def test_time_to_leaderboard_plans_each_setting_as_the_runner_does():
-    cmd = [
-        sys.executable,
-        str(ROOT / "benchmarks" / "time_to_leaderboard.py"),
+    proc = _run_benchmark(
+        "time_to_leaderboard.py",
         *("--suite", "classic", "--preset", "quick", "--tasks", "Pendulum", "--steps", "1200"),
         *("--agents", "td3", "td3+bon:n=4", "--seeds", "3", "--repeats", "1", "--workers", "2"),
-    ]
-    proc = subprocess.run(
-        cmd, capture_output=True, text=True, timeout=600, env=os.environ | {"OMP_WAIT_POLICY": "PASSIVE"}
     )
-    assert proc.returncode == 0, proc.stderr[-3000:]
     rows = {
         line.split()[0]: line.split()
         for line in proc.stdout.splitlines()
@@ -81,19 +83,12 @@ def test_time_to_leaderboard_plans_each_setting_as_the_runner_does():
     assert re.search(r"classic/Pendulum-v1: [\d,]+ env steps/s on one core", proc.stdout), proc.stdout
 
 
-def _script(name: str, *args: str) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, str(ROOT / "benchmarks" / name), *args]
-    return subprocess.run(
-        cmd, capture_output=True, text=True, timeout=900, env=os.environ | {"MUJOCO_GL": "egl"}
-    )
-
-
 TD7_SMALL = "td7:zs_dim=16,encoder_hidden=16,critic_hidden=16,actor_hidden=16,batch_size=32"
 
 
 def test_td7_speed_script_times_td7_beside_td3():
     """Pendulum's 200-step episodes: td7's updates at its episode ends (400, 600) fall inside the window."""
-    proc = _script(
+    proc = _run_benchmark(
         "td7_speed.py",
         *("--steps", "600", "--learning-starts", "200", "--rounds", "1", "--tasks", "classic/Pendulum-v1"),
         *("--agents", "td3:hidden=16x16,batch_size=32", TD7_SMALL),
@@ -106,7 +101,7 @@ def test_td7_speed_script_times_td7_beside_td3():
 
 def test_td7_learning_script_runs_into_a_store_and_reports(tmp_path: Path):
     store = str(tmp_path / "r.db")
-    proc = _script(
+    proc = _run_benchmark(
         "td7_learning.py",
         "run",
         *("--suite", "classic", "--task", "Pendulum", "--steps", "600", "--eval-every", "300"),
@@ -119,3 +114,56 @@ def test_td7_learning_script_runs_into_a_store_and_reports(tmp_path: Path):
     ]
     assert len(table) == 2 and all("(n=1)" in line for line in table), proc.stdout
     assert "evaluated checkpoint" in proc.stdout and "0/0" in proc.stdout  # step 300: the initial networks
+
+
+def _fidelity():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import fidelity
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    return fidelity
+
+
+def test_fidelity_scores_seeds_by_their_last_evaluations_and_compares_by_welch():
+    fidelity = _fidelity()
+    curve = [{"step": s, "mean_return": r} for s, r in ((1, -9.0), (2, 1.0), (3, 2.0), (4, 6.0))]
+    assert fidelity.seed_score(curve, 3) == 3.0 and fidelity.seed_score(curve, 1) == 6.0
+    with pytest.raises(ValueError):
+        fidelity.seed_score(curve, 5)
+    ours, theirs = [1.0, 2.0, 3.0, 4.0], [2.0, 4.0, 6.0, 8.0]
+    c = fidelity.compare(ours, theirs)
+    from scipy import stats
+
+    welch = stats.ttest_ind(ours, theirs, equal_var=False)
+    ci = welch.confidence_interval(0.95)
+    assert c["diff"] == -2.5 and c["welch_p"] == pytest.approx(welch.pvalue)
+    assert (c["low"], c["high"]) == (pytest.approx(ci.low), pytest.approx(ci.high))
+    # Hedges' g by hand: pooled SD sqrt((3 * 5/3 + 3 * 20/3) / 6) = sqrt(25/6); d = -2.5 / it; J = 1 - 3/23
+    assert c["hedges_g"] == pytest.approx(-2.5 / (25 / 6) ** 0.5 * (1 - 3 / 23))
+    assert c["mwu_p"] == pytest.approx(stats.mannwhitneyu(ours, theirs, alternative="two-sided").pvalue)
+    same = fidelity.compare([1000.0] * 3, [1000.0] * 4)  # both at a ceiling: the difference is exactly 0
+    assert (same["diff"], same["low"], same["high"]) == (0.0, 0.0, 0.0) and math.isnan(same["welch_p"])
+
+
+def test_fidelity_script_stores_curves_for_both_libraries_and_reports_them(tmp_path: Path):
+    """benchmarks/fidelity.py end to end on a tiny budget (it proves the script works, it measures nothing):
+    every run stores an evaluation every --eval-every steps, SB3's included, and the report scores them."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "fid"
+    args = [
+        *("--impls", "ours-td3,sb3-td3", "--tasks", "classic/Pendulum-v1", "--seeds", "2"),
+        *("--steps", "1100", "--eval-every", "550", "--last-k", "2", "--jobs", "1", "--out", str(out)),
+    ]
+    proc = _run_benchmark("fidelity.py", *args)
+    episodes = _fidelity().EVAL_EPISODES
+    for impl in ("ours-td3", "sb3-td3"):
+        for seed in (0, 1):
+            run = json.loads((out / f"{impl}__classic_Pendulum-v1__{seed}.json").read_text())
+            assert [e["step"] for e in run["curve"]] == [550, 1100]
+            assert all(len(e["returns"]) == episodes for e in run["curve"])
+            assert run["final_return"] == run["curve"][-1]["mean_return"]
+    row = next(line for line in proc.stdout.splitlines() if line.startswith("classic/Pendulum-v1 "))
+    assert row.count("(n=2)") == 2, row
+    again = _run_benchmark("fidelity.py", *args, "--report")
+    assert row in again.stdout  # the table comes from the stored runs alone

@@ -170,6 +170,24 @@ def _close(a, b, rtol=1e-5):
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
 @torch.no_grad()
+def test_expectile_keeps_the_plain_target_and_weighs_each_critics_squared_error(algo):
+    """expectile(tau): the algorithm's own target (the same draws give the same bootstrap as `none`), and the
+    critic loss is the sum over critics of mean(|tau - 1[err < 0]| * err^2) (the paper's code: qf1_loss +
+    qf2_loss with its expectile_loss)."""
+    agent, batch = _trained(f"{algo}+expectile:tau=0.8"), _batch()
+    state = _gen(agent).get_state()
+    value = agent.operator.next_value(agent, _lead(agent, batch))
+    _gen(agent).set_state(state)
+    none = registry.operators.get("none")
+    assert torch.equal(value, none.build(none.config()).next_value(agent, _lead(agent, batch)))
+    err = torch.tensor([[0.5, -1.5, 3.0], [1.0, 2.0, -0.5]])  # [critics, B]
+    weights = torch.where(err > 0, 0.8, 0.2)
+    direct = sum((weights[c] * err[c].square()).mean() for c in range(2))
+    assert torch.isclose(agent.operator.critic_loss(err), direct)
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+@torch.no_grad()
 def test_bon_bootstraps_from_the_best_candidate(algo):
     """The paper's definition, exactly: candidates ranked by min(Q1', Q2') in fp32 (the default `rank=fp32`);
     the bootstrap is the soft value (the value itself for a deterministic policy) of the best one."""
@@ -201,6 +219,36 @@ def test_bon_ranked_in_bf16_bootstraps_from_the_exact_value_of_a_near_best_candi
     chosen = distance.argmin(dim=-2, keepdim=True)
     q_chosen, q_best = q.gather(-2, chosen).squeeze(-2), q.max(dim=-2).values
     assert bool(torch.all(q_chosen >= q_best - 2**-7 * q_best.abs() - 1e-6 * scale))
+
+
+def _min_target_q(agent, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    x = torch.cat([obs, action], -1)
+    return torch.minimum(
+        _plain_mlp(agent.critic_target.net, x, 0), _plain_mlp(agent.critic_target.net, x, 1)
+    )[..., 0]
+
+
+@torch.no_grad()
+def test_bon_resample_is_the_paper_codes_renoised_best_candidate():
+    """The paper's public code (its `sampled_argmax`, here `resample=true`, the alias `vi-td3-bon`): n
+    candidates target actor + clipped noise, the best by min(Q1', Q2'), fresh clipped noise added to that
+    (already noisy) action and clamped to the bounds, and the bootstrap is min(Q1', Q2') at the re-noised
+    action, not the best candidate's own value. Written out with the same draws in the same order."""
+    n = 7
+    agent, batch = _trained(f"vi-td3-bon:n={n}"), _batch()
+    assert agent.operator.config.resample
+    state = _gen(agent).get_state()
+    value = agent.operator.next_value(agent, _lead(agent, batch))[0]
+    _gen(agent).set_state(state)
+    mu = torch.tanh(_plain_mlp(agent.actor_target, batch.next_obs, 0))  # [B, A]
+    noise = (torch.randn((1, n, B, ACT), generator=_gen(agent))[0] * 0.2).clamp(-0.5, 0.5)
+    candidates = (mu + noise).clamp(-1, 1)  # [n, B, A]
+    q = _min_target_q(agent, batch.next_obs.expand(n, B, OBS), candidates)  # [n, B]
+    best = candidates[q.argmax(dim=0), torch.arange(B)]  # [B, A]
+    again = (torch.randn((1, B, ACT), generator=_gen(agent))[0] * 0.2).clamp(-0.5, 0.5)
+    direct = _min_target_q(agent, batch.next_obs, (best + again).clamp(-1, 1))
+    assert torch.allclose(value, direct, atol=1e-5)
+    assert not torch.allclose(value, q.max(dim=0).values, atol=1e-3)  # not the definition's bootstrap
 
 
 @torch.no_grad()
@@ -247,6 +295,26 @@ def test_pg_improves_its_copy_and_leaves_the_actor_alone(algo):
     copy_params = [p.detach().clone() for p in improved[-1]]
     agent.load_state_dict(state)
     assert loss(copy_params) < before
+
+
+@torch.no_grad()
+def test_pg_target_is_the_td3_target_of_the_improved_copy():
+    """pg's bootstrap: after its k steps, min(Q1', Q2') at the copy's action at s' plus clipped target noise
+    (the paper's definition and its code's `policy_gradient`, both with Q1' as the improvement critic)."""
+    agent, batch = _trained("td3+pg:k=2"), _batch()
+    state = _gen(agent).get_state()
+    value = agent.operator.next_value(agent, _lead(agent, batch))[0]
+    _gen(agent).set_state(state)
+    weights = [p.detach() for p in agent.operator._copy]  # w0, b0, w1, b1, ... as EnsembleMLP.params()
+    x, layers = batch.next_obs, len(weights) // 2
+    for i in range(layers):
+        x = x @ weights[2 * i][0] + weights[2 * i + 1][0][0]
+        x = torch.relu(x) if i < layers - 1 else x
+    noise = (torch.randn((1, B, ACT), generator=_gen(agent))[0] * 0.2).clamp(-0.5, 0.5)
+    direct = _min_target_q(agent, batch.next_obs, (torch.tanh(x) + noise).clamp(-1, 1))
+    assert torch.allclose(value, direct, atol=1e-5)
+    plain = torch.tanh(_plain_mlp(agent.actor_target, batch.next_obs, 0))
+    assert not torch.allclose(value, _min_target_q(agent, batch.next_obs, (plain + noise).clamp(-1, 1)))
 
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
