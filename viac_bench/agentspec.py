@@ -7,7 +7,8 @@ Grammar (whitespace ignored)::
 
 e.g. ``td3``, ``td3+expectile:tau=0.9``, ``td3:lr=0.001+bon:n=16``, ``sac+pg:k=2``. Aliases (`ALIASES`)
 name an algorithm, an operator and overrides of either at once: ``vi-td3`` = ``td3+expectile``, ``vi-sac`` =
-``sac+expectile``, ``vi-td7`` = ``td7+expectile``, ``vi-td3-bon`` = ``td3+bon:n=64,resample=true`` (the paper's public code as run).
+``sac+expectile``, ``vi-td7`` = ``td7+expectile``, ``vi-td3-bon`` = ``td3+bon:n=64,resample=true`` (the
+paper's public code as run).
 Overrides written after an alias (``vi-td3-bon:n=16``) replace the alias's own and, like them, go to
 whichever of the two configs declares the key.
 
