@@ -188,7 +188,7 @@ def test_the_readmes_first_command_is_the_learning_job_it_describes() -> None:
     args = build_parser().parse_args(shlex.split(run)[1:])
     plan = make_plan(args)
     assert [t.id for t in plan.tasks] == ["classic/Pendulum-v1"] and plan.seeds == [0, 1]
-    assert [a.canonical for a in plan.agents] == ["td3", "td3+expectile"] and args.vectorize_seeds == 2
+    assert [a.canonical for a in plan.agents] == ["td3", "td3+expectile"] and args.vectorize_seeds == "2"
     budget = plan.budget_for(plan.tasks[0])
     assert (budget.steps, budget.learning_starts, budget.eval_every) == (10_000, 1_000, 1_000)
     assert "4 runs, 40,000 env steps, 2 jobs of 2 seeds" in readme
