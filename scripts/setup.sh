@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Sets up .venv for a newcomer or CI: torch first and alone (the CPU wheel; any other spec would pull a
 # multi-GB CUDA build), then the pinned env stack (constraints.txt) and the three distributions, editable
-# (the root one with its `ray` extra, so the tests of `--executor ray` run too), and the example third-party
+# (the root one with its `ray`, `tensorboard` and `wandb` extras, so the tests of `--executor ray` and of
+# `--track` run too; a user installs them only when asked for), and the example third-party
 # plugin (examples/plugin-agent), so the tests of the plugin path run against a really installed package.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,6 +15,6 @@ export PYTHONWARNINGS="ignore:Editable installation:UserWarning"
 python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip 'setuptools>=77'
 .venv/bin/python -m pip install -q torch==2.13.0
-.venv/bin/python -m pip install -q -c constraints.txt -e '.[dev,ray]' -e 'tasks[all]' -e 'agents[bench]' \
+.venv/bin/python -m pip install -q -c constraints.txt -e '.[dev,ray,tensorboard,wandb]' -e 'tasks[all]' -e 'agents[bench]' \
     -e examples/plugin-agent
 .venv/bin/python -m pip check

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import dataclasses
 import fcntl
 import importlib
@@ -24,6 +25,7 @@ from viac_bench import registry
 from viac_bench.api import PRESETS, Budget, Suite, TaskSpec
 from viac_bench.errors import UsageError
 from viac_bench.store import DEFAULT_STORE, Store
+from viac_bench.tracking import TRACKERS
 
 
 def _positive(name: str, value: int | None) -> None:
@@ -249,12 +251,44 @@ def _device(args: argparse.Namespace, agents: Sequence[Any]) -> str:
     return device
 
 
+def resolve_args(args: argparse.Namespace) -> dict[str, Any]:
+    """Complete `run`'s flags in place: the command line's, else the --config file's, else `DEFAULTS`.
+    Returns the values the file gave (by destination, as the file spells them), for error messages."""
+    from viac_bench import experiment
+
+    origin: dict[str, Any] = {}
+    if args.config is not None:
+        values, raw = experiment.read(args.config, add_arguments)
+        seeds_given = args.seeds is not None or args.seed_list is not None  # one seed flag replaces the other
+        for dest, value in values.items():
+            if getattr(args, dest) is None and not (dest in ("seeds", "seed_list") and seeds_given):
+                setattr(args, dest, value)
+                origin[dest] = raw[dest]
+    for dest, default in DEFAULTS.items():
+        if getattr(args, dest) is None:
+            setattr(args, dest, copy.copy(default))
+    if args.suite is None:
+        raise UsageError('--suite is required (or suite = "NAME" in the --config file)')
+    return origin
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    from viac_bench import runner
+    from viac_bench import experiment
+
+    origin = resolve_args(args)
+    try:
+        return _run(args)
+    except UsageError as exc:  # name the file's key when its value was the bad one
+        raise UsageError(experiment.blame(str(exc), origin, args.config)) from None
+
+
+def _run(args: argparse.Namespace) -> int:
+    from viac_bench import runner, tracking
     from viac_bench.progress import make_reporter, probe_eta
 
     plan = make_plan(args)
     executor_class = _executor_class(args)
+    trackers = tracking.check(args.track)
     store_path = Path(args.store)
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     vectorize_flag = _vectorize_seeds(args, plan.agents)
@@ -300,10 +334,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         )
         groups = [[s.key for s in runner.members(job)] for job in jobs]
         reporter = make_reporter(todo, interval=args.log_every, stream=sys.stdout, groups=groups)
+        tracker = tracking.Tracking(trackers, store_path.parent, reporter.message)
         t0 = time.time()
         try:
-            summary = runner.drive(specs, store, executor, options, force=args.force, reporter=reporter)
+            summary = runner.drive(
+                specs, store, executor, options, force=args.force, reporter=reporter, tracker=tracker
+            )
         finally:
+            tracker.close()
             reporter.close()
         _print_summary(summary, specs, time.time() - t0)
         return 0 if summary.ok else 1
@@ -333,10 +371,40 @@ def configure(sub: argparse._SubParsersAction) -> None:
         help="run a suite x agents x seeds into the store (resumes what is unfinished)",
         description=(
             "Run every (task, agent, seed) of a suite, storing every evaluation. Completed runs are skipped "
-            "(--force reruns them); unfinished ones resume from their last checkpoint."
+            "(--force reruns them); unfinished ones resume from their last checkpoint. Every flag can also "
+            "be a key of a TOML experiment file (--config FILE); flags given here override the file's."
         ),
     )
-    p.add_argument("--suite", required=True, help="suite name (see `viac-bench list suites`)")
+    p.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        help="an experiment file: keys are these flags without their dashes (eval-every = 1000, "
+        'agents = ["td3", "sac"], force = true); the command line overrides them',
+    )
+    add_arguments(p)
+    p.set_defaults(func=_cmd_run)
+
+
+#: The defaults of the flags whose parser default is None, so that a flag given on the command line can be
+#: told from one left out (and override an experiment file's value): filled in by `resolve_args`.
+DEFAULTS: dict[str, Any] = {
+    "executor": "local",
+    "vectorize_seeds": "auto",
+    "device": "auto",
+    "max_retries": 2,
+    "store": str(DEFAULT_STORE),
+    "log_every": 30.0,
+    "force": False,
+    "no_probe": False,
+    "keep_checkpoints": False,
+    "track": [],
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """`run`'s flags (also an experiment file's keys: `viac_bench.experiment`). Every default is None;
+    what a flag left out means is `DEFAULTS` (or the help's words)."""
+    p.add_argument("--suite", help="suite name (see `viac-bench list suites`); required, here or in --config")
     p.add_argument("--tasks", nargs="+", metavar="TASK", help="only these tasks (id or short name)")
     p.add_argument(
         "--agents", nargs="+", metavar="SPEC", help="agent specs (default: the suite's comparison)"
@@ -372,10 +440,9 @@ def configure(sub: argparse._SubParsersAction) -> None:
         metavar="T",
         help="torch threads per worker (default: cores/W; ray: the CPUs a run holds)",
     )
-    p.add_argument("--executor", default="local", help="where runs execute: local (default) or ray")
+    p.add_argument("--executor", help="where runs execute: local (default) or ray")
     p.add_argument(
         "--vectorize-seeds",
-        default="auto",
         metavar="S|auto",
         help="train up to S seeds of the same (task, agent) in one process, their networks batched on a "
         "leading axis (each seed is still its own run in the store); default auto: as many as keep every "
@@ -383,14 +450,12 @@ def configure(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--device",
-        default="auto",
         help="torch device of training: auto (default: CUDA when torch sees a GPU, else the CPU), cpu, cuda, "
         "cuda:N; not part of a run's identity, recorded in its provenance",
     )
     p.add_argument(
         "--max-retries",
         type=int,
-        default=2,
         metavar="N",
         help="restart a run whose worker died (SIGKILL, OOM, a lost node) from its last checkpoint up to N "
         "times before marking it failed (default 2)",
@@ -403,13 +468,25 @@ def configure(sub: argparse._SubParsersAction) -> None:
     )
     ray.add_argument("--cpus-per-run", type=float, metavar="C", help="CPUs each run holds (default 1)")
     ray.add_argument("--gpus-per-run", type=float, metavar="G", help="GPUs each run holds (default 0)")
-    p.add_argument("--store", default=str(DEFAULT_STORE), help=f"results file (default {DEFAULT_STORE})")
+    p.add_argument("--store", help=f"results file (default {DEFAULT_STORE})")
     p.add_argument("--checkpoint-dir", help="checkpoint folder (default: checkpoints/ beside the store)")
     p.add_argument("--checkpoint-every", type=int, metavar="N", help="env steps between checkpoints")
-    p.add_argument("--keep-checkpoints", action="store_true", help="keep completed runs' last checkpoints")
-    p.add_argument("--force", action="store_true", help="rerun completed runs (their results are replaced)")
-    p.add_argument("--no-probe", action="store_true", help="skip the timing probe behind the ETA")
     p.add_argument(
-        "--log-every", type=float, default=30.0, metavar="S", help="seconds between log lines (non-TTY)"
+        "--keep-checkpoints", action="store_true", default=None, help="keep completed runs' last checkpoints"
     )
-    p.set_defaults(func=_cmd_run)
+    p.add_argument(
+        "--force", action="store_true", default=None, help="rerun completed runs (their results are replaced)"
+    )
+    p.add_argument(
+        "--no-probe", action="store_true", default=None, help="skip the timing probe behind the ETA"
+    )
+    p.add_argument(
+        "--log-every", type=float, metavar="S", help="seconds between log lines (non-TTY; default 30)"
+    )
+    p.add_argument(
+        "--track",
+        action="append",
+        choices=TRACKERS,
+        help="also log every run's training metrics, evaluations and config to tensorboard (event files) "
+        "or wandb (offline unless WANDB_MODE says otherwise), under the store's folder; repeatable",
+    )

@@ -552,6 +552,13 @@ class Reporter(Protocol):
     def message(self, text: str) -> None: ...
 
 
+class Tracker(Protocol):
+    """Sees every event after the store has it (`viac_bench.tracking`: TensorBoard, W&B); never writes the
+    store."""
+
+    def event(self, spec: RunSpec, event: Event) -> None: ...
+
+
 def drive(
     specs: Sequence[RunSpec],
     store: Any,
@@ -560,8 +567,10 @@ def drive(
     *,
     force: bool = False,
     reporter: Reporter | None = None,
+    tracker: Tracker | None = None,
 ) -> Summary:
-    """Record the plan, run what is not complete (everything with `force`), and store what comes back."""
+    """Record the plan, run what is not complete (everything with `force`), and store what comes back (then
+    show it to the reporter and the tracker)."""
     summary = Summary()
     by_key = {s.key: s for s in specs}
     for s in specs:
@@ -609,6 +618,8 @@ def drive(
                 pending.discard(event.key)
             if reporter is not None:
                 reporter.event(by_key[event.key], event)
+            if tracker is not None:
+                tracker.event(by_key[event.key], event)
     finally:
         if in_main:
             signal.signal(signal.SIGINT, previous)

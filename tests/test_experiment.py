@@ -1,0 +1,184 @@
+"""Experiment files: `viac-bench run --config FILE.toml`, its keys the flags', the command line overriding
+the file, bad keys and values refused in one line; the published boards' files plan the boards' runs."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import textwrap
+from pathlib import Path
+
+import pytest
+from conftest import REPO, cli
+
+from viac_bench import cli as cli_module
+from viac_bench import runner
+from viac_bench.agentspec import relabel
+from viac_bench.cli_run import make_plan, resolve_args
+from viac_bench.store import Store
+
+TINY = """\
+suite = "classic"
+tasks = ["Pendulum"]
+agents = ["td3"]
+seeds = 2
+steps = 300
+learning-starts = 100
+eval-every = 150
+eval_episodes = 3
+workers = 1
+torch-threads = 1
+no-probe = true
+"""
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "experiment.toml"
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def _args(*argv: str):
+    args = cli_module.build_parser().parse_args(["run", *argv])
+    resolve_args(args)
+    return args
+
+
+def test_a_config_file_runs_end_to_end_with_the_command_line_overriding_it(tmp_path: Path) -> None:
+    config = _write(tmp_path, TINY + f"store = {str(tmp_path / 'file.db')!r}\n")
+    store = tmp_path / "flag.db"
+    # The file says seeds 0 and 1, three episodes per evaluation and file.db; the command line says otherwise.
+    proc = cli(
+        "run", "--config", str(config), "--seed-list", "1", "--eval-episodes", "1", "--store", str(store)
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "plan: 1 runs (1 tasks x 1 agents x 1 seeds, preset paper), 300 env steps" in proc.stdout
+    assert not (tmp_path / "file.db").exists()
+    with Store(store) as s:
+        (run,) = s.runs()
+        evals = s.evaluations()
+    assert (run.task_id, run.agent, run.seed, run.status) == ("classic/Pendulum-v1", "td3", 1, "completed")
+    assert run.budget["steps"] == 300 and run.budget["learning_starts"] == 100
+    assert [(e["step"], e["episodes"]) for e in evals] == [(150, 1), (300, 1)]
+
+
+def test_the_file_gives_what_the_flags_give_and_the_command_line_wins(tmp_path: Path) -> None:
+    extra = 'seed-list = [3, 5]\nforce = true\ntrack = "tensorboard"\n'
+    config = _write(tmp_path, TINY.replace("seeds = 2\n", "") + extra)
+    from_file = _args("--config", str(config))
+    as_flags = _args(
+        *(
+            "--suite",
+            "classic",
+            "--tasks",
+            "Pendulum",
+            "--agents",
+            "td3",
+            "--seed-list",
+            "3,5",
+            "--steps",
+            "300",
+        ),
+        *("--learning-starts", "100", "--eval-every", "150", "--eval-episodes", "3", "--workers", "1"),
+        *("--torch-threads", "1", "--no-probe", "--force", "--track", "tensorboard"),
+    )
+    assert vars(from_file) | {"config": None} == vars(as_flags)
+    plan = make_plan(from_file)
+    assert plan.seeds == [3, 5] and plan.budget_for(plan.tasks[0]).eval_episodes == 3
+
+    over = _args("--config", str(config), "--seeds", "1", "--steps", "600", "--track", "wandb")
+    plan = make_plan(over)
+    assert plan.seeds == [0] and plan.budget_for(plan.tasks[0]).steps == 600 and over.track == ["wandb"]
+    assert (over.executor, over.store, over.max_retries) == ("local", "viac-results/results.db", 2)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("stpes = 300", "unknown key 'stpes' (did you mean 'steps'?); valid: agents, checkpoint-dir, "),
+        ('preset = "fast"', "key preset: invalid choice: 'fast' (choose from 'paper', 'quick', 'smoke')"),
+        ("steps = -5", "--steps must be > 0, got -5 (set in {file}: steps = -5)"),
+        ('steps = "many"', "key steps: invalid int value: 'many'"),
+        ("steps = 1.5", "key steps: invalid int value: '1.5'"),
+        ("steps = true", "steps = true: expected a string or a number"),
+        ('force = "yes"', 'force = "yes": expected true or false'),
+        ("tasks = []", "tasks = []: expected a list of one value or more"),
+        ("agents = [[1]]", "agents = [[1]]: expected a list of strings"),
+        ('agents = ["td4"]', "unknown algorithm 'td4'"),
+        (
+            'track = ["tensorbord"]',
+            "key track: invalid choice: 'tensorbord' (choose from 'tensorboard', 'wandb')",
+        ),
+        ('executor = "slurm"', "unknown executor 'slurm'; valid: local, ray"),
+        (
+            'vectorize-seeds = "many"',
+            "--vectorize-seeds 'many' is not a number; valid: auto or an integer >= 1",
+        ),
+        ("seed-list = [0, 0]", "--seed-list '0,0' repeats a seed (set in {file}: seed-list = [0, 0])"),
+        ("seed-list = [0]\nseeds = 2", "key seeds: not allowed with key seed-list"),
+        ("eval-every = 10\neval_every = 20", "'eval-every' and 'eval_every' are the same key"),
+        ("steps =", "{file}: not valid TOML: "),
+        ("[run]\nsteps = 300", "unknown key 'run'"),
+    ],
+)
+def test_a_bad_key_or_value_is_one_line_naming_it_and_nothing_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, needle: str
+) -> None:
+    store = tmp_path / "r.db"
+    config = _write(tmp_path, f'suite = "classic"\nno-probe = true\nstore = {str(store)!r}\n{text}\n')
+    assert cli_module.main(["run", "--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert needle.format(file=config) in err, err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("viac-bench: error: ")
+    assert not store.exists()
+
+
+def test_a_missing_file_and_a_missing_suite_are_one_line(tmp_path: Path, capsys) -> None:
+    assert cli_module.main(["run", "--config", str(tmp_path / "nope.toml")]) == 2
+    assert f"--config '{tmp_path / 'nope.toml'}': no such file" in capsys.readouterr().err
+    config = _write(tmp_path, 'agents = ["td3"]\n')
+    assert cli_module.main(["run", "--config", str(config)]) == 2
+    assert '--suite is required (or suite = "NAME" in the --config file)' in capsys.readouterr().err
+    assert cli_module.main(["run", "--config", str(config), "--suite", "classic", "--steps", "0"]) == 2
+    assert "--steps must be > 0, got 0\n" in capsys.readouterr().err  # a flag's error blames no file key
+
+
+BOARDS = sorted(p.parent.name for p in (REPO / "leaderboard").glob("*/experiment.toml"))
+
+
+def test_every_published_board_has_its_experiment_file() -> None:
+    assert sorted(p.parent.name for p in (REPO / "leaderboard").glob("*/results.db")) == BOARDS
+
+
+@pytest.mark.parametrize("board", BOARDS)
+def test_a_boards_experiment_file_plans_exactly_the_runs_it_completed(board: str) -> None:
+    """Runs as the board names them: task, agent under today's defaults (`agentspec.relabel`), seed, budget
+    and HER (a run key also hashes fields added since, such as bon's `rank`, which old runs lack)."""
+    folder = REPO / "leaderboard" / board
+    plan = make_plan(_args("--config", str(folder / "experiment.toml")))
+    specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
+    planned = {
+        (s.task.id, s.agent, s.seed, json.dumps(s.budget_json(), sort_keys=True), s.her) for s in specs
+    }
+    con = sqlite3.connect(f"file:{folder / 'results.db'}?mode=ro&immutable=1", uri=True)
+    rows = con.execute("SELECT task_id, agent, config, seed, budget FROM runs WHERE status = 'completed'")
+    done = set()
+    for task, agent, config, seed, budget in rows:
+        config = json.loads(config)
+        done.add(
+            (
+                task,
+                relabel(agent, config),
+                seed,
+                json.dumps(json.loads(budget), sort_keys=True),
+                config.get("her"),
+            )
+        )
+    con.close()
+    assert planned == done
+
+
+@pytest.mark.parametrize("board", BOARDS)
+def test_the_leaderboard_readme_shows_each_experiment_file(board: str) -> None:
+    text = (REPO / "leaderboard" / board / "experiment.toml").read_text()
+    assert f"```toml\n{text}```" in (REPO / "leaderboard" / "README.md").read_text()

@@ -1,0 +1,203 @@
+"""`viac-bench run --track tensorboard|wandb`: what a real run logged, read back from TensorBoard's event
+files and W&B's offline run directory, against what the store holds; a missing package is one line."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import cli
+from run_helpers import PENDULUM, needs_ray, specs
+
+from viac_bench import cli as cli_module
+from viac_bench import tracking
+from viac_bench.loop import EvalRecord
+from viac_bench.runner import Evaluated, Finished, Started
+from viac_bench.store import Store
+
+pytest.importorskip("tensorboard", reason="--track tensorboard is the viac-bench[tensorboard] extra")
+
+TINY = [
+    *("run", "--suite", "classic", "--tasks", "Pendulum", "--agents", "td3", "--seeds", "1"),
+    *("--steps", "300", "--learning-starts", "100", "--eval-every", "150", "--eval-episodes", "1"),
+    *("--workers", "1", "--torch-threads", "1", "--no-probe"),
+]
+
+
+def _accumulator(folder: Path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(folder), size_guidance={"scalars": 0, "tensors": 0})
+    acc.Reload()
+    return acc
+
+
+def _scalars(acc, tag: str) -> list[tuple[int, float]]:
+    return [(e.step, e.value) for e in acc.Scalars(tag)]
+
+
+def _same(series: list[tuple[int, float]], expected: list[tuple[int, float]]) -> bool:
+    """The same steps, and the same values up to float32 (TensorBoard stores scalars as float32)."""
+    steps, values = zip(*series, strict=True) if series else ((), ())
+    want_steps, want = zip(*expected, strict=True) if expected else ((), ())
+    return steps == want_steps and list(values) == pytest.approx(list(want), rel=1e-6)
+
+
+def test_a_real_run_logs_to_tensorboard_and_wandb_what_the_store_holds(tmp_path: Path) -> None:
+    pytest.importorskip("wandb", reason="--track wandb is the viac-bench[wandb] extra")
+    store = tmp_path / "r.db"
+    env = {**os.environ, "WANDB_MODE": "offline"}
+    proc = cli(*TINY, "--store", str(store), "--track", "tensorboard", "--track", "wandb", env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    with Store(store) as s:
+        (run,) = s.runs()
+        evals = s.evaluations()
+        train = s.train_metrics(run.key)
+    assert [e["step"] for e in evals] == [150, 300]
+    returns = [(e["step"], sum(e["returns"]) / len(e["returns"])) for e in evals]
+
+    # TensorBoard: one run folder named task/label/seed, scalars by env step equal to the store's.
+    folder = tmp_path / "tensorboard" / "classic" / "Pendulum-v1" / "td3" / "seed-0"
+    acc = _accumulator(folder)
+    assert _same(_scalars(acc, "eval/return"), returns)
+    assert _same(_scalars(acc, "eval/q_bias"), [(e["step"], e["q_bias"]) for e in evals])
+    assert [s for s, _ in _scalars(acc, "eval/updates")] == [150, 300]
+    assert [v for _, v in _scalars(acc, "eval/updates")] == [e["updates"] for e in evals]
+    assert _scalars(acc, "eval/wall_s")[-1][1] > 0
+    steps_per_s = _scalars(acc, "train/steps_per_s")
+    assert [s for s, _ in steps_per_s] == [step for step, _ in train]
+    assert [v for _, v in steps_per_s] == pytest.approx([m["steps_per_s"] for _, m in train])
+    critic = [k for k in train[-1][1] if "critic" in k]
+    assert critic and _scalars(acc, f"train/{critic[0]}")[-1][1] == pytest.approx(train[-1][1][critic[0]])
+    # The resolved config as TensorBoard hyperparameters (the HParams dashboard's session).
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    content = acc.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+    hparams = plugin_data_pb2.HParamsPluginData.FromString(content).session_start_info.hparams
+    assert hparams["task"].string_value == "classic/Pendulum-v1" and hparams["seed"].number_value == 0
+    assert hparams["budget.steps"].number_value == 300 and hparams["key"].string_value == run.key
+    assert hparams["config.algorithm_config.lr"].number_value == pytest.approx(3e-4)
+
+    # W&B: one offline run under the store's folder, named and grouped, its config and history logged.
+    (offline,) = (tmp_path / "wandb").glob("offline-run-*")
+    check_wandb_offline_run(offline, run, returns)
+
+
+@needs_ray
+def test_on_ray_the_driver_logs_what_the_workers_send(tmp_path: Path) -> None:
+    """The workers are Ray tasks; the driver alone writes the event files, from the records it stores."""
+    store = tmp_path / "r.db"
+    proc = cli(*TINY, "--store", str(store), "--executor", "ray", "--track", "tensorboard")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    with Store(store) as s:
+        evals = s.evaluations()
+    returns = [(e["step"], sum(e["returns"]) / len(e["returns"])) for e in evals]
+    acc = _accumulator(tmp_path / "tensorboard" / "classic" / "Pendulum-v1" / "td3" / "seed-0")
+    assert [step for step, _ in returns] == [150, 300] and _same(_scalars(acc, "eval/return"), returns)
+
+
+def wandb_records(path: Path) -> list:
+    """The records of a W&B offline run file (`run-ID.wandb`), as `wandb sync` reads them: after a 7-byte
+    header (`:W&B`, magic, version), LevelDB-log blocks of 32 KiB holding chunks (CRC, length, type: 1 a whole
+    record, 2-4 its first, middle and last parts) of `wandb.proto` Record messages."""
+    from wandb.proto import wandb_internal_pb2
+
+    data = path.read_bytes()
+    assert data[:4] == b":W&B"
+    block, pos, parts, records = 32768, 7, b"", []
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:  # a block's tail too short for a chunk header is padding
+            pos += block - pos % block
+            continue
+        length, kind = int.from_bytes(data[pos + 4 : pos + 6], "little"), data[pos + 6]
+        parts += data[pos + 7 : pos + 7 + length]
+        pos += 7 + length
+        if kind in (1, 4):
+            record = wandb_internal_pb2.Record()
+            record.ParseFromString(parts)
+            records.append(record)
+            parts = b""
+    return records
+
+
+def check_wandb_offline_run(offline: Path, run, returns: list[tuple[int, float]]) -> None:
+    (log,) = offline.glob("run-*.wandb")
+    records = wandb_records(log)
+    (meta,) = [r.run for r in records if r.WhichOneof("record_type") == "run"]
+    assert (meta.display_name, meta.run_group) == (
+        "classic/Pendulum-v1/td3/seed-0",
+        "classic/Pendulum-v1/td3",
+    )
+    config = {u.key: json.loads(u.value_json) for u in meta.config.update}
+    assert config["task"] == "classic/Pendulum-v1" and config["key"] == run.key and config["seed"] == 0
+    assert config["budget"]["steps"] == 300 and config["config"]["algorithm_config"]["lr"] == pytest.approx(
+        3e-4
+    )
+    assert config["provenance"]["seeds_batched"] == 1
+    history = [
+        {i.key or "/".join(i.nested_key): json.loads(i.value_json) for i in r.history.item}
+        for r in records
+        if r.WhichOneof("record_type") == "history"
+    ]
+    logged = [(h["_step"], h["eval/return"]) for h in history if "eval/return" in h]
+    assert _same(logged, returns)
+    assert history[-1]["train/steps_per_s"] > 0 and history[-1]["train/updates"] == 200
+    (exit_,) = [r.exit for r in records if r.WhichOneof("record_type") == "exit"]
+    assert exit_.exit_code == 0
+
+
+def _evaluated(key: str, step: int, value: float) -> Evaluated:
+    return Evaluated(key, EvalRecord(step, step, [value], [200], None, 0.5, 1.0), 1.0)
+
+
+def test_a_resumed_run_replaces_what_its_killed_attempt_logged_after_the_checkpoint(tmp_path: Path) -> None:
+    """As the store does: a run resumed from its checkpoint at step 150 keeps what was logged up to 150 and
+    replaces the rest, whatever its killed attempt had written past it."""
+    (spec,) = specs([PENDULUM])
+    warnings: list[str] = []
+    first = tracking.Tracking(["tensorboard"], tmp_path, warnings.append)
+    first.event(spec, Started(spec.key, "node", 0, {}))
+    for step, value in ((150, -1000.0), (300, -900.0)):
+        first.event(spec, _evaluated(spec.key, step, value))
+    first.close()  # the driver was killed here: no Finished
+    second = tracking.Tracking(["tensorboard"], tmp_path, warnings.append)
+    second.event(spec, Started(spec.key, "node", 150, {}))
+    second.event(spec, _evaluated(spec.key, 300, -500.0))
+    second.event(spec, Finished(spec.key, "completed"))
+    second.close()
+    acc = _accumulator(tmp_path / "tensorboard" / tracking.run_name(spec))
+    assert _scalars(acc, "eval/return") == [(150, -1000.0), (300, -500.0)]
+    assert all(w.startswith("tensorboard: event files in ") for w in warnings), warnings
+
+
+def test_a_tracker_that_fails_is_reported_once_and_dropped(tmp_path: Path) -> None:
+    (spec,) = specs([PENDULUM])
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a folder")
+    warnings: list[str] = []
+    tracker = tracking.Tracking(["tensorboard"], blocked, warnings.append)
+    tracker.event(spec, Started(spec.key, "node", 0, {}))
+    tracker.event(spec, _evaluated(spec.key, 150, -1000.0))
+    tracker.close()
+    assert len(warnings) == 1 and warnings[0].startswith("--track tensorboard stopped (")
+    assert warnings[0].endswith("; the store has every result")
+
+
+@pytest.mark.parametrize(("name", "module"), [("tensorboard", "tensorboard"), ("wandb", "wandb")])
+def test_a_missing_tracker_package_names_its_extra_before_anything_runs(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    name: str,
+    module: str,
+) -> None:
+    monkeypatch.setitem(sys.modules, module, None)  # what Python does for a package that is not installed
+    store = tmp_path / "r.db"
+    assert cli_module.main([*TINY, "--store", str(store), "--track", name]) == 2
+    err = capsys.readouterr().err
+    install = f"pip install 'viac-bench[{name}]'"
+    assert err == f"viac-bench: error: --track {name} needs {module}, which is not installed: {install}\n"
+    assert not store.exists()
