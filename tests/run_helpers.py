@@ -80,3 +80,12 @@ def eval_steps(db: Path) -> list[int]:
     steps = [s for (s,) in con.execute("SELECT step FROM evaluations ORDER BY step")]
     con.close()
     return steps
+
+
+def setup_extras() -> set[str]:
+    """The extras of the root distribution that scripts/setup.sh installs (`-e '.[dev,ray,...]'`)."""
+    import re
+
+    setup = Path(__file__).resolve().parents[1] / "scripts" / "setup.sh"
+    (extras,) = re.findall(r"-e '\.\[([\w,-]+)\]'", setup.read_text())
+    return set(extras.split(","))

@@ -30,6 +30,7 @@ from run_helpers import (
     drive_into_store,
     eval_steps,
     needs_ray,
+    setup_extras,
     specs,
 )
 
@@ -269,7 +270,7 @@ def test_setup_and_ci_install_the_ray_extra() -> None:
 
     extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     assert any(req.startswith("ray>=") for req in extras["ray"])
-    assert "-e '.[dev,ray]'" in (REPO / "scripts" / "setup.sh").read_text()
+    assert "ray" in setup_extras()
 
 
 @needs_ray

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import cli
-from run_helpers import PENDULUM, needs_ray, specs
+from conftest import REPO, cli
+from run_helpers import PENDULUM, needs_ray, setup_extras, specs
 
 from viac_bench import cli as cli_module
 from viac_bench import tracking
@@ -25,6 +25,17 @@ TINY = [
     *("--steps", "300", "--learning-starts", "100", "--eval-every", "150", "--eval-episodes", "1"),
     *("--workers", "1", "--torch-threads", "1", "--no-probe"),
 ]
+
+
+def test_setup_and_ci_install_the_tracking_extras() -> None:
+    """CI's scripts/setup.sh installs both extras, so the tests here run there instead of being skipped;
+    neither is a requirement of viac-bench itself."""
+    import tomllib
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    assert {"tensorboard", "wandb"} <= setup_extras()
+    assert project["optional-dependencies"]["tensorboard"] == ["tensorboard>=2.16"]
+    assert not any(d.startswith(("tensorboard", "wandb")) for d in project["dependencies"])
 
 
 def _accumulator(folder: Path):
