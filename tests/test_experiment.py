@@ -66,22 +66,12 @@ def test_the_file_gives_what_the_flags_give_and_the_command_line_wins(tmp_path: 
     extra = 'seed-list = [3, 5]\nforce = true\ntrack = "tensorboard"\n'
     config = _write(tmp_path, TINY.replace("seeds = 2\n", "") + extra)
     from_file = _args("--config", str(config))
-    as_flags = _args(
-        *(
-            "--suite",
-            "classic",
-            "--tasks",
-            "Pendulum",
-            "--agents",
-            "td3",
-            "--seed-list",
-            "3,5",
-            "--steps",
-            "300",
-        ),
-        *("--learning-starts", "100", "--eval-every", "150", "--eval-episodes", "3", "--workers", "1"),
-        *("--torch-threads", "1", "--no-probe", "--force", "--track", "tensorboard"),
+    flags = (
+        "--suite classic --tasks Pendulum --agents td3 --seed-list 3,5 --steps 300 --learning-starts 100 "
+        "--eval-every 150 --eval-episodes 3 --workers 1 --torch-threads 1 --no-probe --force "
+        "--track tensorboard"
     )
+    as_flags = _args(*flags.split())
     assert vars(from_file) | {"config": None} == vars(as_flags)
     plan = make_plan(from_file)
     assert plan.seeds == [3, 5] and plan.budget_for(plan.tasks[0]).eval_episodes == 3
