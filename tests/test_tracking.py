@@ -58,43 +58,63 @@ def _same(series: list[tuple[int, float]], expected: list[tuple[int, float]]) ->
 
 
 def test_a_real_run_logs_to_tensorboard_and_wandb_what_the_store_holds(tmp_path: Path) -> None:
+    """Two seeds trained batched: two runs open at once in the driver, one W&B group."""
     pytest.importorskip("wandb", reason="--track wandb is the viac-bench[wandb] extra")
     store = tmp_path / "r.db"
     env = {**os.environ, "WANDB_MODE": "offline"}
-    proc = cli(*TINY, "--store", str(store), "--track", "tensorboard", "--track", "wandb", env=env)
+    tracks = ["--track", "tensorboard", "--track", "wandb"]
+    args = [
+        *TINY,
+        "--seeds",
+        "2",
+        "--vectorize-seeds",
+        "2",
+        "--store",
+        str(store),
+        *tracks,
+    ]  # the last --seeds
+    proc = cli(*args, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     with Store(store) as s:
-        (run,) = s.runs()
-        evals = s.evaluations()
-        train = s.train_metrics(run.key)
-    assert [e["step"] for e in evals] == [150, 300]
-    returns = [(e["step"], sum(e["returns"]) / len(e["returns"])) for e in evals]
+        runs = sorted(s.runs(), key=lambda r: r.seed)
+        evals = {r.seed: s.evaluations(r.key) for r in runs}
+        train = {r.seed: s.train_metrics(r.key) for r in runs}
+    assert [r.seed for r in runs] == [0, 1] and [e["step"] for e in evals[1]] == [150, 300]
+    offline = {}
+    for path in (tmp_path / "wandb").glob("offline-run-*"):
+        records = wandb_records(next(path.glob("run-*.wandb")))
+        (meta,) = [r.run for r in records if r.WhichOneof("record_type") == "run"]
+        offline[meta.display_name] = records
+    assert sorted(offline) == ["classic/Pendulum-v1/td3/seed-0", "classic/Pendulum-v1/td3/seed-1"]
 
-    # TensorBoard: one run folder named task/label/seed, scalars by env step equal to the store's.
-    folder = tmp_path / "tensorboard" / "classic" / "Pendulum-v1" / "td3" / "seed-0"
-    acc = _accumulator(folder)
-    assert _same(_scalars(acc, "eval/return"), returns)
-    assert _same(_scalars(acc, "eval/q_bias"), [(e["step"], e["q_bias"]) for e in evals])
-    assert [s for s, _ in _scalars(acc, "eval/updates")] == [150, 300]
-    assert [v for _, v in _scalars(acc, "eval/updates")] == [e["updates"] for e in evals]
-    assert _scalars(acc, "eval/wall_s")[-1][1] > 0
-    steps_per_s = _scalars(acc, "train/steps_per_s")
-    assert [s for s, _ in steps_per_s] == [step for step, _ in train]
-    assert [v for _, v in steps_per_s] == pytest.approx([m["steps_per_s"] for _, m in train])
-    critic = [k for k in train[-1][1] if "critic" in k]
-    assert critic and _scalars(acc, f"train/{critic[0]}")[-1][1] == pytest.approx(train[-1][1][critic[0]])
-    # The resolved config as TensorBoard hyperparameters (the HParams dashboard's session).
-    from tensorboard.plugins.hparams import plugin_data_pb2
+    for run in runs:
+        returns = [(e["step"], sum(e["returns"]) / len(e["returns"])) for e in evals[run.seed]]
+        # TensorBoard: a run folder named task/label/seed, scalars by env step equal to the store's.
+        acc = _accumulator(tmp_path / "tensorboard" / "classic" / "Pendulum-v1" / "td3" / f"seed-{run.seed}")
+        assert _same(_scalars(acc, "eval/return"), returns)
+        assert _same(_scalars(acc, "eval/q_bias"), [(e["step"], e["q_bias"]) for e in evals[run.seed]])
+        assert [s for s, _ in _scalars(acc, "eval/updates")] == [150, 300]
+        assert [v for _, v in _scalars(acc, "eval/updates")] == [e["updates"] for e in evals[run.seed]]
+        assert _scalars(acc, "eval/wall_s")[-1][1] > 0
+        steps_per_s, (last_step, last) = _scalars(acc, "train/steps_per_s"), train[run.seed][-1]
+        assert [s for s, _ in steps_per_s] == [step for step, _ in train[run.seed]]
+        assert [v for _, v in steps_per_s] == pytest.approx([m["steps_per_s"] for _, m in train[run.seed]])
+        critic = [k for k in last if "critic" in k]
+        assert critic and _scalars(acc, f"train/{critic[0]}")[-1] == (
+            last_step,
+            pytest.approx(last[critic[0]]),
+        )
+        # The resolved config as TensorBoard hyperparameters (the HParams dashboard's session).
+        from tensorboard.plugins.hparams import plugin_data_pb2
 
-    content = acc.PluginTagToContent("hparams")["_hparams_/session_start_info"]
-    hparams = plugin_data_pb2.HParamsPluginData.FromString(content).session_start_info.hparams
-    assert hparams["task"].string_value == "classic/Pendulum-v1" and hparams["seed"].number_value == 0
-    assert hparams["budget.steps"].number_value == 300 and hparams["key"].string_value == run.key
-    assert hparams["config.algorithm_config.lr"].number_value == pytest.approx(3e-4)
-
-    # W&B: one offline run under the store's folder, named and grouped, its config and history logged.
-    (offline,) = (tmp_path / "wandb").glob("offline-run-*")
-    check_wandb_offline_run(offline, run, returns)
+        content = acc.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+        hparams = plugin_data_pb2.HParamsPluginData.FromString(content).session_start_info.hparams
+        assert hparams["task"].string_value == "classic/Pendulum-v1"
+        assert hparams["seed"].number_value == run.seed and hparams["key"].string_value == run.key
+        assert hparams["budget.steps"].number_value == 300
+        assert hparams["config.algorithm_config.lr"].number_value == pytest.approx(3e-4)
+        # W&B: an offline run under the store's folder, named and grouped, its config and history logged.
+        check_wandb_offline_run(offline[f"classic/Pendulum-v1/td3/seed-{run.seed}"], run, returns)
 
 
 @needs_ray
@@ -134,20 +154,14 @@ def wandb_records(path: Path) -> list:
     return records
 
 
-def check_wandb_offline_run(offline: Path, run, returns: list[tuple[int, float]]) -> None:
-    (log,) = offline.glob("run-*.wandb")
-    records = wandb_records(log)
+def check_wandb_offline_run(records: list, run, returns: list[tuple[int, float]]) -> None:
     (meta,) = [r.run for r in records if r.WhichOneof("record_type") == "run"]
-    assert (meta.display_name, meta.run_group) == (
-        "classic/Pendulum-v1/td3/seed-0",
-        "classic/Pendulum-v1/td3",
-    )
+    assert meta.run_group == "classic/Pendulum-v1/td3" and meta.project == "viac-bench"
     config = {u.key: json.loads(u.value_json) for u in meta.config.update}
-    assert config["task"] == "classic/Pendulum-v1" and config["key"] == run.key and config["seed"] == 0
-    assert config["budget"]["steps"] == 300 and config["config"]["algorithm_config"]["lr"] == pytest.approx(
-        3e-4
-    )
-    assert config["provenance"]["seeds_batched"] == 1
+    assert config["task"] == "classic/Pendulum-v1" and config["key"] == run.key and config["seed"] == run.seed
+    assert config["budget"]["steps"] == 300
+    assert config["config"]["algorithm_config"]["lr"] == pytest.approx(3e-4)
+    assert config["provenance"]["seeds_batched"] == 2
     history = [
         {i.key or "/".join(i.nested_key): json.loads(i.value_json) for i in r.history.item}
         for r in records
