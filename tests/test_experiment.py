@@ -172,3 +172,14 @@ def test_a_boards_experiment_file_plans_exactly_the_runs_it_completed(board: str
 def test_the_leaderboard_readme_shows_each_experiment_file(board: str) -> None:
     text = (REPO / "leaderboard" / board / "experiment.toml").read_text()
     assert f"```toml\n{text}```" in (REPO / "leaderboard" / "README.md").read_text()
+
+
+def test_the_readmes_experiment_file_plans_the_classic_boards_campaign(tmp_path: Path) -> None:
+    readme = (REPO / "README.md").read_text()
+    text = readme.split("### Experiment files", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
+    args = _args("--config", str(_write(tmp_path, text)))
+    plan = make_plan(args)
+    board = make_plan(_args("--config", str(REPO / "leaderboard" / "classic-quick" / "experiment.toml")))
+    assert [a.canonical for a in plan.agents] == [a.canonical for a in board.agents]
+    assert plan.tasks == board.tasks and plan.seeds == board.seeds and args.track == ["tensorboard"]
+    assert [plan.budget_for(t) for t in plan.tasks] == [board.budget_for(t) for t in board.tasks]
