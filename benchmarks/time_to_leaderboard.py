@@ -42,6 +42,7 @@ def _bf16(spec: str) -> str:
 
 def _plan(argv: list[str]) -> tuple[Any, list[Any]]:
     args = cli.build_parser().parse_args(["run", *argv])
+    cli_run.resolve_args(args)  # the defaults of flags left out, as `viac-bench run` fills them
     plan = cli_run.make_plan(args)
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     return args, specs

@@ -105,3 +105,12 @@ def read_store(db: Path, sql: str, *args: object) -> list[tuple]:
 
 def eval_steps(db: Path) -> list[int]:
     return [s for (s,) in read_store(db, "SELECT step FROM evaluations ORDER BY step")]
+
+
+def setup_extras() -> set[str]:
+    """The extras of the root distribution that scripts/setup.sh installs (`-e '.[dev,ray,...]'`)."""
+    import re
+
+    setup = Path(__file__).resolve().parents[1] / "scripts" / "setup.sh"
+    (extras,) = re.findall(r"-e '\.\[([\w,-]+)\]'", setup.read_text())
+    return set(extras.split(","))

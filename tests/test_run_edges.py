@@ -180,13 +180,14 @@ def test_the_readmes_first_command_is_the_learning_job_it_describes() -> None:
     from conftest import REPO
 
     from viac_bench.cli import build_parser
-    from viac_bench.cli_run import auto_seed_batch, make_plan
+    from viac_bench.cli_run import auto_seed_batch, make_plan, resolve_args
     from viac_bench.runner import grid
 
     readme = (REPO / "README.md").read_text()
     block = readme.split("## Two commands for a newcomer", 1)[1].split("```sh\n", 1)[1].split("\n```", 1)[0]
     run = next(part for part in block.split(" && ") if " run " in part)
     args = build_parser().parse_args(shlex.split(run)[1:])
+    resolve_args(args)
     plan = make_plan(args)
     assert [t.id for t in plan.tasks] == ["classic/Pendulum-v1"] and plan.seeds == [0, 1]
     assert [a.canonical for a in plan.agents] == ["td3", "td3+expectile"] and args.vectorize_seeds == "auto"

@@ -836,6 +836,13 @@ class Reporter(Protocol):
     def message(self, text: str) -> None: ...
 
 
+class Tracker(Protocol):
+    """Sees every event after the store has it (`viac_bench.tracking`: TensorBoard, W&B); never writes the
+    store."""
+
+    def event(self, spec: RunSpec, event: Event) -> None: ...
+
+
 def drive(
     specs: Sequence[RunSpec],
     store: Any,
@@ -844,12 +851,14 @@ def drive(
     *,
     force: bool = False,
     reporter: Reporter | None = None,
+    tracker: Tracker | None = None,
 ) -> Summary:
     """Record the plan, run what is not complete (everything with `force`), and store what comes back.
 
     Ctrl-C or SIGTERM asks the runs to checkpoint and stop (they end interrupted); a second one aborts
     (`Aborted`). A store that stops taking writes (a full disk, a lock held elsewhere: `FaultError`) stops
-    the runs the same way and is raised once they have: what they did is in their checkpoints."""
+    the runs the same way and is raised once they have: what they did is in their checkpoints. Each event
+    stored is then shown to the reporter and the tracker."""
     summary = Summary()
     by_key = {s.key: s for s in specs}
     for s in specs:
@@ -915,6 +924,8 @@ def drive(
                 pending.discard(event.key)
             if reporter is not None:
                 reporter.event(by_key[event.key], event)
+            if tracker is not None:
+                tracker.event(by_key[event.key], event)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
