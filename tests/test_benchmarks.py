@@ -79,7 +79,8 @@ def test_time_to_leaderboard_plans_each_setting_as_the_runner_does():
     assert list(rows) == ["default", "unbatched", "default-bf16", "unbatched-bf16"], proc.stdout
     # auto: two (task, agent) buckets of 3 seeds for 2 workers, so each bucket is one job of S=3
     assert rows["default"][1:3] == ["2", "3"] and rows["unbatched"][1:3] == ["6", "1"], proc.stdout
-    assert all(float(r[-3]) > 0 for r in rows.values()), proc.stdout  # the ETA in hours, before the spread
+    for row in rows.values():  # the ETA as the plan line writes it, and in hours (0.00 for a tiny plan)
+        assert re.fullmatch(r"~\d+", row[6]) and float(row[-3]) >= 0, proc.stdout
     assert re.search(r"classic/Pendulum-v1: [\d,]+ env steps/s on one core", proc.stdout), proc.stdout
 
 
