@@ -48,6 +48,14 @@ WALL_PER_1K = {"td3": 2.0, "td3+bon:n=64": 8.0, "td3+bon:n=4": 4.0, "td3+expecti
 BUDGET = {"steps": 2000, "eval_every": 1000, "eval_episodes": 2}
 
 
+def evaluate_all(store: Store, key: str, returns: list[float], lengths: list[int]) -> None:
+    """Every evaluation `BUDGET` defines, each with these episodes: a run counts as completed only when the
+    store holds all of them."""
+    for step in range(BUDGET["eval_every"], BUDGET["steps"] + 1, BUDGET["eval_every"]):
+        wall = step / 1000
+        store.add_evaluation(key, step=step, updates=step, wall_s=wall, returns=returns, lengths=lengths)
+
+
 def declare(store: Store, suite: str, task: str, agent: str, seed: int, status: str = "completed") -> str:
     key = f"{suite}|{task}|{agent}|{seed}"
     store.upsert_run(
@@ -390,7 +398,7 @@ def test_two_different_runs_in_one_cell_are_refused_not_overwritten(tmp_path: Pa
             )
             store.mark_running(key)
             store.finish_run(key, "completed")
-            store.add_evaluation(key, step=1000, updates=1000, wall_s=1.0, returns=[-100.0], lengths=[200])
+            evaluate_all(store, key, [-100.0], [200])
     with pytest.raises(
         UsageError, match="runs old and new are both gone\\+bon:n=16 on .* seed 0 but differ in config"
     ):
@@ -426,7 +434,7 @@ def test_bon_runs_stored_under_the_old_bf16_default_keep_their_meaning(tmp_path:
             )
             store.mark_running(key)
             store.finish_run(key, "completed")
-            store.add_evaluation(key, step=1000, updates=1000, wall_s=1.0, returns=[final], lengths=[200])
+            evaluate_all(store, key, [final], [200])
     board = load(tmp_path / "s.db")
     assert sorted(r.agent for r in board.runs) == ["td3+bon", "td3+bon:rank=bf16"]
     final = table(build_tables(board), "final")
@@ -466,9 +474,7 @@ def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path
                 )
                 store.mark_running(run.key)
                 store.finish_run(run.key, "completed")
-                store.add_evaluation(
-                    run.key, step=1000, updates=1000, wall_s=1.0, returns=[final], lengths=[1000]
-                )
+                evaluate_all(store, run.key, [final], [1000])
     marked = "td3+bon:resample=true (paper code)"
     board = load(tmp_path / "s.db")
     assert board.agents == ["td3", "td3+bon", marked]

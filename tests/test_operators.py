@@ -168,7 +168,7 @@ def _close(a, b, rtol=1e-5):
     return torch.allclose(a, b, rtol=rtol, atol=rtol * max(1.0, float(b.abs().max())))
 
 
-@pytest.mark.parametrize("algo", ALGORITHMS)
+@pytest.mark.parametrize("algo", ["td3", "sac"])  # through their generators (td7's: tests/test_td7.py)
 @torch.no_grad()
 def test_expectile_keeps_the_plain_target_and_weighs_each_critics_squared_error(algo):
     """expectile(tau): the algorithm's own target (the same draws give the same bootstrap as `none`), and the
