@@ -117,9 +117,10 @@ LONG = 4000
 
 
 def _args(steps: int, *extra: str) -> list[str]:
-    """RUN_ARGS with `steps` env steps of random actions (learning never starts: fast and exact), one torch
-    thread (on a loaded machine more threads only wait for each other)."""
-    return [*RUN_ARGS, "--steps", str(steps), "--learning-starts", str(steps), "--torch-threads", "1", *extra]
+    """RUN_ARGS with `steps` env steps of random actions (learning starts at the last step, the latest `run`
+    accepts: fast and exact), one torch thread (on a loaded machine more threads only wait for each other)."""
+    starts = str(steps - 1)
+    return [*RUN_ARGS, "--steps", str(steps), "--learning-starts", starts, "--torch-threads", "1", *extra]
 
 
 #: A small td3 that learns from step 1000: a run busy with updates, yet quick on a loaded machine.
