@@ -263,13 +263,13 @@ def test_a_symlink_or_a_hard_link_to_a_store_in_use_is_refused(tmp_path: Path) -
     store.parent.mkdir()
     (tmp_path / "b").mkdir()
     symlink, hardlink = tmp_path / "b" / "sym.db", tmp_path / "b" / "hard.db"
-    p = _popen(store, 50000)
+    p = _popen(store, 10**6)  # far longer than the test: the first driver holds the store throughout
     try:
         _wait(lambda: len(eval_steps(store)) >= 1, what="a stored evaluation")
         symlink.symlink_to(store)
         os.link(store, hardlink)
         for other in (store, symlink, hardlink):
-            proc = cli("run", *_args(50000), "--store", str(other))
+            proc = cli("run", *_args(10**6), "--store", str(other))
             _one_line_error(proc, f"another viac-bench run (pid {p.pid}) is using the store", 2)
             assert "plan:" not in proc.stdout
     finally:
