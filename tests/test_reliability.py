@@ -109,7 +109,16 @@ def _tmpfs(path: Path, size: str) -> Iterator[Path]:
 
 
 def _remount(path: Path, mode: str) -> None:
-    subprocess.run(["mount", "-o", f"remount,{mode}", str(path)], check=True)
+    """Remount `path` read-only or read-write; `ro` is refused (busy) while a process that just exited still
+    has a file there open for writing, so it is retried for a while."""
+    deadline = time.time() + 30
+    while True:
+        done = subprocess.run(["mount", "-o", f"remount,{mode}", str(path)], capture_output=True, text=True)
+        if done.returncode == 0:
+            return
+        if time.time() > deadline:
+            raise AssertionError(f"remount,{mode} of {path} failed: {done.stderr.strip()}")
+        time.sleep(0.5)
 
 
 #: Env steps of a run that a test interrupts: long enough to be caught mid-run, short enough to redo.
