@@ -58,7 +58,9 @@ def test_dmc_paper_compares_the_agents_of_the_papers_table_and_the_rest_the_defa
     from viac_bench.cli import build_parser
 
     def planned(*argv: str) -> list[str]:
-        return [a.canonical for a in cli_run.make_plan(build_parser().parse_args(["run", *argv])).agents]
+        args = build_parser().parse_args(["run", *argv])
+        cli_run.resolve_args(args)  # the defaults of flags left out, as `viac-bench run` fills them
+        return [a.canonical for a in cli_run.make_plan(args).agents]
 
     default = [agentspec.canonical(a) for a in DEFAULT_AGENTS]
     assert "td3+bon" in default
