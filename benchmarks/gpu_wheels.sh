@@ -54,7 +54,7 @@ tmp.replace(src)
 print(f"dm_control repacked: {src.stat().st_size / 2**20:.1f} MiB")
 EOF
 
-# The pinned numpy (<2.4, ../shared/reference/stack-pins.txt), apart: gpu_check.sh installs it only if the
+# The pinned numpy (<2.4, constraints.txt), apart: gpu_check.sh installs it only if the
 # stack fails its smoke check on the device's own numpy (2.5 there in 2026-11; this machine's Python 3.11
 # cannot install numpy 2.5, so that pairing is untried here).
 mkdir -p "$DEST/numpy"

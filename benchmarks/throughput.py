@@ -6,7 +6,7 @@
     # smoke test (proves it runs, measures nothing): --steps 1300 --rounds 1 --reps 5
 
 RUN IT ON AN IDLE MACHINE. Two-thread timings collapse under foreign load (one busy foreign core cut a
-2-thread run from 205 to 43 steps/s: ../shared/reference/perf-probe.md); the load average is printed at the
+2-thread run from 205 to 43 steps/s); the load average is printed at the
 start and the end so a loaded run can be spotted and thrown away.
 
 Measurements (`--only` picks a subset); every timed run is a fresh spawned process, and within each round the
