@@ -41,11 +41,12 @@ def _bf16(spec: str) -> str:
 
 
 def _plan(argv: list[str]) -> tuple[Any, list[Any]]:
+    """The plan of `viac-bench run ARGV` (flags validated, names resolved) and its runs."""
     args = cli.build_parser().parse_args(["run", *argv])
     cli_run.resolve_args(args)  # the defaults of flags left out, as `viac-bench run` fills them
     plan = cli_run.make_plan(args)
     specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
-    return args, specs
+    return plan, specs
 
 
 def _jobs(specs: list[Any], vectorize: str, workers: int) -> tuple[list[Any], int]:
@@ -92,15 +93,15 @@ def main() -> None:
             base += [flag, str(value)]
     if a.tasks:
         base += ["--tasks", *a.tasks]
-    args, specs = _plan(base + (["--agents", *a.agents] if a.agents else []))
-    agents = [s.canonical for s in cli_run.make_plan(args).agents]
+    plan, specs = _plan(base + (["--agents", *a.agents] if a.agents else []))
+    agents = [s.canonical for s in plan.agents]
     _, specs_bf16 = _plan(base + ["--agents", *[_bf16(s) for s in agents]])
     cores = os.cpu_count() or 1
 
-    print(f"suite {a.suite}, preset {args.preset or 'default'}: {len(specs)} runs ({a.seeds} seeds), agents")
+    print(f"suite {a.suite}, preset {plan.preset}: {len(specs)} runs ({a.seeds} seeds), agents")
     print("  " + ", ".join(agents))
     print(f"machine: {cores} cores")
-    rates = env_steps_per_second(cli_run.make_plan(args).tasks)
+    rates = env_steps_per_second(plan.tasks)
     for task_id, rate in rates.items():
         print(f"  {task_id}: {rate:,.0f} env steps/s on one core (random actions)")
     rows = []
