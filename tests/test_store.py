@@ -200,3 +200,28 @@ def test_results_on_a_missing_store_is_one_line(tmp_path: Path) -> None:
     proc = cli("results", "--store", str(tmp_path / "nope.db"))
     assert proc.returncode == 2 and "no store at" in proc.stderr and len(proc.stderr.splitlines()) == 1
     assert not (tmp_path / "nope.db").exists()
+
+
+def test_a_reader_of_a_schema_1_store_sees_the_current_schema_and_leaves_the_file_as_it_was(
+    tmp_path: Path,
+) -> None:
+    """Read commands never write, so a store of an older schema is read through a migrated in-memory copy:
+    every evaluation reads (policy None), the file and its schema version stay as they were."""
+    path = tmp_path / "r.db"
+    with Store(path) as store:
+        _declare(store)
+        _evaluate(store, "k1", 1000, 1.0)
+        _evaluate(store, "k1", 2000, 3.0)
+    db = sqlite3.connect(path)
+    db.executescript("ALTER TABLE evaluations DROP COLUMN policy; PRAGMA user_version=1;")
+    db.close()
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    with Store(path, read_only=True) as store:
+        assert store.schema_version == SCHEMA_VERSION
+        rows = store.evaluations("k1")
+        assert [r["step"] for r in rows] == [1000, 2000]
+        assert [r["policy"] for r in rows] == [None, None]
+        with pytest.raises(RuntimeError, match="read-only"):
+            store.add_evaluation("k1", step=3000, updates=1, wall_s=1.0, returns=[1.0], lengths=[1])
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 1

@@ -11,7 +11,8 @@ Only the driver process writes (workers, local or Ray, send records back). Table
   `(run_key, step)` is the primary key, so an evaluation can be replaced but never duplicated.
 - `train_metrics`: training metrics at a coarser interval, one JSON object per (run, step).
 
-A store written by a newer schema is refused (nothing is changed); an older one is migrated in place.
+A store written by a newer schema is refused (nothing is changed); an older one is migrated in place by a
+writer, and read by a reader through a migrated in-memory copy (the file is never written).
 
 Safety rules (each tested in tests/test_store.py and tests/test_reliability.py):
 - One writer: a writing `Store` holds an exclusive `flock` on the store file itself, so every path to it (a
@@ -255,6 +256,8 @@ class Store:
             with self._guard():
                 self._db.row_factory = sqlite3.Row
                 self._check_schema()
+                if read_only and self._older():
+                    self._db = _migrated_copy(self._db)
                 if not read_only:
                     self._db.execute("PRAGMA journal_mode=WAL")
                     self._db.execute("PRAGMA synchronous=NORMAL")
@@ -290,11 +293,9 @@ class Store:
             raise UsageError(
                 f"{where} is an empty file, not a viac-bench store yet; `viac-bench run` fills it"
             )
-        if version < SCHEMA_VERSION and self.read_only:
-            raise UsageError(
-                f"store {where} has the older schema version {version}; a `viac-bench run` on it migrates it "
-                "in place (read commands never write)"
-            )
+
+    def _older(self) -> bool:
+        return 0 < int(self._db.execute("PRAGMA user_version").fetchone()[0]) < SCHEMA_VERSION
 
     def _migrate(self) -> None:
         version = self._db.execute("PRAGMA user_version").fetchone()[0]
@@ -623,6 +624,24 @@ def contents_without_timings(path: str | Path) -> dict[str, list[dict[str, Any]]
         return out
     finally:
         con.close()
+
+
+def _migrated_copy(db: sqlite3.Connection) -> sqlite3.Connection:
+    """An in-memory copy of a read-only store of an older schema, migrated to this one, so read commands
+    see every store as the current schema without writing the file (stores are megabytes: the copy is
+    cheap). `db` is closed."""
+    memory = sqlite3.connect(":memory:", isolation_level=None)
+    db.backup(memory)
+    db.close()
+    memory.row_factory = sqlite3.Row
+    version = int(memory.execute("PRAGMA user_version").fetchone()[0])
+    memory.execute("BEGIN")
+    for i in range(version, SCHEMA_VERSION):
+        for statement in _statements(MIGRATIONS[i]):
+            memory.execute(statement)
+    memory.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+    memory.execute("COMMIT")
+    return memory
 
 
 def _statements(script: str) -> list[str]:
