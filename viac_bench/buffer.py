@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, SupportsFloat
 
 import numpy as np
 import torch
@@ -95,7 +95,7 @@ class ReplayBuffer:
         self,
         obs: np.ndarray,
         action: np.ndarray,
-        reward: float,
+        reward: SupportsFloat,
         next_obs: np.ndarray,
         terminated: bool,
         truncated: bool,

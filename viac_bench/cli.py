@@ -119,7 +119,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
         if args.suite:
             raise UsageError(f"--suite applies to 'list suites' and 'list tasks', not to 'list {what}'")
         loaded, failed = reg.load_all()
-        rows = []
+        rows: list[dict[str, Any]] = []
         for name in reg.names():
             p = reg.entry(name).provider
             status = "ok" if name in loaded else f"error: {failed[name]}"

@@ -177,6 +177,7 @@ def check_learning_starts(plan: Plan) -> None:
         for agent in plan.agents:
             own = budget.learning_starts is None
             starts = agent.config.learning_starts if own else budget.learning_starts
+            assert starts is not None
             if starts < budget.steps:
                 continue
             if "learning_starts" in plan.overrides:

@@ -24,6 +24,7 @@ otherwise the same env.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
@@ -33,6 +34,12 @@ if TYPE_CHECKING:
     from viac_bench.api import TaskSpec
 
 _GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+
+def _flat_size(space: gym.Space[Any]) -> int:
+    """How many numbers one sample of a Box space holds."""
+    assert space.shape is not None, f"{space} has no shape"
+    return math.prod(space.shape)
 
 
 class TaskEnv(gym.Env):
@@ -52,15 +59,15 @@ class TaskEnv(gym.Env):
         if isinstance(space, gym.spaces.Dict):
             if all(k in space.spaces for k in _GOAL_KEYS):
                 self._keys = ("observation", "desired_goal")
-                self.goal_dim = int(np.prod(space["desired_goal"].shape))
+                self.goal_dim = _flat_size(space["desired_goal"])
             else:
                 self._keys = tuple(space.spaces)
             parts = [space[k] for k in self._keys]
             if not all(isinstance(p, gym.spaces.Box) for p in parts):
                 raise TypeError(f"task {spec.id}: every observation part must be a Box, got {space}")
-            size = sum(int(np.prod(p.shape)) for p in parts)
+            size = sum(_flat_size(p) for p in parts)
         elif isinstance(space, gym.spaces.Box):
-            size = int(np.prod(space.shape))
+            size = _flat_size(space)
         else:
             raise TypeError(f"task {spec.id}: unsupported observation space {space}")
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32, seed=self._seed)
@@ -83,14 +90,15 @@ class TaskEnv(gym.Env):
     @property
     def goal_slice(self) -> slice | None:
         """Where the desired goal sits in the flat observation (None for tasks without goals)."""
-        n = self.observation_space.shape[0]
+        n = _flat_size(self.observation_space)
         return slice(n - self.goal_dim, n) if self.goal_dim else None
 
     def goal_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """The upstream goal-conditioned reward (batched over leading axes where upstream supports it)."""
         if not self.goal_dim:
             raise TypeError(f"task {self.task.id} is not goal-conditioned")
-        return self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info)
+        upstream: Any = self.env.unwrapped  # a Gymnasium-Robotics GoalEnv
+        return upstream.compute_reward(achieved_goal, desired_goal, info)
 
     def goal_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
         """The upstream `compute_terminated` of each row of a batch [N, goal_dim] -> [N] bool.
@@ -101,7 +109,8 @@ class TaskEnv(gym.Env):
         """
         if not self.goal_dim:
             raise TypeError(f"task {self.task.id} is not goal-conditioned")
-        fn = self.env.unwrapped.compute_terminated
+        upstream: Any = self.env.unwrapped
+        fn = upstream.compute_terminated
         a = np.asarray(achieved_goal).reshape(-1, self.goal_dim)
         d = np.asarray(desired_goal).reshape(-1, self.goal_dim)
         return np.fromiter((bool(fn(x, y, None)) for x, y in zip(a, d, strict=True)), bool, len(a))
@@ -166,10 +175,7 @@ class GoalTaskEnv(TaskEnv):
         up = env.observation_space
         assert isinstance(up, gym.spaces.Dict)
         self.observation_space = gym.spaces.Dict(
-            {
-                k: gym.spaces.Box(-np.inf, np.inf, (int(np.prod(up[k].shape)),), np.float32)
-                for k in _GOAL_KEYS
-            },
+            {k: gym.spaces.Box(-np.inf, np.inf, (_flat_size(up[k]),), np.float32) for k in _GOAL_KEYS},
             seed=self._seed,
         )
 

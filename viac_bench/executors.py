@@ -24,7 +24,7 @@ import sys
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from viac_bench.errors import Aborted, machine_limit, machine_limit_error
 from viac_bench.runner import Event, Finished, Job, Log, RunOptions, execute_job, members
@@ -256,7 +256,8 @@ class LocalExecutor(PoolExecutor):
 
     def _collect(self, active: dict[str, Attempt], timeout: float) -> Iterator[Event | WorkerDied]:
         readers = {a.handle.reader: key for key, a in active.items() if not a.handle.ended}
-        for reader in mp_connection.wait(list(readers), timeout=timeout):
+        for ready in mp_connection.wait(list(readers), timeout=timeout):
+            reader = cast(mp_connection.Connection, ready)  # wait() gives back what it was given
             worker = active[readers[reader]].handle
             try:
                 while reader.poll():  # everything it sent so far, in order

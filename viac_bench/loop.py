@@ -39,7 +39,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from dataclasses import replace as dataclasses_replace
-from typing import Any
+from typing import Any, SupportsFloat
 
 import numpy as np
 
@@ -227,7 +227,7 @@ def _store(
     buffer: ReplayBuffer,
     obs: Any,
     action: Any,
-    reward: float,
+    reward: SupportsFloat,
     next_obs: Any,
     terminated: bool,
     truncated: bool,
@@ -272,7 +272,9 @@ def run_one(
     obs, _ = env.reset(seed=None if st.step == 0 else seed + st.step)
     if st.step:
         buffer.end_episode()  # resumed: the env restarts, so the buffer's episode ends here too
-    ep_return, ep_start = 0.0, st.step
+    # Summed as the env gives its rewards (a numpy scalar keeps its own precision).
+    ep_return: Any = 0.0
+    ep_start = st.step
     end_episode = getattr(agent, "end_episode", None)
     defers = bool(getattr(agent, "defers_updates", False))
     while st.step < budget.steps:
@@ -503,7 +505,7 @@ def run_seeds(
         if t >= learning_starts:
             due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
             while st.updates < due:
-                metrics = agent.update(st.sample(cfg.batch_size))  # name -> one value per seed
+                metrics: dict[str, Any] = agent.update(st.sample(cfg.batch_size))  # name -> one per seed
                 for k, window in enumerate(windows):
                     window.add({name: values[k] for name, values in metrics.items()})
                 st.updates += 1

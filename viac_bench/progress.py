@@ -277,7 +277,9 @@ def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int
     agent_s: dict[tuple[str, int], tuple[float, float]] = {}
     for (name, size), spec in {(g[0].agent, len(g)): g[0] for g in groups}.items():
         env = spec.task.make(0)
-        obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+        obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
+        assert obs_shape is not None and act_shape is not None  # flat Boxes (the task contract)
+        obs_dim, act_dim = obs_shape[0], act_shape[0]
         env.close()
         seeds: int | list[int] = list(range(size)) if size > 1 else 0
         agent = agentspec.parse(name).build(obs_dim, act_dim, seeds)

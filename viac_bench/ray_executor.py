@@ -37,7 +37,7 @@ import sys
 import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from viac_bench.errors import UsageError
 from viac_bench.executors import DEFAULT_MAX_RETRIES, Attempt, PoolExecutor, WorkerDied
@@ -299,7 +299,7 @@ class RayExecutor(PoolExecutor):
         for stream in ready:
             key = by_stream[id(stream)]
             try:
-                event = ray.get(next(stream))
+                event: Event = ray.get(next(cast(Iterator[Any], stream)))
             except StopIteration:
                 yield WorkerDied(key, "its task ended without finishing the run")
             except ray.exceptions.RayTaskError as exc:

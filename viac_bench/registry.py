@@ -277,7 +277,8 @@ def _check_plugin(kind: str, cls_name: str) -> Callable[[str, Any], Any]:
         if obj.name != name:
             raise TypeError(f"entry point {name!r} gives an {kind} named {obj.name!r}; the two must match")
         cfg = obj.config
-        if not (dataclasses.is_dataclass(cfg) and cfg.__dataclass_params__.frozen):  # type: ignore[attr-defined]
+        frozen = dataclasses.is_dataclass(cfg) and getattr(cfg, "__dataclass_params__").frozen  # noqa: B009
+        if not frozen:
             raise TypeError(f"{kind} {name!r}: config must be a frozen dataclass, got {cfg!r}")
         missing = [
             f.name

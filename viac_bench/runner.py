@@ -49,7 +49,7 @@ import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 from viac_bench import allocator, devices
 from viac_bench.api import Budget, TaskSpec
@@ -340,7 +340,7 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
         with open(tmp, "wb") as f:
             out = _KeepWriteError(f)
             try:
-                torch.save(payload, out)
+                torch.save(payload, out)  # type: ignore[arg-type]  # a file-like object with write()
             except RuntimeError as exc:  # torch's zip writer says "unexpected pos" for a full disk
                 if out.error is not None:
                     raise out.error from exc
@@ -536,7 +536,7 @@ def _global_rng_state() -> dict[str, Any]:
     import torch
 
     py = random.getstate()
-    np_state = np.random.get_state()
+    np_state = cast("tuple[Any, ...]", np.random.get_state(legacy=True))
     return {
         "python": [py[0], list(py[1]), py[2]],
         "numpy": [np_state[0], torch.from_numpy(np_state[1].copy()), *np_state[2:]],

@@ -472,7 +472,7 @@ class Store:
         return _run_row(row) if row else None
 
     def runs(self, *, suite: str | None = None, status: str | None = None) -> list[RunRow]:
-        sql, args = "SELECT * FROM runs WHERE 1=1", []
+        sql, args = "SELECT * FROM runs WHERE 1=1", list[str]()
         if suite is not None:
             sql, args = sql + " AND suite = ?", [*args, suite]
         if status is not None:
@@ -579,8 +579,9 @@ class Store:
             sql, args = sql + " WHERE e.run_key = ?", [run_key]
         rows = []
         with self._guard():
-            found = self._db.execute(sql + " ORDER BY r.suite, r.task_id, r.agent, r.seed, e.step", args)
-            found = found.fetchall()
+            found = self._db.execute(
+                sql + " ORDER BY r.suite, r.task_id, r.agent, r.seed, e.step", args
+            ).fetchall()
         for r in found:
             d = dict(r)
             for k in ("returns", "lengths", "successes", "policy"):

@@ -127,8 +127,8 @@ def _check_task(
     expect(
         isinstance(act_space, gym.spaces.Box)
         and len(act_space.shape) == 1
-        and np.all(act_space.low == -1.0)
-        and np.all(act_space.high == 1.0),
+        and bool(np.all(act_space.low == -1.0))
+        and bool(np.all(act_space.high == 1.0)),
         f"action space must be Box(-1, 1) of one axis, got {act_space}",
     )
 
@@ -163,6 +163,7 @@ def _check_task(
 
     rng = np.random.default_rng(seed)
     shape = act_space.shape
+    assert shape is not None  # a Box, checked above
     actions = [-np.ones(shape), np.ones(shape)] + [rng.uniform(-1, 1, shape) for _ in range(steps - 2)]
     for i, action in enumerate(actions):
         obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
@@ -175,8 +176,12 @@ def _check_task(
             f"{where}: terminated and truncated must be bools",
         )
         if spec.goal_conditioned and "achieved_goal" in info:
-            r = env.goal_reward(info["achieved_goal"], info["desired_goal"], info)
-            expect(np.isclose(float(r), reward), f"{where}: goal_reward gives {float(r)}, step gave {reward}")
+            goal_env: Any = env  # a goal-conditioned task's env has goal_reward (viac_bench.envs)
+            r = goal_env.goal_reward(info["achieved_goal"], info["desired_goal"], info)
+            expect(
+                bool(np.isclose(float(r), float(reward))),
+                f"{where}: goal_reward gives {float(r)}, step gave {reward}",
+            )
         if terminated or truncated:
             obs, info = env.reset()
             check_obs(obs, f"reset after {where}")

@@ -29,12 +29,13 @@ import json
 import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, cast
 
 from viac_bench.errors import UsageError
 from viac_bench.runner import Evaluated, Event, Finished, RunSpec, Started, Trained
 
 TRACKERS = ("tensorboard", "wandb")
+WandbMode = Literal["online", "offline", "disabled", "shared"]
 #: What each tracker imports; a missing one is named with the extra that installs it.
 _MODULES = {"tensorboard": ("tensorboard", "torch.utils.tensorboard"), "wandb": ("wandb",)}
 
@@ -159,7 +160,7 @@ class TensorBoard:
         metrics = ["eval/return", "eval/q_bias"] + (["eval/success"] if spec.task.success_key else [])
         # hparams() written into this run's own folder (SummaryWriter.add_hparams would open a second one).
         for summary in hparams(flatten(config), {m: 0.0 for m in metrics}):
-            writer.file_writer.add_summary(summary)
+            writer.file_writer.add_summary(summary)  # type: ignore[attr-defined]  # made by __init__
         text = json.dumps({**config, "provenance": started.provenance}, indent=2, default=str)
         writer.add_text("config", "```json\n" + text + "\n```", global_step=started.resumed_from)
         self.writers[spec.key] = writer
@@ -190,7 +191,8 @@ class WandB:
     def __init__(self, folder: Path) -> None:
         self.folder = folder
         self.runs: dict[str, Any] = {}
-        self.mode = os.environ.get("WANDB_MODE", "offline")
+        # wandb itself refuses a mode it does not know, naming the valid ones.
+        self.mode = cast(WandbMode, os.environ.get("WANDB_MODE", "offline"))
 
     def start(self, spec: RunSpec, started: Started) -> None:
         import wandb

@@ -26,6 +26,8 @@ steps (FetchReach and HandReach: 50k and 500k), an evaluation every 10000 steps 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 from viac_bench.api import (
     GOAL_CONDITIONED,
     SPARSE,
@@ -49,7 +51,7 @@ def _task(
     horizon: int,
     success_key: str,
     tags: frozenset[str],
-    kwargs: dict[str, object] | None = None,
+    kwargs: Mapping[str, object] | None = None,
     **budgets: Budget,
 ) -> TaskSpec:
     return TaskSpec(
