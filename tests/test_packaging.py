@@ -100,6 +100,7 @@ def test_built_wheel_contains_only_its_own_package_and_builds_quietly(dist: str,
     assert b"License-Expression: MIT" in metadata and any(n.endswith("licenses/LICENSE") for n in names)
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert tops == {DISTS[dist]}
+    assert f"{DISTS[dist]}/py.typed" in names  # PEP 561: its annotations reach its users' type checkers
     if dist in ENTRY_POINT_GROUPS:  # plugins (built-in or not) register through entry points only
         (ep_file,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
         text = zipfile.ZipFile(wheel).read(ep_file).decode()
@@ -122,4 +123,6 @@ def test_ci_runs_the_readme_test_command() -> None:
         text=True,
     )
     assert proc.stdout.strip() == command  # the very line .ci/run evaluates
-    assert "sed -n '/<!-- test-command -->/{n;n;p;q}' README.md" in (REPO / ".ci" / "run").read_text()
+    ci = (REPO / ".ci" / "run").read_text()
+    assert "sed -n '/<!-- test-command -->/{n;n;p;q}' README.md" in ci
+    assert ".venv/bin/mypy" in ci  # the types of every package (pyproject.toml's [tool.mypy] files)
