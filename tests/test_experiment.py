@@ -81,6 +81,13 @@ def test_the_file_gives_what_the_flags_give_and_the_command_line_wins(tmp_path: 
     assert plan.seeds == [0] and plan.budget_for(plan.tasks[0]).steps == 600 and over.track == ["wandb"]
     assert (over.executor, over.store, over.max_retries) == ("local", "viac-results/results.db", 2)
 
+    # Every switch the file turns on, the command line can turn off.
+    on = _write(tmp_path, TINY + "force = true\nkeep-checkpoints = true\n")
+    assert (_args("--config", str(on)).force, _args("--config", str(on)).keep_checkpoints) == (True, True)
+    assert _args("--config", str(on)).no_probe is True
+    off = _args("--config", str(on), "--no-force", "--no-keep-checkpoints", "--probe")
+    assert (off.force, off.keep_checkpoints, off.no_probe) == (False, False, False)
+
 
 @pytest.mark.parametrize(
     ("text", "needle"),

@@ -501,15 +501,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--store", help=f"results file (default {DEFAULT_STORE})")
     p.add_argument("--checkpoint-dir", help="checkpoint folder (default: checkpoints/ beside the store)")
     p.add_argument("--checkpoint-every", type=int, metavar="N", help="env steps between checkpoints")
+    # Every switch has its negation, so the command line can turn off what an experiment file turned on.
     p.add_argument(
-        "--keep-checkpoints", action="store_true", default=None, help="keep completed runs' last checkpoints"
+        "--keep-checkpoints",
+        action=argparse.BooleanOptionalAction,
+        help="keep completed runs' last checkpoints (default: removed)",
     )
     p.add_argument(
-        "--force", action="store_true", default=None, help="rerun completed runs (their results are replaced)"
+        "--force",
+        action=argparse.BooleanOptionalAction,
+        help="rerun completed runs (their results are replaced; default: skipped)",
     )
-    p.add_argument(
+    probe = p.add_mutually_exclusive_group()
+    probe.add_argument(
         "--no-probe", action="store_true", default=None, help="skip the timing probe behind the ETA"
     )
+    probe.add_argument("--probe", dest="no_probe", action="store_false", help="time the probe (default)")
     p.add_argument(
         "--log-every", type=float, metavar="S", help="seconds between log lines (non-TTY; default 30)"
     )
