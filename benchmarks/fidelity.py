@@ -6,10 +6,10 @@
 
 Tasks and budgets: Pendulum-v1 15k env steps, InvertedPendulum-v5 30k env steps (the `classic` suite's
 specs, so both libraries see the same wrapped env); `--seeds-of TASK:ALGO=N` runs more seeds of one cell.
-Hyperparameters: our defaults (DESIGN.md section 3) given to SB3 explicitly (256-256 nets, lr 3e-4, batch
-256, gamma 0.99, polyak 0.005; TD3: policy delay 2, target noise 0.2 clipped at 0.5, Gaussian exploration
-noise 0.1; SAC: automatic temperature, target entropy -|A|), one update per env step, and 1000
-random-action steps before learning (both libraries), since the default 1e4 would leave Pendulum only 5k
+Hyperparameters: our defaults (the paper's, `viac_bench_agents.config`) given to SB3 explicitly (256-256
+nets, lr 3e-4, batch 256, gamma 0.99, polyak 0.005; TD3: policy delay 2, target noise 0.2 clipped at 0.5,
+Gaussian exploration noise 0.1; SAC: automatic temperature, target entropy -|A|), one update per env step, and
+1000 random-action steps before learning (both libraries), since the default 1e4 would leave Pendulum only 5k
 updates.
 
 Evaluation: every `EVAL_EVERY` env steps (after that step's update) the deterministic policy plays 10
@@ -53,20 +53,20 @@ LAST_K = 5
 
 
 def _run_ours(algo: str, task_id: str, steps: int, seed: int, eval_every: int) -> dict[str, Any]:
-    """One of our runs through the runner's worker path (`viac_bench.runner.execute_run`: the code every
+    """One of our runs through the runner's worker path (`viac_bench.runner.execute_job`: the code every
     `viac-bench run` executes, with its divergence checks), keeping every evaluation."""
     import tempfile
 
     from viac_bench import agentspec, registry
     from viac_bench.api import Budget
-    from viac_bench.runner import Evaluated, Finished, RunOptions, execute_run, grid
+    from viac_bench.runner import Evaluated, Finished, RunOptions, execute_job, grid
 
     task = registry.get_task(task_id)
     budget = Budget(steps, eval_every, EVAL_EPISODES, 1, learning_starts=LEARNING_STARTS)
     (spec,) = grid("classic", [task], [agentspec.parse(algo)], [seed], lambda t: budget)
     events: list[Any] = []
     with tempfile.TemporaryDirectory() as ckpt:
-        execute_run(spec, RunOptions(checkpoint_dir=Path(ckpt), torch_threads=1), events.append)
+        execute_job(spec, RunOptions(checkpoint_dir=Path(ckpt), torch_threads=1), events.append)
     finished = [e for e in events if isinstance(e, Finished)]
     if not finished or finished[-1].status != "completed":
         raise RuntimeError(f"{algo} {task_id} seed {seed} did not complete: {finished}")

@@ -1,9 +1,14 @@
-"""The single-run loop: one task, one agent spec, one seed, one budget -> a stream of records.
+"""The run loop: one task, one agent spec, S seeds (S = 1 is the ordinary run), one budget -> a stream of
+records. `train` is the one loop and `evaluate` the one evaluation; `run_one` and `run_seeds` name its two
+uses.
 
-    for record in run_one(task, "td3+expectile", seed=0, budget=Budget(20_000, 1_000, 10, 1)):
+    for seed, record in train(task, "td3+expectile", seeds=[0], budget=Budget(20_000, 1_000, 10, 1)):
         ...  # EvalRecord every `eval_every` env steps and at the end; TrainRecord every `train_every`
 
-Protocol (DESIGN.md sections 1 and 3):
+Seeds of a group train in lockstep: their envs step together and one agent holds their networks on a
+leading axis; each keeps its own env, buffer and random streams (`RunState`).
+
+Protocol (the VIAC paper's public code and Fujimoto's TD3):
 - uniform random actions for the first `learning_starts` env steps (the budget's, else the agent's), then the
   agent's exploring action; every transition is stored with `terminated` and `truncated` apart, so a
   time-limit truncation still bootstraps;
@@ -25,9 +30,9 @@ Hindsight relabeling (`her="future:k=4"`, goal-conditioned tasks only): the buff
 transition's achieved and desired goals, and batches come from `viac_bench.her.HindsightSampler`, which
 relabels a share of them at sampling time; agents receive an ordinary `Batch` either way.
 
-The loop's state (`RunState`: agent, buffer, counters, the action RNG, the HER sampler) is an explicit
+The loop's state (`RunState`: agent, buffers, counters, the action RNGs, the HER samplers) is an explicit
 object, so a runner can snapshot it with `RunState.state_dict()` between records and continue from
-`run_one(..., state=...)`. A resumed run restarts the training episode that was in progress (envs are not
+`train(..., state=...)`. A resumed run restarts the training episode that was in progress (envs are not
 snapshotted); the episode in the buffer is then cut short without a terminal flag, as by a time limit, and the
 buffer starts a new episode (HER never takes a goal across the cut).
 """
@@ -135,47 +140,87 @@ class _TrainWindow:
 
 @dataclass
 class RunState:
-    """Everything of a run that changes as it goes (a runner checkpoints this)."""
+    """Everything of a job that changes as it trains (a runner checkpoints this): one agent over S seeds and,
+    per seed, its buffer, random-action RNG, HER sampler and episode counter. S = 1 is the ordinary run; the
+    seeds of a group (S > 1) step, update and evaluate in lockstep."""
 
     agent: Agent
-    buffer: ReplayBuffer
-    rng: np.random.Generator
-    """Draws the random actions before learning starts."""
+    seeds: list[int]
+    buffers: list[ReplayBuffer]
+    rngs: list[np.random.Generator]
+    """Draw the random actions before learning starts, one generator per seed."""
+    samplers: list[her_.HindsightSampler | None]
+    """Relabel sampled batches (None: HER off, batches come straight from the buffer)."""
+    batched: bool
+    """The agent carries a seed axis (built with the seed list: it acts on [S, obs_dim]); else it is one
+    seed's agent with `viac_bench.api.Agent`'s plain shapes."""
     step: int = 0
     updates: int = 0
-    episodes: int = 0
-    her: her_.HindsightSampler | None = None
-    """Relabels sampled batches (None: HER off, batches come straight from the buffer)."""
+    episodes: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.episodes:
+            self.episodes = [0] * len(self.seeds)
+
+    # One seed's parts, for a run of one seed.
+    @property
+    def buffer(self) -> ReplayBuffer:
+        return self._only(self.buffers)
+
+    @property
+    def her(self) -> her_.HindsightSampler | None:
+        return self._only(self.samplers)
+
+    def _only(self, parts: list[Any]) -> Any:
+        if len(parts) != 1:
+            raise AttributeError(f"a state of {len(parts)} seeds has one per seed: use the list")
+        return parts[0]
 
     def sample(self, batch_size: int) -> Batch:
-        return self.buffer.sample(batch_size) if self.her is None else self.her.sample(batch_size)
+        """One batch from each seed's buffer (through its HER sampler, if any): [S, B, ...] when batched."""
+        pairs = zip(self.buffers, self.samplers, strict=True)
+        batches = [b.sample(batch_size) if h is None else h.sample(batch_size) for b, h in pairs]
+        return stack_batches(batches) if self.batched else batches[0]
 
     def state_dict(self) -> dict[str, Any]:
-        out = {
+        return {
             "agent": self.agent.state_dict(),
-            "buffer": self.buffer.state_dict(),
-            "rng": self.rng.bit_generator.state,
+            "seeds": list(self.seeds),
+            "buffers": [b.state_dict() for b in self.buffers],
+            "rngs": [r.bit_generator.state for r in self.rngs],
             "step": self.step,
             "updates": self.updates,
-            "episodes": self.episodes,
+            "episodes": list(self.episodes),
+            "her": [None if h is None else h.state_dict() for h in self.samplers],
         }
-        if self.her is not None:  # absent without HER: checkpoints of such runs are unchanged
-            out["her"] = self.her.state_dict()
-        return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if (self.her is None) != ("her" not in state):
-            raise ValueError("the checkpoint and this run disagree on hindsight relabeling (HER)")
+        if "buffer" in state:  # a one-seed checkpoint of the format before one- and many-seed jobs shared it
+            state = {
+                "agent": state["agent"],
+                "seeds": list(self.seeds),
+                "buffers": [state["buffer"]],
+                "rngs": [state["rng"]],
+                "step": state["step"],
+                "updates": state["updates"],
+                "episodes": [state["episodes"]],
+                "her": [state.get("her")],
+            }
+        if list(state["seeds"]) != self.seeds:
+            raise ValueError(f"checkpoint is for seeds {state['seeds']}, these runs are seeds {self.seeds}")
+        for h, s in zip(self.samplers, state["her"], strict=True):
+            if (h is None) != (s is None):
+                raise ValueError("the checkpoint and this run disagree on hindsight relabeling (HER)")
         self.agent.load_state_dict(state["agent"])
-        self.buffer.load_state_dict(state["buffer"])
-        self.rng.bit_generator.state = state["rng"]
-        self.step, self.updates, self.episodes = (
-            int(state["step"]),
-            int(state["updates"]),
-            int(state["episodes"]),
-        )
-        if self.her is not None:
-            self.her.load_state_dict(state["her"])
+        for b, s in zip(self.buffers, state["buffers"], strict=True):
+            b.load_state_dict(s)
+        for r, s in zip(self.rngs, state["rngs"], strict=True):
+            r.bit_generator.state = s
+        self.step, self.updates = int(state["step"]), int(state["updates"])
+        self.episodes = [int(e) for e in state["episodes"]]
+        for h, s in zip(self.samplers, state["her"], strict=True):
+            if h is not None:
+                h.load_state_dict(s)
 
 
 def new_state(
@@ -186,16 +231,50 @@ def new_state(
     her: str | None = None,
     device: str | None = None,
 ) -> RunState:
-    """A fresh run: the agent built from its spec with `seed` on `device` (a resolved torch device; None:
-    the CPU), an empty buffer sized for the budget, and with `her` (a HER spec, goal-conditioned tasks only)
-    a sampler that relabels. The buffer stays in host memory; batches move to the agent's device."""
+    """A fresh run of one seed: the agent built from its spec with `seed` on `device` (a resolved torch
+    device; None: the CPU), an empty buffer sized for the budget, and with `her` (a HER spec, goal-conditioned
+    tasks only) a sampler that relabels. The buffer stays in host memory; batches move to the agent's
+    device."""
+    return _new(task, agent_spec, [seed], budget, her, device, batched=False)
+
+
+def new_seeds_state(
+    task: TaskSpec,
+    agent_spec: str,
+    seeds: list[int],
+    budget: Budget,
+    her: str | None = None,
+    device: str | None = None,
+) -> RunState:
+    """Fresh runs of S seeds in lockstep: one agent built with the seed list (a seed axis), and per seed the
+    buffer, RNG and HER sampler that `new_state` makes for that seed."""
+    return _new(task, agent_spec, list(seeds), budget, her, device, batched=True)
+
+
+def _new(
+    task: TaskSpec,
+    agent_spec: str,
+    seeds: list[int],
+    budget: Budget,
+    her: str | None,
+    device: str | None,
+    *,
+    batched: bool,
+) -> RunState:
     from viac_bench import agentspec
 
     her_spec = her_.check_task(task, her)
-    env = task.make(seed)
-    agent = agentspec.parse(agent_spec).build(*_dims(env), seed, device)
-    buffer, sampler = _replay(task, env, seed, agent, budget, her_spec)
-    return RunState(agent, buffer, np.random.default_rng(seed), her=sampler)
+    envs = [task.make(s) for s in seeds]
+    agent = agentspec.parse(agent_spec).build(*_dims(envs[0]), seeds if batched else seeds[0], device)
+    replays = [_replay(task, env, s, agent, budget, her_spec) for env, s in zip(envs, seeds, strict=True)]
+    return RunState(
+        agent,
+        list(seeds),
+        [b for b, _ in replays],
+        [np.random.default_rng(s) for s in seeds],
+        [h for _, h in replays],
+        batched,
+    )
 
 
 def _dims(env: Any) -> tuple[int, int]:
@@ -242,233 +321,68 @@ def _store(
         buffer.add(obs, action, reward, next_obs, terminated, truncated)
 
 
-def run_one(
+class _Lockstep:
+    """The agent as the loop sees it: every input and output with a leading seed axis [S, ...]. A one-seed
+    agent (not batched) gets and gives the plain shapes of `viac_bench.api.Agent`."""
+
+    def __init__(self, agent: Agent, batched: bool, n: int) -> None:
+        self.agent, self.batched, self.n = agent, batched, n
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        if self.batched:
+            return self.agent.act(obs, explore=explore)
+        return self.agent.act(obs[0], explore=explore)[None]
+
+    def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        if self.batched:
+            return self.agent.q_value(obs, action)
+        return self.agent.q_value(obs[0], action[0])[None]
+
+    def update(self, batch: Batch) -> list[dict[str, float]]:
+        """One update; its metrics per seed (a batched agent gives one value per seed for each name)."""
+        metrics: dict[str, Any] = self.agent.update(batch)
+        if not self.batched:
+            return [metrics]
+        return [{name: values[k] for name, values in metrics.items()} for k in range(self.n)]
+
+
+def train(
     task: TaskSpec,
     agent_spec: str,
-    seed: int,
+    seeds: list[int],
     budget: Budget,
     *,
     train_every: int = 1_000,
     state: RunState | None = None,
     her: str | None = None,
     device: str | None = None,
-) -> Iterator[Record]:
-    """Train `agent_spec` on `task` for `budget.steps` env steps, yielding records (see the module docstring).
-
-    `state` continues a run (from `new_state` and `RunState.load_state_dict`); otherwise a fresh one starts,
-    with hindsight relabeling `her` (a spec such as `future:k=4`; None: off), on `device` (a resolved torch
-    device, `viac_bench.devices.resolve`; None: the CPU).
-    """
-    allocator.tune()  # large activations stay on the heap: viac_bench/allocator.py
-    st = state if state is not None else new_state(task, agent_spec, seed, budget, her, device)
-    agent, buffer, cfg = st.agent, st.buffer, st.agent.config
-    learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
-    env = task.make(seed)
-    eval_env = task.make(eval_reset_seed(seed, 0))
-    t_start = time.perf_counter()
-    t_last, step_last = t_start, st.step
-    window = _TrainWindow()
-
-    obs, _ = env.reset(seed=None if st.step == 0 else seed + st.step)
-    if st.step:
-        buffer.end_episode()  # resumed: the env restarts, so the buffer's episode ends here too
-    # Summed as the env gives its rewards (a numpy scalar keeps its own precision).
-    ep_return: Any = 0.0
-    ep_start = st.step
-    end_episode = getattr(agent, "end_episode", None)
-    defers = bool(getattr(agent, "defers_updates", False))
-    while st.step < budget.steps:
-        t = st.step
-        if t < learning_starts:
-            action = st.rng.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32)
-        else:
-            action = agent.act(obs, explore=True)
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        _store(buffer, obs, action, reward, next_obs, terminated, truncated, info)
-        ep_return += reward
-        obs = next_obs
-        train_now = not defers
-        if terminated or truncated:
-            if end_episode is not None and ep_start >= learning_starts:  # every action was the agent's
-                train_now = bool(end_episode(ep_return)) or train_now
-            obs, _ = env.reset()
-            st.episodes += 1
-            window.finished.append(ep_return)
-            ep_return, ep_start = 0.0, t + 1
-        st.step += 1
-
-        if t >= learning_starts and train_now:
-            due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
-            while st.updates < due:
-                window.add(agent.update(st.sample(cfg.batch_size)))
-                st.updates += 1
-
-        if st.step % train_every == 0 or st.step == budget.steps:
-            now = time.perf_counter()
-            rate = (st.step - step_last) / max(now - t_last, 1e-9)
-            yield window.record(st.step, st.updates, st.episodes, rate, now - t_start)
-            t_last, step_last = now, st.step
-        if st.step % budget.eval_every == 0 or st.step == budget.steps:
-            yield evaluate(
-                task, agent, eval_env, seed, budget.eval_episodes, st, time.perf_counter() - t_start
-            )
-    env.close()
-    eval_env.close()
-
-
-def evaluate(
-    task: TaskSpec, agent: Agent, env: Any, seed: int, episodes: int, st: RunState, wall_s: float
-) -> EvalRecord:
-    """K deterministic episodes on `env`; returns, lengths, success and the overestimation bias."""
-    gamma = agent.config.gamma
-    policy = getattr(agent, "evaluation_policy", None)
-    returns, lengths, successes, biases = [], [], [], []
-    for k in range(episodes):
-        obs, _ = env.reset(seed=eval_reset_seed(seed, k))
-        states, actions, rewards = [], [], []
-        success = False  # success at any step (not at reset: a goal met before acting is no success)
-        done = False
-        while not done:
-            action = agent.act(obs, explore=False)
-            states.append(obs)
-            actions.append(action)
-            obs, reward, terminated, truncated, info = env.step(action)
-            rewards.append(reward)
-            success = success or bool(info.get("success", False))
-            done = terminated or truncated
-        mc = discounted_returns(np.asarray(rewards, dtype=np.float64), gamma)
-        q = agent.q_value(np.stack(states), np.stack(actions)).astype(np.float64)
-        biases.append(q - mc)
-        returns.append(float(np.sum(rewards)))
-        lengths.append(len(rewards))
-        successes.append(success)
-    return EvalRecord(
-        step=st.step,
-        updates=st.updates,
-        returns=returns,
-        lengths=lengths,
-        successes=successes if task.has_success else None,
-        q_bias=float(np.mean(np.concatenate(biases))),
-        wall_s=wall_s,
-        policy=None if policy is None else policy(),
-    )
-
-
-def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
-    """G_t = r_t + gamma * G_{t+1}, with G = 0 after the last reward."""
-    out = np.empty_like(rewards)
-    g = 0.0
-    for i in range(len(rewards) - 1, -1, -1):
-        g = rewards[i] + gamma * g
-        out[i] = g
-    return out
-
-
-# --- seeds batched in one process -------------------------------------------------------------------
-
-
-@dataclass
-class SeedsState:
-    """The state of S runs that train in lockstep in one process (`run_seeds`): one agent with a seed axis,
-    and per seed its buffer, random-action RNG and episode counter. `of(k)` is seed k's `RunState`-like view
-    for records; `state_dict()` is one checkpoint for the group."""
-
-    agent: Agent
-    seeds: list[int]
-    buffers: list[ReplayBuffer]
-    rngs: list[np.random.Generator]
-    samplers: list[her_.HindsightSampler | None]
-    step: int = 0
-    updates: int = 0
-    episodes: list[int] | None = None
-
-    def __post_init__(self) -> None:
-        if self.episodes is None:
-            self.episodes = [0] * len(self.seeds)
-
-    def sample(self, batch_size: int) -> Batch:
-        """One batch [S, B, ...]: seed k's from its own buffer (through its HER sampler, if any)."""
-        pairs = zip(self.buffers, self.samplers, strict=True)
-        return stack_batches([b.sample(batch_size) if h is None else h.sample(batch_size) for b, h in pairs])
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "agent": self.agent.state_dict(),
-            "seeds": list(self.seeds),
-            "buffers": [b.state_dict() for b in self.buffers],
-            "rngs": [r.bit_generator.state for r in self.rngs],
-            "step": self.step,
-            "updates": self.updates,
-            "episodes": list(self.episodes or []),
-            "her": [None if h is None else h.state_dict() for h in self.samplers],
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        if list(state["seeds"]) != self.seeds:
-            raise ValueError(f"checkpoint is for seeds {state['seeds']}, these runs are seeds {self.seeds}")
-        self.agent.load_state_dict(state["agent"])
-        for b, s in zip(self.buffers, state["buffers"], strict=True):
-            b.load_state_dict(s)
-        for r, s in zip(self.rngs, state["rngs"], strict=True):
-            r.bit_generator.state = s
-        self.step, self.updates = int(state["step"]), int(state["updates"])
-        self.episodes = [int(e) for e in state["episodes"]]
-        for h, s in zip(self.samplers, state["her"], strict=True):
-            if (h is None) != (s is None):
-                raise ValueError("the checkpoint and these runs disagree on hindsight relabeling (HER)")
-            if h is not None:
-                h.load_state_dict(s)
-
-
-def new_seeds_state(
-    task: TaskSpec,
-    agent_spec: str,
-    seeds: list[int],
-    budget: Budget,
-    her: str | None = None,
-    device: str | None = None,
-) -> SeedsState:
-    """Fresh S runs: one agent built with the seed list on `device`, and per seed the buffer, RNG and HER
-    sampler that `new_state` makes for that seed."""
-    from viac_bench import agentspec
-
-    her_spec = her_.check_task(task, her)
-    envs = [task.make(s) for s in seeds]
-    agent = agentspec.parse(agent_spec).build(*_dims(envs[0]), list(seeds), device)
-    replays = [_replay(task, env, s, agent, budget, her_spec) for env, s in zip(envs, seeds, strict=True)]
-    return SeedsState(
-        agent,
-        list(seeds),
-        [b for b, _ in replays],
-        [np.random.default_rng(s) for s in seeds],
-        [h for _, h in replays],
-    )
-
-
-def run_seeds(
-    task: TaskSpec,
-    agent_spec: str,
-    seeds: list[int],
-    budget: Budget,
-    *,
-    train_every: int = 1_000,
-    state: SeedsState | None = None,
-    her: str | None = None,
-    device: str | None = None,
 ) -> Iterator[tuple[int, Record]]:
-    """`run_one` for several seeds at once, yielding (seed, record) pairs: S envs step in lockstep, one
-    agent holds the S seeds' networks on a leading axis (batched matmuls, one optimizer step for all), and
-    each seed keeps its own envs, buffer and random streams, so seed s's records are those of
-    `run_one(task, agent_spec, s, budget)` up to float reassociation in the batched matmuls. The agent's
-    algorithm must declare `supports_seed_axis` (the built-in td3 and sac do)."""
+    """Train `agent_spec` on `task` for `budget.steps` env steps with each of `seeds`, yielding (seed, record)
+    pairs (see the module docstring). One seed is the ordinary run; several train in lockstep: S envs step
+    together, one agent holds the S seeds' networks on a leading axis (batched matmuls, one optimizer step
+    for all), and each seed keeps its own envs, buffer and random streams, so seed s's records are those of
+    its run alone up to float reassociation in the batched matmuls (the agent's algorithm must declare
+    `supports_seed_axis`).
+
+    `state` continues a job (from `new_state`/`new_seeds_state` and `RunState.load_state_dict`); otherwise
+    a fresh one starts, with hindsight relabeling `her` (a spec such as `future:k=4`; None: off), on `device`
+    (a resolved torch device, `viac_bench.devices.resolve`; None: the CPU).
+    """
+    seeds = list(seeds)
     if len(set(seeds)) != len(seeds):
-        raise ValueError(f"run_seeds needs distinct seeds, got {seeds}")
-    allocator.tune()
-    st = state if state is not None else new_seeds_state(task, agent_spec, list(seeds), budget, her, device)
+        raise ValueError(f"a job needs distinct seeds, got {seeds}")
+    allocator.tune()  # large activations stay on the heap: viac_bench/allocator.py
+    if state is None and len(seeds) == 1:
+        state = new_state(task, agent_spec, seeds[0], budget, her, device)
+    elif state is None:
+        state = new_seeds_state(task, agent_spec, seeds, budget, her, device)
+    st = state
     agent, cfg, n = st.agent, st.agent.config, len(seeds)
-    if getattr(agent, "defers_updates", False):  # its seeds' episodes end apart: no shared update step
+    lockstep = _Lockstep(agent, st.batched, n)
+    defers = bool(getattr(agent, "defers_updates", False))
+    if defers and n > 1:  # its seeds' episodes end apart: no shared update step
         raise ValueError(f"{agent_spec}: an agent that defers updates to its episode ends cannot batch seeds")
-    assert st.episodes is not None
+    end_episode = getattr(agent, "end_episode", None) if n == 1 else None
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
     envs = [task.make(s) for s in seeds]
     eval_envs = [task.make(eval_reset_seed(s, 0)) for s in seeds]
@@ -483,31 +397,34 @@ def run_seeds(
         for b in st.buffers:
             b.end_episode()  # resumed: the envs restart, so the buffers' episodes end here too
     ep_return = np.zeros(n)
+    ep_start = [st.step] * n
     while st.step < budget.steps:
         t = st.step
         if t < learning_starts:
             shape = envs[0].action_space.shape
             actions = np.stack([r.uniform(-1.0, 1.0, shape).astype(np.float32) for r in st.rngs])
         else:
-            actions = agent.act(obs, explore=True)  # [S, act_dim]
+            actions = lockstep.act(obs, explore=True)  # [S, act_dim]
+        train_now = not defers
         for k, env in enumerate(envs):
             next_obs, reward, terminated, truncated, info = env.step(actions[k])
             _store(st.buffers[k], obs[k], actions[k], reward, next_obs, terminated, truncated, info)
             ep_return[k] += reward
             if terminated or truncated:
+                if end_episode is not None and ep_start[k] >= learning_starts:  # every action was the agent's
+                    train_now = bool(end_episode(float(ep_return[k]))) or train_now
                 next_obs, _ = env.reset()
                 st.episodes[k] += 1
                 windows[k].finished.append(float(ep_return[k]))
-                ep_return[k] = 0.0
+                ep_return[k], ep_start[k] = 0.0, t + 1
             obs[k] = next_obs
         st.step += 1
 
-        if t >= learning_starts:
+        if t >= learning_starts and train_now:
             due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
             while st.updates < due:
-                metrics: dict[str, Any] = agent.update(st.sample(cfg.batch_size))  # name -> one per seed
-                for k, window in enumerate(windows):
-                    window.add({name: values[k] for name, values in metrics.items()})
+                for window, metrics in zip(windows, lockstep.update(st.sample(cfg.batch_size)), strict=True):
+                    window.add(metrics)
                 st.updates += 1
 
         if st.step % train_every == 0 or st.step == budget.steps:
@@ -517,7 +434,7 @@ def run_seeds(
                 yield seed, windows[k].record(st.step, st.updates, st.episodes[k], rate, now - t_start)
             t_last, step_last = now, st.step
         if st.step % budget.eval_every == 0 or st.step == budget.steps:
-            records = evaluate_seeds(task, agent, eval_envs, seeds, budget.eval_episodes, st)
+            records = evaluate(task, lockstep, eval_envs, seeds, budget.eval_episodes, st)
             wall = time.perf_counter() - t_start
             for s, rec in zip(seeds, records, strict=True):
                 yield s, dataclasses_replace(rec, wall_s=wall)
@@ -525,12 +442,49 @@ def run_seeds(
         e.close()
 
 
-def evaluate_seeds(
-    task: TaskSpec, agent: Agent, envs: list[Any], seeds: list[int], episodes: int, st: SeedsState
+def run_one(
+    task: TaskSpec,
+    agent_spec: str,
+    seed: int,
+    budget: Budget,
+    *,
+    train_every: int = 1_000,
+    state: RunState | None = None,
+    her: str | None = None,
+    device: str | None = None,
+) -> Iterator[Record]:
+    """`train` for one seed, yielding its records."""
+    run = train(
+        task, agent_spec, [seed], budget, train_every=train_every, state=state, her=her, device=device
+    )
+    return (record for _, record in run)
+
+
+def run_seeds(
+    task: TaskSpec,
+    agent_spec: str,
+    seeds: list[int],
+    budget: Budget,
+    *,
+    train_every: int = 1_000,
+    state: RunState | None = None,
+    her: str | None = None,
+    device: str | None = None,
+) -> Iterator[tuple[int, Record]]:
+    """`train` for several seeds on one agent with a seed axis (`new_seeds_state`), even for one seed."""
+    if state is None:
+        state = new_seeds_state(task, agent_spec, list(seeds), budget, her, device)
+    return train(task, agent_spec, seeds, budget, train_every=train_every, state=state)
+
+
+def evaluate(
+    task: TaskSpec, agent: _Lockstep, envs: list[Any], seeds: list[int], episodes: int, st: RunState
 ) -> list[EvalRecord]:
-    """`evaluate` for an agent with a seed axis: episode k of every seed runs in lockstep (seed s's env
-    reset with `eval_reset_seed(s, k)`, as its unbatched run does); a seed whose episode ended waits."""
-    gamma = agent.config.gamma
+    """K deterministic episodes per seed: returns, lengths, success and the overestimation bias. Episode k of
+    every seed runs in lockstep (seed s's env reset with `eval_reset_seed(s, k)`); a seed whose episode ended
+    waits for the others."""
+    gamma = agent.agent.config.gamma
+    policy = getattr(agent.agent, "evaluation_policy", None)
     n = len(seeds)
     out: list[dict[str, list[Any]]] = [
         {"returns": [], "lengths": [], "successes": [], "biases": []} for _ in seeds
@@ -542,7 +496,7 @@ def evaluate_seeds(
         states: list[list[np.ndarray]] = [[] for _ in seeds]
         acts: list[list[np.ndarray]] = [[] for _ in seeds]
         rewards: list[list[float]] = [[] for _ in seeds]
-        success = [False] * n
+        success = [False] * n  # at any step (not at reset: a goal met before acting is no success)
         running = [True] * n
         while any(running):
             actions = agent.act(obs, explore=False)
@@ -578,6 +532,17 @@ def evaluate_seeds(
             successes=o["successes"] if task.has_success else None,
             q_bias=float(np.mean(np.concatenate(o["biases"]))),
             wall_s=0.0,
+            policy=None if policy is None else policy(),
         )
         for o in out
     ]
+
+
+def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """G_t = r_t + gamma * G_{t+1}, with G = 0 after the last reward."""
+    out = np.empty_like(rewards)
+    g = 0.0
+    for i in range(len(rewards) - 1, -1, -1):
+        g = rewards[i] + gamma * g
+        out[i] = g
+    return out

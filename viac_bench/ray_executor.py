@@ -1,8 +1,8 @@
 """`RayExecutor`: runs as Ray tasks on a cluster (`viac-bench run --executor ray`, extra `viac-bench[ray]`).
 
 Each attempt of a run is one Ray task holding `cpus_per_run` CPUs and `gpus_per_run` GPUs. The task runs the
-same `viac_bench.runner.execute_run` as a local worker and is a *streaming generator*: it yields every event
-as `execute_run` emits it, and the driver reads those streams as items arrive (`ray.wait` over them). This
+same `viac_bench.runner.execute_job` as a local worker and is a *streaming generator*: it yields every event
+as `execute_job` emits it, and the driver reads those streams as items arrive (`ray.wait` over them). This
 is the transport because Ray then gives, for free, the two properties the driver relies on:
 
 - the events of one run arrive in order, and nothing else writes them (the driver alone writes the store);

@@ -5,7 +5,7 @@ the driver that alone writes the store.
     summary = drive(specs, store, LocalExecutor(workers=2), options)
 
 Data flows one way: specs go down to workers, `Event`s come back up; only the driver writes the store.
-Executors (local process pool, Ray) differ only in where `execute_run` runs; it is the same function.
+Executors (local process pool, Ray) differ only in where `execute_job` runs; it is the same function.
 
 Resume, and why nothing is lost. A worker checkpoints the whole run state (agent, optimizers, replay buffer,
 counters, RNGs) at evaluation steps, atomically, and the checkpoint *carries the run's records*: every
@@ -581,66 +581,34 @@ def _check_finite(values: dict[str, float], where: str) -> None:
             raise DivergedError(f"{name} diverged to {v:.3g} ({where}; limit {DIVERGENCE_LIMIT:.0e})")
 
 
-def execute_run(
-    spec: RunSpec,
-    options: RunOptions,
-    emit: Callable[[Event], None],
-    should_stop: Callable[[], bool] = lambda: False,
-) -> None:
-    """Run (or resume) one run, reporting through `emit`. Never raises for a run's own failure: an env
-    exception, a NaN/inf or a diverged value becomes `Finished(failed)` with the error and the env step."""
-    from viac_bench import loop
-
-    def start(device: str) -> Any:
-        return loop.new_state(spec.task, spec.agent, spec.seed, spec.budget, spec.her, device)
-
-    def records(state: Any) -> Iterator[tuple[int, Any]]:
-        run = loop.run_one(
-            spec.task, spec.agent, spec.seed, spec.budget, train_every=options.train_every, state=state
-        )
-        return ((spec.seed, r) for r in run)
-
-    _execute(spec.key, {spec.seed: spec.key}, spec.budget, options, emit, should_stop, start, records)
-
-
-def execute_group(
-    group: RunGroup,
-    options: RunOptions,
-    emit: Callable[[Event], None],
-    should_stop: Callable[[], bool] = lambda: False,
-) -> None:
-    """Run (or resume) the runs of `group` in lockstep in this process (`viac_bench.loop.run_seeds`), each
-    reported under its own run key as if it ran alone. The group checkpoints as one (under its group key);
-    a failure of one seed (an env exception, a diverged value) fails every run of the group, since they
-    share one process and one optimizer step."""
-    from viac_bench import loop
-
-    first = group.specs[0]
-    seeds = [s.seed for s in group.specs]
-
-    def start(device: str) -> Any:
-        return loop.new_seeds_state(first.task, first.agent, seeds, first.budget, first.her, device)
-
-    def records(state: Any) -> Iterator[tuple[int, Any]]:
-        return loop.run_seeds(
-            first.task, first.agent, seeds, first.budget, train_every=options.train_every, state=state
-        )
-
-    keys = {s.seed: s.key for s in group.specs}
-    _execute(group.key, keys, first.budget, options, emit, should_stop, start, records)
-
-
 def execute_job(
     job: Job,
     options: RunOptions,
     emit: Callable[[Event], None],
     should_stop: Callable[[], bool] = lambda: False,
 ) -> None:
-    """What an executor's worker calls: `execute_run` for a RunSpec, `execute_group` for a RunGroup."""
-    if isinstance(job, RunGroup):
-        execute_group(job, options, emit, should_stop)
-    else:
-        execute_run(job, options, emit, should_stop)
+    """What an executor's worker calls: run (or resume) one job, a run or a group of seeds trained in lockstep
+    in this process (`viac_bench.loop.train`), each run reported under its own key as if it ran alone. A group
+    checkpoints as one (under its group key); a failure of one seed (an env exception, a diverged value) fails
+    every run of the group, since they share one process and one optimizer step. Never raises for a run's own
+    failure: it becomes `Finished(failed)` with the error and the env step."""
+    from viac_bench import loop
+
+    specs = members(job)
+    first, seeds = specs[0], [s.seed for s in specs]
+
+    def start(device: str) -> Any:
+        if isinstance(job, RunGroup):
+            return loop.new_seeds_state(first.task, first.agent, seeds, first.budget, first.her, device)
+        return loop.new_state(first.task, first.agent, first.seed, first.budget, first.her, device)
+
+    def records(state: Any) -> Iterator[tuple[int, Any]]:
+        return loop.train(
+            first.task, first.agent, seeds, first.budget, train_every=options.train_every, state=state
+        )
+
+    keys = {s.seed: s.key for s in specs}
+    _execute(job.key, keys, first.budget, options, emit, should_stop, start, records)
 
 
 def _execute(
