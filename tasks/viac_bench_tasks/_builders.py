@@ -103,14 +103,14 @@ def metaworld_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
 
 
 def pettingzoo_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
-    """A PettingZoo parallel env under one centralized controller (`viac_bench.envs.CentralizedParallelEnv`).
+    """A PettingZoo parallel env under one centralized controller (`_wrappers.CentralizedParallelEnv`).
 
     `upstream_id` is the env's module (e.g. `pettingzoo.sisl.multiwalker_v9`); the env applies its own
     `max_cycles` time limit, set from the spec's horizon.
     """
     import importlib
 
-    from viac_bench.envs import CentralizedParallelEnv
+    from viac_bench_tasks._wrappers import CentralizedParallelEnv
 
     module = importlib.import_module(spec.upstream_id)
     return CentralizedParallelEnv(module.parallel_env(max_cycles=spec.horizon, **spec.kwargs))

@@ -1,6 +1,6 @@
 """`multiagent`: PettingZoo parallel envs with continuous actions, under one centralized controller.
 
-The single-agent algorithms control every agent at once (`viac_bench.envs.CentralizedParallelEnv`):
+The single-agent algorithms control every agent at once (`viac_bench_tasks._wrappers.CentralizedParallelEnv`):
 observations and actions concatenated in agent order, reward = mean over agents, the episode ends when any
 agent's does. Tasks: SISL multiwalker_v9 (3 walkers carrying a package; shared reward, ends when one falls)
 and MPE simple_spread_v3 and simple_speaker_listener_v4 with continuous actions (from mpe2). SISL
