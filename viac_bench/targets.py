@@ -1,4 +1,5 @@
-"""The critic-target math every agent shares: one TD target, one Polyak update, one expectile loss.
+"""The critic-target math every agent shares: one TD target, target networks (a frozen copy moved by one
+Polyak update), and the two critic losses (mean squared and expectile).
 
 Ground floor for plugins (imports torch, nothing else of viac-bench). Each function is small on purpose: the
 critic target of any agent can be read off one call of `td_target`.
@@ -6,9 +7,11 @@ critic target of any agent can be read off one call of `td_target`.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import torch
+from torch import nn
 
 
 def td_target(
@@ -23,10 +26,23 @@ def td_target(
     return reward + gamma * (1.0 - terminated) * next_value
 
 
+def frozen_copy(module: nn.Module) -> nn.Module:
+    """A deep copy with gradients off (a target network: moved only by Polyak averaging)."""
+    target = copy.deepcopy(module)
+    target.requires_grad_(False)
+    return target
+
+
 @torch.no_grad()
 def polyak_update(target: Sequence[torch.Tensor], source: Sequence[torch.Tensor], rate: float) -> None:
     """In place, ``target <- (1 - rate) * target + rate * source`` for every pair (one foreach kernel)."""
     torch._foreach_lerp_(list(target), list(source), rate)
+
+
+def mse_loss(td_error: torch.Tensor) -> torch.Tensor:
+    """Sum over critics (and seeds) of the mean squared TD error: the batch is the last axis of `td_error`
+    ([.., n_critics, B]), so Fujimoto's TD3 loss mse(Q1) + mse(Q2) is one call."""
+    return td_error.square().mean(dim=-1).sum()
 
 
 def expectile_loss(td_error: torch.Tensor, tau: float) -> torch.Tensor:

@@ -245,13 +245,6 @@ class TwinCritic(nn.Module):
         return self.forward_with([p.detach() for p in self.net.params()], obs, action)
 
 
-def frozen_copy(module: nn.Module) -> nn.Module:
-    """A deep copy with gradients off (a target network: moved only by Polyak averaging)."""
-    target = copy.deepcopy(module)
-    target.requires_grad_(False)
-    return target
-
-
 def adam(params: Sequence[torch.Tensor], lr: float) -> torch.optim.Adam:
     """Fused Adam (one kernel for all parameters; available on CPU since torch 2.4)."""
     return torch.optim.Adam(list(params), lr=lr, fused=True)

@@ -28,7 +28,8 @@ import torch
 
 from viac_bench.api import OperatorPlugin, UsageError, ValueModel, check_range
 from viac_bench.buffer import Batch
-from viac_bench.targets import expectile_loss
+from viac_bench.offpolicy import StatelessOperator, own_critic_loss
+from viac_bench.targets import expectile_loss, mse_loss
 from viac_bench_agents.nets import adam_step, clear_grads
 
 
@@ -41,30 +42,6 @@ def default_next_value(
     return model.soft_value(q, logp).squeeze(-2)
 
 
-def mse_loss(td_error: torch.Tensor) -> torch.Tensor:
-    """Sum over critics (and seeds) of the mean squared TD error (Fujimoto's TD3: mse(Q1) + mse(Q2))."""
-    return td_error.square().mean(dim=-1).sum()
-
-
-def own_critic_loss(model: ValueModel) -> Callable[[torch.Tensor], torch.Tensor]:
-    """The algorithm's own critic loss, which operators that change only the target keep: the agent's
-    `own_critic_loss` where it has one (TD7: LAP's Huber loss), else `mse_loss` (TD3, SAC, DDPG)."""
-    return getattr(model, "own_critic_loss", mse_loss)
-
-
-class _Stateless:
-    _loss: Callable[[torch.Tensor], torch.Tensor] = staticmethod(mse_loss)
-
-    def setup(self, model: ValueModel) -> None:
-        self._loss = own_critic_loss(model)
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        pass
-
-
 # --- none -----------------------------------------------------------------------------------------
 
 
@@ -73,7 +50,7 @@ class NoneConfig:
     """The plain algorithm has no operator options."""
 
 
-class NoOperator(_Stateless):
+class NoOperator(StatelessOperator):
     """The algorithm's own critic target and critic loss."""
 
     def __init__(self, config: NoneConfig) -> None:
@@ -82,9 +59,6 @@ class NoOperator(_Stateless):
     @torch.no_grad()
     def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
         return default_next_value(model, batch.next_obs)
-
-    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        return self._loss(td_error)
 
 
 # --- expectile ------------------------------------------------------------------------------------
@@ -99,7 +73,7 @@ class ExpectileConfig:
         check_range("expectile", "tau", self.tau, 0.0, 1.0, low_open=True, high_open=True)
 
 
-class Expectile(_Stateless):
+class Expectile(StatelessOperator):
     """Both critics trained with the expectile loss on the algorithm's own target (a fresh target-policy
     action at s': TD3 with target noise, SAC a sample of the current policy). Summed over the two critics."""
 
@@ -145,7 +119,7 @@ class BonConfig:
             )
 
 
-class BestOfN(_Stateless):
+class BestOfN(StatelessOperator):
     """Best of n: n target-policy actions at s' (TD3: target actor + clipped noise; SAC: policy samples),
     min(Q1', Q2') on each, bootstrap from the candidate with the largest min-Q. For SAC the bootstrap is
     that candidate's soft value, min-Q minus alpha * its log-probability. With `resample` the chosen action
@@ -168,9 +142,6 @@ class BestOfN(_Stateless):
         if cfg.resample:
             chosen = model.renoise(chosen)  # [.., B, A]
         return model.soft_value(model.target_q(s, chosen).min(dim=0).values, logp_best)
-
-    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        return self._loss(td_error)
 
 
 # --- policy gradient ------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 
 from viac_bench.api import AgentPlugin, Operator, check_range
 from viac_bench.buffer import Batch
-from viac_bench.targets import polyak_update, td_target
+from viac_bench.targets import frozen_copy, polyak_update, td_target
 from viac_bench_agents.config import OffPolicyConfig
 from viac_bench_agents.nets import (
     EnsembleMLP,
@@ -33,7 +33,6 @@ from viac_bench_agents.nets import (
     autocast,
     batched_mlp,
     clear_grads,
-    frozen_copy,
     learner_state,
     load_learner_state,
     mean_per_seed,

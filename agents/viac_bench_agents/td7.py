@@ -97,12 +97,11 @@ from torch import nn
 from viac_bench.api import AgentPlugin, Operator, UsageError, check_range
 from viac_bench.buffer import Batch, ReplayBuffer
 from viac_bench.prioritized import IndexedBatch, PrioritizedReplayBuffer
-from viac_bench.targets import td_target
+from viac_bench.targets import frozen_copy, td_target
 from viac_bench_agents.nets import (
     adam,
     adam_step,
     clear_grads,
-    frozen_copy,
     learner_state,
     load_learner_state,
 )

@@ -14,7 +14,8 @@ Operators that ask for n > 1 target actions (`bon`, `softmax`) get the target ac
 first candidate and n - 1 perturbed copies of it (clipped Gaussian noise, `candidate_noise`): a deterministic
 policy has nothing else to sample, and keeping the unperturbed action makes n = 1 exactly DDPG's target.
 
-Only viac-bench's ground floor is imported (api, targets, buffer); the networks are plain `torch.nn`.
+Only viac-bench's ground floor is imported (api, offpolicy, targets, buffer); the networks are plain
+`torch.nn`.
 """
 
 from __future__ import annotations
@@ -28,29 +29,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from viac_bench.api import AgentPlugin, Operator, UsageError, check_range
+from viac_bench.api import AgentPlugin, Operator, check_range
 from viac_bench.buffer import Batch
-from viac_bench.targets import polyak_update, td_target
+from viac_bench.offpolicy import OffPolicyConfig
+from viac_bench.targets import frozen_copy, polyak_update, td_target
 
 
 @dataclass(frozen=True)
-class DDPGConfig:
-    lr: float = 3e-4
-    """Adam learning rate of the actor and the critic."""
-    hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of the actor and the critic (ReLU); written `256x256` in a spec."""
-    batch_size: int = 256
-    """Transitions per gradient update."""
-    gamma: float = 0.99
-    """Discount factor."""
-    polyak: float = 0.005
-    """Target networks move this fraction of the way to the online ones after every update."""
-    buffer_size: int = 1_000_000
-    """Replay capacity in transitions (the loop allocates at most the run's env steps)."""
-    learning_starts: int = 10_000
-    """Env steps of uniform random actions before the first update (budgets may override it)."""
-    replay_ratio: float = 1.0
-    """Gradient updates per env step."""
+class DDPGConfig(OffPolicyConfig):
+    """The ground floor's off-policy hyperparameters (lr, hidden, batch_size, gamma, polyak, buffer_size,
+    learning_starts, replay_ratio: td3's defaults, checked there) and DDPG's own noise."""
+
     exploration_noise: float = 0.1
     """Std of the Gaussian noise on acting actions while exploring (actions live in [-1, 1])."""
     candidate_noise: float = 0.2
@@ -59,18 +48,10 @@ class DDPGConfig:
     """That noise is clipped to [-candidate_clip, candidate_clip]."""
 
     def __post_init__(self) -> None:
-        check_range("ddpg", "lr", self.lr, 0.0, low_open=True)
-        check_range("ddpg", "batch_size", self.batch_size, 1)
-        check_range("ddpg", "gamma", self.gamma, 0.0, 1.0, high_open=True)
-        check_range("ddpg", "polyak", self.polyak, 0.0, 1.0, low_open=True)
-        check_range("ddpg", "buffer_size", self.buffer_size, 1)
-        check_range("ddpg", "learning_starts", self.learning_starts, 0)
-        check_range("ddpg", "replay_ratio", self.replay_ratio, 0.0, low_open=True)
+        super().__post_init__()
         check_range("ddpg", "exploration_noise", self.exploration_noise, 0.0)
         check_range("ddpg", "candidate_noise", self.candidate_noise, 0.0)
         check_range("ddpg", "candidate_clip", self.candidate_clip, 0.0)
-        if not self.hidden or min(self.hidden) < 1:
-            raise UsageError(f"ddpg: hidden={self.hidden!r} needs at least one layer, each width >= 1")
 
 
 # --- networks: plain MLPs, also callable with their parameters passed in (pg's improved copy) ------------
@@ -92,12 +73,6 @@ def _forward(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-def _frozen(module: nn.Module) -> nn.Module:
-    target = copy.deepcopy(module)
-    target.requires_grad_(False)
-    return target
-
-
 class DDPG:
     """One critic, a deterministic tanh actor, actor and target updates at every step, no target smoothing."""
 
@@ -111,7 +86,7 @@ class DDPG:
             torch.manual_seed(int(seed))
             self.actor = _mlp([obs_dim, *config.hidden, act_dim])
             self.critic = _mlp([obs_dim + act_dim, *config.hidden, 1])
-        self.actor_target, self.critic_target = _frozen(self.actor), _frozen(self.critic)
+        self.actor_target, self.critic_target = frozen_copy(self.actor), frozen_copy(self.critic)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
         self.updates = 0

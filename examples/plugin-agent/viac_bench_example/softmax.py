@@ -21,21 +21,21 @@ operator, Song et al. 2019, applies the same weighting to discrete actions). bet
 differences that matter are those between candidate values of one state, so a task whose Q-values differ
 by about 1 between nearby actions is near the mean at beta = 0.1 and near bon at beta = 10.
 
-Only the target changes: the critic loss is the algorithm's own where the agent offers one
-(`own_critic_loss`: td7's LAP Huber loss), else the mean squared TD error summed over critics (td3, sac,
-ddpg), as for `none` and `bon`.
+Only the target changes: the critic loss is the algorithm's own (`viac_bench.offpolicy.own_critic_loss`: the
+agent's `own_critic_loss` where it offers one, td7's LAP Huber loss, else the mean squared TD error summed
+over critics: td3, sac, ddpg), as for `none` and `bon`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 
 from viac_bench.api import OperatorPlugin, ValueModel, check_range
 from viac_bench.buffer import Batch
+from viac_bench.offpolicy import StatelessOperator
 
 
 @dataclass(frozen=True)
@@ -62,16 +62,12 @@ def softmax_bootstrap(q: torch.Tensor, values: torch.Tensor, beta: float) -> tor
     return (weights * values).sum(dim=-2)
 
 
-class Softmax:
-    """Softmax-weighted bootstrap over n target-policy actions; the algorithm's own critic loss. Stateless."""
+class Softmax(StatelessOperator):
+    """Softmax-weighted bootstrap over n target-policy actions; the algorithm's own critic loss (the base's
+    `setup` picks it). Stateless."""
 
     def __init__(self, config: SoftmaxConfig) -> None:
         self.config = config
-        self._own_loss: Any = None
-
-    def setup(self, model: ValueModel) -> None:
-        # nothing to allocate (no state between updates); the agent's own critic loss, where it has one
-        self._own_loss = getattr(model, "own_critic_loss", None)
 
     @torch.no_grad()
     def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
@@ -80,17 +76,6 @@ class Softmax:
         actions, logp = model.target_actions(s, self.config.n)
         q = model.target_q(s.unsqueeze(-3), actions).min(dim=0).values  # [.., n, B]: min over the critics
         return softmax_bootstrap(q, model.soft_value(q, logp), self.config.beta)
-
-    def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        if self._own_loss is not None:
-            return self._own_loss(td_error)
-        return td_error.square().mean(dim=-1).sum()  # [n_critics, B] -> sum over critics of the mean
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        pass
 
 
 PLUGIN = OperatorPlugin(
