@@ -155,23 +155,22 @@ class AgentSpec:
 
 def parse(spec: str) -> AgentSpec:
     """Parse and validate `spec`; a bad spec raises `UsageError` (one line naming the value and choices)."""
-    text = "".join(str(spec).split())
-    if not text:
+    head, ops = split(spec)
+    if not head and not ops:
         raise UsageError("empty agent spec; expected e.g. 'td3', 'td3+expectile:tau=0.9', 'sac+bon:n=16'")
-    parts = text.split("+")
-    if len(parts) > 2:
+    if len(ops) > 1:
         raise UsageError(f"agent spec {spec!r} names more than one operator; expected ALGORITHM[+OPERATOR]")
-    algo_name, algo_over = _split(parts[0], spec)
-    op_name, op_over = _split(parts[1], spec) if len(parts) == 2 else (DEFAULT_OPERATOR, {})
+    algo_name, algo_over = parse_part(head, spec)
+    op_name, op_over = parse_part(ops[0], spec) if ops else (DEFAULT_OPERATOR, {})
 
     if algo_name in ALIASES:
         alias = ALIASES[algo_name]
-        if len(parts) == 2:
+        if ops:
             raise UsageError(
                 f"agent spec {spec!r}: alias {algo_name!r} already means {alias.expansion}; write "
                 f"{alias.algorithm}+{op_name}"
             )
-        own = _split(f"{algo_name}:{alias.overrides}", alias.expansion)[1] if alias.overrides else {}
+        own = parse_part(f"{algo_name}:{alias.overrides}", alias.expansion)[1] if alias.overrides else {}
         given = {**own, **algo_over}  # the spec's own overrides win
         algo_name, op_name = alias.algorithm, alias.operator
         algo_fields = {f.name for f in _fields(_plugin("algorithm", algo_name).config)}
@@ -195,7 +194,7 @@ def canonical(spec: str) -> str:
 
 def alias_of(spec: str) -> tuple[str, Alias] | None:
     """`(name, Alias)` when `spec` is written with an alias (as ``vi-td3-bon:n=16`` is), else None."""
-    name = "".join(str(spec).split()).partition("+")[0].partition(":")[0]
+    name = split(spec)[0].partition(":")[0]
     return (name, ALIASES[name]) if name in ALIASES else None
 
 
@@ -251,18 +250,20 @@ def _from_json(tp: Any, value: Any) -> Any:
     return value
 
 
-# --- helpers --------------------------------------------------------------------------------------
+# --- the grammar: spelling only, no name looked up (the leaderboard reads stored specs with it) ---------
 
 
-def _plugin(kind: str, name: str) -> Any:
-    reg = registry.agents if kind == "algorithm" else registry.operators
-    if name not in reg:
-        valid = reg.names() + (sorted(ALIASES) if kind == "algorithm" else [])
-        raise UnknownNameError(kind, name, valid)
-    return reg.get(name)
+def split(spec: str) -> tuple[str, list[str]]:
+    """``'td3:lr=0.001 + bon:n=16'`` -> ``('td3:lr=0.001', ['bon:n=16'])``: the algorithm's part and the
+    operators' parts, whitespace removed."""
+    head, *ops = "".join(str(spec).split()).split("+")
+    return head, ops
 
 
-def _split(part: str, spec: str) -> tuple[str, dict[str, str]]:
+def parse_part(part: str, spec: str | None = None) -> tuple[str, dict[str, str]]:
+    """``'bon:n=16,resample=true'`` -> ``('bon', {'n': '16', 'resample': 'true'})``: a name and its
+    overrides as written; a malformed part raises `UsageError` naming `spec` (default: the part)."""
+    spec = part if spec is None else spec
     name, _, rest = part.partition(":")
     if not name:
         raise UsageError(f"agent spec {spec!r}: missing a name before ':' or around '+'")
@@ -277,6 +278,17 @@ def _split(part: str, spec: str) -> tuple[str, dict[str, str]]:
             raise UsageError(f"agent spec {spec!r}: {name} option {key!r} is given twice")
         overrides[key] = value
     return name, overrides
+
+
+# --- helpers --------------------------------------------------------------------------------------
+
+
+def _plugin(kind: str, name: str) -> Any:
+    reg = registry.agents if kind == "algorithm" else registry.operators
+    if name not in reg:
+        valid = reg.names() + (sorted(ALIASES) if kind == "algorithm" else [])
+        raise UnknownNameError(kind, name, valid)
+    return reg.get(name)
 
 
 def _fields(config: Any) -> tuple[dataclasses.Field[Any], ...]:

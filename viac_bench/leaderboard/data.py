@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from viac_bench import stats
+from viac_bench import agentspec, stats
 from viac_bench.errors import UsageError, ViacError
 from viac_bench.store import RunRow, Store
 
@@ -28,7 +28,8 @@ Normalize = Literal["reference", "paper"]
 
 
 def split_spec(spec: str) -> tuple[str, list[str]]:
-    """``'td3:lr=0.001+bon:n=16'`` -> ``('td3:lr=0.001', ['bon:n=16'])``: the algorithm, its operators.
+    """``'td3:lr=0.001+bon:n=16'`` -> ``('td3:lr=0.001', ['bon:n=16'])``: the algorithm, its operators
+    (`viac_bench.agentspec.split`).
 
     A row label's variant suffix (``|her``: see `label`) stays with the algorithm, so
     ``'td3+expectile|her'`` -> ``('td3|her', ['expectile'])``: its baseline is ``td3|her``, not ``td3``.
@@ -36,15 +37,8 @@ def split_spec(spec: str) -> tuple[str, list[str]]:
     """
     spec = spec.partition(" ")[0]
     spec, bar, variant = spec.partition("|")
-    head, *ops = spec.split("+")
+    head, ops = agentspec.split(spec)
     return head + bar + variant, ops
-
-
-def parse_params(part: str) -> tuple[str, dict[str, str]]:
-    """``'bon:n=16,resample=true'`` -> ``('bon', {'n': '16', 'resample': 'true'})``."""
-    name, _, rest = part.partition(":")
-    params = dict(kv.partition("=")[::2] for kv in rest.split(",") if kv)
-    return name, params
 
 
 def plain_agent(spec: str) -> str | None:
@@ -61,11 +55,10 @@ def label(run: RunRow) -> str:
     (``td3+expectile|her:final``), so runs with and without HER are different rows
     (`viac_bench.her.label_suffix`); last ``' (paper code)'`` when the agent is the variant of the paper's
     public code that an alias names (`viac_bench.agentspec.paper_code_alias`: ``td3+bon:resample=true``)."""
-    from viac_bench.agentspec import PAPER_CODE_NOTE, paper_code_alias, relabel
     from viac_bench.her import label_suffix
 
-    spec = relabel(run.agent, run.config)
-    note = PAPER_CODE_NOTE if paper_code_alias(spec) else ""
+    spec = agentspec.relabel(run.agent, run.config)
+    note = agentspec.PAPER_CODE_NOTE if agentspec.paper_code_alias(spec) else ""
     return spec + label_suffix(run.config.get("her")) + note
 
 

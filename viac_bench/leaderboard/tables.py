@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from viac_bench import stats
-from viac_bench.leaderboard.data import Array, Board, Curve, Run, parse_params, split_spec
+from viac_bench import agentspec, stats
+from viac_bench.leaderboard.data import Array, Board, Curve, Run, split_spec
 
 #: Significance level of the per-cell test against the baseline.
 ALPHA = 0.05
@@ -569,7 +569,7 @@ def sweep_groups(agents: list[str]) -> list[tuple[str, str, str, list[tuple[str,
         head, ops = split_spec(agent)
         if len(ops) != 1:
             continue
-        op, params = parse_params(ops[0])
+        op, params = agentspec.parse_part(ops[0], agent)
         for p, v in params.items():
             rest = tuple(sorted((k, x) for k, x in params.items() if k != p))
             families.setdefault((head, op, p, rest), []).append((v, agent))
