@@ -193,6 +193,17 @@ class Board:
     def normalized_finals(self, agent: str) -> Array:
         return stats.normalize(self.finals(agent), self.maps)
 
+    def curves(self, agent: str, task: str, metric: str) -> tuple[Array, Array]:
+        """The evaluation curves of `agent`'s runs on `task`, on one step axis: ``(steps, scores)``, the
+        sorted union of the runs' evaluation steps [S] and each run's `metric` score there [runs, S] (NaN
+        where a run has no evaluation at a step). The learning-curve plot and the success table read them."""
+        runs = [r for r in self.runs if r.agent == agent and r.task == task]
+        steps = np.array(sorted({float(s) for r in runs for s in r.curve.steps}))
+        scores = np.full((len(runs), steps.size), np.nan)
+        for i, r in enumerate(runs):
+            scores[i, np.searchsorted(steps, r.curve.steps)] = r.curve.score(metric)
+        return steps, scores
+
     def missing_tasks(self, agent: str) -> list[str]:
         present = {r.task for r in self.runs if r.agent == agent}
         return [t for t in self.tasks if t not in present]

@@ -68,15 +68,9 @@ def learning_curves(board: Board) -> bytes:
     for ax, task in zip(axes.flat, board.tasks, strict=False):
         metric = board.info[task].metric
         for a in board.agents:
-            runs = [r for r in board.runs if r.agent == a and r.task == task]
-            if not runs:
-                continue
-            steps = np.array(sorted({s for r in runs for s in r.curve.steps}))
-            rows = np.full((len(runs), steps.size), np.nan)
-            for i, r in enumerate(runs):
-                idx = np.searchsorted(steps, r.curve.steps)
-                rows[i, idx] = r.curve.score(metric)
-            _band(ax, steps, rows, plain(a))
+            steps, rows = board.curves(a, task, metric)
+            if len(rows):
+                _band(ax, steps, rows, plain(a))
         if metric == "success":  # the levels whose first-reach times table 4 reports
             for level in REACH_LEVELS:
                 ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)

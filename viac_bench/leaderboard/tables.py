@@ -368,16 +368,12 @@ def success_curves(board: Board) -> Table:
     )
     for task in _success_tasks(board):
         for a in board.agents:
-            runs = [r for r in board.runs if r.agent == a and r.task == task]
-            if not runs:
+            steps, rows = board.curves(a, task, "success")
+            if not len(rows):
                 continue
-            steps = sorted({float(s) for r in runs for s in r.curve.steps})
             points = []
-            for step in steps:
-                vals = [
-                    float(r.curve.success[r.curve.steps == step][0]) for r in runs if step in r.curve.steps
-                ]
-                ms = stats.mean_sem(vals)
+            for step, column in zip(steps, rows.T, strict=True):
+                ms = stats.mean_sem(column)
                 if ms.n == 0:
                     continue
                 points.append((step, ms))
@@ -401,7 +397,7 @@ def success_curves(board: Board) -> Table:
                 + (f" \u00b1 {num(points[i][1].sem, 2)}" if math.isfinite(points[i][1].sem) else "")
                 for i in shown
             )
-            t.rows.append([Cell(task), Cell(a), Cell(str(len(runs))), Cell(text)])
+            t.rows.append([Cell(task), Cell(a), Cell(str(len(rows))), Cell(text)])
     if not t.records:
         t.notes.append("No task in this selection recorded a success rate.")
     return t
