@@ -11,23 +11,24 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pytest
 from importlinter.cli import lint_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "pyproject.toml"
 
 
-def _lint(env_path: Path | None = None) -> subprocess.CompletedProcess[str]:
+def _lint(env_path: Path) -> subprocess.CompletedProcess[str]:
     """`lint-imports` on the repository's contracts, in a fresh interpreter (with `env_path` first on
     sys.path, so a package there shadows the installed one)."""
     code = (
         "import sys; from importlinter.cli import lint_imports; "
         f"sys.exit(lint_imports(config_filename={str(CONFIG)!r}, no_cache=True, no_logo=True))"
     )
-    env = {**os.environ, "NO_COLOR": "1", "COLUMNS": "200"}
-    if env_path is not None:
-        env["PYTHONPATH"] = str(env_path)
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT)
+    env = {**os.environ, "NO_COLOR": "1", "COLUMNS": "200", "PYTHONPATH": str(env_path)}
+    # run in env_path: `python -c` puts the working directory first on sys.path (the repository's root
+    # would shadow a copy of viac_bench)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=env_path)
 
 
 def test_every_import_contract_is_kept(capsys):
@@ -35,18 +36,37 @@ def test_every_import_contract_is_kept(capsys):
     assert code == 0, capsys.readouterr().out
 
 
-def test_a_function_level_import_beyond_the_ground_floor_breaks_the_contract(tmp_path):
-    """The contract is not vacuous: a copy of the example plugin that imports the env wrapper inside a
-    function (as the pettingzoo builder once did) is reported, file and line."""
-    copy = tmp_path / "viac_bench_example"
-    shutil.copytree(ROOT / "examples" / "plugin-agent" / "viac_bench_example", copy)
-    ddpg = copy / "ddpg.py"
-    ddpg.write_text(ddpg.read_text() + "\n\ndef _wrap(env):\n    from viac_bench.envs import TaskEnv\n")
-    line = ddpg.read_text().splitlines().index("    from viac_bench.envs import TaskEnv") + 1
+@pytest.mark.parametrize(
+    ("package", "module", "statement", "forbidden"),
+    [
+        # a builder importing the framework's env wrapper inside the function that builds the env
+        ("tasks/viac_bench_tasks", "_builders", "from viac_bench.envs import TaskEnv", "viac_bench.envs"),
+        ("agents/viac_bench_agents", "td3", "from viac_bench.runner import run_key", "viac_bench.runner"),
+        (
+            "examples/plugin-agent/viac_bench_example",
+            "ddpg",
+            "from viac_bench import store",
+            "viac_bench.store",
+        ),
+        ("viac_bench", "registry", "import viac_bench_agents.td3", "viac_bench_agents"),
+    ],
+    ids=["tasks", "agents", "example", "framework"],
+)
+def test_a_function_level_import_across_the_floor_breaks_a_contract(
+    tmp_path, package, module, statement, forbidden
+):
+    """The contracts are not vacuous, for every package: a copy of it with `statement` inside a function
+    (shadowing the installed package) is reported, file and line."""
+    name = Path(package).name
+    copy = tmp_path / name
+    shutil.copytree(ROOT / package, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    source = copy / f"{module}.py"
+    source.write_text(source.read_text() + f"\n\ndef _probe():\n    {statement}\n")
+    line = len(source.read_text().splitlines())
     result = _lint(tmp_path)
     assert result.returncode != 0, result.stdout + result.stderr
-    assert "viac_bench_example is not allowed to import viac_bench.envs" in result.stdout
-    assert re.search(rf"viac_bench_example\.ddpg -> viac_bench\.envs \(l\.{line}\)", result.stdout)
+    assert f"{name} is not allowed to import {forbidden}" in result.stdout, result.stdout
+    assert re.search(rf"{name}\.{module} -> {forbidden}[.\w]* \(l\.{line}\)", result.stdout), result.stdout
 
 
 def test_the_plugin_guide_names_the_ground_floor_of_the_contract():
