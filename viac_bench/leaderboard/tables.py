@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from viac_bench import stats
-from viac_bench.leaderboard.data import Array, Board, Curve, Run, parse_params, split_spec
+from viac_bench import agentspec, stats
+from viac_bench.leaderboard.data import Array, Board, Curve, Run, split_spec
 
 #: Significance level of the per-cell test against the baseline.
 ALPHA = 0.05
@@ -368,16 +368,12 @@ def success_curves(board: Board) -> Table:
     )
     for task in _success_tasks(board):
         for a in board.agents:
-            runs = [r for r in board.runs if r.agent == a and r.task == task]
-            if not runs:
+            steps, rows = board.curves(a, task, "success")
+            if not len(rows):
                 continue
-            steps = sorted({float(s) for r in runs for s in r.curve.steps})
             points = []
-            for step in steps:
-                vals = [
-                    float(r.curve.success[r.curve.steps == step][0]) for r in runs if step in r.curve.steps
-                ]
-                ms = stats.mean_sem(vals)
+            for step, column in zip(steps, rows.T, strict=True):
+                ms = stats.mean_sem(column)
                 if ms.n == 0:
                     continue
                 points.append((step, ms))
@@ -401,7 +397,7 @@ def success_curves(board: Board) -> Table:
                 + (f" \u00b1 {num(points[i][1].sem, 2)}" if math.isfinite(points[i][1].sem) else "")
                 for i in shown
             )
-            t.rows.append([Cell(task), Cell(a), Cell(str(len(runs))), Cell(text)])
+            t.rows.append([Cell(task), Cell(a), Cell(str(len(rows))), Cell(text)])
     if not t.records:
         t.notes.append("No task in this selection recorded a success rate.")
     return t
@@ -569,7 +565,7 @@ def sweep_groups(agents: list[str]) -> list[tuple[str, str, str, list[tuple[str,
         head, ops = split_spec(agent)
         if len(ops) != 1:
             continue
-        op, params = parse_params(ops[0])
+        op, params = agentspec.parse_part(ops[0], agent)
         for p, v in params.items():
             rest = tuple(sorted((k, x) for k, x in params.items() if k != p))
             families.setdefault((head, op, p, rest), []).append((v, agent))
