@@ -348,16 +348,29 @@ def check_range(
 
 
 class AgentConfig(Protocol):
-    """The hyperparameters the env loop reads from every agent's (frozen dataclass) config."""
+    """The hyperparameters the env loop reads from every agent's (frozen dataclass) config. Read-only
+    members, so that a frozen dataclass's fields satisfy them."""
 
-    gamma: float
-    """Discount; also used for the Monte-Carlo returns of the overestimation bias."""
-    batch_size: int
-    buffer_size: int
-    learning_starts: int
-    """Env steps with uniform random actions before the first update."""
-    replay_ratio: float
-    """Gradient updates per env step (fractional or > 1: the paper's compute-matched baseline)."""
+    @property
+    def gamma(self) -> float:
+        """Discount; also used for the Monte-Carlo returns of the overestimation bias."""
+        ...
+
+    @property
+    def batch_size(self) -> int: ...
+
+    @property
+    def buffer_size(self) -> int: ...
+
+    @property
+    def learning_starts(self) -> int:
+        """Env steps with uniform random actions before the first update."""
+        ...
+
+    @property
+    def replay_ratio(self) -> float:
+        """Gradient updates per env step (fractional or > 1: the paper's compute-matched baseline)."""
+        ...
 
 
 @runtime_checkable
@@ -383,7 +396,10 @@ class Agent(Protocol):
       bias compares a policy's value estimate with its own return.
     """
 
-    config: AgentConfig
+    @property
+    def config(self) -> AgentConfig:
+        """The agent's hyperparameters (read by the env loop)."""
+        ...
 
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """One action [act_dim] (float32, in [-1, 1]) for one observation [obs_dim]; `explore` adds the
@@ -495,8 +511,10 @@ class AgentPlugin:
     name: str
     config: type
     """A frozen dataclass of hyperparameters, every field with a default; `__post_init__` checks ranges."""
-    build: Callable[[int, int, Any, Operator, int], Agent]
-    """`build(obs_dim, act_dim, config, operator, seed)`; the agent calls `operator.setup(agent)`."""
+    build: Callable[..., Agent]
+    """`build(obs_dim, act_dim, config, operator, seed)`; the agent calls `operator.setup(agent)`. An
+    algorithm that `supports_seed_axis` also takes a list of seeds, and one that runs on other devices a
+    `device=` keyword (a torch device string)."""
     description: str
 
 

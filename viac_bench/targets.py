@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from typing import TypeVar
 
 import torch
 from torch import nn
@@ -26,7 +27,10 @@ def td_target(
     return reward + gamma * (1.0 - terminated) * next_value
 
 
-def frozen_copy(module: nn.Module) -> nn.Module:
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
+
+
+def frozen_copy(module: ModuleT) -> ModuleT:
     """A deep copy with gradients off (a target network: moved only by Polyak averaging)."""
     target = copy.deepcopy(module)
     target.requires_grad_(False)

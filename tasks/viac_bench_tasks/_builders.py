@@ -6,6 +6,8 @@ import os
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    import types
+
     import gymnasium
 
     from viac_bench.api import TaskSpec
@@ -39,7 +41,7 @@ def robotics_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
     return gym.make(spec.upstream_id, max_episode_steps=spec.horizon, disable_env_checker=True, **spec.kwargs)
 
 
-def _import_robotics(upstream_id: str) -> object:
+def _import_robotics(upstream_id: str) -> types.ModuleType:
     """gymnasium_robotics, imported without its release notice unless the notice concerns `upstream_id`.
 
     On import, gymnasium-robotics 1.2.1-1.4.2 prints a notice (from farama_notifications) that the rewards

@@ -125,7 +125,7 @@ class DDPG:
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, None]:
-        params = list(self.actor_target.parameters()) if policy is None else policy
+        params: list[torch.Tensor] = list(self.actor_target.parameters()) if policy is None else policy
         a = self._pi(params, next_obs).unsqueeze(0)  # [1, B, A]: DDPG's own target action
         if n == 1:
             return a, None
