@@ -39,7 +39,7 @@ DEFAULT = [
     # compare across that change
     "td3+bon:n=8,rank=bf16",
     "sac+bon:n=8,rank=bf16",
-    "td3+bon:n=64,rank=bf16",  # 64 x 64 candidate rows: the fused evaluation (nets._fused_mlp)
+    "td3+bon:n=64,rank=bf16",  # 64 x 64 candidate rows: the fused evaluation (kernels.fused_mlp)
     "sac+bon:n=64,rank=fp32",
     "td3+bon:n=64,rank=fp32",
     "td3:precision=bf16",

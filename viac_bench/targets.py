@@ -1,7 +1,7 @@
 """The critic-target math every agent shares: one TD target, one Polyak update, one expectile loss.
 
-Ground floor for plugins (imports torch, nothing else of viac-bench). Each function is small on purpose: the
-critic target of any agent can be read off one call of `td_target`.
+Ground floor for plugins (imports torch and `viac_bench.kernels`, nothing else of viac-bench). Each function
+is small on purpose: the critic target of any agent can be read off one call of `td_target`.
 """
 
 from __future__ import annotations
@@ -9,6 +9,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+
+from viac_bench import kernels
 
 
 def td_target(
@@ -25,8 +27,8 @@ def td_target(
 
 @torch.no_grad()
 def polyak_update(target: Sequence[torch.Tensor], source: Sequence[torch.Tensor], rate: float) -> None:
-    """In place, ``target <- (1 - rate) * target + rate * source`` for every pair (one foreach kernel)."""
-    torch._foreach_lerp_(list(target), list(source), rate)
+    """In place, ``target <- (1 - rate) * target + rate * source`` for every pair (`kernels.lerp_`)."""
+    kernels.lerp_(target, source, rate)
 
 
 def expectile_loss(td_error: torch.Tensor, tau: float) -> torch.Tensor:

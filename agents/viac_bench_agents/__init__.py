@@ -3,9 +3,10 @@
 Registered through the `viac_bench.agents` (td3, sac, td7) and `viac_bench.operators` (none, expectile, bon,
 pg) entry-point groups of this distribution's pyproject.toml, the same path a third party uses; every
 operator works with every algorithm. Modules: `td3`, `sac`, `td7` (one agent each, read top to bottom),
-`operators`, `nets` (batched ensemble MLPs and shared helpers), `config` (the hyperparameters TD3 and SAC
-share). Only the framework's ground floor is imported: viac_bench.api, viac_bench.targets, viac_bench.buffer,
-viac_bench.prioritized.
+`operators`, `nets` (batched ensemble MLPs and the twin critics), `seeds` (the seed axis), `training`
+(precision, Adam, checkpoints), `kernels` (every fast path, each beside its eager reference), `config` (the
+hyperparameters TD3 and SAC share). Only the framework's ground floor is imported: viac_bench.api,
+viac_bench.targets, viac_bench.buffer, viac_bench.prioritized.
 """
 
 __version__ = "0.1.0"

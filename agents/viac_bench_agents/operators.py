@@ -29,7 +29,7 @@ import torch
 from viac_bench.api import OperatorPlugin, UsageError, ValueModel, check_range
 from viac_bench.buffer import Batch
 from viac_bench.targets import expectile_loss
-from viac_bench_agents.nets import adam_step, clear_grads
+from viac_bench_agents import kernels
 
 
 def default_next_value(
@@ -218,13 +218,13 @@ class PolicyGradient:
         """Copy the policy's weights and the acting optimizer's per-parameter state into the copy."""
         assert self._opt is not None
         with torch.no_grad():
-            torch._foreach_copy_(self._copy, [p.detach() for p in self._src])
+            kernels.copy_(self._copy, [p.detach() for p in self._src])
         acting_params = self._acting.param_groups[0]["params"]
         theirs_states = [self._acting.state.get(p) for p in acting_params]
         mine_states = [self._opt.state.get(p) for p in self._copy]
         if all(theirs_states) and all(mine_states):  # the usual case: one foreach copy per state field
             for key in theirs_states[0]:
-                torch._foreach_copy_([m[key] for m in mine_states], [t[key] for t in theirs_states])
+                kernels.copy_([m[key] for m in mine_states], [t[key] for t in theirs_states])
             return
         for mine, theirs in zip(self._copy, acting_params, strict=True):
             st = self._acting.state.get(theirs)
@@ -244,9 +244,9 @@ class PolicyGradient:
         with torch.enable_grad():
             for _ in range(self.config.k):
                 loss = model.improvement_loss(self._copy, batch.obs)
-                clear_grads(self._opt)
+                kernels.clear_grads(self._opt)
                 loss.backward()
-                adam_step(self._opt)
+                kernels.adam_step(self._opt)
                 # The copy's weights changed in place: under autocast (precision=bf16) the next step would
                 # reuse their casts from before this step (autocast caches the casts of leaf tensors that
                 # need grad until its outermost region ends, whatever happens to them in between).
@@ -266,7 +266,7 @@ class PolicyGradient:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         assert self._opt is not None
         with torch.no_grad():
-            torch._foreach_copy_(self._copy, list(state["copy"]))
+            kernels.copy_(self._copy, state["copy"])
         self._opt.load_state_dict(_clone(state["optimizer"]))
 
 

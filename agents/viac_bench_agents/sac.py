@@ -6,7 +6,7 @@ checkpointing. The critic target is the marked `td_target` line in `update`; the
 above it. Its soft next-state value includes -alpha * log pi for every operator (for `bon`, the soft value
 of the selected action). With `expectile` this is the paper's VI-SAC; `bon` and `pg` on SAC are new here.
 
-Shapes carry a leading seed axis S (nets.SeedAxis; S = 1 for an ordinary run), the temperature is one per
+Shapes carry a leading seed axis S (seeds.SeedAxis; S = 1 for an ordinary run), the temperature is one per
 seed, and losses sum per-seed means, so seed s moves exactly as its own unbatched run would.
 """
 
@@ -24,20 +24,10 @@ from viac_bench.api import AgentPlugin, Operator, check_range
 from viac_bench.buffer import Batch
 from viac_bench.targets import polyak_update, td_target
 from viac_bench_agents.config import OffPolicyConfig
-from viac_bench_agents.nets import (
-    EnsembleMLP,
-    SeedAxis,
-    TwinCritic,
-    adam,
-    adam_step,
-    autocast,
-    batched_mlp,
-    clear_grads,
-    frozen_copy,
-    learner_state,
-    load_learner_state,
-    mean_per_seed,
-)
+from viac_bench_agents.kernels import adam_step, clear_grads
+from viac_bench_agents.nets import EnsembleMLP, TwinCritic, batched_mlp, frozen_copy
+from viac_bench_agents.seeds import SeedAxis, mean_per_seed
+from viac_bench_agents.training import adam, autocast, learner_state, load_learner_state
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as in SB3 and the SAC authors' code
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)

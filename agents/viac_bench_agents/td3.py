@@ -5,7 +5,7 @@ and checkpointing. The critic target is the marked `td_target` line in `update`;
 line above it (viac_bench.api.Operator). With the `none` operator this is plain TD3; with `expectile` it
 is the paper's VI-TD3.
 
-Shapes carry a leading seed axis S (nets.SeedAxis): S = 1 for an ordinary run, S > 1 when several seeds
+Shapes carry a leading seed axis S (seeds.SeedAxis): S = 1 for an ordinary run, S > 1 when several seeds
 train in one process; every mean over the batch is per seed and losses sum over seeds, so seed s moves
 exactly as its own unbatched run would.
 """
@@ -22,20 +22,10 @@ from viac_bench.api import AgentPlugin, Operator, check_range
 from viac_bench.buffer import Batch
 from viac_bench.targets import polyak_update, td_target
 from viac_bench_agents.config import OffPolicyConfig
-from viac_bench_agents.nets import (
-    EnsembleMLP,
-    SeedAxis,
-    TwinCritic,
-    adam,
-    adam_step,
-    autocast,
-    batched_mlp,
-    clear_grads,
-    frozen_copy,
-    learner_state,
-    load_learner_state,
-    mean_per_seed,
-)
+from viac_bench_agents.kernels import adam_step, clear_grads
+from viac_bench_agents.nets import EnsembleMLP, TwinCritic, batched_mlp, frozen_copy
+from viac_bench_agents.seeds import SeedAxis, mean_per_seed
+from viac_bench_agents.training import adam, autocast, learner_state, load_learner_state
 
 
 @dataclass(frozen=True)

@@ -98,14 +98,9 @@ from viac_bench.api import AgentPlugin, Operator, UsageError, check_range
 from viac_bench.buffer import Batch, ReplayBuffer
 from viac_bench.prioritized import IndexedBatch, PrioritizedReplayBuffer
 from viac_bench.targets import td_target
-from viac_bench_agents.nets import (
-    adam,
-    adam_step,
-    clear_grads,
-    frozen_copy,
-    learner_state,
-    load_learner_state,
-)
+from viac_bench_agents.kernels import adam_step, clear_grads
+from viac_bench_agents.nets import frozen_copy
+from viac_bench_agents.training import adam, learner_state, load_learner_state
 
 CHECKPOINT_MODES = ("on", "schedule", "off")
 

@@ -1,0 +1,262 @@
+"""The agents' fast paths, each beside its eager reference: the only module of the agents that calls a
+private torch API or a compiled kernel.
+
+Every fast path computes what its reference computes, in plain public torch: bitwise where its docstring
+says so, else within the tolerance tests/test_kernels.py states (which checks each pair). Each says in one
+line what it buys; the measurements are in benchmarks/results/throughput.md. The networks (`nets`), the
+agents and the operators call the fast names; the references are what those calls mean.
+
+- `parameters`: a ParameterList's entries (reference `parameters_eager`), bitwise (the same tensors).
+- `fused_cpu_inference` / `fused_mlp`: a large no-grad CPU evaluation of `nets.batched_mlp` as fused oneDNN
+  layers, with a compiled output layer for one output on bf16 activations (reference: `nets.batched_mlp`'s
+  own layers, which grad mode and every other device take), to float (bf16 under autocast) tolerance.
+- `adam_step`: `opt.step()` of `torch.optim.Adam(fused=True)` as the one fused kernel call (reference
+  `adam_step_eager`), bitwise.
+- `clear_grads`: `opt.zero_grad(set_to_none=True)` (reference `clear_grads_eager`), the same effect.
+- `copy_`: in-place copies of tensor lists as one foreach call (reference `copy_eager`), bitwise.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+import torch.optim.optimizer as _optim
+from torch import nn
+
+# --- parameter lists -------------------------------------------------------------------------------
+
+
+def parameters(plist: nn.ParameterList) -> list[nn.Parameter]:
+    """A ParameterList's Parameters in order, read from its own (insertion-ordered, always live) dict.
+
+    Buys: no `Module.__getattr__` per entry, which iterating a ParameterList costs (an update reads four or
+    five of them)."""
+    return list(plist._parameters.values())  # type: ignore[arg-type]
+
+
+def parameters_eager(plist: nn.ParameterList) -> list[nn.Parameter]:
+    return list(plist)
+
+
+# --- no-grad CPU evaluation of an ensemble MLP ----------------------------------------------------
+
+#: Rows per member from which a no-grad evaluation on CPU takes `fused_mlp` (best-of-n's n x B candidates;
+#: below this, at a 256 batch, the per-member calls cost more than they save).
+FUSED_MIN_ROWS = 4096
+
+
+def fused_cpu_inference(h: torch.Tensor) -> bool:
+    """Whether `fused_mlp` may evaluate h [E or 1, M, in]: on CPU, without autograd, with oneDNN."""
+    return (
+        h.device.type == "cpu"
+        and not torch.is_grad_enabled()
+        and torch.backends.mkldnn.is_available()
+        and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+    )
+
+
+def fused_mlp(params: Sequence[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
+    """`nets.batched_mlp` without autograd on CPU, as oneDNN linear layers with the bias and ReLU fused in,
+    one member at a time: [E, M, out] for h [E or 1, M, in]; params [w0, b0, w1, b1, ...] as there.
+
+    Buys: eager baddbmm first copies the broadcast bias into its [E, M, out] output and ReLU is a second
+    pass over it (slow in bf16); here both are inside the matmul. Under CPU autocast to bf16 (best-of-n's
+    ranking) the hidden layers compute in bf16 and the output layer in fp32, as in `nets.batched_mlp`."""
+    bf16 = torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+    dtype = torch.bfloat16 if bf16 else h.dtype
+    linear = torch.ops.mkldnn._linear_pointwise
+
+    def layer(w: torch.Tensor, b: torch.Tensor, to: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        return w.transpose(1, 2).to(to).contiguous(), b.reshape(b.shape[0], -1).to(to)
+
+    hidden = [layer(w, b, dtype) for w, b in zip(params[0:-2:2], params[1:-2:2], strict=True)]
+    w_out, b_out = layer(params[-2], params[-1], torch.float32)  # the output layer in fp32, as in batched_mlp
+    x = h.to(dtype)
+    out = []
+    for e in range(params[0].shape[0]):
+        y = x[e if x.shape[0] > 1 else 0]
+        for w, b in hidden:
+            y = linear(y, w[e], b[e], "relu", [], "")
+        out.append(output_layer(y, w_out[e], b_out[e]))
+    return torch.stack(out)
+
+
+def output_layer(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """`fused_mlp`'s output layer in fp32, y [M, in] @ w.T [in, out] + b (reference `output_layer_eager`).
+
+    Buys: for one output (a Q-value) on bf16 activations (best-of-n's ranking) it runs as one compiled kernel
+    (`bf16_dot`) that reads the bf16 activations and accumulates in fp32, where the eager way first writes
+    all of y as fp32 and reads it back. Its sums run in another order than oneDNN's, so its Q-values can
+    differ from the eager layer's in the last bits of fp32 (the same precision: fp32 products and sums of the
+    same bf16 inputs); without a C++ compiler, or with VIAC_BENCH_COMPILE=0, the eager layer is taken."""
+    if y.dtype == torch.bfloat16 and w.shape[0] == 1:
+        dot = _compiled_dot()
+        if dot is not None:
+            try:
+                return dot(y, w, b)  # compiles on the first call
+            except Exception as exc:  # noqa: BLE001 - any failure of the optional compiled path
+                _give_up(exc)
+    return output_layer_eager(y, w, b)
+
+
+def output_layer_eager(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """y in fp32 through one oneDNN linear layer: the layer `fused_mlp`'s hidden layers are made of."""
+    return torch.ops.mkldnn._linear_pointwise(y.float(), w, b, "none", [], "")
+
+
+def bf16_dot(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """One output unit in fp32 on bf16 activations; torch.compile (inductor's C++ backend) fuses the cast, the
+    product and the sum into one pass."""
+    return (y.float() * w).sum(dim=-1, keepdim=True) + b
+
+
+#: "dot": the compiled `bf16_dot` once tried (None: off or failed, the eager layer from then on).
+_COMPILED: dict[str, Any] = {}
+
+
+def _compiled_dot() -> Any:
+    """The compiled `bf16_dot`, wrapped on first use; None when VIAC_BENCH_COMPILE=0 or after a failure."""
+    if "dot" not in _COMPILED:
+        _COMPILED["dot"] = None
+        if os.environ.get("VIAC_BENCH_COMPILE", "1") != "0":
+            try:
+                _COMPILED["dot"] = torch.compile(bf16_dot, dynamic=True, fullgraph=True)
+            except Exception as exc:  # noqa: BLE001 - e.g. a Python that torch.compile does not support
+                _give_up(exc)
+    return _COMPILED["dot"]
+
+
+def _give_up(exc: Exception) -> None:
+    """Take the eager output layer from now on, after one warning: the compiled kernel is an optimization,
+    never a requirement (no C++ compiler, an unsupported Python, ...)."""
+    _COMPILED["dot"] = None
+    warnings.warn(
+        f"viac_bench_agents: the compiled best-of-n output layer failed ({type(exc).__name__}: "
+        f"{str(exc)[:200]}); using the eager one (set VIAC_BENCH_COMPILE=0 to skip the attempt)",
+        RuntimeWarning,
+        stacklevel=4,
+    )
+
+
+# --- Adam -------------------------------------------------------------------------------------------
+
+
+def adam_step(*opts: torch.optim.Optimizer) -> None:
+    """`opt.step()` for each optimizer (reference `adam_step_eager`), bitwise.
+
+    Buys: for a `torch.optim.Adam(fused=True)` of one group on one device, the one fused kernel call torch's
+    step makes, without the Python around it (step hooks, profiler scope, regrouping by device and dtype);
+    TD3 steps 1.5 times per update, SAC twice. Optimizers given together with the same hyperparameters and
+    no parameter in common share one kernel call (the kernel treats every tensor on its own, so the numbers
+    are those of separate steps; SAC steps its temperature with its actor). Anything this fast path does not
+    cover (another optimizer, several groups, devices or dtypes, a parameter without gradient or state yet,
+    hooks, a grad scaler, amsgrad, maximize) takes `opt.step()` itself."""
+    fast: list[tuple[torch.optim.Optimizer, list[torch.Tensor]]] = []
+    for opt in opts:
+        params = _fast_adam_params(opt)
+        if params is None:
+            opt.step()
+        else:
+            fast.append((opt, params))
+    if len(fast) > 1 and not _can_share_kernel(fast):
+        for opt, params in fast:
+            _fused_adam(params, [opt.state[p] for p in params], opt.param_groups[0])
+    elif fast:
+        params = [p for _, ps in fast for p in ps]
+        states = [opt.state[p] for opt, ps in fast for p in ps]
+        _fused_adam(params, states, fast[0][0].param_groups[0])
+
+
+def adam_step_eager(*opts: torch.optim.Optimizer) -> None:
+    for opt in opts:
+        opt.step()
+
+
+def _can_share_kernel(fast: Sequence[tuple[torch.optim.Optimizer, list[torch.Tensor]]]) -> bool:
+    first = fast[0][0].param_groups[0]
+    same = all(
+        all(opt.param_groups[0][k] == first[k] for k in ("lr", "betas", "eps", "weight_decay"))
+        for opt, _ in fast[1:]
+    )
+    params = [p for _, ps in fast for p in ps]
+    device, dtype = params[0].device, params[0].dtype
+    uniform = all(p.device == device and p.dtype == dtype for p in params)
+    return same and uniform and len({id(p) for p in params}) == len(params)
+
+
+def _fused_adam(params: list[torch.Tensor], states: list[dict[str, Any]], group: dict[str, Any]) -> None:
+    steps = [s["step"] for s in states]
+    beta1, beta2 = group["betas"]
+    with torch.no_grad():
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            params,
+            [p.grad for p in params],
+            [s["exp_avg"] for s in states],
+            [s["exp_avg_sq"] for s in states],
+            [],
+            steps,
+            amsgrad=False,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=group["weight_decay"],
+            eps=group["eps"],
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
+
+
+def _fast_adam_params(opt: torch.optim.Optimizer) -> list[torch.Tensor] | None:
+    """The parameters `adam_step` may step directly, or None where only `opt.step()` is right."""
+    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
+        return None
+    group = opt.param_groups[0]
+    flags = ("amsgrad", "maximize", "capturable", "differentiable", "decoupled_weight_decay")
+    if not group.get("fused") or any(group.get(f) for f in flags):
+        return None
+    if opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks:
+        return None
+    if _optim._global_optimizer_pre_hooks or _optim._global_optimizer_post_hooks:
+        return None
+    if getattr(opt, "grad_scale", None) is not None or getattr(opt, "found_inf", None) is not None:
+        return None
+    if isinstance(group["lr"], torch.Tensor) or any(isinstance(b, torch.Tensor) for b in group["betas"]):
+        return None
+    params: list[torch.Tensor] = group["params"]
+    first = params[0]
+    for p in params:
+        if p.grad is None or p not in opt.state or p.device != first.device or p.dtype != first.dtype:
+            return None
+        if p.grad.is_sparse or torch.is_complex(p):
+            return None
+    return params
+
+
+def clear_grads(opt: torch.optim.Optimizer) -> None:
+    """Every grad of `opt`'s parameters None (reference `clear_grads_eager`). Buys: no profiler scope."""
+    for group in opt.param_groups:
+        for p in group["params"]:
+            p.grad = None
+
+
+def clear_grads_eager(opt: torch.optim.Optimizer) -> None:
+    opt.zero_grad(set_to_none=True)
+
+
+# --- copies of tensor lists ------------------------------------------------------------------------
+
+
+def copy_(dst: Sequence[torch.Tensor], src: Sequence[torch.Tensor]) -> None:
+    """In place, dst[i] <- src[i] for every pair (reference `copy_eager`). Buys: one call for the list."""
+    torch._foreach_copy_(list(dst), list(src))
+
+
+def copy_eager(dst: Sequence[torch.Tensor], src: Sequence[torch.Tensor]) -> None:
+    for d, s in zip(dst, src, strict=True):
+        d.copy_(s)
