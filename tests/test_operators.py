@@ -339,7 +339,7 @@ def test_pg_steps_under_bf16_autocast_see_the_copy_they_just_moved(algo):
     casts of leaf weights that need grad for the whole region: without clearing that cache, steps 2..k
     of the copy would be computed at the weights of step 1. Each step must equal a step taken in its own
     autocast region."""
-    from viac_bench_agents.nets import adam_step, clear_grads
+    from viac_bench_agents.kernels import adam_step, clear_grads
 
     agent, batch = _trained(f"{algo}:precision=bf16+pg:k=3"), _batch()
     batch, op = _lead(agent, batch), agent.operator
