@@ -55,6 +55,10 @@ def test_large_no_grad_evaluations_take_the_fused_path_with_the_same_values():
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                 eager = net(x).detach()
                 with torch.no_grad():
+                    if bf16 and not kernels._mkldnn_bf16():  # a CPU without oneDNN's bf16 (no AVX-512):
+                        assert not kernels.fused_cpu_inference(x)  # the network's own layers instead
+                        assert torch.equal(net(x), eager)
+                        continue
                     assert kernels.fused_cpu_inference(x)  # this torch has oneDNN: the test covers the path
                     fused = kernels.fused_mlp(net.params(), x)
                     assert torch.equal(net(x), fused)  # and the network takes it

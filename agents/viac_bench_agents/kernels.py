@@ -18,6 +18,7 @@ agents and the operators call the fast names; the references are what those call
 
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 from collections.abc import Sequence
@@ -50,13 +51,25 @@ FUSED_MIN_ROWS = 4096
 
 
 def fused_cpu_inference(h: torch.Tensor) -> bool:
-    """Whether `fused_mlp` may evaluate h [E or 1, M, in]: on CPU, without autograd, with oneDNN."""
+    """Whether `fused_mlp` may evaluate h [E or 1, M, in]: on CPU, without autograd, with oneDNN, and under
+    bf16 autocast only where oneDNN computes in bf16 (not on a CPU without AVX-512, where it would fail)."""
     return (
         h.device.type == "cpu"
         and not torch.is_grad_enabled()
         and torch.backends.mkldnn.is_available()
         and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+        and (not _bf16_autocast() or _mkldnn_bf16())
     )
+
+
+def _bf16_autocast() -> bool:
+    return torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+
+
+@functools.cache
+def _mkldnn_bf16() -> bool:
+    """Whether oneDNN runs bf16 linear layers on this CPU."""
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
 def fused_mlp(params: Sequence[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
@@ -66,8 +79,7 @@ def fused_mlp(params: Sequence[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
     Buys: eager baddbmm first copies the broadcast bias into its [E, M, out] output and ReLU is a second
     pass over it (slow in bf16); here both are inside the matmul. Under CPU autocast to bf16 (best-of-n's
     ranking) the hidden layers compute in bf16 and the output layer in fp32, as in `nets.batched_mlp`."""
-    bf16 = torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
-    dtype = torch.bfloat16 if bf16 else h.dtype
+    dtype = torch.bfloat16 if _bf16_autocast() else h.dtype
     linear = torch.ops.mkldnn._linear_pointwise
 
     def layer(w: torch.Tensor, b: torch.Tensor, to: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
