@@ -9,7 +9,8 @@ agents and the operators call the fast names; the references are what those call
 - `parameters`: a ParameterList's entries (reference `parameters_eager`), bitwise (the same tensors).
 - `fused_cpu_inference` / `fused_mlp`: a large no-grad CPU evaluation of `nets.batched_mlp` as fused oneDNN
   layers, with a compiled output layer for one output on bf16 activations (reference: `nets.batched_mlp`'s
-  own layers, which grad mode and every other device take), to float (bf16 under autocast) tolerance.
+  own layers, which grad mode and every other device take), to float (bf16 under autocast) tolerance; the
+  compiled `output_layer` against `output_layer_eager` to float tolerance.
 - `adam_step`: `opt.step()` of `torch.optim.Adam(fused=True)` as the one fused kernel call (reference
   `adam_step_eager`), bitwise.
 - `clear_grads`: `opt.zero_grad(set_to_none=True)` (reference `clear_grads_eager`), the same effect.
@@ -116,7 +117,8 @@ def output_layer(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Ten
 
 
 def output_layer_eager(y: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """y in fp32 through one oneDNN linear layer: the layer `fused_mlp`'s hidden layers are made of."""
+    """y in fp32 through one oneDNN linear layer, as `fused_mlp`'s hidden layers (so it stays inside the
+    fast path's kernels); plain `torch.nn.functional.linear` gives the same to float tolerance."""
     return torch.ops.mkldnn._linear_pointwise(y.float(), w, b, "none", [], "")
 
 
