@@ -37,7 +37,7 @@ def parameters(plist: nn.ParameterList) -> list[nn.Parameter]:
 
     Buys: no `Module.__getattr__` per entry, which iterating a ParameterList costs (an update reads four or
     five of them)."""
-    return list(plist._parameters.values())  # type: ignore[arg-type]
+    return list(plist._parameters.values())  # type: ignore[arg-type]  # a ParameterList holds no None
 
 
 def parameters_eager(plist: nn.ParameterList) -> list[nn.Parameter]:
@@ -209,7 +209,7 @@ def _fused_adam(params: list[torch.Tensor], states: list[dict[str, Any]], group:
         torch._foreach_add_(steps, 1)
         torch._fused_adam_(
             params,
-            [p.grad for p in params],
+            [p.grad for p in params],  # type: ignore[misc]  # never None: `_fast_adam_params` checked
             [s["exp_avg"] for s in states],
             [s["exp_avg_sq"] for s in states],
             [],

@@ -82,8 +82,8 @@ class SeedAxis:
         """Per-seed metric tensors [S] as floats (S = 1) or lists of S floats (one `tolist` for all)."""
         keys = list(values)
         with torch.no_grad():  # no graph, so no detach per metric
-            rows = torch.stack([v.reshape(self.size) for v in values.values()])
-        rows = (rows if rows.dtype == torch.float32 else rows.float()).tolist()
+            stacked = torch.stack([v.reshape(self.size) for v in values.values()])
+        rows = (stacked if stacked.dtype == torch.float32 else stacked.float()).tolist()
         if self.size == 1:
             return {k: row[0] for k, row in zip(keys, rows, strict=True)}
         return dict(zip(keys, rows, strict=True))
