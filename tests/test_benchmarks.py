@@ -168,3 +168,12 @@ def test_fidelity_script_stores_curves_for_both_libraries_and_reports_them(tmp_p
     assert row.count("(n=2)") == 2, row
     again = _run_benchmark("fidelity.py", *args, "--report")
     assert row in again.stdout  # the table comes from the stored runs alone
+
+
+def test_kernels_ab_times_every_fast_path_against_its_eager_reference():
+    proc = _run_benchmark("kernels_ab.py", "--blocks", "2", "--reps", "2", "td3+pg")
+    row = proc.stdout.strip().splitlines()[-1].split()
+    assert row[:2] == ["td3+pg", "fast"] and float(row[2]) > 0, proc.stdout
+    swaps = dict(cell.split(" x") for cell in re.findall(r"\S+ x\d+\.\d{3}", proc.stdout.splitlines()[-1]))
+    assert list(swaps) == ["adam_step", "clear_grads", "parameters", "lerp_", "copy_"], proc.stdout
+    assert all(float(r) > 0 for r in swaps.values())
