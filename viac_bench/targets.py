@@ -1,8 +1,8 @@
 """The critic-target math every agent shares: one TD target, target networks (a frozen copy moved by one
 Polyak update), and the two critic losses (mean squared and expectile).
 
-Ground floor for plugins (imports torch, nothing else of viac-bench). Each function is small on purpose: the
-critic target of any agent can be read off one call of `td_target`.
+Ground floor for plugins (imports torch and `viac_bench.kernels`, nothing else of viac-bench). Each function
+is small on purpose: the critic target of any agent can be read off one call of `td_target`.
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ from typing import TypeVar
 
 import torch
 from torch import nn
+
+from viac_bench import kernels
 
 
 def td_target(
@@ -39,8 +41,8 @@ def frozen_copy(module: ModuleT) -> ModuleT:
 
 @torch.no_grad()
 def polyak_update(target: Sequence[torch.Tensor], source: Sequence[torch.Tensor], rate: float) -> None:
-    """In place, ``target <- (1 - rate) * target + rate * source`` for every pair (one foreach kernel)."""
-    torch._foreach_lerp_(list(target), list(source), rate)
+    """In place, ``target <- (1 - rate) * target + rate * source`` for every pair (`kernels.lerp_`)."""
+    kernels.lerp_(target, source, rate)
 
 
 def mse_loss(td_error: torch.Tensor) -> torch.Tensor:
