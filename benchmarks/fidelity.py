@@ -147,12 +147,47 @@ def _job(args: tuple[str, str, int, int, str, int]) -> str:
     impl, task_id, steps, seed, out, eval_every = args
     path = _path(out, impl, task_id, seed)
     lock = path.with_suffix(".lock")
-    try:  # several invocations may share --out: a run another one has claimed is skipped
-        os.close(os.open(lock, os.O_CREAT | os.O_EXCL))
-    except FileExistsError:
+    if not _claim(lock):  # several invocations may share --out: a run another one has claimed is skipped
         return f"{impl:12s} {task_id:30s} seed {seed}: skipped, claimed by another process ({lock.name})"
+    try:
+        return _claimed_job(impl, task_id, steps, seed, eval_every, path)
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _claim(lock: Path) -> bool:
+    """Claim a run: a lock file holding this process's id. A lock whose process is gone (a run killed or
+    crashed mid-way) is stale and claimed again."""
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                owner = int(lock.read_text() or "0")
+            except (OSError, ValueError):
+                owner = 0
+            if owner and _alive(owner):
+                return False
+            lock.unlink(missing_ok=True)  # stale: its process is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        return True
+    return False
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def _claimed_job(impl: str, task_id: str, steps: int, seed: int, eval_every: int, path: Path) -> str:
     if path.exists():
-        lock.unlink()
         return f"{impl:12s} {task_id:30s} seed {seed}: already done"
     import torch
 
@@ -177,7 +212,6 @@ def _job(args: tuple[str, str, int, int, str, int]) -> str:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     tmp.replace(path)
-    lock.unlink()
     return f"{impl:12s} {task_id:30s} seed {seed}: final return {result['final_return']:9.2f}  ({wall:.0f} s)"
 
 

@@ -177,3 +177,17 @@ def test_kernels_ab_times_every_fast_path_against_its_eager_reference():
     swaps = dict(cell.split(" x") for cell in re.findall(r"\S+ x\d+\.\d{3}", proc.stdout.splitlines()[-1]))
     assert list(swaps) == ["adam_step", "clear_grads", "parameters", "lerp_", "copy_"], proc.stdout
     assert all(float(r) > 0 for r in swaps.values())
+
+
+def test_fidelity_claims_a_run_once_and_takes_over_a_claim_whose_process_is_gone(tmp_path: Path):
+    """Invocations sharing --out skip a run another live one claimed; a claim left by a killed run is stale
+    and taken over (it used to stop that run from ever being redone)."""
+    fidelity = _fidelity()
+    lock = tmp_path / "run.lock"
+    assert fidelity._claim(lock) and lock.read_text() == str(os.getpid())
+    assert not fidelity._claim(lock)  # held by a live process: this one
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    lock.write_text(gone.stdout.strip())  # the claim of a process that has exited
+    assert fidelity._claim(lock) and lock.read_text() == str(os.getpid())
