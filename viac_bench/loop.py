@@ -442,39 +442,20 @@ def train(
         e.close()
 
 
-def run_one(
-    task: TaskSpec,
-    agent_spec: str,
-    seed: int,
-    budget: Budget,
-    *,
-    train_every: int = 1_000,
-    state: RunState | None = None,
-    her: str | None = None,
-    device: str | None = None,
-) -> Iterator[Record]:
-    """`train` for one seed, yielding its records."""
-    run = train(
-        task, agent_spec, [seed], budget, train_every=train_every, state=state, her=her, device=device
-    )
-    return (record for _, record in run)
+def run_one(task: TaskSpec, agent_spec: str, seed: int, budget: Budget, **options: Any) -> Iterator[Record]:
+    """`train` for one seed, yielding its records; `options` are `train`'s keywords."""
+    return (record for _, record in train(task, agent_spec, [seed], budget, **options))
 
 
 def run_seeds(
-    task: TaskSpec,
-    agent_spec: str,
-    seeds: list[int],
-    budget: Budget,
-    *,
-    train_every: int = 1_000,
-    state: RunState | None = None,
-    her: str | None = None,
-    device: str | None = None,
+    task: TaskSpec, agent_spec: str, seeds: list[int], budget: Budget, **options: Any
 ) -> Iterator[tuple[int, Record]]:
-    """`train` for several seeds on one agent with a seed axis (`new_seeds_state`), even for one seed."""
-    if state is None:
-        state = new_seeds_state(task, agent_spec, list(seeds), budget, her, device)
-    return train(task, agent_spec, seeds, budget, train_every=train_every, state=state)
+    """`train` on one agent with a seed axis (`new_seeds_state`), even for one seed; `options` are `train`'s
+    keywords."""
+    if options.get("state") is None:
+        her, device = options.pop("her", None), options.pop("device", None)
+        options["state"] = new_seeds_state(task, agent_spec, list(seeds), budget, her, device)
+    return train(task, agent_spec, seeds, budget, **options)
 
 
 def evaluate(
