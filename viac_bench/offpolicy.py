@@ -1,7 +1,8 @@
 """What off-policy actor-critic plugins share beyond the contracts of `viac_bench.api`.
 
 Ground floor for plugins: `OffPolicyConfig`, the hyperparameters every such algorithm has, with their range
-checks (an algorithm's config extends it), and `StatelessOperator`, the base of value-improvement operators
+checks (an algorithm's config extends it), `critic_target`, the operator hook and the one marked TD target
+every agent's critic step goes through, and `StatelessOperator`, the base of value-improvement operators
 that keep no state between updates and keep the algorithm's own critic loss (`own_critic_loss`).
 """
 
@@ -9,12 +10,15 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
-from viac_bench.api import UsageError, ValueModel, check_range
-from viac_bench.targets import mse_loss
+from viac_bench.api import Operator, UsageError, ValueModel, check_range
+from viac_bench.targets import mse_loss, td_target
+
+if TYPE_CHECKING:
+    from viac_bench.buffer import Batch
 
 
 @dataclass(frozen=True)
@@ -55,6 +59,21 @@ class OffPolicyConfig:
         check_range(owner, "replay_ratio", self.replay_ratio, 0.0, low_open=True)
         if not self.hidden or min(self.hidden) < 1:
             raise UsageError(f"{owner}: hidden={self.hidden!r} needs at least one layer, each width >= 1")
+
+
+def critic_target(
+    model: ValueModel,
+    operator: Operator,
+    batch: Batch,
+    gamma: float,
+    clip: Callable[[torch.Tensor], torch.Tensor] = lambda value: value,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The critic target of every agent and the bootstrap V(s') it came from, ``(target, next_value)``: the
+    operator's next-state value (no gradient), passed through `clip` where the agent bounds it (TD7's value
+    clipping), then the one-step TD target. The operator is where a value-improved variant differs."""
+    next_value = clip(operator.next_value(model, batch).detach())  # operator hook: V(s')
+    target = td_target(batch.reward, batch.terminated, gamma, next_value)  # <- THE critic target
+    return target, next_value
 
 
 def own_critic_loss(model: ValueModel) -> Callable[[torch.Tensor], torch.Tensor]:

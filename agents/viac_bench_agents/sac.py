@@ -2,9 +2,11 @@
 
 Read top to bottom: config, networks, the squashed Gaussian policy, acting, the pieces the operator builds
 the target from, the update (in Stable-Baselines3's order: temperature, critics, actor, targets), and
-checkpointing. The critic target is the marked `td_target` line in `update`; the operator hook is the line
-above it. Its soft next-state value includes -alpha * log pi for every operator (for `bon`, the soft value
-of the selected action). With `expectile` this is the paper's VI-SAC; `bon` and `pg` on SAC are new here.
+checkpointing. What sac shares with td3 (the critics, `q_value`, the critic step, checkpointing) is in
+learner.py; the critic target is the one marked `td_target` line of `viac_bench.offpolicy.critic_target`,
+which the critic step calls, with the operator hook on the line above it. Its soft next-state value
+includes -alpha * log pi for every operator (for `bon`, the soft value of the selected action). With
+`expectile` this is the paper's VI-SAC; `bon` and `pg` on SAC are new here.
 
 Shapes carry a leading seed axis S (seeds.SeedAxis; S = 1 for an ordinary run), the temperature is one per
 seed, and losses sum per-seed means, so seed s moves exactly as its own unbatched run would.
@@ -22,12 +24,13 @@ import torch.nn.functional as F
 
 from viac_bench.api import AgentPlugin, Operator, check_range
 from viac_bench.buffer import Batch
-from viac_bench.targets import frozen_copy, polyak_update, td_target
+from viac_bench.targets import polyak_update
 from viac_bench_agents.config import OffPolicyConfig
 from viac_bench_agents.kernels import adam_step, clear_grads
-from viac_bench_agents.nets import EnsembleMLP, TwinCritic, batched_mlp
-from viac_bench_agents.seeds import SeedAxis, mean_per_seed
-from viac_bench_agents.training import adam, autocast, learner_state, load_learner_state
+from viac_bench_agents.learner import OffPolicyLearner
+from viac_bench_agents.nets import batched_mlp
+from viac_bench_agents.seeds import mean_per_seed
+from viac_bench_agents.training import adam, autocast
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as in SB3 and the SAC authors' code
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
@@ -47,11 +50,11 @@ class SACConfig(OffPolicyConfig):
         check_range("sac", "alpha_init", self.alpha_init, 0.0, low_open=True)
 
 
-class SAC:
+class SAC(OffPolicyLearner[SACConfig]):
     """Twin soft critics, a tanh-squashed Gaussian actor, a learned temperature; targets move every update."""
 
-    supports_seed_axis = True
-    supports_device = True
+    _NETS = ("actor", "critic", "critic_target")
+    _OPTS = ("actor_opt", "critic_opt", "alpha_opt")
 
     def __init__(
         self,
@@ -62,24 +65,14 @@ class SAC:
         seed: int | list[int],
         device: str = "cpu",
     ) -> None:
-        self.config, self.operator = config, operator
-        self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.device = torch.device(device)
-        self.seed_axis = SeedAxis(seed, self.device)
-        gens, n_seeds = self.seed_axis.init_gens, self.seed_axis.size
-        sizes = [obs_dim, *config.hidden, 2 * act_dim]  # outputs: mean | log_std
-        self.actor = EnsembleMLP(n_seeds, sizes, gens).to(self.device)
-        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens).to(self.device)
-        self.critic_target = frozen_copy(self.critic)
+        actor_out = 2 * act_dim  # mean | log_std
+        super().__init__(obs_dim, act_dim, config, operator, seed, device, actor_out)
         self.log_alpha = torch.full(
-            (n_seeds,), math.log(config.alpha_init), device=self.device, requires_grad=True
+            (self.seed_axis.size,), math.log(config.alpha_init), device=self.device, requires_grad=True
         )
         self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
-        self.actor_opt = adam(self.actor.params(), config.lr)
-        self.critic_opt = adam(self.critic.net.params(), config.lr)
         self.alpha_opt = adam([self.log_alpha], config.lr)
         self.alpha = self.log_alpha.detach().exp()  # the temperature this update uses (before its own step)
-        self.updates = 0
         operator.setup(self)
 
     # --- the policy ------------------------------------------------------------------------------
@@ -112,20 +105,11 @@ class SAC:
         a = torch.tanh(u)
         return self.seed_axis.numpy(a.reshape(*x.shape[:-1], self.act_dim))
 
-    @torch.no_grad()
-    def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """min(Q1, Q2)(s, a), without the entropy bonus."""
-        o, a, lead = self.seed_axis.tensor(obs), self.seed_axis.tensor(action), self.seed_axis.lead
-        return self.seed_axis.numpy(self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]))
-
     # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         return self._sample(self.actor.params() if policy is None else policy, next_obs, n)
-
-    def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.critic_target(obs, action)
 
     def soft_value(self, q: torch.Tensor, logp: torch.Tensor | None) -> torch.Tensor:
         return q if logp is None else q - self.seed_axis.per_seed(self.alpha, logp) * logp
@@ -136,9 +120,6 @@ class SAC:
     def improvement_params(self) -> list[torch.Tensor]:
         return self.actor.params()  # SAC has no target actor
 
-    def improvement_optimizer(self) -> torch.optim.Optimizer:
-        return self.actor_opt
-
     def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
         a, logp = self._sample(policy, obs)
         alpha = self.seed_axis.per_seed(self.alpha, logp)
@@ -148,8 +129,7 @@ class SAC:
     def update(self, batch: Batch) -> dict[str, Any]:
         """One update; metrics are floats (S = 1) or lists of one float per seed."""
         cfg = self.config
-        self.updates += 1
-        batch = self.seed_axis.batch(batch.to(self.device))  # [S, B, ...]
+        batch = self._begin_update(batch)
 
         self.alpha = self.log_alpha.detach().exp()  # [S]
         alpha = self.seed_axis.per_seed(self.alpha, batch.reward)  # [S, 1]
@@ -159,14 +139,7 @@ class SAC:
         if cfg.autotune:
             metrics["alpha_loss"] = self._temperature_grad(logp_pi.detach())  # stepped with the actor below
 
-        with autocast(cfg.precision, self.device):
-            next_value = self.operator.next_value(self, batch).detach()  # operator hook: soft V(s')
-            target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
-            q = self.critic(batch.obs, batch.action)  # [2, S, B]
-            critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics, seeds
-        clear_grads(self.critic_opt)
-        critic_loss.backward()
-        adam_step(self.critic_opt)
+        metrics.update(self._critic_step(batch))  # operator hook, THE critic target: offpolicy.critic_target
 
         # The updated critics, read through detached weights: no gradient for critic weights here.
         with autocast(cfg.precision, self.device):
@@ -179,14 +152,7 @@ class SAC:
         adam_step(self.actor_opt, *([self.alpha_opt] if cfg.autotune else []))
         polyak_update(self.critic_target.net.params(), self.critic.net.params(), cfg.polyak)
 
-        metrics.update(
-            critic_loss=self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, q, target),
-            actor_loss=actor_loss,
-            target_mean=mean_per_seed(target),
-            bootstrap_mean=mean_per_seed(next_value),
-            q_mean=mean_per_seed(q.detach().transpose(0, 1)),
-            entropy=-mean_per_seed(logp_pi.detach()),
-        )
+        metrics.update(actor_loss=actor_loss, entropy=-mean_per_seed(logp_pi.detach()))
         return self.seed_axis.metrics(metrics)
 
     def _temperature_grad(self, logp: torch.Tensor) -> torch.Tensor:
@@ -202,24 +168,16 @@ class SAC:
             self.log_alpha.grad = x.mul(scale).sum(dim=-1)
         return loss
 
-    # --- checkpointing ---------------------------------------------------------------------------
+    # --- checkpointing: the learner's, and the temperature ---------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {
-            **learner_state(self, _NETS, _OPTS),
-            "log_alpha": self.log_alpha.detach().clone(),
-            "rng": self.seed_axis.state_dict(),
-        }
+        return {**super().state_dict(), "log_alpha": self.log_alpha.detach().clone()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"].reshape(self.log_alpha.shape))  # older: a scalar
-        load_learner_state(self, _NETS, _OPTS, state)
-        self.seed_axis.load_state_dict(state["rng"])
+        super().load_state_dict(state)
         self.alpha = self.log_alpha.detach().exp()
 
-
-_NETS = ("actor", "critic", "critic_target")
-_OPTS = ("actor_opt", "critic_opt", "alpha_opt")
 
 PLUGIN = AgentPlugin(
     "sac", SACConfig, SAC, "SAC (Haarnoja et al. 2018): twin soft critics, learned temperature"

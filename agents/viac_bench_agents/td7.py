@@ -3,8 +3,9 @@ for Deep Reinforcement Learning", arXiv 2306.02451) with a pluggable value-impro
 
 Read top to bottom: config; TD7's pieces as small functions (AvgL1Norm, the SALE encoder loss, LAP's loss and
 priorities, value clipping, the checkpoint rule); the networks; acting; the pieces the operator builds the
-target from; the update; episode ends (policy checkpoints); checkpointing. The critic target is the marked
-`td_target` line in `update`; the operator hook is the line above it. With the `none` operator this is TD7
+target from; the update; episode ends (policy checkpoints); checkpointing. The critic target is the one
+marked `td_target` line of `viac_bench.offpolicy.critic_target`, which `update` calls with TD7's value clip;
+the operator hook is the line above it. With the `none` operator this is TD7
 as its authors define it (the paper and sfujim/TD7); with `expectile` it is the VIAC paper's VI-TD7.
 
 TD7 is TD3 (twin critics, a deterministic actor, target policy smoothing, delayed actor updates) plus:
@@ -96,8 +97,9 @@ from torch import nn
 
 from viac_bench.api import AgentPlugin, Operator, UsageError, check_range
 from viac_bench.buffer import Batch, ReplayBuffer
+from viac_bench.offpolicy import critic_target
 from viac_bench.prioritized import IndexedBatch, PrioritizedReplayBuffer
-from viac_bench.targets import frozen_copy, td_target
+from viac_bench.targets import frozen_copy
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.training import adam, learner_state, load_learner_state
 
@@ -524,8 +526,8 @@ class TD7:
         encoder_loss.backward()
         adam_step(self.encoder_opt)
 
-        next_value = self.value_clip(self.operator.next_value(self, batch).detach())  # operator hook: V(s')
-        target = td_target(batch.reward, batch.terminated, cfg.gamma, next_value)  # <- THE critic target
+        # operator hook and THE critic target (offpolicy.critic_target), the bootstrap clipped first
+        target, next_value = critic_target(self, self.operator, batch, cfg.gamma, clip=self.value_clip)
         self.value_clip.observe(target)
         with torch.no_grad():
             zs = self.fixed_encoder.zs(batch.obs)

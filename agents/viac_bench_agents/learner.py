@@ -1,0 +1,110 @@
+"""What td3 and sac share: one thin base, `OffPolicyLearner`, holding the pieces every seed-batched
+off-policy actor-critic here has alike, so that each agent's file keeps only what differs (its actor, SAC's
+temperature, TD3's policy delay and target noise).
+
+The base builds the actor (an `EnsembleMLP` with the agent's output width), the twin critics, their target
+and both Adam optimizers, in that order (the order of the initial weights' random draws); it reads the
+critics (`q_value`, `target_q`), runs the critic step through the ground floor's `critic_target` (the operator
+hook and the one marked `td_target` call) and checkpoints the networks and optimizers named in `_NETS` and
+`_OPTS` with the seed generators. It is one level deep on purpose: an agent subclasses it directly and
+overrides nothing it shares. TD7 shares `critic_target` and `training.learner_state`, not this base: its
+networks, seeds and update order differ.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Generic, TypeVar, cast
+
+import numpy as np
+import torch
+
+from viac_bench.api import Operator, ValueModel
+from viac_bench.buffer import Batch
+from viac_bench.offpolicy import critic_target
+from viac_bench.targets import frozen_copy
+from viac_bench_agents.config import OffPolicyConfig
+from viac_bench_agents.kernels import adam_step, clear_grads
+from viac_bench_agents.nets import EnsembleMLP, TwinCritic
+from viac_bench_agents.seeds import SeedAxis, mean_per_seed
+from viac_bench_agents.training import adam, autocast, learner_state, load_learner_state
+
+ConfigT = TypeVar("ConfigT", bound=OffPolicyConfig)
+
+
+class OffPolicyLearner(Generic[ConfigT]):
+    """Twin critics and one actor on a seed axis (seeds.SeedAxis). A subclass builds what is its own after
+    `__init__`, then calls `operator.setup(self)`, and supplies the rest of `viac_bench.api.ValueModel`."""
+
+    supports_seed_axis = True
+    supports_device = True
+    _NETS: ClassVar[tuple[str, ...]]
+    """Attribute names of the networks a checkpoint holds, in the order it holds them."""
+    _OPTS: ClassVar[tuple[str, ...]]
+    """Attribute names of the optimizers a checkpoint holds."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: ConfigT,
+        operator: Operator,
+        seed: int | list[int],
+        device: str,
+        actor_out: int,
+    ) -> None:
+        self.config, self.operator = config, operator
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.device = torch.device(device)
+        self.seed_axis = SeedAxis(seed, self.device)  # generators per seed: every random draw of this agent
+        gens, n_seeds = self.seed_axis.init_gens, self.seed_axis.size
+        self.actor = EnsembleMLP(n_seeds, [obs_dim, *config.hidden, actor_out], gens).to(self.device)
+        self.critic = TwinCritic(obs_dim, act_dim, config.hidden, gens).to(self.device)
+        self.critic_target = frozen_copy(self.critic)
+        self.actor_opt = adam(self.actor.params(), config.lr)
+        self.critic_opt = adam(self.critic.net.params(), config.lr)
+        self.updates = 0
+
+    @torch.no_grad()
+    def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """min(Q1, Q2)(s, a) of the online critics: the value the target bootstraps from (SAC: without the
+        entropy bonus)."""
+        o, a, lead = self.seed_axis.tensor(obs), self.seed_axis.tensor(action), self.seed_axis.lead
+        return self.seed_axis.numpy(self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]))
+
+    # --- what the operator builds the target from (viac_bench.api.ValueModel), where td3 and sac agree ---
+    def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.critic_target(obs, action)
+
+    def improvement_optimizer(self) -> torch.optim.Optimizer:
+        return self.actor_opt
+
+    # --- learning ----------------------------------------------------------------------------------
+    def _begin_update(self, batch: Batch) -> Batch:
+        """Count the update; the batch on this agent's device and seed axis: [S, B, ...]."""
+        self.updates += 1
+        return self.seed_axis.batch(batch.to(self.device))
+
+    def _critic_step(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One Adam step of both critics towards the operator's target; returns the critic metrics [S]."""
+        cfg, model = self.config, cast(ValueModel, self)  # the subclass completes the ValueModel
+        with autocast(cfg.precision, self.device):  # forward passes only (fp32: a no-op)
+            target, next_value = critic_target(model, self.operator, batch, cfg.gamma)  # the hook, THE target
+            q = self.critic(batch.obs, batch.action)  # [2, S, B]
+            critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics, seeds
+        clear_grads(self.critic_opt)
+        critic_loss.backward()
+        adam_step(self.critic_opt)
+        return {
+            "critic_loss": self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, q, target),
+            "target_mean": mean_per_seed(target),
+            "bootstrap_mean": mean_per_seed(next_value),
+            "q_mean": mean_per_seed(q.detach().transpose(0, 1)),
+        }
+
+    # --- checkpointing ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {**learner_state(self, self._NETS, self._OPTS), "rng": self.seed_axis.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        load_learner_state(self, self._NETS, self._OPTS, state)
+        self.seed_axis.load_state_dict(state["rng"])
