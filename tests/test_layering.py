@@ -12,7 +12,6 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from importlinter.cli import lint_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "pyproject.toml"
@@ -31,9 +30,12 @@ def _lint(env_path: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=env_path)
 
 
-def test_every_import_contract_is_kept(capsys):
-    code = lint_imports(config_filename=str(CONFIG), no_cache=True, no_logo=True)
-    assert code == 0, capsys.readouterr().out
+def test_every_import_contract_is_kept():
+    # In a fresh interpreter, as for the copies below: in-process, import-linter would see whatever earlier
+    # tests left on sys.path, and its console writes to the stream it found at import time.
+    result = _lint(ROOT)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert " kept, 0 broken." in result.stdout, result.stdout
 
 
 @pytest.mark.parametrize(
