@@ -86,7 +86,7 @@ class RunSpec:
 
     @property
     def key(self) -> str:
-        """Stable across processes and sessions: a hash of everything that determines the run's results."""
+        """Stable across processes and invocations: a hash of everything that determines the run's results."""
         return run_key(self.task, self.agent, self.config, self.seed, self.budget)
 
     @property

@@ -302,10 +302,7 @@ class Store:
         if version == SCHEMA_VERSION:
             return
         with self.transaction():
-            for i in range(version, SCHEMA_VERSION):
-                for statement in _statements(MIGRATIONS[i]):
-                    self._db.execute(statement)
-            self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            _apply_migrations(self._db, version)
 
     @property
     def schema_version(self) -> int:
@@ -635,14 +632,18 @@ def _migrated_copy(db: sqlite3.Connection) -> sqlite3.Connection:
     db.backup(memory)
     db.close()
     memory.row_factory = sqlite3.Row
-    version = int(memory.execute("PRAGMA user_version").fetchone()[0])
     memory.execute("BEGIN")
-    for i in range(version, SCHEMA_VERSION):
-        for statement in _statements(MIGRATIONS[i]):
-            memory.execute(statement)
-    memory.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+    _apply_migrations(memory, int(memory.execute("PRAGMA user_version").fetchone()[0]))
     memory.execute("COMMIT")
     return memory
+
+
+def _apply_migrations(db: sqlite3.Connection, version: int) -> None:
+    """Move `db` from schema `version` to this one, inside the caller's transaction."""
+    for i in range(version, SCHEMA_VERSION):
+        for statement in _statements(MIGRATIONS[i]):
+            db.execute(statement)
+    db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
 
 def _statements(script: str) -> list[str]:
