@@ -13,7 +13,7 @@ Gaussian exploration noise 0.1; SAC: automatic temperature, target entropy -|A|)
 updates.
 
 Evaluation: every `EVAL_EVERY` env steps (after that step's update) the deterministic policy plays 10
-episodes on a separate env whose episodes are seeded as in `viac_bench.loop` (the same initial states for
+episodes on a separate env whose episodes are seeded as in `viac_bench.run.loop` (the same initial states for
 both libraries and at every evaluation). Each run stores its whole curve. A seed's score is the mean of its
 last `--last-k` evaluations (default 5: the last 4000 env steps), which is less sensitive than the final
 evaluation alone to one transient dip at the scored step.
@@ -53,13 +53,15 @@ LAST_K = 5
 
 
 def _run_ours(algo: str, task_id: str, steps: int, seed: int, eval_every: int) -> dict[str, Any]:
-    """One of our runs through the runner's worker path (`viac_bench.runner.execute_job`: the code every
+    """One of our runs through the runner's worker path (`viac_bench.run.worker.execute_job`: the code every
     `viac-bench run` executes, with its divergence checks), keeping every evaluation."""
     import tempfile
 
-    from viac_bench import agentspec, registry
     from viac_bench.api import Budget
-    from viac_bench.runner import Evaluated, Finished, RunOptions, execute_job, grid
+    from viac_bench.core import agentspec, registry
+    from viac_bench.run.events import Evaluated, Finished
+    from viac_bench.run.plan import RunOptions, grid
+    from viac_bench.run.worker import execute_job
 
     task = registry.get_task(task_id)
     budget = Budget(steps, eval_every, EVAL_EPISODES, 1, learning_starts=LEARNING_STARTS)
@@ -115,8 +117,8 @@ def sb3_model(algo: str, env: Any, steps: int, seed: int, learning_starts: int =
 def _run_sb3(algo: str, task_id: str, steps: int, seed: int, eval_every: int) -> dict[str, Any]:
     import numpy as np
 
-    from viac_bench import registry
-    from viac_bench.loop import eval_reset_seed
+    from viac_bench.core import registry
+    from viac_bench.run.loop import eval_reset_seed
 
     task = registry.get_task(task_id)
     model = sb3_model(algo, task.make(seed), steps, seed)

@@ -41,7 +41,7 @@ import sys
 import numpy as np
 import torch
 import stable_baselines3
-from viac_bench import agentspec, registry
+from viac_bench.core import agentspec, registry
 from viac_bench.testing import random_batch
 sys.path.insert(0, "benchmarks")
 from throughput import TASKS  # the tasks the measurement runs

@@ -3,7 +3,8 @@
     MUJOCO_GL=egl python benchmarks/her_fetchreach.py [--seeds 0] [--steps 10000] [--her future:k=4]
                                                       [--agent td3] [--learning-starts 1000]
 
-One run per seed through the real env loop (`viac_bench.loop.run_one`), evaluated every 1000 env steps over
+One run per seed through the real env loop (`viac_bench.run.loop.run_one`), evaluated every 1000 env
+steps over
 10 deterministic episodes. Prints the success rate of every evaluation and, per seed, the first step with
 >= 90% success (or that it was not reached). Exit status 0 iff every seed reached 90% within the budget.
 
@@ -22,9 +23,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
 
-from viac_bench import registry, stats  # noqa: E402
 from viac_bench.api import Budget  # noqa: E402
-from viac_bench.loop import EvalRecord, run_one  # noqa: E402
+from viac_bench.core import registry  # noqa: E402
+from viac_bench.results import stats
+from viac_bench.run.loop import EvalRecord, run_one  # noqa: E402
 
 TARGET = 0.9
 

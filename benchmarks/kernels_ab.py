@@ -23,8 +23,9 @@ from typing import Any
 import torch
 from viac_bench_agents import kernels, sac, td3, td7
 
-from viac_bench import agentspec, allocator
 from viac_bench import kernels as framework_kernels
+from viac_bench.core import agentspec
+from viac_bench.run import allocator
 from viac_bench.testing import random_batch
 
 #: fast path -> (module, name, eager reference) for every place it is looked up by name
@@ -71,7 +72,7 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=40)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    allocator.tune()  # as every training run does (viac_bench.loop)
+    allocator.tune()  # as every training run does (viac_bench.run.loop)
     print(f"one update, batch 256, 1 thread; {args.blocks} blocks x {args.reps}; eager / fast per swap")
     for spec in args.specs:
         times = time_swaps(spec, args.blocks, args.reps)

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from viac_bench import registry
+from viac_bench.core import registry
 
 
 def random_return(task_id: str, episodes: int, seed: int = 0) -> tuple[float, float]:

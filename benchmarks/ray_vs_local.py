@@ -6,7 +6,8 @@
 Runs `viac-bench run RUN_FLAGS` twice into fresh stores under --out (benchmarks/results/ray_vs_local):
 once with the local executor, once with `--executor ray` (a Ray instance of its own on this machine,
 listening on 127.0.0.1 only, unless RUN_FLAGS give `--ray-address`), then compares every table of the two
-stores without the columns that record when or where a run ran (`viac_bench.store.TIMING_COLUMNS`). Prints
+stores without the columns that record when or where a run ran
+(`viac_bench.results.store.TIMING_COLUMNS`). Prints
 the wall time of each and the first difference, if any; exit status 0 only when the stores are equal.
 """
 
@@ -48,7 +49,7 @@ def _differences(a: dict, b: dict) -> list[str]:
 
 
 def main() -> int:
-    from viac_bench.store import contents_without_timings
+    from viac_bench.results.store import contents_without_timings
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "ray_vs_local")

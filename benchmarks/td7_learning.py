@@ -78,7 +78,7 @@ def _sem(xs: list[float]) -> float:
 
 
 def report(args: argparse.Namespace) -> int:
-    from viac_bench.store import Store
+    from viac_bench.results.store import Store
 
     with Store(args.store, create=False) as store:
         runs = {r.key: r for r in store.runs()}

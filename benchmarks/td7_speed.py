@@ -5,7 +5,7 @@
     # smoke test (proves it runs, measures nothing): --steps 2200 --rounds 1
 
 RUN IT ON AN IDLE MACHINE (benchmarks/throughput.py says why). Each timed run is a fresh spawned process
-(`throughput.in_processes`) running `viac_bench.loop.run_one`, timed between its TrainRecords at steps
+(`throughput.in_processes`) running `viac_bench.run.loop.run_one`, timed between its TrainRecords at steps
 `--learning-starts` and `--steps` (`throughput.ours_single`); within a round the agents alternate, and the
 order rotates between rounds. td7 trains at the ends of its episodes (policy checkpoints): on these tasks'
 1000-step episodes, with `--learning-starts` and `--steps` multiples of 1000, its updates land inside the

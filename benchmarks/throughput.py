@@ -14,7 +14,7 @@ implementations alternate (which one goes first alternates too), so drifting bac
 
 - single: env steps per second over env steps `learning_starts+1 .. --steps` (after the random-action phase,
   one gradient update per env step, batch 256, 256-256 MLPs), td3 and sac on each of --tasks, `--threads`
-  torch threads. Ours runs through the product's loop, `viac_bench.loop.run_one`, timed between its
+  torch threads. Ours runs through the product's loop, `viac_bench.run.loop.run_one`, timed between its
   TrainRecords at steps `learning_starts` and `--steps` (train_every = learning_starts; no evaluation falls in
   the window). SB3 runs `model.learn` on the same wrapped env (`TaskSpec.make`) with the configuration of
   benchmarks/fidelity.py (`sb3_model`: the same hyperparameters, buffer = --steps), timed by a callback at
@@ -23,7 +23,7 @@ implementations alternate (which one goes first alternates too), so drifting bac
   MINIMUM over the tasks of those medians: the goal (>= 1.5x) holds on every task or not at all, so the
   minimum is the honest one-number summary; the table shows each task.
 - batched: `--seeds` seeds of td3 on the first of --tasks in one process through
-  `viac_bench.loop.run_seeds` (the vectorized-seeds loop), `--threads` threads, aggregate steps/s =
+  `viac_bench.run.loop.run_seeds` (the vectorized-seeds loop), `--threads` threads, aggregate steps/s =
   seeds x env steps of one seed / wall time between the records at `learning_starts` and `--steps`; against
   SB3 TD3 run as two processes at once (one torch thread each, started together at a barrier after model
   construction), aggregate = the sum of their steps/s. Without `run_seeds` the ratio is n/a.
@@ -75,7 +75,7 @@ Ready = Callable[[], object]
 def _window_rate(records: Iterable[Any], start: int, stop: int) -> float:
     """Env steps per second of one seed between the TrainRecords at steps `start` and `stop`, clocked as they
     arrive (the last record at `start`, the first at `stop`: with several seeds they come in a burst)."""
-    from viac_bench.loop import TrainRecord
+    from viac_bench.run.loop import TrainRecord
 
     t0: float | None = None
     for rec in records:
@@ -99,8 +99,9 @@ def _budget(steps: int, learning_starts: int, seeds: int) -> Any:
 def ours_single(
     task_id: str, algo: str, steps: int, learning_starts: int, seed: int, device: str, ready: Ready
 ) -> float:
-    from viac_bench import devices, registry
-    from viac_bench.loop import run_one
+    from viac_bench.core import registry
+    from viac_bench.run import devices
+    from viac_bench.run.loop import run_one
 
     task = registry.get_task(task_id)
     budget = _budget(steps, learning_starts, 1)
@@ -119,7 +120,8 @@ def ours_batched(
     device: str,
     ready: Ready,
 ) -> float:
-    from viac_bench import devices, loop, registry
+    from viac_bench.core import registry
+    from viac_bench.run import devices, loop
 
     task = registry.get_task(task_id)
     budget = _budget(steps, learning_starts, seeds)
@@ -139,7 +141,7 @@ def sb3_single(task_id: str, algo: str, steps: int, learning_starts: int, seed: 
     from fidelity import sb3_model
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from viac_bench import registry
+    from viac_bench.core import registry
 
     class Clock(BaseCallback):
         """Notes the time right after env step `learning_starts` (before SB3's first update)."""
@@ -165,7 +167,7 @@ def op_costs(
 ) -> Any:
     from update_speed import time_updates
 
-    from viac_bench import devices
+    from viac_bench.run import devices
 
     ready()
     return time_updates(specs, obs_dim, act_dim, reps, rounds, device=devices.resolve(device))
@@ -324,7 +326,7 @@ def measure_single(args: argparse.Namespace) -> dict[str, float]:
 def measure_batched(args: argparse.Namespace, key: str) -> dict[str, float | str]:
     """SB3 as two processes against ours with S seeds in one, once per precision of --batched-precisions
     (the first one is SUMMARY's `key`; the others get `key_<precision>`)."""
-    from viac_bench import loop
+    from viac_bench.run import loop
 
     ls, n, task_id, s = args.learning_starts, args.steps, args.tasks[0], args.seeds
     have_seeds = hasattr(loop, "run_seeds")
@@ -359,7 +361,7 @@ def measure_batched(args: argparse.Namespace, key: str) -> dict[str, float | str
     )
     print(f"  SB3 two processes: {statistics.median(sb3):8.1f}   per round: {_fmt(sb3)}")
     if not have_seeds:
-        print("  ours: n/a (viac_bench.loop.run_seeds not available)")
+        print("  ours: n/a (viac_bench.run.loop.run_seeds not available)")
         return {key: "n/a (run_seeds not available)"}
     out: dict[str, float | str] = {}
     for i, precision in enumerate(precisions):
@@ -372,7 +374,7 @@ def measure_batched(args: argparse.Namespace, key: str) -> dict[str, float | str
 
 
 def measure_cost(args: argparse.Namespace) -> dict[str, float]:
-    from viac_bench import registry
+    from viac_bench.core import registry
 
     env = registry.get_task(args.tasks[0]).make(0)
     obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
@@ -398,7 +400,7 @@ def measure_cost(args: argparse.Namespace) -> dict[str, float]:
 
 
 def measure_memory(args: argparse.Namespace) -> None:
-    from viac_bench import registry
+    from viac_bench.core import registry
 
     env = registry.get_task(MEMORY_TASK).make(0)
     obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])

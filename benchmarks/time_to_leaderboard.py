@@ -5,7 +5,8 @@ side, and each task's env steps per second on one core.
         [--eval-every N] [--seeds 5] [--agents SPEC ...] [--workers W]
 
 Settings, each planned exactly as `viac-bench run` plans it (`cli_run.make_plan`, `auto_seed_batch`,
-`runner.group_seeds`) and timed by the same probe the plan line prints (`progress.probe_seconds`):
+`viac_bench.run.plan.group_seeds`) and timed by the same probe the plan line prints
+(`progress.probe_seconds`):
 
 - `default`: the runner's defaults (`--vectorize-seeds auto`, bon ranking in fp32, cores/W torch threads);
 - `unbatched`: `--vectorize-seeds 1`, one process per seed (the default before `auto`);
@@ -27,8 +28,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from viac_bench import agentspec, cli, cli_run, runner
-from viac_bench.progress import fmt_duration, probe_seconds
+from viac_bench.cli import main as cli
+from viac_bench.cli import run as cli_run
+from viac_bench.core import agentspec
+from viac_bench.run.plan import grid, group_seeds
+from viac_bench.run.progress import fmt_duration, probe_seconds
 
 
 def _bf16(spec: str) -> str:
@@ -45,14 +49,14 @@ def _plan(argv: list[str]) -> tuple[Any, list[Any]]:
     args = cli.build_parser().parse_args(["run", *argv])
     cli_run.resolve_args(args)  # the defaults of flags left out, as `viac-bench run` fills them
     plan = cli_run.make_plan(args)
-    specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
+    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     return plan, specs
 
 
 def _jobs(specs: list[Any], vectorize: str, workers: int) -> tuple[list[Any], int]:
     size = cli_run.auto_seed_batch(specs, workers) if vectorize == "auto" else int(vectorize)
     with tempfile.TemporaryDirectory() as checkpoints:  # none exist: every run starts from step 0
-        return runner.group_seeds(specs, size, Path(checkpoints)), size
+        return group_seeds(specs, size, Path(checkpoints)), size
 
 
 def env_steps_per_second(tasks: list[Any], steps: int = 2000) -> dict[str, float]:

@@ -25,8 +25,8 @@ import hashlib
 import numpy as np
 import torch
 
-from viac_bench import agentspec
 from viac_bench.buffer import Batch
+from viac_bench.core import agentspec
 from viac_bench.testing import random_batch
 
 DEFAULT = [

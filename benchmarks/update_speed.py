@@ -14,7 +14,8 @@ import time
 
 import torch
 
-from viac_bench import agentspec, allocator
+from viac_bench.core import agentspec
+from viac_bench.run import allocator
 from viac_bench.testing import random_batch
 
 DEFAULT = [
@@ -42,7 +43,7 @@ def time_updates(
 ) -> dict[str, list[float]]:
     """Milliseconds per `agent.update` of each spec, one value per round; the specs alternate within each
     round (so background load hits all alike). Uses the calling process's torch thread setting."""
-    allocator.tune()  # as every training run does (viac_bench.loop)
+    allocator.tune()  # as every training run does (viac_bench.run.loop)
     gen = torch.Generator().manual_seed(0)
     batches = [random_batch(obs_dim, act_dim, batch, gen) for _ in range(16)]
     agents = {s: agentspec.parse(s).build(obs_dim, act_dim, 0, device) for s in specs}

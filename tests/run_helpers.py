@@ -10,11 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from viac_bench import agentspec, registry
 from viac_bench.api import Budget
-from viac_bench.executors import LocalExecutor
-from viac_bench.ray_executor import ray_installed
-from viac_bench.runner import RunOptions, drive, grid
+from viac_bench.core import agentspec, registry
+from viac_bench.run.driver import drive
+from viac_bench.run.executors.local import LocalExecutor
+from viac_bench.run.executors.ray import ray_installed
+from viac_bench.run.plan import RunOptions, grid
 
 needs_ray = pytest.mark.skipif(not ray_installed(), reason="Ray is the viac-bench[ray] extra")
 #: Parametrize a test over both executors (the Ray one where the extra is installed).
@@ -69,7 +70,7 @@ def specs(tasks, agents=("td3",), seeds=(0,), budget=TINY):
 def drive_into_store(tmp_path: Path, specs, workers=2, *, executor=None, reporter=None, options=None, **kw):
     """Drive `specs` (default: on a `LocalExecutor` of `workers`) into `tmp_path/r.db`; returns the summary,
     the runs, the evaluations and the store's integrity check."""
-    from viac_bench.store import Store
+    from viac_bench.results.store import Store
 
     with Store(tmp_path / "r.db") as store:
         options = options or RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1)

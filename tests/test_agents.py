@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from viac_bench import agentspec, registry
 from viac_bench.api import Budget
-from viac_bench.loop import EvalRecord, TrainRecord, discounted_returns, run_one
+from viac_bench.core import agentspec, registry
+from viac_bench.run.loop import EvalRecord, TrainRecord, discounted_returns, run_one
 from viac_bench.testing import check_agent, check_operator
 
 PAIRS = [(a, o) for a in registry.agents.names() for o in registry.operators.names()]
@@ -96,7 +96,7 @@ def test_bf16_precision_keeps_the_contract_and_tracks_fp32(algo):
     and 30 updates on the same batches move the critic as fp32 does, to bf16's precision."""
     import torch
 
-    from viac_bench import agentspec
+    from viac_bench.core import agentspec
     from viac_bench.testing import random_batch
 
     check_agent(f"{algo}:hidden=32x32,precision=bf16+bon:n=4", updates=10)
@@ -115,8 +115,8 @@ def test_bf16_precision_keeps_the_contract_and_tracks_fp32(algo):
 
 
 def test_an_unknown_precision_names_the_valid_ones():
-    from viac_bench import agentspec
     from viac_bench.api import UsageError
+    from viac_bench.core import agentspec
 
     with pytest.raises(UsageError, match=r"precision='fp16'.*valid: fp32, bf16"):
         agentspec.parse("td3:precision=fp16")

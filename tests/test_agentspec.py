@@ -4,9 +4,10 @@ import json
 
 import pytest
 
-from viac_bench import agentspec, registry
-from viac_bench.cli import main
+from viac_bench.cli.main import main
+from viac_bench.core import agentspec, registry
 from viac_bench.errors import UsageError
+from viac_bench.run import plan
 
 
 @pytest.mark.parametrize(
@@ -145,7 +146,7 @@ def test_a_field_added_later_keeps_old_run_keys_at_its_default():
     """`precision` came after runs were stored: at fp32 it is not part of the run's identity (the key of a
     td3 run is what it was before the field existed), bf16 is; `resolved()` (what `viac-bench agent`
     prints) shows it either way."""
-    from viac_bench import registry, runner
+    from viac_bench.core import registry
 
     plain, bf16 = agentspec.parse("td3"), agentspec.parse("td3:precision=bf16")
     assert plain.resolved()["algorithm_config"]["precision"] == "fp32"
@@ -154,7 +155,7 @@ def test_a_field_added_later_keeps_old_run_keys_at_its_default():
     classic = registry.get_suite("classic")
     pendulum = classic.task("Pendulum")
     budget = classic.budget("smoke", pendulum)
-    keys = [runner.grid("classic", [pendulum], [a], [3], lambda t: budget)[0].key for a in (plain, bf16)]
+    keys = [plan.grid("classic", [pendulum], [a], [3], lambda t: budget)[0].key for a in (plain, bf16)]
     assert keys[0] == "bf45e7343b2c2e15"  # the key tests/test_her.py pins from before HER and precision
     assert keys[1] != keys[0]
 

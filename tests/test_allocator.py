@@ -1,4 +1,4 @@
-"""viac_bench.allocator: after `tune()` a best-of-n update stops page-faulting its activations, and the
+"""viac_bench.run.allocator: after `tune()` a best-of-n update stops page-faulting its activations, and the
 opt-out holds. Each probe is a fresh interpreter: mallopt settings are process-wide."""
 
 from __future__ import annotations
@@ -9,13 +9,14 @@ import sys
 
 import pytest
 
-from viac_bench import allocator
+from viac_bench.run import allocator
 
 # Minor page faults per td3+bon:n=16 update (its [2, 16 x 256, 256] activations are freed and reallocated
 # every update), after three warm-up updates; and what tune() said.
 PROBE = """
 import resource, sys, torch
-from viac_bench import agentspec, allocator
+from viac_bench.core import agentspec
+from viac_bench.run import allocator
 from viac_bench.buffer import Batch
 status = allocator.tune() if sys.argv[1] == "tune" else "untouched"
 torch.set_num_threads(1)
@@ -60,7 +61,7 @@ def test_opt_out_leaves_glibc_alone():
 
 def test_a_bad_choice_names_the_valid_ones():
     out = subprocess.run(
-        [sys.executable, "-c", "from viac_bench import allocator; allocator.tune()"],
+        [sys.executable, "-c", "from viac_bench.run import allocator; allocator.tune()"],
         env=os.environ | {allocator.ENV_VAR: "fast"},
         capture_output=True,
         text=True,

@@ -7,7 +7,7 @@ import json
 import pytest
 from conftest import cli
 
-from viac_bench.cli import build_parser
+from viac_bench.cli.main import build_parser
 
 
 def _json(*args: str) -> list[dict]:

@@ -9,9 +9,10 @@ import pytest
 import torch
 from conftest import cli
 
-from viac_bench import agentspec, devices
 from viac_bench.api import UsageError
 from viac_bench.buffer import Batch
+from viac_bench.core import agentspec
+from viac_bench.run import devices
 from viac_bench.testing import random_batch
 
 HAS_CUDA = torch.cuda.is_available()

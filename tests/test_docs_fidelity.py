@@ -8,7 +8,7 @@ import re
 import pytest
 from conftest import REPO
 
-from viac_bench import agentspec
+from viac_bench.core import agentspec
 
 DOC = (REPO / "docs" / "fidelity.md").read_text()
 
@@ -76,7 +76,7 @@ QUICK_AT_1000: dict[str, set[str] | None] = {
 def test_learning_starts_by_preset_are_the_documented_ones(suite: str) -> None:
     """`paper` 10,000 everywhere, `smoke` 500, `quick` 1,000 on the small budgets the table names and the
     paper's 10,000 elsewhere; a budget without its own value runs the agents' default (10,000)."""
-    from viac_bench import registry
+    from viac_bench.core import registry
 
     default = agentspec.parse("td3").config.learning_starts
     assert default == agentspec.parse("sac").config.learning_starts == 10_000

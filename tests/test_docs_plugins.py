@@ -14,7 +14,7 @@ from types import ModuleType
 import pytest
 from conftest import REPO, cli
 
-from viac_bench import registry
+from viac_bench.core import registry
 from viac_bench.testing import check_agent, check_operator, check_suite
 
 DOC = REPO / "docs" / "plugins.md"

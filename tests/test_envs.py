@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from viac_bench import registry
+from viac_bench.core import registry
 from viac_bench.errors import UsageError
 
 

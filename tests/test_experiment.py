@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 from conftest import REPO, cli
 
-from viac_bench import cli as cli_module
-from viac_bench import runner
-from viac_bench.agentspec import relabel
-from viac_bench.cli_run import make_plan, resolve_args
-from viac_bench.store import Store
+from viac_bench.cli import main as cli_module
+from viac_bench.cli.run import make_plan, resolve_args
+from viac_bench.core.agentspec import relabel
+from viac_bench.results.store import Store
+from viac_bench.run.plan import grid
 
 TINY = """\
 suite = "classic"
@@ -153,7 +153,7 @@ def test_a_boards_experiment_file_plans_exactly_the_runs_it_completed(board: str
     and HER (a run key also hashes fields added since, such as bon's `rank`, which old runs lack)."""
     folder = REPO / "leaderboard" / board
     plan = make_plan(_args("--config", str(folder / "experiment.toml")))
-    specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
+    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     planned = {
         (s.task.id, s.agent, s.seed, json.dumps(s.budget_json(), sort_keys=True), s.her) for s in specs
     }

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import viac_bench.gym_ids as gym_ids
-from viac_bench import registry
 from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+from viac_bench.core import registry
 from viac_bench.envs import GoalTaskEnv, TaskEnv
 
 SPECS, _ = registry.task_index()

@@ -12,10 +12,12 @@ import pytest
 import torch
 from conftest import cli
 
-from viac_bench import agentspec, her, loop, registry, runner
+from viac_bench import her
 from viac_bench.api import GOAL_CONDITIONED, Budget, TaskSpec
 from viac_bench.buffer import ReplayBuffer
+from viac_bench.core import agentspec, registry
 from viac_bench.errors import UsageError
+from viac_bench.run import loop, plan
 
 FETCH = "robotics/FetchReach-v1"
 
@@ -335,19 +337,19 @@ def test_run_keys_without_her_are_unchanged_and_her_makes_its_own_row() -> None:
     agent = agentspec.parse("td3+expectile")
     b = sparse.budget("smoke", fetch)
     # keys computed before HER existed (main at 14e8418): a run without HER keeps its stored key
-    assert runner.grid("sparse", [fetch], [agent], [0], lambda t: b)[0].key == "5f963ba4060ee2bc"
+    assert plan.grid("sparse", [fetch], [agent], [0], lambda t: b)[0].key == "5f963ba4060ee2bc"
     assert (
-        runner.grid("sparse", [fetch], [agent], [0], lambda t: b, lambda t: None)[0].key == "5f963ba4060ee2bc"
+        plan.grid("sparse", [fetch], [agent], [0], lambda t: b, lambda t: None)[0].key == "5f963ba4060ee2bc"
     )
     pb = classic.budget("smoke", pendulum)
     assert (
-        runner.grid("classic", [pendulum], [agentspec.parse("td3")], [3], lambda t: pb)[0].key
+        plan.grid("classic", [pendulum], [agentspec.parse("td3")], [3], lambda t: pb)[0].key
         == "bf45e7343b2c2e15"
     )
-    on = runner.grid("sparse", [fetch], [agent], [0], lambda t: b, lambda t: "future")[0]
+    on = plan.grid("sparse", [fetch], [agent], [0], lambda t: b, lambda t: "future")[0]
     assert on.key != "5f963ba4060ee2bc" and on.her == "future" and on.config["her"] == "future"
     assert on.label == "robotics/FetchReach-v1 td3+expectile|her seed 0"
-    other = runner.grid("sparse", [fetch], [agent], [0], lambda t: b, lambda t: "final")[0]
+    other = plan.grid("sparse", [fetch], [agent], [0], lambda t: b, lambda t: "final")[0]
     assert other.key not in (on.key, "5f963ba4060ee2bc")
 
 
@@ -400,7 +402,7 @@ def test_td3_with_her_solves_fetchreach_within_10k_env_steps() -> None:
 
 
 def test_results_and_status_tell_her_runs_apart(tmp_path: object) -> None:
-    from viac_bench.store import Store
+    from viac_bench.results.store import Store
 
     path = str(tmp_path) + "/r.db"  # type: ignore[operator]
     with Store(path) as store:

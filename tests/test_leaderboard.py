@@ -24,13 +24,13 @@ import pytest
 from conftest import cli
 
 from viac_bench.errors import UsageError
-from viac_bench.leaderboard import build_tables, load, metadata, render
-from viac_bench.leaderboard.data import plain_agent, split_spec
-from viac_bench.leaderboard.plots import make_plots
-from viac_bench.leaderboard.render import html_escape, md_escape
-from viac_bench.leaderboard.tables import Cell, Table, sweep_groups
-from viac_bench.provenance import provenance
-from viac_bench.store import Store
+from viac_bench.report import build_tables, load, metadata, render
+from viac_bench.report.data import plain_agent, split_spec
+from viac_bench.report.plots import make_plots
+from viac_bench.report.render import html_escape, md_escape
+from viac_bench.report.tables import Cell, Table, sweep_groups
+from viac_bench.results.store import Store
+from viac_bench.run.provenance import provenance
 
 P, MC = "classic/Pendulum-v1", "classic/MountainCarContinuous-v1"
 FINALS = {
@@ -409,8 +409,8 @@ def test_bon_runs_stored_under_the_old_bf16_default_keep_their_meaning(tmp_path:
     """bon's default ranking went from bf16 to fp32. A run stored before (canonical name `td3+bon`, config
     `rank: bf16`, as that code wrote it) keeps its key, is not taken for a run of today's `td3+bon` (whose key
     differs), and reaches the leaderboard labelled `td3+bon:rank=bf16`, beside today's `td3+bon`."""
-    from viac_bench import agentspec, registry
-    from viac_bench.runner import grid
+    from viac_bench.core import agentspec, registry
+    from viac_bench.run.plan import grid
 
     task = registry.get_task(P, "classic")
     suite = registry.get_suite("classic")
@@ -446,8 +446,8 @@ def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path
     """Runs of the paper code's best-of-64 (`vi-td3-bon`, which `dmc`'s paper preset runs) reach the board as
     `td3+bon:resample=true (paper code)`, are tested against `td3` like any bon row, and tables 1 and 2 name
     the alias; the definition's `td3+bon` is not marked."""
-    from viac_bench import agentspec, registry
-    from viac_bench.runner import grid
+    from viac_bench.core import agentspec, registry
+    from viac_bench.run.plan import grid
 
     suite = registry.get_suite("dmc")
     task = suite.task("cheetah-run")

@@ -26,9 +26,9 @@ import pytest
 from conftest import REPO, cli
 from test_leaderboard import fill_classic
 
-from viac_bench.leaderboard import build_tables, load, metadata, render
-from viac_bench.leaderboard.plots import make_plots
-from viac_bench.leaderboard.render import PLOTS_BESIDE
+from viac_bench.report import build_tables, load, metadata, render
+from viac_bench.report.plots import make_plots
+from viac_bench.report.render import PLOTS_BESIDE
 
 PUBLISHED = REPO / "leaderboard" / "classic-quick" / "results.db"
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from viac_bench import agentspec, registry
+from viac_bench.core import agentspec, registry
 from viac_bench.targets import td_target
 from viac_bench.testing import random_batch
 

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 from conftest import cli
 
-from viac_bench import agentspec, registry, runner
-from viac_bench.progress import makespan, probe_eta
+from viac_bench.core import agentspec, registry
+from viac_bench.run import plan
+from viac_bench.run.progress import makespan, probe_eta
 
 
 def test_makespan_places_the_longest_jobs_first_on_the_least_loaded_worker() -> None:
@@ -22,9 +23,9 @@ def test_makespan_places_the_longest_jobs_first_on_the_least_loaded_worker() -> 
 def test_the_probe_times_groups_of_seeds_as_they_will_run(tmp_path: Path) -> None:
     task = registry.get_task("Pendulum", "classic")
     budget = registry.get_suite("classic").presets["smoke"]
-    specs = runner.grid("classic", [task], [agentspec.parse("td3")], [0, 1, 2], lambda t: budget)
-    jobs = runner.group_seeds(specs, 3, tmp_path)
-    assert len(jobs) == 1 and isinstance(jobs[0], runner.RunGroup)
+    specs = plan.grid("classic", [task], [agentspec.parse("td3")], [0, 1, 2], lambda t: budget)
+    jobs = plan.group_seeds(specs, 3, tmp_path)
+    assert len(jobs) == 1 and isinstance(jobs[0], plan.RunGroup)
     assert probe_eta(jobs, 1, 1).endswith("(timing probe)")
 
 

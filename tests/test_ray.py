@@ -34,12 +34,13 @@ from run_helpers import (
     specs,
 )
 
-from viac_bench import registry
 from viac_bench.api import Budget
-from viac_bench.executors import LocalExecutor
-from viac_bench.ray_executor import INSTALL_HINT, RayExecutor
-from viac_bench.runner import Checkpointed, Log, RunOptions
-from viac_bench.store import Store, contents_without_timings
+from viac_bench.core import registry
+from viac_bench.results.store import Store, contents_without_timings
+from viac_bench.run.events import Checkpointed, Log
+from viac_bench.run.executors.local import LocalExecutor
+from viac_bench.run.executors.ray import INSTALL_HINT, RayExecutor
+from viac_bench.run.plan import RunOptions
 
 NEEDS = [needs_ray]
 
@@ -118,7 +119,8 @@ def ray_head() -> Iterator[str]:
 def test_without_ray_executor_ray_says_what_to_install(tmp_path: Path) -> None:
     """`sys.modules['ray'] = None` makes Ray look uninstalled, with or without the extra."""
     code = (
-        "import sys; sys.modules['ray'] = None\nfrom viac_bench.cli import main; sys.exit(main(sys.argv[1:]))"
+        "import sys; sys.modules['ray'] = None\n"
+        "from viac_bench.cli.main import main; sys.exit(main(sys.argv[1:]))"
     )
     store = tmp_path / "r.db"
     args = ["run", "--suite", "classic", "--preset", "smoke", "--executor", "ray", "--store", str(store)]

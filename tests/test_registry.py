@@ -13,7 +13,7 @@ import sys
 import pytest
 from conftest import cli, make_distribution
 
-from viac_bench import registry
+from viac_bench.core import registry
 from viac_bench.errors import DuplicateNameError, PluginLoadError, UnknownNameError, UsageError
 
 HEAVY = (
@@ -40,24 +40,36 @@ import json; print(json.dumps({{m: m in sys.modules for m in mods}}))
 
 
 def test_import_viac_bench_imports_nothing_heavy() -> None:
-    seen = _imported_after("import viac_bench, viac_bench.registry, viac_bench.api, viac_bench.errors")
+    seen = _imported_after("import viac_bench, viac_bench.core.registry, viac_bench.api, viac_bench.errors")
     assert not any(seen.values()), seen
 
 
+def test_the_driver_side_of_a_run_imports_no_torch() -> None:
+    """The plan, the events the workers send, the driver, the local executor, the store, the leaderboard
+    and the CLI load without torch: only a worker's job (the loop, the agents) needs it."""
+    modules = (
+        "viac_bench.run.plan, viac_bench.run.events, viac_bench.run.driver, viac_bench.run.executors.local, "
+        "viac_bench.run.progress, viac_bench.run.tracking, viac_bench.results.store, viac_bench.report, "
+        "viac_bench.cli.main"
+    )
+    seen = _imported_after(f"import {modules}")
+    assert not seen["torch"] and not seen["gymnasium"], seen
+
+
 def test_listing_names_imports_no_plugin() -> None:
-    seen = _imported_after("from viac_bench import registry; assert 'dmc' in registry.suites.names()")
+    seen = _imported_after("from viac_bench.core import registry; assert 'dmc' in registry.suites.names()")
     assert not any(seen.values()), seen
 
 
 def test_loading_a_suite_imports_no_env_family() -> None:
-    seen = _imported_after("from viac_bench import registry; registry.task_index()")
+    seen = _imported_after("from viac_bench.core import registry; registry.task_index()")
     assert seen["viac_bench_tasks"]
     assert not any(v for k, v in seen.items() if k != "viac_bench_tasks"), seen
 
 
 def test_making_a_classic_env_imports_only_gymnasium() -> None:
     seen = _imported_after(
-        "from viac_bench import registry; registry.get_task('classic/Pendulum-v1').make(0)"
+        "from viac_bench.core import registry; registry.get_task('classic/Pendulum-v1').make(0)"
     )
     assert seen["gymnasium"] and seen["numpy"]
     for family in ("torch", "dm_control", "shimmy", "gymnasium_robotics", "metaworld", "pettingzoo"):
@@ -225,5 +237,5 @@ def test_ambiguous_short_name_is_a_usage_error(tmp_path, monkeypatch, restore_su
 
 
 def test_the_cli_starts_without_numpy_torch_or_env_families() -> None:
-    seen = _imported_after("import viac_bench.cli; viac_bench.cli.build_parser()")
+    seen = _imported_after("import viac_bench.cli.main; viac_bench.cli.main.build_parser()")
     assert not any(seen.values()), seen

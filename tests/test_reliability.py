@@ -27,9 +27,12 @@ from run_helpers import PENDULUM, RUN_ARGS, eval_steps, needs_ray, popen_run, re
 from run_helpers import specs as _specs
 
 from viac_bench.api import Budget
-from viac_bench.executors import LocalExecutor
-from viac_bench.runner import Evaluated, RunOptions, checkpoint_path, drive, execute_job
-from viac_bench.store import SCHEMA_VERSION, Store
+from viac_bench.results.store import SCHEMA_VERSION, Store
+from viac_bench.run.driver import drive
+from viac_bench.run.events import Evaluated
+from viac_bench.run.executors.local import LocalExecutor
+from viac_bench.run.plan import RunOptions, checkpoint_path
+from viac_bench.run.worker import execute_job
 
 VIAC = Path(sys.executable).with_name("viac-bench")
 
@@ -949,7 +952,7 @@ def _number(text: str) -> bool:
 
 
 def test_names_with_dollars_render_in_plots_as_text(tmp_path: Path) -> None:
-    from viac_bench.leaderboard.plots import plain
+    from viac_bench.report.plots import plain
 
     store = _crafted_store(tmp_path / "r.db")
     proc = cli("leaderboard", "--store", str(store), "--plots", str(tmp_path / "plots"), "--format", "html")

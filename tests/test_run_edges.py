@@ -13,11 +13,12 @@ from pathlib import Path
 import pytest
 from conftest import cli
 
-from viac_bench import agentspec, registry
 from viac_bench.api import Budget
-from viac_bench.loop import EvalRecord, TrainRecord
-from viac_bench.progress import LONG_PLAN_LEVERS, PlainReporter, eta_text, fmt_duration
-from viac_bench.runner import Evaluated, Finished, Started, Trained, grid
+from viac_bench.core import agentspec, registry
+from viac_bench.run.events import Evaluated, Finished, Started, Trained
+from viac_bench.run.loop import EvalRecord, TrainRecord
+from viac_bench.run.plan import grid
+from viac_bench.run.progress import LONG_PLAN_LEVERS, PlainReporter, eta_text, fmt_duration
 
 # --- learning_starts >= steps ----------------------------------------------------------------------------
 
@@ -179,9 +180,9 @@ def test_the_readmes_first_command_is_the_learning_job_it_describes() -> None:
 
     from conftest import REPO
 
-    from viac_bench.cli import build_parser
-    from viac_bench.cli_run import auto_seed_batch, make_plan, resolve_args
-    from viac_bench.runner import grid
+    from viac_bench.cli.main import build_parser
+    from viac_bench.cli.run import auto_seed_batch, make_plan, resolve_args
+    from viac_bench.run.plan import grid
 
     readme = (REPO / "README.md").read_text()
     block = readme.split("## Two commands for a newcomer", 1)[1].split("```sh\n", 1)[1].split("\n```", 1)[0]

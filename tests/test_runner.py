@@ -19,10 +19,10 @@ from run_helpers import EXECUTORS, PENDULUM, RUN_ARGS, TINY, eval_steps, popen_r
 from run_helpers import drive_into_store as _drive
 from run_helpers import specs as _specs
 
-from viac_bench import agentspec, registry
 from viac_bench.api import Budget
-from viac_bench.runner import run_key
-from viac_bench.store import SCHEMA_VERSION, Store
+from viac_bench.core import agentspec, registry
+from viac_bench.results.store import SCHEMA_VERSION, Store
+from viac_bench.run.plan import run_key
 
 
 def test_run_keys_are_stable_and_distinct() -> None:

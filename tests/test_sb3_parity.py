@@ -14,7 +14,7 @@ sb3 = pytest.importorskip("stable_baselines3")
 from stable_baselines3.common.logger import configure  # noqa: E402
 from stable_baselines3.common.type_aliases import ReplayBufferSamples  # noqa: E402
 
-from viac_bench import agentspec, registry  # noqa: E402
+from viac_bench.core import agentspec, registry  # noqa: E402
 from viac_bench.testing import random_batch  # noqa: E402
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from viac_bench import stats
+from viac_bench.results import stats
 
 NAN = float("nan")
 

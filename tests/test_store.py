@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from viac_bench.errors import UsageError
-from viac_bench.provenance import provenance
-from viac_bench.store import SCHEMA_VERSION, Store
+from viac_bench.results.store import SCHEMA_VERSION, Store
+from viac_bench.run.provenance import provenance
 
 
 def _declare(store: Store, key: str = "k1", seed: int = 0) -> None:

@@ -37,7 +37,7 @@ def test_polyak_update_in_place():
 
 
 def test_expectile_operator_at_half_is_half_the_operator_mse():
-    from viac_bench import registry
+    from viac_bench.core import registry
 
     err = torch.tensor([[0.5, -1.5, 3.0], [1.0, 2.0, -0.5]])  # two critics
     exp = registry.operators.get("expectile")

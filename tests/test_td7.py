@@ -24,10 +24,10 @@ from viac_bench_agents.td7 import (
     sale_loss,
 )
 
-from viac_bench import agentspec, registry
 from viac_bench.api import Budget, UsageError
-from viac_bench.loop import EvalRecord, new_state, run_one
+from viac_bench.core import agentspec, registry
 from viac_bench.prioritized import PrioritizedReplayBuffer
+from viac_bench.run.loop import EvalRecord, new_state, run_one
 from viac_bench.targets import expectile_loss
 from viac_bench.testing import random_batch
 

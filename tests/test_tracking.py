@@ -12,11 +12,11 @@ import pytest
 from conftest import REPO, cli
 from run_helpers import PENDULUM, needs_ray, setup_extras, specs
 
-from viac_bench import cli as cli_module
-from viac_bench import tracking
-from viac_bench.loop import EvalRecord
-from viac_bench.runner import Evaluated, Finished, Started
-from viac_bench.store import Store
+from viac_bench.cli import main as cli_module
+from viac_bench.results.store import Store
+from viac_bench.run import tracking
+from viac_bench.run.events import Evaluated, Finished, Started
+from viac_bench.run.loop import EvalRecord
 
 pytest.importorskip("tensorboard", reason="--track tensorboard is the viac-bench[tensorboard] extra")
 

@@ -9,12 +9,14 @@ import pytest
 from conftest import cli
 from run_helpers import PENDULUM, drive_into_store, specs
 
-from viac_bench import registry
 from viac_bench.api import Budget
-from viac_bench.executors import LocalExecutor
-from viac_bench.loop import EvalRecord, TrainRecord, new_state, run_one, run_seeds
-from viac_bench.runner import Checkpointed, RunGroup, RunOptions, drive, group_seeds
-from viac_bench.store import Store
+from viac_bench.core import registry
+from viac_bench.results.store import Store
+from viac_bench.run.driver import drive
+from viac_bench.run.events import Checkpointed
+from viac_bench.run.executors.local import LocalExecutor
+from viac_bench.run.loop import EvalRecord, TrainRecord, new_state, run_one, run_seeds
+from viac_bench.run.plan import RunGroup, RunOptions, group_seeds
 
 #: 100 random steps, then 100 updates (one per env step); an evaluation of one episode at the end.
 HUNDRED = Budget(steps=200, eval_every=200, eval_episodes=1, seeds=1, learning_starts=100)
@@ -147,7 +149,7 @@ def test_vectorize_seeds_flag_errors_are_one_line(tmp_path: Path) -> None:
 
 
 def test_auto_batches_each_bucket_of_seeds_and_keeps_every_worker_busy() -> None:
-    from viac_bench.cli_run import auto_seed_batch
+    from viac_bench.cli.run import auto_seed_batch
 
     five = specs([PENDULUM], agents=("td3", "sac"), seeds=range(5))  # 2 buckets of 5 seeds
     assert auto_seed_batch(five, 1) == 5 and auto_seed_batch(five, 2) == 5  # a bucket per worker

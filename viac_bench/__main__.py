@@ -1,5 +1,5 @@
 """`python -m viac_bench` is `viac-bench`."""
 
-from viac_bench.cli import main
+from viac_bench.cli.main import main
 
 raise SystemExit(main())

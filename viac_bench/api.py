@@ -192,6 +192,11 @@ class TaskSpec:
     def goal_conditioned(self) -> bool:
         return GOAL_CONDITIONED in self.tags
 
+    @property
+    def terminates_on_success(self) -> bool:
+        """A relabeled transition is terminal when it reaches its goal (`TERMINATES_ON_SUCCESS` tag)."""
+        return TERMINATES_ON_SUCCESS in self.tags
+
     def missing_requirements(self) -> list[str]:
         """The import names in `requires` that are not installed (found without importing them)."""
         return [m for m in self.requires if importlib.util.find_spec(m.split(".")[0]) is None]
@@ -300,7 +305,7 @@ def _rebuild_suite(fields: dict[str, Any]) -> Suite:
 # --- agents and operators -------------------------------------------------------------------------
 #
 # An algorithm (group ``viac_bench.agents``) and an operator (group ``viac_bench.operators``) are registered
-# as `AgentPlugin` / `OperatorPlugin` values; `viac_bench.agentspec` combines one of each from a spec
+# as `AgentPlugin` / `OperatorPlugin` values; `viac_bench.core.agentspec` combines one of each from a spec
 # string such as ``td3+bon:n=16`` and builds the agent. torch is imported only by the plugins, never here.
 
 if TYPE_CHECKING:

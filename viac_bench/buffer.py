@@ -53,7 +53,7 @@ class Batch:
 
 def stack_batches(batches: list[Batch]) -> Batch:
     """S batches [B, ...] -> one batch [S, B, ...], field by field: what an agent holding S seeds on a
-    leading axis updates on (`viac_bench.loop.run_seeds`)."""
+    leading axis updates on (`viac_bench.run.loop.run_seeds`)."""
     fields = dataclasses.fields(batches[0])
     return type(batches[0])(**{f.name: torch.stack([getattr(b, f.name) for b in batches]) for f in fields})
 

@@ -13,7 +13,7 @@ on (`TaskSpec.make`, `viac_bench.envs.TaskEnv`: flat float32 observations, actio
 Keywords: `seed` (the make seed: the first reset and the spaces; default None, unseeded), `goal_env=True`
 (goal-conditioned tasks in their Dict form, `viac_bench.envs.GoalTaskEnv`).
 
-Tasks are found through `viac_bench.registry` only, so a third party's installed suite gets its ids too;
+Tasks are found through `viac_bench.core.registry` only, so a third party's installed suite gets its ids too;
 importing this module registers what is installed, `register()` again picks up suites registered since (at
 run time). Registering twice is harmless (an id already registered for the same task is left alone).
 """
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from viac_bench import registry
+from viac_bench.core import registry
 from viac_bench.errors import DuplicateNameError
 
 if TYPE_CHECKING:

@@ -316,9 +316,7 @@ class HindsightSampler:
 
 def sampler_for(task: TaskSpec, spec: HerSpec, buffer: ReplayBuffer, env: Any, seed: int) -> HindsightSampler:
     """The sampler of a run on `task`, whose env `env` (a `TaskEnv`, never stepped) computes the rewards."""
-    from viac_bench.api import TERMINATES_ON_SUCCESS
-
-    terminated = env.goal_terminated if TERMINATES_ON_SUCCESS in task.tags else None
+    terminated = env.goal_terminated if task.terminates_on_success else None
     return HindsightSampler(spec, buffer, env.goal_slice, env.goal_reward, terminated, seed)
 
 

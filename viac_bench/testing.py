@@ -58,13 +58,13 @@ def registered(plugin: AgentPlugin | OperatorPlugin | Suite, package: str = "tes
 def build_agent(spec: str, obs_dim: int, act_dim: int, seed: int = 0) -> Any:
     """The agent of spec string `spec` (`td3+bon:n=4`) for [obs_dim] observations and [act_dim] actions, built
     as `viac-bench run` builds it (a `viac_bench.api.Agent`)."""
-    from viac_bench import agentspec
+    from viac_bench.core import agentspec
 
     return agentspec.parse(spec).build(obs_dim, act_dim, seed)
 
 
 def _registry(kind: Kind) -> Any:
-    from viac_bench import registry
+    from viac_bench.core import registry
 
     regs = {"suites": registry.suites, "agents": registry.agents, "operators": registry.operators}
     if kind not in regs:
@@ -217,7 +217,7 @@ def check_suite(suite: Suite, **kwargs: Any) -> None:
     `Suite.preset_agents`) are valid specs of registered agents.
 
     Raises one `ConformanceError` for the whole suite, listing every problem of every task."""
-    from viac_bench import agentspec
+    from viac_bench.core import agentspec
 
     problems: list[str] = []
     comparisons = {"default agent": suite.default_agents}
@@ -336,7 +336,7 @@ def check_agent(
 
     A bad spec raises `UsageError` as everywhere; anything the agent raises is reported as a problem.
     """
-    from viac_bench import agentspec
+    from viac_bench.core import agentspec
 
     parsed = agentspec.parse(spec)
     problems: list[str] = []
@@ -396,8 +396,8 @@ def _check_agent(
 
     import torch
 
-    from viac_bench import registry
     from viac_bench.api import Agent
+    from viac_bench.core import registry
 
     def expect(cond: bool, msg: str) -> None:
         if not cond:
@@ -595,7 +595,7 @@ def check_operator(name: str, **kwargs: Any) -> None:
     critics) into a finite scalar that a gradient flows back through; then `check_agent` (with `kwargs`) of
     the algorithm with this operator. Raises one `ConformanceError` listing the problems of every algorithm.
     """
-    from viac_bench import registry
+    from viac_bench.core import registry
     from viac_bench.errors import DuplicateNameError, PluginLoadError, ViacError
 
     problems: list[str] = []
@@ -625,8 +625,8 @@ def _check_operator_on(
 ) -> None:
     import torch
 
-    from viac_bench import agentspec, registry
     from viac_bench.buffer import stack_batches
+    from viac_bench.core import agentspec, registry
 
     parsed = agentspec.parse(spec)
     where = f"{parsed.canonical}: operator"

@@ -32,7 +32,7 @@ TD7 is TD3 (twin critics, a deterministic actor, target policy smoothing, delaye
 Hyperparameters, their values and sources are the fields of `TD7Config`; sfujim/TD7 is the code of commit
 c1c280d (TD7.py's `Hyperparameters`, main.py's arguments).
 
-How the env loop meets the checkpoints (viac_bench.loop, the agent's optional members in viac_bench.api):
+How the env loop meets the checkpoints (viac_bench.run.loop, the agent's optional members in viac_bench.api):
 the agent `defers_updates`, and the loop calls `end_episode(return)` after every training episode that began
 at or after `learning_starts` (every action of it the agent's); when that returns True the loop runs all the
 updates owed so far (the replay ratio's count since learning started, so a run makes as many updates as

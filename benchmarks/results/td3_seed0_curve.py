@@ -10,9 +10,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
 
-from viac_bench import registry  # noqa: E402
 from viac_bench.api import Budget  # noqa: E402
-from viac_bench.loop import EvalRecord, run_one  # noqa: E402
+from viac_bench.core import registry  # noqa: E402
+from viac_bench.run.loop import EvalRecord, run_one  # noqa: E402
 
 torch.set_num_threads(1)
 task = registry.get_task("classic/Pendulum-v1")

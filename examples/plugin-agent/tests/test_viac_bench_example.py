@@ -22,7 +22,7 @@ from viac_bench_example.delayed import DELAY, SUITE
 from viac_bench_example.delayed_reward import DelayedReward
 from viac_bench_example.softmax import softmax_bootstrap
 
-from viac_bench import registry
+from viac_bench.core import registry
 from viac_bench.testing import build_agent, check_agent, check_operator, check_suite, names, random_batch
 
 torch.set_num_threads(1)  # small tensors: one intra-op thread is faster and keeps shared machines usable

@@ -103,7 +103,7 @@ MIGRATIONS: tuple[str, ...] = (
     ) WITHOUT ROWID;
     """,
     # 2: which policy an evaluation ran, as JSON, from agents that evaluate another policy than the one they
-    # train (TD7's checkpoints: `viac_bench.loop.EvalRecord.policy`); NULL: the agent's current policy.
+    # train (TD7's checkpoints: `viac_bench.run.loop.EvalRecord.policy`); NULL: the agent's current policy.
     """
     ALTER TABLE evaluations ADD COLUMN policy TEXT;
     """,
@@ -168,7 +168,7 @@ def _finite_or_none(x: float | None) -> float | None:
 
 
 def evaluation_steps(steps: int, eval_every: int, upto: int | None = None) -> list[int]:
-    """The env steps at which a run of `steps` evaluates (`viac_bench.loop.run_one`): every `eval_every`
+    """The env steps at which a run of `steps` evaluates (`viac_bench.run.loop.run_one`): every `eval_every`
     steps and at the end; only those <= `upto` when given."""
     last = steps if upto is None else min(upto, steps)
     out = list(range(eval_every, last + 1, eval_every))

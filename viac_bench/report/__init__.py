@@ -5,14 +5,14 @@
     text = render("markdown", tables, metadata(board), make_plots(board, Path("plots")))
 
 Modules: `data` (store -> `Board` and its score matrices), `tables` (the numbered tables), `render`
-(Markdown, HTML, CSV, JSON), `plots` (PNG, matplotlib's Agg backend); the CLI: `viac_bench.cli_leaderboard`.
-The statistics themselves are pure functions in `viac_bench.stats`.
+(Markdown, HTML, CSV, JSON), `plots` (PNG, matplotlib's Agg backend); the CLI: `viac_bench.cli.leaderboard`.
+The statistics themselves are pure functions in `viac_bench.results.stats`.
 """
 
 from __future__ import annotations
 
-from viac_bench.leaderboard.data import Board, load, metadata
-from viac_bench.leaderboard.render import FORMATS, render
-from viac_bench.leaderboard.tables import Table, build_tables
+from viac_bench.report.data import Board, load, metadata
+from viac_bench.report.render import FORMATS, render
+from viac_bench.report.tables import Table, build_tables
 
 __all__ = ["FORMATS", "Board", "Table", "build_tables", "load", "metadata", "render"]

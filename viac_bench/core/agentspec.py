@@ -17,7 +17,8 @@ left out, values normalized through their type (``lr=1e-3`` and ``lr=0.001`` bot
 as Python's shortest round-trip repr, tuples as ``256x256``, booleans as ``true``/``false``), and the
 ``none`` operator left out. Equal configurations therefore give equal strings whatever the input order.
 
-Algorithms and operators are found only through `viac_bench.registry` (this module knows no plugin by name);
+Algorithms and operators are found only through `viac_bench.core.registry` (this module knows no plugin
+by name);
 their configs are the plugins' frozen dataclasses, whose `__post_init__` holds the range checks.
 """
 
@@ -29,8 +30,8 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
-from viac_bench import registry
 from viac_bench.api import KEY_OMITS_DEFAULT
+from viac_bench.core import registry
 from viac_bench.errors import UnknownNameError, UsageError, ViacError, unknown_name_message
 
 
@@ -113,7 +114,7 @@ class AgentSpec:
 
     def identity(self) -> dict[str, Any]:
         """`resolved()` without the fields declared `KEY_OMITS_DEFAULT` that hold their default: what a run's
-        key hashes and the store keeps (`viac_bench.runner.grid`)."""
+        key hashes and the store keeps (`viac_bench.run.plan.grid`)."""
         out = self.resolved()
         for part, cfg in (("algorithm_config", self.config), ("operator_config", self.operator_config)):
             for f in _fields(cfg):
@@ -139,7 +140,7 @@ class AgentSpec:
     def build(self, obs_dim: int, act_dim: int, seed: int | list[int], device: str | None = None) -> Any:
         """The agent (a `viac_bench.api.Agent`) for observations [obs_dim] and actions [act_dim]; a list of
         seeds builds one agent holding them all on a leading axis (if `supports_seed_axis`). `device` is a
-        resolved torch device (`viac_bench.devices.resolve`); None or `cpu` builds on the CPU."""
+        resolved torch device (`viac_bench.run.devices.resolve`); None or `cpu` builds on the CPU."""
         algo = registry.agents.get(self.algorithm)
         op = registry.operators.get(self.operator)
         kwargs: dict[str, Any] = {}

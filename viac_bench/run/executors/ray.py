@@ -1,7 +1,8 @@
 """`RayExecutor`: runs as Ray tasks on a cluster (`viac-bench run --executor ray`, extra `viac-bench[ray]`).
 
 Each attempt of a run is one Ray task holding `cpus_per_run` CPUs and `gpus_per_run` GPUs. The task runs the
-same `viac_bench.runner.execute_job` as a local worker and is a *streaming generator*: it yields every event
+same `viac_bench.run.worker.execute_job` as a local worker and is a *streaming generator*: it yields
+every event
 as `execute_job` emits it, and the driver reads those streams as items arrive (`ray.wait` over them). This
 is the transport because Ray then gives, for free, the two properties the driver relies on:
 
@@ -40,8 +41,10 @@ from pathlib import Path
 from typing import Any, cast
 
 from viac_bench.errors import UsageError
-from viac_bench.executors import DEFAULT_MAX_RETRIES, Attempt, PoolExecutor, WorkerDied
-from viac_bench.runner import Event, Finished, Job, Log, RunOptions, Started, execute_job, members
+from viac_bench.run.events import Event, Finished, Log, Started
+from viac_bench.run.executors.pool import DEFAULT_MAX_RETRIES, Attempt, PoolExecutor, WorkerDied
+from viac_bench.run.plan import Job, RunOptions, members
+from viac_bench.run.worker import execute_job
 
 INSTALL_HINT = "--executor ray needs Ray, which is not installed; install it: pip install 'viac-bench[ray]'"
 

@@ -17,7 +17,11 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 import viac_bench
-from viac_bench import cli_leaderboard, cli_results, cli_run, registry
+from viac_bench.cli import leaderboard as cli_leaderboard
+from viac_bench.cli import results as cli_results
+from viac_bench.cli import run as cli_run
+from viac_bench.cli.table import render_table
+from viac_bench.core import registry
 from viac_bench.errors import FaultError, UsageError, ViacError, machine_limit, machine_limit_error
 
 
@@ -41,16 +45,6 @@ def _version_text() -> str:
 
 
 # --- output helpers -------------------------------------------------------------------------------
-
-
-def render_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
-    """A plain aligned text table (stable in logs and pipes, unlike a width-dependent rich table)."""
-    cells = [[str(r.get(c, "")) for c in columns] for r in rows]
-    widths = [max([len(c)] + [len(row[i]) for row in cells]) for i, c in enumerate(columns)]
-    fmt = lambda vals: "  ".join(v.ljust(w) for v, w in zip(vals, widths, strict=True)).rstrip()  # noqa: E731
-    out = [fmt(list(columns)), fmt(["-" * w for w in widths])]
-    out += [fmt(row) for row in cells]
-    return "\n".join(out)
 
 
 def _emit(rows: list[dict[str, Any]], columns: Sequence[str], fmt: str) -> None:
@@ -90,9 +84,10 @@ def _doc_line(obj: Any) -> str:
 
 
 def _alias_rows() -> list[dict[str, Any]]:
-    """`viac-bench list agents`' rows for the aliases (`viac_bench.agentspec.ALIASES`): what each stands for,
+    """`viac-bench list agents`' rows for the aliases (`viac_bench.core.agentspec.ALIASES`): what each
+    stands for,
     its canonical spec, and whether its algorithm and operator are installed."""
-    from viac_bench import agentspec
+    from viac_bench.core import agentspec
 
     rows = []
     for name, alias in agentspec.ALIASES.items():
@@ -239,7 +234,7 @@ def _suite_status(suite: Any, check: bool) -> str:
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
-    from viac_bench import agentspec
+    from viac_bench.core import agentspec
 
     resolved = agentspec.parse(args.spec).resolved()
     alias = agentspec.alias_of(args.spec)

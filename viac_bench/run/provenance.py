@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from viac_bench import allocator
+from viac_bench.run import allocator
 
 #: Distributions whose versions every stored run records (those that are installed), besides every plugin.
 PACKAGES = (
@@ -34,7 +34,7 @@ PACKAGES = (
 def plugin_distributions() -> list[str]:
     """Every installed distribution that registers a suite, an algorithm or an operator (third parties'
     included): a result depends on the plugin that provided its task or agent, so its version is recorded."""
-    from viac_bench.registry import GROUPS
+    from viac_bench.core.registry import GROUPS
 
     names = {ep.dist.name for g in GROUPS.values() for ep in md.entry_points(group=g) if ep.dist is not None}
     return sorted(names)

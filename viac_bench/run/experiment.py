@@ -5,7 +5,7 @@ key), its values TOML's own: strings, integers and floats, `true` for a switch (
 the flags that take several values (`tasks`, `agents`, `track`; `seed-list` takes a list of integers or the
 flag's comma-separated string). The file is turned into the flags' tokens and parsed by a parser with the
 very arguments of `run`, so a bad value gets the check (and the message) the flag would; the command line
-then overrides the file key by key (`viac_bench.cli_run.resolve_args`).
+then overrides the file key by key (`viac_bench.cli.run.resolve_args`).
 """
 
 from __future__ import annotations

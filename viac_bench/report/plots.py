@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from viac_bench import stats
-from viac_bench.leaderboard.data import Board
-from viac_bench.leaderboard.render import Plot
-from viac_bench.leaderboard.tables import REACH_LEVELS
+from viac_bench.report.data import Board
+from viac_bench.report.render import Plot
+from viac_bench.report.tables import REACH_LEVELS
+from viac_bench.results import stats
 
 #: Points of the common x axis (fraction of each task's training budget) for the aggregate curve.
 GRID = np.linspace(0.0, 1.0, 21)

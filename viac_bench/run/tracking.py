@@ -1,7 +1,7 @@
 """Experiment tracking: `viac-bench run --track tensorboard|wandb` (repeatable).
 
 The driver, the one process that receives every record from the workers (local or Ray), hands each event
-to `Tracking` right after the store has it (`viac_bench.runner.drive`), so what is tracked is what is
+to `Tracking` right after the store has it (`viac_bench.run.driver.drive`), so what is tracked is what is
 stored, whatever the executor. Each run is one tracked run:
 
 - name `TASK/LABEL/seed-N` (`classic/Pendulum-v1/td3+expectile/seed-0`; LABEL is the agent spec with the
@@ -32,7 +32,8 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 from viac_bench.errors import UsageError
-from viac_bench.runner import Evaluated, Event, Finished, RunSpec, Started, Trained
+from viac_bench.run.events import Evaluated, Event, Finished, Started, Trained
+from viac_bench.run.plan import RunSpec
 
 TRACKERS = ("tensorboard", "wandb")
 WandbMode = Literal["online", "offline", "disabled", "shared"]
@@ -80,7 +81,7 @@ def group_name(spec: RunSpec) -> str:
 
 def hyperparameters(spec: RunSpec) -> dict[str, Any]:
     """What determines the run, nested: task, seed, budget and the agent's every resolved field."""
-    from viac_bench import agentspec
+    from viac_bench.core import agentspec
 
     return {
         "task": spec.task.id,
@@ -112,18 +113,19 @@ def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def scalars(event: Trained | Evaluated) -> dict[str, float]:
     """The scalars an event carries, by tag."""
-    r = event.record
     if isinstance(event, Evaluated):
+        e = event.record
         out = {
-            "eval/return": r.mean_return,
-            "eval/q_bias": r.q_bias,
-            "eval/updates": float(r.updates),
-            "eval/length": sum(r.lengths) / len(r.lengths),
+            "eval/return": e.mean_return,
+            "eval/q_bias": e.q_bias,
+            "eval/updates": float(e.updates),
+            "eval/length": sum(e.lengths) / len(e.lengths),
             "eval/wall_s": event.wall_s,
         }
-        if r.success_rate is not None:
-            out["eval/success"] = r.success_rate
+        if e.success_rate is not None:
+            out["eval/success"] = e.success_rate
         return out
+    r = event.record
     out = {f"train/{k}": float(v) for k, v in r.metrics.items()}
     out.update(
         {

@@ -19,11 +19,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from viac_bench import registry
 from viac_bench.api import PRESETS, Budget, Suite, TaskSpec
+from viac_bench.core import registry
 from viac_bench.errors import UsageError
-from viac_bench.store import DEFAULT_STORE, Store
-from viac_bench.tracking import TRACKERS
+from viac_bench.results.store import DEFAULT_STORE, Store
+from viac_bench.run.tracking import TRACKERS
 
 #: The largest count or seed a run takes: SQLite stores integers in 64 bits.
 MAX_INT = 2**63 - 1
@@ -76,7 +76,7 @@ def check_limits(args: argparse.Namespace) -> None:
     """The flags of `viac-bench run` that `make_plan` does not read, in range (one line each, exit 2)."""
     import math
 
-    from viac_bench import allocator
+    from viac_bench.run import allocator
 
     if args.eval_episodes is not None and args.eval_episodes > MAX_EVAL_EPISODES:
         raise UsageError(f"--eval-episodes must be at most {MAX_EVAL_EPISODES:,}, got {args.eval_episodes}")
@@ -124,8 +124,8 @@ class Plan:
 
 def make_plan(args: argparse.Namespace) -> Plan:
     """Validate every flag (nothing is run or stored yet) and resolve names."""
-    from viac_bench import agentspec
     from viac_bench import her as her_
+    from viac_bench.core import agentspec
 
     suite = registry.get_suite(args.suite)
     preset = args.preset or suite.default_preset
@@ -196,7 +196,7 @@ def check_learning_starts(plan: Plan) -> None:
 
 def _executor_class(args: argparse.Namespace) -> Any:
     """The class `--executor` names, with its own flags checked (before anything is stored)."""
-    from viac_bench.executors import EXECUTORS
+    from viac_bench.run.executors import EXECUTORS
 
     name = args.executor
     if name not in EXECUTORS:
@@ -253,9 +253,9 @@ def auto_seed_batch(todo: Sequence[Any], workers: int) -> int:
     train in one process (S = the largest bucket); with fewer, each bucket splits into enough groups to give
     every worker one. A batched seed computes what it would alone up to float reassociation, and on CPUs a
     group of S small networks costs far less than S processes (benchmarks/results/throughput.md)."""
-    from viac_bench import runner
+    from viac_bench.run import plan
 
-    buckets = Counter(runner.seed_bucket(s) for s in todo)
+    buckets = Counter(plan.seed_bucket(s) for s in todo)
     if not buckets:
         return 1
     largest = max(buckets.values())
@@ -266,7 +266,7 @@ def auto_seed_batch(todo: Sequence[Any], workers: int) -> int:
 def _device(args: argparse.Namespace, agents: Sequence[Any]) -> str:
     """--device checked before anything runs: spelled validly; with the local executor also present on this
     machine (`auto` resolved here) and supported by every agent (Ray workers resolve `auto` themselves)."""
-    from viac_bench import devices
+    from viac_bench.run import devices
 
     device = devices.check(args.device)
     if args.executor == "local":
@@ -283,7 +283,7 @@ def _device(args: argparse.Namespace, agents: Sequence[Any]) -> str:
 def resolve_args(args: argparse.Namespace) -> dict[str, Any]:
     """Complete `run`'s flags in place: the command line's, else the --config file's, else `DEFAULTS`.
     Returns the values the file gave (by destination, as the file spells them), for error messages."""
-    from viac_bench import experiment
+    from viac_bench.run import experiment
 
     origin: dict[str, Any] = {}
     if args.config is not None:
@@ -302,7 +302,7 @@ def resolve_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from viac_bench import experiment
+    from viac_bench.run import experiment
 
     origin = resolve_args(args)
     try:
@@ -312,14 +312,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from viac_bench import runner, tracking
-    from viac_bench.progress import make_reporter, probe_eta
+    from viac_bench.run import tracking
+    from viac_bench.run.driver import drive
+    from viac_bench.run.plan import RunOptions, grid, group_seeds, members
+    from viac_bench.run.progress import make_reporter, probe_eta
 
     plan = make_plan(args)
     executor_class = _executor_class(args)
     trackers = tracking.check(args.track)
     store_path = Path(args.store)
-    specs = runner.grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
+    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     vectorize_flag = _vectorize_seeds(args, plan.agents)
     device = _device(args, plan.agents)
     # The store holds the one-writer lock from here on (every path and link to its file meets it).
@@ -333,12 +335,12 @@ def _run(args: argparse.Namespace) -> int:
         checkpoint_dir = (
             Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
         )
-        jobs = runner.group_seeds(todo, vectorize, checkpoint_dir)
+        jobs = group_seeds(todo, vectorize, checkpoint_dir)
         executor = executor_class.from_args(args, len(jobs))
         if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
             cleanup.callback(executor.close)
         workers, threads = executor.workers, executor.torch_threads
-        options = runner.RunOptions(
+        options = RunOptions(
             checkpoint_dir=checkpoint_dir,
             checkpoint_every=args.checkpoint_every,
             torch_threads=threads,
@@ -362,12 +364,12 @@ def _run(args: argparse.Namespace) -> int:
             + (f"; ETA {eta}" if eta else ""),
             flush=True,
         )
-        groups = [[s.key for s in runner.members(job)] for job in jobs]
+        groups = [[s.key for s in members(job)] for job in jobs]
         reporter = make_reporter(todo, interval=args.log_every, stream=sys.stdout, groups=groups)
         tracker = tracking.Tracking(trackers, store_path.parent, reporter.message)
         t0 = time.time()
         try:
-            summary = runner.drive(
+            summary = drive(
                 specs, store, executor, options, force=args.force, reporter=reporter, tracker=tracker
             )
         finally:
@@ -432,7 +434,7 @@ DEFAULTS: dict[str, Any] = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """`run`'s flags (also an experiment file's keys: `viac_bench.experiment`). Every default is None;
+    """`run`'s flags (also an experiment file's keys: `viac_bench.run.experiment`). Every default is None;
     what a flag left out means is `DEFAULTS` (or the help's words)."""
     p.add_argument("--suite", help="suite name (see `viac-bench list suites`); required, here or in --config")
     p.add_argument("--tasks", nargs="+", metavar="TASK", help="only these tasks (id or short name)")

@@ -18,7 +18,8 @@ import time
 from collections.abc import Sequence
 from typing import Any, TextIO
 
-from viac_bench.runner import Evaluated, Finished, Log, RunGroup, RunSpec, Started, Trained
+from viac_bench.run.events import Evaluated, Finished, Log, Started, Trained
+from viac_bench.run.plan import RunGroup, RunSpec
 
 
 def _fmt_eval(ret: float | None, success: float | None, step: int | None = None) -> str:
@@ -250,7 +251,7 @@ def probe_eta(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int) ->
 
 def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int) -> float:
     """A rough ETA in seconds from a short timing probe of the jobs as they will run
-    (`viac_bench.runner.group_seeds`: single runs, or groups of S seeds trained in one process). Per task,
+    (`viac_bench.run.plan.group_seeds`: single runs, or groups of S seeds trained in one process). Per task,
     200 env steps; per agent spec and group size S, 10 updates and 50 actions of an agent holding S seeds,
     on the first task's shapes. The jobs' estimated durations are then placed on `workers` longest first
     (each on the least loaded worker), and the ETA is the busiest worker's total. Costs a second or two per
@@ -258,8 +259,8 @@ def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int
     import numpy as np
     import torch
 
-    from viac_bench import agentspec
     from viac_bench.buffer import ReplayBuffer
+    from viac_bench.core import agentspec
 
     torch.set_num_threads(threads)
     groups = [job.specs if isinstance(job, RunGroup) else (job,) for job in jobs]

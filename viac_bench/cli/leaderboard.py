@@ -7,12 +7,12 @@ import sys
 from pathlib import Path
 
 from viac_bench.errors import UsageError
-from viac_bench.store import DEFAULT_STORE
+from viac_bench.results.store import DEFAULT_STORE
 
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
-    from viac_bench.leaderboard import build_tables, load, metadata, render
-    from viac_bench.leaderboard.plots import make_plots
+    from viac_bench.report import build_tables, load, metadata, render
+    from viac_bench.report.plots import make_plots
 
     out = Path(args.out) if args.out else None
     if out is not None:

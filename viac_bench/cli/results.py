@@ -9,8 +9,8 @@ import sys
 from collections import Counter
 from typing import Any
 
-from viac_bench.csvsafe import write_rows
-from viac_bench.store import DEFAULT_STORE, RESULT_COLUMNS, STATUSES, Store, writer_active
+from viac_bench.results.csvsafe import write_rows
+from viac_bench.results.store import DEFAULT_STORE, RESULT_COLUMNS, STATUSES, Store, writer_active
 
 
 def _cmd_results(args: argparse.Namespace) -> int:
@@ -31,8 +31,8 @@ def _wanted(row: dict[str, Any], args: argparse.Namespace) -> bool:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    from viac_bench.agentspec import relabel
-    from viac_bench.cli import render_table
+    from viac_bench.cli.table import render_table
+    from viac_bench.core.agentspec import relabel
     from viac_bench.her import label_suffix
 
     with Store(args.store, read_only=True) as store:

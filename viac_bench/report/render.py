@@ -16,8 +16,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from viac_bench.csvsafe import write_rows
-from viac_bench.leaderboard.tables import BEST, Cell, Table
+from viac_bench.report.tables import BEST, Cell, Table
+from viac_bench.results.csvsafe import write_rows
 
 FORMATS = ("markdown", "csv", "json", "html")
 

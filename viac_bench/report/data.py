@@ -2,7 +2,8 @@
 
 A `Board` holds the runs of one suite (by default only the completed ones), each with its evaluation curve,
 and answers one question in many forms: "this per-run number, as a ``(runs, tasks)`` matrix per agent", the
-array every function of `viac_bench.stats` takes. Rows are seeds (the sorted union of the agent's seeds over
+array every function of `viac_bench.results.stats` takes. Rows are seeds (the sorted union of the agent's
+seeds over
 the tasks), columns the board's tasks, NaN a missing run.
 """
 
@@ -16,9 +17,10 @@ from typing import Any, Literal
 
 import numpy as np
 
-from viac_bench import agentspec, stats
+from viac_bench.core import agentspec
 from viac_bench.errors import UsageError, ViacError
-from viac_bench.store import RunRow, Store
+from viac_bench.results import stats
+from viac_bench.results.store import RunRow, Store
 
 Array = stats.Array
 Normalize = Literal["reference", "paper"]
@@ -29,7 +31,7 @@ Normalize = Literal["reference", "paper"]
 
 def split_spec(spec: str) -> tuple[str, list[str]]:
     """``'td3:lr=0.001+bon:n=16'`` -> ``('td3:lr=0.001', ['bon:n=16'])``: the algorithm, its operators
-    (`viac_bench.agentspec.split`).
+    (`viac_bench.core.agentspec.split`).
 
     A row label's variant suffix (``|her``: see `label`) stays with the algorithm, so
     ``'td3+expectile|her'`` -> ``('td3|her', ['expectile'])``: its baseline is ``td3|her``, not ``td3``.
@@ -49,12 +51,14 @@ def plain_agent(spec: str) -> str | None:
 
 
 def label(run: RunRow) -> str:
-    """The row label of a run: its agent spec under today's defaults (`viac_bench.agentspec.relabel`: a run
+    """The row label of a run: its agent spec under today's defaults
+    (`viac_bench.core.agentspec.relabel`: a run
     stored when bon ranked in bf16 by default reads ``td3+bon:rank=bf16``), then ``|her`` when it used
     hindsight relabeling with the standard setting (future, k=4) or ``|her:<spec>`` with another
     (``td3+expectile|her:final``), so runs with and without HER are different rows
     (`viac_bench.her.label_suffix`); last ``' (paper code)'`` when the agent is the variant of the paper's
-    public code that an alias names (`viac_bench.agentspec.paper_code_alias`: ``td3+bon:resample=true``)."""
+    public code that an alias names (`viac_bench.core.agentspec.paper_code_alias`:
+    ``td3+bon:resample=true``)."""
     from viac_bench.her import label_suffix
 
     spec = agentspec.relabel(run.agent, run.config)
@@ -76,7 +80,7 @@ class TaskInfo:
 
 
 def task_info(task_id: str, suite: str) -> TaskInfo:
-    from viac_bench import registry
+    from viac_bench.core import registry
 
     try:
         spec = registry.get_task(task_id, suite)
@@ -90,7 +94,7 @@ def task_info(task_id: str, suite: str) -> TaskInfo:
 
 
 def suite_task_order(suite: str) -> list[str]:
-    from viac_bench import registry
+    from viac_bench.core import registry
 
     try:
         return [t.id for t in registry.get_suite(suite).tasks]

@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from viac_bench import agentspec, stats
-from viac_bench.leaderboard.data import Array, Board, Curve, Run, split_spec
+from viac_bench.core import agentspec
+from viac_bench.report.data import Array, Board, Curve, Run, split_spec
+from viac_bench.results import stats
 
 #: Significance level of the per-cell test against the baseline.
 ALPHA = 0.05
@@ -91,8 +92,8 @@ def _final_caption(board: Board) -> str:
 
 
 def _paper_code_notes(board: Board) -> list[str]:
-    """A note naming the rows marked ``(paper code)`` (`viac_bench.leaderboard.data.label`), if any."""
-    from viac_bench.agentspec import PAPER_CODE_NOTE, paper_code_alias
+    """A note naming the rows marked ``(paper code)`` (`viac_bench.report.data.label`), if any."""
+    from viac_bench.core.agentspec import PAPER_CODE_NOTE, paper_code_alias
 
     marked = [a for a in board.agents if a.endswith(PAPER_CODE_NOTE)]
     if not marked:

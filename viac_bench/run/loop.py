@@ -48,10 +48,11 @@ from typing import Any, SupportsFloat
 
 import numpy as np
 
-from viac_bench import allocator
 from viac_bench import her as her_
 from viac_bench.api import Agent, Budget, TaskSpec
 from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
+from viac_bench.run import allocator
+from viac_bench.run.events import EvalRecord, Record, TrainRecord
 
 #: Evaluation envs are seeded apart from training envs.
 EVAL_SEED_OFFSET = 1_000_000
@@ -60,52 +61,6 @@ EVAL_SEED_OFFSET = 1_000_000
 def eval_reset_seed(seed: int, episode: int) -> int:
     """The reset seed of evaluation episode `episode` of a run with seed `seed` (the same every time)."""
     return EVAL_SEED_OFFSET + 1000 * seed + episode
-
-
-@dataclass(frozen=True)
-class EvalRecord:
-    """One evaluation of the deterministic policy."""
-
-    step: int
-    """Env steps of training done when the evaluation ran."""
-    updates: int
-    returns: list[float]
-    lengths: list[int]
-    successes: list[bool] | None
-    """Success at any step of each episode; None when the task has no success signal."""
-    q_bias: float
-    """Mean over evaluation states of Q(s, a) - discounted Monte-Carlo return from s."""
-    wall_s: float
-    """Seconds since the run (this call of run_one) started."""
-    policy: dict[str, Any] | None = None
-    """Which policy ran, from agents that evaluate another one than they train (`evaluation_policy()`;
-    TD7: its checkpoint, e.g. `{"policy": "checkpoint", "updates": 38000, ...}`); None: the current one."""
-
-    @property
-    def mean_return(self) -> float:
-        return float(np.mean(self.returns))
-
-    @property
-    def success_rate(self) -> float | None:
-        return None if self.successes is None else float(np.mean(self.successes))
-
-
-@dataclass(frozen=True)
-class TrainRecord:
-    """Training progress: means of the update metrics since the previous TrainRecord."""
-
-    step: int
-    updates: int
-    episodes: int
-    metrics: dict[str, float]
-    recent_return: float | None
-    """Mean return of the training episodes finished since the previous TrainRecord (None if none)."""
-    steps_per_s: float
-    """Env steps per wall-clock second since the previous TrainRecord."""
-    wall_s: float
-
-
-Record = EvalRecord | TrainRecord
 
 
 @dataclass
@@ -261,7 +216,7 @@ def _new(
     *,
     batched: bool,
 ) -> RunState:
-    from viac_bench import agentspec
+    from viac_bench.core import agentspec
 
     her_spec = her_.check_task(task, her)
     envs = [task.make(s) for s in seeds]
@@ -366,12 +321,12 @@ def train(
 
     `state` continues a job (from `new_state`/`new_seeds_state` and `RunState.load_state_dict`); otherwise
     a fresh one starts, with hindsight relabeling `her` (a spec such as `future:k=4`; None: off), on `device`
-    (a resolved torch device, `viac_bench.devices.resolve`; None: the CPU).
+    (a resolved torch device, `viac_bench.run.devices.resolve`; None: the CPU).
     """
     seeds = list(seeds)
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"a job needs distinct seeds, got {seeds}")
-    allocator.tune()  # large activations stay on the heap: viac_bench/allocator.py
+    allocator.tune()  # large activations stay on the heap: viac_bench/run/allocator.py
     if state is None and len(seeds) == 1:
         state = new_state(task, agent_spec, seeds[0], budget, her, device)
     elif state is None:

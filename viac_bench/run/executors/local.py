@@ -1,0 +1,126 @@
+"""`LocalExecutor`: a pool of worker processes on this machine (the default executor).
+
+A local worker process runs one job (a RunSpec, or a RunGroup of seeds) through
+`viac_bench.run.worker.execute_job` and sends its events back over its own pipe; the driver alone writes the
+store. Workers are started with the `spawn` method (no inherited torch or env state), ignore Ctrl-C and
+SIGTERM (the driver asks them to stop through an event, so they checkpoint first), and on Linux die with the
+driver (PR_SET_PDEATHSIG): a driver killed with SIGKILL leaves no orphan to race the next `viac-bench run`
+over the same checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import multiprocessing.connection as mp_connection
+import os
+import pickle
+import signal
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any, cast
+
+from viac_bench.run.events import Event
+from viac_bench.run.executors.pool import DEFAULT_MAX_RETRIES, Attempt, PoolExecutor, WorkerDied
+from viac_bench.run.plan import Job, RunOptions
+from viac_bench.run.worker import execute_job
+
+
+def _die_with_parent() -> None:
+    if not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def _worker(spec: Job, options: RunOptions, events: Any, stop: Any, parent: int) -> None:
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a `kill` of the whole group: the driver decides
+    if os.getppid() != parent:  # the driver died before we got here
+        return
+    execute_job(spec, options, events.send, stop.is_set)
+    events.close()
+
+
+@dataclass
+class _LocalWorker:
+    """One attempt's process and the read end of its own pipe. Each worker writes only to its own pipe: a
+    worker SIGKILLed in the middle of a write can break nothing but that pipe (with one queue shared by all
+    workers, it died holding the queue's lock and every later worker blocked on it forever)."""
+
+    proc: Any
+    reader: Any
+    ended: bool = False
+    """Its pipe reached end of file (the worker exited, or its last message was cut short)."""
+
+
+class LocalExecutor(PoolExecutor):
+    """Up to `workers` runs at a time, each in its own process."""
+
+    def __init__(
+        self, workers: int, max_retries: int = DEFAULT_MAX_RETRIES, torch_threads: int | None = None
+    ) -> None:
+        super().__init__(workers, max_retries)
+        self.torch_threads = torch_threads or max(1, (os.cpu_count() or 1) // workers)
+        """Torch threads per run that keep the machine from being oversubscribed (`viac-bench run`)."""
+        self._ctx = mp.get_context("spawn")
+        self._stop = self._ctx.Event()
+
+    @classmethod
+    def from_args(cls, args: Any, runs: int) -> LocalExecutor:
+        """From `viac-bench run`'s flags (already validated), for `runs` runs to do."""
+        cores = os.cpu_count() or 1
+        workers = args.workers or max(1, min(cores, runs))
+        return cls(workers, args.max_retries, args.torch_threads)
+
+    def cancel(self) -> None:
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def _launch(self, spec: Job, options: RunOptions, number: int) -> _LocalWorker:
+        reader, writer = self._ctx.Pipe(duplex=False)
+        proc = self._ctx.Process(
+            target=_worker,
+            args=(spec, options, writer, self._stop, os.getpid()),
+            name=f"viac-run-{spec.key}",
+        )
+        proc.start()
+        writer.close()  # the worker holds the only write end: its exit is the reader's end of file
+        return _LocalWorker(proc, reader)
+
+    def _collect(self, active: dict[str, Attempt], timeout: float) -> Iterator[Event | WorkerDied]:
+        readers = {a.handle.reader: key for key, a in active.items() if not a.handle.ended}
+        for ready in mp_connection.wait(list(readers), timeout=timeout):
+            reader = cast(mp_connection.Connection, ready)  # wait() gives back what it was given
+            worker = active[readers[reader]].handle
+            try:
+                while reader.poll():  # everything it sent so far, in order
+                    yield reader.recv()
+            except (EOFError, OSError, pickle.UnpicklingError):
+                worker.ended = True  # it exited (or died mid-message): nothing more will come
+        # A worker whose pipe ended with no `Finished` died (OOM killer, SIGKILL): after every event it sent.
+        for key in [k for k, a in active.items() if a.handle.ended]:
+            worker = active[key].handle
+            worker.proc.join()
+            code = worker.proc.exitcode
+            why = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            yield WorkerDied(key, why)
+
+    def _release(self, handle: Any) -> None:
+        handle.proc.join()
+        handle.reader.close()
+
+    def _abort(self, handles: list[Any]) -> None:
+        for worker in handles:
+            if worker.proc.is_alive():
+                worker.proc.kill()  # workers ignore SIGTERM; a checkpoint write is atomic, so SIGKILL is safe
+            worker.proc.join(timeout=10)
+            worker.reader.close()

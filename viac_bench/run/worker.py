@@ -1,0 +1,242 @@
+"""The worker side of a job (one run, or a group of seeds trained in lockstep): build or resume its state,
+relay the loop's records as events, checkpoint at evaluation steps, stop on request, and turn any failure
+into `Finished(failed)`. Executors (local process pool, Ray) differ only in where `execute_job` runs; it is
+the same function.
+
+The training env restarts a fresh episode on resume (env internals are not snapshotted): the resumed run's
+training env is reset with seed `seed + C`, so a resumed run's later values equal an uninterrupted run's
+only where the task's reset does not depend on the seed at that point; the worker logs that it did.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from viac_bench.api import Budget
+from viac_bench.errors import machine_limit, one_line
+from viac_bench.run import allocator, devices
+from viac_bench.run.checkpoint import (
+    CHECKPOINT_FORMAT,
+    BadCheckpoint,
+    History,
+    check_checkpoint,
+    global_rng_state,
+    load_checkpoint,
+    remove_temporaries,
+    save_checkpoint,
+    seed_globals,
+    set_aside,
+    set_global_rng_state,
+)
+from viac_bench.run.events import (
+    Checkpointed,
+    EvalRecord,
+    Evaluated,
+    Event,
+    Finished,
+    Log,
+    Started,
+    Trained,
+    evaluation_fields,
+    train_fields,
+)
+from viac_bench.run.plan import Job, RunGroup, RunOptions, checkpoint_path, default_checkpoint_every, members
+
+#: A |value| above this in a training metric (e.g. a critic loss) marks the run as diverged.
+DIVERGENCE_LIMIT = 1e10
+
+
+class DivergedError(FloatingPointError):
+    """A NaN, an inf or an absurdly large value in a loss or an evaluation."""
+
+
+def _check_finite(values: dict[str, float], where: str) -> None:
+    for name, v in values.items():
+        if v is None:
+            continue
+        if not math.isfinite(v):
+            raise DivergedError(f"{name} is {v} ({where})")
+        if abs(v) > DIVERGENCE_LIMIT:
+            raise DivergedError(f"{name} diverged to {v:.3g} ({where}; limit {DIVERGENCE_LIMIT:.0e})")
+
+
+def execute_job(
+    job: Job,
+    options: RunOptions,
+    emit: Callable[[Event], None],
+    should_stop: Callable[[], bool] = lambda: False,
+) -> None:
+    """What an executor's worker calls: run (or resume) one job, a run or a group of seeds trained in lockstep
+    in this process (`viac_bench.run.loop.train`), each run reported under its own key as if it ran
+    alone. A group
+    checkpoints as one (under its group key); a failure of one seed (an env exception, a diverged value) fails
+    every run of the group, since they share one process and one optimizer step. Never raises for a run's own
+    failure: it becomes `Finished(failed)` with the error and the env step."""
+    from viac_bench.run import loop  # torch: only in the worker, never in the driver
+
+    specs = members(job)
+    first, seeds = specs[0], [s.seed for s in specs]
+
+    def start(device: str) -> Any:
+        if isinstance(job, RunGroup):
+            return loop.new_seeds_state(first.task, first.agent, seeds, first.budget, first.her, device)
+        return loop.new_state(first.task, first.agent, first.seed, first.budget, first.her, device)
+
+    def records(state: Any) -> Iterator[tuple[int, Any]]:
+        return loop.train(
+            first.task, first.agent, seeds, first.budget, train_every=options.train_every, state=state
+        )
+
+    keys = {s.seed: s.key for s in specs}
+    _execute(job.key, keys, first.budget, options, emit, should_stop, start, records)
+
+
+def _execute(
+    ckpt_key: str,
+    keys: dict[int, str],
+    budget: Budget,
+    options: RunOptions,
+    emit: Callable[[Event], None],
+    should_stop: Callable[[], bool],
+    start: Callable[[str], Any],
+    records: Callable[[Any], Iterator[tuple[int, Any]]],
+) -> None:
+    """The worker side of one run or one group of seeds (`keys`: seed -> run key): checkpoint, resume,
+    relay records as events, stop on request, turn failures into `Finished(failed)` for every run."""
+    import warnings
+
+    import torch
+
+    from viac_bench.core import registry
+    from viac_bench.run.provenance import provenance
+
+    # A refused plugin entry is the driver's to report (once); workers rescan the registry.
+    warnings.filterwarnings("ignore", category=registry.PluginClashWarning)
+    path = checkpoint_path(options.checkpoint_dir, ckpt_key)
+    every = options.checkpoint_every or default_checkpoint_every(budget)
+    last_seed = list(keys)[-1]
+    run_keys = list(keys.values())
+    state = None
+    step = 0
+
+    def finish(status: str, error: str | None = None, at: int | None = None) -> None:
+        for key in run_keys:
+            emit(Finished(key, status, error, at))
+
+    try:
+        torch.set_num_threads(max(1, options.torch_threads))
+        allocator.tune()  # before provenance is taken: Started records what the run trained under
+        device = devices.resolve(options.device)
+        state, ckpt, history, notes = _resume(
+            path, ckpt_key, run_keys, budget, options, lambda: start(device)
+        )
+        if ckpt is None:
+            seed_globals(next(iter(keys)))
+        wall0 = float(ckpt["wall_s"]) if ckpt is not None else 0.0
+        step = state.step
+        # Whether (and with how many seeds) the run trained batched: results equal the unbatched run's only up
+        # to float reassociation, so a reader of the store can tell.
+        prov = {**provenance(options.torch_threads, device), "seeds_batched": len(keys)}
+        for key in run_keys:
+            carried = tuple(history.evaluations[key]), tuple(history.train[key])
+            emit(Started(key, platform.node(), step, prov, wall0, *carried))
+            for note in notes:
+                emit(Log(key, note))
+            if ckpt is not None:
+                msg = f"resumed from the checkpoint at step {step}; the training env starts a fresh episode"
+                emit(Log(key, msg))
+
+        def checkpoint(wall_s: float) -> None:
+            payload = {
+                "format": CHECKPOINT_FORMAT,
+                "key": ckpt_key,
+                "step": state.step,
+                "wall_s": wall_s,
+                "run": state.state_dict(),
+                "globals": global_rng_state(),
+                **history.payload(),
+            }
+            save_checkpoint(path, payload)
+            for key in run_keys:
+                emit(Checkpointed(key, state.step))
+
+        wall = wall0
+        for seed, record in records(state):
+            key = keys[seed]
+            step = record.step
+            wall = wall0 + record.wall_s
+            is_eval = isinstance(record, EvalRecord)
+            if is_eval:
+                where = f"step {step}" + (f", seed {seed}" if len(keys) > 1 else "")
+                _check_finite({"evaluation return": record.mean_return, "q_bias": record.q_bias}, where)
+                history.evaluations[key].append(evaluation_fields(record, wall))
+                emit(Evaluated(key, record, wall))
+            else:
+                where = f"training, step {step}" + (f", seed {seed}" if len(keys) > 1 else "")
+                _check_finite(record.metrics, where)
+                history.train[key].append((step, train_fields(record)))
+                emit(Trained(key, record, wall))
+            if step >= budget.steps or seed != last_seed:  # a group decides once all its seeds reported
+                continue
+            # At an evaluation step the training record comes first: stopping waits for the evaluation,
+            # so a resumed run never skips it.
+            stop = should_stop() and (is_eval or step % budget.eval_every != 0)
+            if stop or (is_eval and step % every == 0):
+                checkpoint(wall)
+            if stop:
+                finish("interrupted", "stopped by the user", step)
+                return
+        if options.keep_checkpoints:
+            checkpoint(wall)
+        else:
+            path.unlink(missing_ok=True)
+        finish("completed")
+    except Exception as exc:  # noqa: BLE001 - one run's failure never takes the others down
+        at = state.step if state is not None else step
+        finish("failed", error_line(exc), at)
+
+
+def _resume(
+    path: Path,
+    ckpt_key: str,
+    run_keys: Sequence[str],
+    budget: Budget,
+    options: RunOptions,
+    fresh: Callable[[], Any],
+) -> tuple[Any, dict[str, Any] | None, History, list[str]]:
+    """The job's state: loaded from its checkpoint when there is one that passes `check_checkpoint` and
+    loads, else fresh (a bad checkpoint is set aside). Returns the state, the checkpoint resumed (or None),
+    the records it carries, and one-line notes for the log (temporaries removed, a checkpoint set aside)."""
+    removed = remove_temporaries(path)
+    notes = [f"removed {t.name}, left by a checkpoint write that never finished" for t in removed]
+    state = fresh()
+    try:
+        ckpt = load_checkpoint(path)
+        if ckpt is None:
+            return state, None, History.empty(run_keys), notes
+        check_checkpoint(ckpt, ckpt_key, run_keys, budget, options.store_covers)
+        try:
+            state.load_state_dict(ckpt["run"])
+            set_global_rng_state(ckpt["globals"])
+            history = History.of(ckpt, run_keys)
+        except Exception as exc:  # noqa: BLE001 - a checkpoint that does not fit this run
+            why = f"{type(exc).__name__}: {one_line(str(exc))}"
+            raise BadCheckpoint(f"it does not fit this run ({why})") from exc
+        if state.step != ckpt["step"]:
+            raise BadCheckpoint(f"it says step {ckpt['step']} but its state is at step {state.step}")
+        return state, ckpt, history, notes
+    except BadCheckpoint as exc:
+        aside = set_aside(path)
+        notes.append(f"checkpoint {path} set aside as {aside.name}: {exc}; the run restarts from step 0")
+        return fresh(), None, History.empty(run_keys), notes
+
+
+def error_line(exc: BaseException) -> str:
+    """A run's failure as the one line the store keeps; the machine's limits said as such."""
+    limit = machine_limit(exc)
+    text = f"{type(exc).__name__}: {one_line(str(exc))}"
+    return f"the machine's limit: {limit} ({text})" if limit else text
