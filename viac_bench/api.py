@@ -24,6 +24,8 @@ from viac_bench.errors import UnknownNameError, UsageError  # UsageError: re-exp
 if TYPE_CHECKING:
     import gymnasium
 
+    from viac_bench.multiagent import MultiAgentTaskEnv, ParallelEnv
+
 #: The budget presets every suite declares.
 PRESETS: tuple[str, ...] = ("paper", "quick", "smoke")
 
@@ -37,6 +39,9 @@ SPARSE, GOAL_CONDITIONED, MULTIAGENT = "sparse", "goal-conditioned", "multiagent
 TERMINATES_ON_SUCCESS = "terminates-on-success"
 
 Metric = Literal["return", "success"]
+#: How a multi-agent task's team reward reduces its agents' rewards at each step (`TaskSpec.team_reward`).
+TeamReward = Literal["sum", "mean"]
+TEAM_REWARDS: tuple[str, ...] = ("sum", "mean")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _FAMILY = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
@@ -93,7 +98,9 @@ class Budget:
             raise ValueError(f"Budget.learning_starts must be >= 0, got {self.learning_starts}")
 
 
-EnvBuilder = Callable[["TaskSpec", int], "gymnasium.Env"]
+EnvBuilder = Callable[["TaskSpec", int], "gymnasium.Env | ParallelEnv"]
+"""`builder(spec, seed)`: the upstream env, a gymnasium env or, for a multi-agent task, a PettingZoo
+parallel env (`viac_bench.multiagent.ParallelEnv`)."""
 
 
 @dataclass(frozen=True)
@@ -103,9 +110,13 @@ class TaskSpec:
     `builder(spec, seed)` returns the *upstream* env (heavy imports go inside it, never at module level);
     `make(seed)` wraps it into the standard interface of `viac_bench.envs.TaskEnv`: a flat float32 Box
     observation, actions in [-1, 1], `terminated` and `truncated` kept apart, `info["success"]` when the
-    task has success, and a first `reset()` seeded by `seed`. Multi-agent tasks (PettingZoo parallel envs)
-    plug in the same way: their builder returns one centralized gymnasium env (concatenated observations and
-    actions) and the spec carries the `multiagent` tag.
+    task has success, and a first `reset()` seeded by `seed`.
+
+    A multi-agent task declares its `team_reward` (and carries the `multiagent` tag); its builder returns a
+    PettingZoo parallel env, which the spec offers in two forms: `make_multiagent(seed)`, the multi-agent
+    task interface (`viac_bench.multiagent.MultiAgentTaskEnv`: per-agent observations and actions, masks
+    for agents that leave, the team reward), and `make(seed)`, the same env under one centralized
+    controller (`viac_bench.multiagent.CentralizedParallelEnv` in a `TaskEnv`), the single-agent baseline.
 
     The id is `family/name-vN`. N is this spec's version: bump it whenever a change to the spec (kwargs,
     wrapping, horizon, success) could change results, so stored results never mix two meanings of one id.
@@ -139,6 +150,10 @@ class TaskSpec:
     her: str | None = None
     """Hindsight relabeling `viac-bench run` uses on this task unless `--her` says otherwise (e.g.
     `future:k=4`, see `viac_bench.her`); None: off. Only on goal-conditioned tasks."""
+    team_reward: TeamReward | None = None
+    """A multi-agent task (its builder returns a PettingZoo parallel env; it carries the `multiagent` tag):
+    the team reward of a step is the `sum` or the `mean` of the rewards of the agents that acted in it.
+    None: a single-agent task."""
 
     def __post_init__(self) -> None:
         if not _FAMILY.match(self.family):
@@ -167,6 +182,18 @@ class TaskSpec:
             raise ValueError(
                 f"task {self.id}: unknown presets {sorted(unknown)}; valid: {', '.join(PRESETS)}"
             )
+        if self.team_reward is not None:
+            if self.team_reward not in TEAM_REWARDS:
+                raise ValueError(
+                    f"task {self.id}: team_reward must be one of {', '.join(TEAM_REWARDS)}, "
+                    f"got {self.team_reward!r}"
+                )
+            if MULTIAGENT not in self.tags:
+                raise ValueError(
+                    f"task {self.id}: a multi-agent task (team_reward) needs the {MULTIAGENT!r} tag"
+                )
+            if self.success_key is not None or GOAL_CONDITIONED in self.tags:
+                raise ValueError(f"task {self.id}: a multi-agent task has no success key and no goals")
 
     def __hash__(self) -> int:
         return hash((self.id, self.upstream_id))
@@ -189,6 +216,11 @@ class TaskSpec:
         return self.success_key is not None
 
     @property
+    def multiagent(self) -> bool:
+        """A multi-agent task: it declares a `team_reward` and has the `make_multiagent` form."""
+        return self.team_reward is not None
+
+    @property
     def goal_conditioned(self) -> bool:
         return GOAL_CONDITIONED in self.tags
 
@@ -208,11 +240,8 @@ class TaskSpec:
         spaces unseeded; the builder is then given 0, so what an upstream env fixes at construction
         (Meta-World's 50 goal variations) is the same in every process. `goal_env=True` gives a
         goal-conditioned task in its Dict form (`viac_bench.envs.GoalTaskEnv`) instead of the flat one the
-        runner uses."""
-        missing = self.missing_requirements()
-        if missing:
-            hint = f"; install: {self.install}" if self.install else ""
-            raise UsageError(f"task {self.id} needs {', '.join(missing)}, which is not installed{hint}")
+        runner uses. A multi-agent task comes under one centralized controller
+        (`viac_bench.multiagent.CentralizedParallelEnv`)."""
         from viac_bench.envs import GoalTaskEnv, TaskEnv
 
         if goal_env and not self.goal_conditioned:
@@ -220,8 +249,29 @@ class TaskSpec:
                 f"task {self.id} is not goal-conditioned (no {GOAL_CONDITIONED!r} tag): it has no goal_env "
                 "form"
             )
-        upstream = self.builder(self, 0 if seed is None else seed)
+        upstream = self._upstream(seed)
+        if self.team_reward is not None:
+            from viac_bench.multiagent import CentralizedParallelEnv
+
+            return TaskEnv(CentralizedParallelEnv(upstream, self.team_reward), self, seed)
         return (GoalTaskEnv if goal_env else TaskEnv)(upstream, self, seed)
+
+    def make_multiagent(self, seed: int | None) -> MultiAgentTaskEnv:
+        """Build a multi-agent task's env in the multi-agent task interface
+        (`viac_bench.multiagent.MultiAgentTaskEnv`); its first `reset()` is seeded with `seed`."""
+        if self.team_reward is None:
+            raise UsageError(f"task {self.id} is not multi-agent (it declares no team_reward)")
+        from viac_bench.multiagent import MultiAgentTaskEnv
+
+        return MultiAgentTaskEnv(self._upstream(seed), self, seed)
+
+    def _upstream(self, seed: int | None) -> Any:
+        """The builder's env, once the requirements are known to be installed."""
+        missing = self.missing_requirements()
+        if missing:
+            hint = f"; install: {self.install}" if self.install else ""
+            raise UsageError(f"task {self.id} needs {', '.join(missing)}, which is not installed{hint}")
+        return self.builder(self, 0 if seed is None else seed)
 
 
 def _rebuild_task(fields: dict[str, Any]) -> TaskSpec:

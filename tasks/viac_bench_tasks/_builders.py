@@ -11,6 +11,7 @@ if TYPE_CHECKING:
     import gymnasium
 
     from viac_bench.api import TaskSpec
+    from viac_bench.multiagent import ParallelEnv
 
 # Headless rendering must be chosen before mujoco is first imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -104,15 +105,15 @@ def metaworld_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
     return SeedsResets(env)
 
 
-def pettingzoo_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
-    """A PettingZoo parallel env under one centralized controller (`_wrappers.CentralizedParallelEnv`).
+def pettingzoo_env(spec: TaskSpec, seed: int) -> ParallelEnv:
+    """A PettingZoo parallel env; `TaskSpec.make_multiagent` wraps it into the multi-agent task interface
+    and `TaskSpec.make` puts it under one centralized controller.
 
     `upstream_id` is the env's module (e.g. `pettingzoo.sisl.multiwalker_v9`); the env applies its own
     `max_cycles` time limit, set from the spec's horizon.
     """
     import importlib
 
-    from viac_bench_tasks._wrappers import CentralizedParallelEnv
-
     module = importlib.import_module(spec.upstream_id)
-    return CentralizedParallelEnv(module.parallel_env(max_cycles=spec.horizon, **spec.kwargs))
+    env: ParallelEnv = module.parallel_env(max_cycles=spec.horizon, **spec.kwargs)
+    return env

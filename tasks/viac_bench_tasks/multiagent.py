@@ -1,16 +1,29 @@
-"""`multiagent`: PettingZoo parallel envs with continuous actions, under one centralized controller.
+"""`multiagent`: PettingZoo parallel envs with continuous actions, as multi-agent tasks.
 
-The single-agent algorithms control every agent at once (`viac_bench_tasks._wrappers.CentralizedParallelEnv`):
-observations and actions concatenated in agent order, reward = mean over agents, the episode ends when any
-agent's does. Tasks: SISL multiwalker_v9 (3 walkers carrying a package; shared reward, ends when one falls)
-and MPE simple_spread_v3 and simple_speaker_listener_v4 with continuous actions (from mpe2). SISL
-waterworld_v4 is left out on purpose: its pymunk physics is not reproducible from the seed within one
-process (the same seeded 30-episode rollout gave -104.5, then -101.5, measured here), which breaks the
-seeding contract.
+Each task declares its team reward (`TaskSpec.team_reward`, here the mean over the agents that acted in a
+step: the reward every agent shares in multiwalker, and on the MPE tasks the scale of the normalizers
+below) and comes in two forms of the same upstream env: the multi-agent task interface
+(`TaskSpec.make_multiagent`, `viac_bench.multiagent.MultiAgentTaskEnv`: one observation and one action per
+agent, masks for agents that leave), for decentralized actors and centralized critics; and one centralized
+controller (`TaskSpec.make`, `viac_bench.multiagent.CentralizedParallelEnv`: observations and actions
+concatenated in agent order, the team reward, the episode ending when any agent's does), under which the
+single-agent algorithms run as the baseline.
 
-Normalizers: low = the uniform random policy measured by benchmarks/random_scores.py; no published reference
-return exists for these centralized variants, so high is a provisional value chosen here (a change would be
-a new spec version). Budgets (`paper`): chosen here, 1M env steps (the 25-step MPE tasks: 200k).
+Tasks: SISL multiwalker_v9 (3 walkers carrying a package; upstream's `shared_reward`: every walker gets the
+walkers' mean reward; a walker falling ends the episode for all, terminated) and MPE (from mpe2, continuous
+actions, 25-step episodes that end truncated) simple_spread_v3 (3 agents cover 3 landmarks),
+simple_speaker_listener_v4 (a speaker that only talks and a listener that only moves: their observation and
+action sizes differ) and simple_reference_v3 (2 agents that talk and move, each told where the other must
+go). SISL waterworld_v4 is left out on purpose: its pymunk physics is not reproducible from the seed within
+one process (`benchmarks/waterworld_seeding.py`: the same env reset with seeds 0-9 twice, every reset
+seeded, gave 9 of 10 equal episode returns, seed 8's -105.69 then -114.67; one seeded reset followed by
+30 episodes, run twice, gave equal returns for the first 7 episodes only), which breaks the seeding
+contract.
+
+Normalizers: low = the uniform random policy of the centralized controller measured by
+benchmarks/random_scores.py (the team's mean reward summed over an episode); no published reference
+return exists for these tasks at this reward scale, so high is a provisional value chosen here (a change
+would be a new spec version). Budgets (`paper`): chosen here, 1M env steps (the 25-step MPE tasks: 200k).
 """
 
 from __future__ import annotations
@@ -43,6 +56,7 @@ def _task(
         normalizer=Normalizer(low, high, _SOURCE),
         kwargs=kwargs or {},
         tags=frozenset({MULTIAGENT}),
+        team_reward="mean",
         requires=requires,
         install="pip install 'viac-bench-tasks[multiagent]'",
         budgets=budgets,
@@ -68,11 +82,12 @@ TASKS = (
     _task("multiwalker", "pettingzoo.sisl.multiwalker_v9", 500, -99.48, 100.0, ("pettingzoo", "Box2D")),
     _mpe("simple_spread", "mpe2.simple_spread_v3", -25.50),
     _mpe("simple_speaker_listener", "mpe2.simple_speaker_listener_v4", -36.77),
+    _mpe("simple_reference", "mpe2.simple_reference_v3", -26.72),
 )
 
 SUITE = Suite(
     name="multiagent",
-    description="PettingZoo tasks under one centralized controller (multiwalker, MPE spread and speaker)",
+    description="PettingZoo multi-agent tasks (multiwalker, MPE spread, speaker-listener, reference)",
     tasks=TASKS,
     presets={
         "paper": Budget(1_000_000, 10_000, 10, 10),
