@@ -191,3 +191,10 @@ def test_fidelity_claims_a_run_once_and_takes_over_a_claim_whose_process_is_gone
     )
     lock.write_text(gone.stdout.strip())  # the claim of a process that has exited
     assert fidelity._claim(lock) and lock.read_text() == str(os.getpid())
+
+
+def test_waterworld_seeding_script_runs_both_measurements():
+    proc = _run_benchmark("waterworld_seeding.py", "--seeds", "1", "--episodes", "1")
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith("1. one env, every reset seeded (seeds 0-0) twice:"), proc.stdout
+    assert lines[-1].startswith("2. a fresh env, one reset with seed 0, 1 episodes, twice:"), proc.stdout

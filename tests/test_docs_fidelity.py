@@ -66,7 +66,11 @@ QUICK_AT_1000: dict[str, set[str] | None] = {
     "classic": None,
     "delayed": None,
     "sparse": {"robotics/FetchReach-v1"},
-    "multiagent": {"pettingzoo/simple_spread-v1", "pettingzoo/simple_speaker_listener-v1"},
+    "multiagent": {
+        "pettingzoo/simple_spread-v1",
+        "pettingzoo/simple_speaker_listener-v1",
+        "pettingzoo/simple_reference-v1",
+    },
 }
 
 

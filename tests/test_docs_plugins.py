@@ -31,11 +31,19 @@ def _load(kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> ModuleT
 
 
 def test_the_guide_has_one_checked_example_of_each_kind() -> None:
-    assert set(EXAMPLES) == {"suite", "agent", "operator"}
+    assert set(EXAMPLES) == {"suite", "multiagent", "agent", "operator"}
 
 
 def test_the_minimal_suite_conforms(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     check_suite(_load("suite", tmp_path, monkeypatch).SUITE)
+
+
+def test_the_minimal_multiagent_suite_conforms_in_both_forms(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    suite = _load("multiagent", tmp_path, monkeypatch).SUITE
+    assert all(t.multiagent for t in suite.tasks)
+    check_suite(suite)  # check_task on the centralized form, check_multiagent_task on the multi-agent one
 
 
 def test_the_minimal_algorithm_conforms_with_every_operator(

@@ -2,7 +2,9 @@
 tests need (so a plugin's tests import nothing of viac-bench beyond this module and `viac_bench.api`).
 
     from viac_bench.testing import check_task, check_agent, check_operator, names, registered
+    from viac_bench.testing import check_multiagent_task
     check_task(MY_SUITE.task("my-task"))
+    check_multiagent_task(MY_SUITE.task("my-team-task"))  # a multi-agent task's own interface, too
     check_agent("my-algo+expectile")     # any registered algorithm, any operator
     check_operator("my-operator")        # with every registered algorithm
     with registered(MY_VARIANT):         # an AgentPlugin, OperatorPlugin or Suite, not installed
@@ -88,6 +90,11 @@ def _rollout(spec: TaskSpec, seed: int, steps: int) -> tuple[list[np.ndarray], A
             obs, _ = env.reset()
         out.append(obs)
     return out, env
+
+
+def _same(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
+    """Two rollouts saw equal observations at every step."""
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 def check_task(
@@ -192,10 +199,12 @@ def _check_task(
     other, env_c = _rollout(spec, seed + 1, compare)
     for e in (env_a, env_b, env_c):
         e.close()
-    same = all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
-    expect(same, f"seed {seed} twice gave different observations within the first {compare} steps")
-    differs = any(not np.array_equal(a, b) for a, b in zip(first, other, strict=True))
-    expect(differs, f"seeds {seed} and {seed + 1} gave identical first {compare} observations")
+    expect(
+        _same(first, again), f"seed {seed} twice gave different observations within the first {compare} steps"
+    )
+    expect(
+        not _same(first, other), f"seeds {seed} and {seed + 1} gave identical first {compare} observations"
+    )
 
     if horizon:
         env = spec.make(seed)
@@ -211,8 +220,238 @@ def _check_task(
         env.close()
 
 
+def _multiagent_rollout(env: Any, steps: int, seed: int | None = None) -> list[np.ndarray]:
+    """`steps` joint observations of `env` (PettingZoo's dict API, every agent in agent order, zeros for
+    one that has left) under a fixed action sequence, resetting at episode ends; the first reset with
+    `seed` (None: the seed the env was made with)."""
+    rng = np.random.default_rng(12345)  # the same actions for every seed: only the env's seed differs
+
+    def joint(obs: dict[str, np.ndarray]) -> np.ndarray:
+        sizes = env.team.obs_dims
+        return np.concatenate(
+            [obs.get(a, np.zeros(n, np.float32)) for a, n in zip(env.possible_agents, sizes, strict=True)]
+        )
+
+    obs, _ = env.reset(seed=seed)
+    out = [joint(obs)]
+    for _ in range(steps - 1):
+        actions = {a: rng.uniform(-1, 1, env.action_space(a).shape) for a in env.agents}
+        obs, _, _, _, _ = env.step(actions)
+        if not env.agents:
+            obs, _ = env.reset()
+        out.append(joint(obs))
+    return out
+
+
+def check_multiagent_task(
+    spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20, horizon: bool = True
+) -> None:
+    """Check that `spec.make_multiagent(seed)` keeps every promise of the multi-agent task interface
+    (viac_bench.multiagent).
+
+    Makes the env, resets it, takes `steps` steps through the learner's arrays (including the action bounds
+    -1 and +1, and NaN in the rows of agents that have left, which must be ignored), checks the agent list,
+    every agent's spaces, dtypes, shapes and padding, the masks (an agent acts while it is in the episode,
+    leaves when it terminates or is truncated, never comes back within an episode, and holds zeros once
+    gone), the team reward against the declared reduction of the per-agent rewards, the per-agent and team
+    returns, and the episode's end; then PettingZoo's dict API (keys, types); then reproducibility (the same
+    seed gives the same first `compare` observations under the same actions, from a fresh env and from a
+    reset with that seed after those steps, and another seed differs) and, with `horizon`, that one episode
+    ends no later than the declared horizon and, when truncated, exactly at it.
+    """
+    problems: list[str] = []
+    try:
+        if not spec.multiagent:
+            problems.append("is not multi-agent: it declares no team_reward")
+        else:
+            _check_multiagent_task(spec, seed, steps, compare, horizon, problems)
+    except Exception as exc:  # noqa: BLE001 - a crash is one more broken promise, reported with the others
+        problems.append(f"raised {type(exc).__name__}: {exc}")
+    if problems:
+        raise ConformanceError(
+            f"task {spec.id} breaks the multi-agent task interface:\n  " + "\n  ".join(problems)
+        )
+
+
+def _check_multiagent_task(
+    spec: TaskSpec, seed: int, steps: int, compare: int, horizon: bool, problems: list[str]
+) -> None:
+    import gymnasium as gym
+
+    def expect(cond: bool, msg: str) -> None:
+        if not cond:
+            problems.append(msg)
+
+    env = spec.make_multiagent(seed)
+    team = env.team
+    agents = tuple(env.possible_agents)
+    expect(len(agents) >= 1 and len(set(agents)) == len(agents), f"agent list must be unique, got {agents}")
+    expect(team.agents == agents, f"team agents {team.agents} differ from possible_agents {agents}")
+    expect(
+        team.team_reward == spec.team_reward, f"team reward {team.team_reward}, declared {spec.team_reward}"
+    )
+    for i, a in enumerate(agents):
+        o, s = env.observation_space(a), env.action_space(a)
+        expect(
+            isinstance(o, gym.spaces.Box) and o.dtype == np.float32 and o.shape == (team.obs_dims[i],),
+            f"agent {a}: observation space must be a flat float32 Box of {team.obs_dims[i]}, got {o}",
+        )
+        expect(
+            isinstance(s, gym.spaces.Box)
+            and s.shape == (team.act_dims[i],)
+            and bool(np.all(s.low == -1.0))
+            and bool(np.all(s.high == 1.0)),
+            f"agent {a}: action space must be Box(-1, 1) of {team.act_dims[i]}, got {s}",
+        )
+    n, obs_dim, act_dim = team.n_agents, team.obs_dim, team.act_dim
+    own = np.arange(obs_dim)[None, :] < np.asarray(team.obs_dims)[:, None]  # [n, obs_dim]: not padding
+
+    def check_arrays(step: Any, where: str) -> bool:
+        obs = step.obs
+        ok = isinstance(obs, np.ndarray) and obs.dtype == np.float32 and obs.shape == (n, obs_dim)
+        expect(ok, f"{where}: obs must be float32 {(n, obs_dim)}, got {getattr(obs, 'shape', type(obs))}")
+        if not ok:
+            return False
+        expect(bool(np.all(np.isfinite(obs))), f"{where}: observations have non-finite values")
+        expect(not obs[~own].any(), f"{where}: padding past an agent's observation size is not zero")
+        gone = ~step.acted
+        expect(not obs[gone].any(), f"{where}: an agent that did not act has a non-zero observation row")
+        expect(
+            step.joint_obs.shape == (team.joint_obs_dim,)
+            and np.array_equal(
+                step.joint_obs, np.concatenate([obs[i, :d] for i, d in enumerate(team.obs_dims)])
+            ),
+            f"{where}: joint_obs is not every agent's observation concatenated in agent order",
+        )
+        for name in ("acted", "alive", "terminations", "truncations"):
+            arr = getattr(step, name)
+            expect(arr.dtype == bool and arr.shape == (n,), f"{where}: {name} must be bool [{n}]")
+        expect(not (step.alive & gone).any(), f"{where}: an agent that did not act is alive (came back)")
+        expect(
+            sorted(np.asarray(agents)[step.alive]) == sorted(env.agents),
+            f"{where}: alive mask {step.alive} differs from agents {env.agents}",
+        )
+        expect(
+            isinstance(step.terminated, bool) and isinstance(step.truncated, bool),
+            f"{where}: the team's terminated and truncated must be bools",
+        )
+        expect(
+            not (step.terminated and step.truncated), f"{where}: the team is both terminated and truncated"
+        )
+        return True
+
+    first = env.reset_arrays()
+    check_arrays(first, "reset")
+    expect(bool(first.acted.all()), f"reset: not every agent is in the episode ({first.alive})")
+    alive = first.alive
+    expect(env.episode_return == 0.0 and not env.agent_returns.any(), "reset: returns are not zeroed")
+
+    rng = np.random.default_rng(seed)
+    actions = [-np.ones((n, act_dim)), np.ones((n, act_dim))]
+    actions += [rng.uniform(-1, 1, (n, act_dim)) for _ in range(steps - 2)]
+    team_return, agent_returns = 0.0, np.zeros(n)
+    for i, action in enumerate(actions):
+        action = action.astype(np.float32)
+        action[~alive] = np.nan  # an agent that has left gets garbage, which must never reach upstream
+        step = env.step_arrays(action)
+        where = f"step {i}"
+        if not check_arrays(step, where):
+            break
+        expect(np.array_equal(step.acted, alive), f"{where}: acted {step.acted}, but alive before: {alive}")
+        r = step.rewards
+        expect(r.shape == (n,) and bool(np.all(np.isfinite(r))), f"{where}: rewards must be finite [{n}]")
+        expect(not r[~step.acted].any(), f"{where}: an agent that did not act has a reward")
+        acted_r = r[step.acted]
+        want = float(acted_r.sum() if spec.team_reward == "sum" else acted_r.mean()) if acted_r.size else 0.0
+        expect(
+            isinstance(step.reward, float) and bool(np.isclose(step.reward, want)),
+            f"{where}: team reward {step.reward}, the {spec.team_reward} of the agents' rewards is {want}",
+        )
+        flags = step.terminations | step.truncations
+        expect(not flags[~step.acted].any(), f"{where}: an agent that did not act has a flag set")
+        expect(not (flags & step.alive).any(), f"{where}: an agent that terminated or was truncated is alive")
+        over = not step.alive.any()
+        expect(
+            (step.terminated or step.truncated) == over,
+            f"{where}: the team's end (terminated {step.terminated}, truncated {step.truncated}) "
+            f"disagrees with no agent left ({over})",
+        )
+        if over:
+            expect(
+                step.terminated == bool(step.terminations[step.acted].all()),
+                f"{where}: team terminated={step.terminated}, agents' terminations {step.terminations}",
+            )
+        team_return += step.reward
+        agent_returns += r
+        expect(bool(np.isclose(env.episode_return, team_return)), f"{where}: episode_return is not the sum")
+        expect(bool(np.allclose(env.agent_returns, agent_returns)), f"{where}: agent_returns is not the sum")
+        alive = step.alive
+        if over:
+            again = env.reset_arrays()
+            check_arrays(again, f"reset after {where}")
+            alive, team_return, agent_returns = again.alive, 0.0, np.zeros(n)
+
+    # PettingZoo's dict API: keys of the agents that acted, float32 observations, float rewards, bool flags
+    obs, infos = env.reset()
+    expect(set(obs) == set(env.agents) and set(infos) <= set(agents), "reset: dicts are not keyed by agents")
+    before = list(env.agents)
+    d_obs, d_rewards, d_terms, d_truncs, _ = env.step(
+        {a: np.zeros(env.action_space(a).shape, np.float32) for a in before}
+    )
+    dicts: dict[str, dict[str, Any]] = {
+        "observations": d_obs,
+        "rewards": d_rewards,
+        "terminations": d_terms,
+        "truncations": d_truncs,
+    }
+    for name, d in dicts.items():
+        expect(set(d) == set(before), f"dict step: {name} keyed by {sorted(d)}, acted: {sorted(before)}")
+    for a, x in d_obs.items():
+        j = agents.index(a)
+        expect(
+            isinstance(x, np.ndarray) and x.dtype == np.float32 and x.shape == (team.obs_dims[j],),
+            f"dict step: agent {a}'s observation must be float32 ({team.obs_dims[j]},)",
+        )
+    expect(all(isinstance(v, float) for v in d_rewards.values()), "dict step: rewards must be floats")
+    flags_ok = all(isinstance(v, bool) for d in (d_terms, d_truncs) for v in d.values())
+    expect(flags_ok, "dict step: flags must be bools")
+    env.close()
+
+    env_a, env_b, env_c = (spec.make_multiagent(s) for s in (seed, seed, seed + 1))
+    fresh, twice, other = (_multiagent_rollout(e, compare) for e in (env_a, env_b, env_c))
+    reseeded = _multiagent_rollout(env_a, compare, seed=seed)
+    for e in (env_a, env_b, env_c):
+        e.close()
+    expect(
+        _same(fresh, twice), f"seed {seed} twice gave different observations within the first {compare} steps"
+    )
+    expect(
+        _same(fresh, reseeded),
+        f"reset(seed={seed}) after {compare} steps did not repeat the first {compare} observations",
+    )
+    expect(
+        not _same(fresh, other), f"seeds {seed} and {seed + 1} gave identical first {compare} observations"
+    )
+
+    if horizon:
+        env = spec.make_multiagent(seed)
+        env.reset_arrays()
+        t, end = 0, None
+        zero = np.zeros((n, act_dim), np.float32)
+        while end is None and t <= spec.horizon:
+            step = env.step_arrays(zero)
+            t += 1
+            if step.terminated or step.truncated:
+                end = step
+        expect(end is not None, f"no episode end within the declared horizon {spec.horizon}")
+        if end is not None and end.truncated:
+            expect(t == spec.horizon, f"truncated at step {t}, but the declared horizon is {spec.horizon}")
+        env.close()
+
+
 def check_suite(suite: Suite, **kwargs: Any) -> None:
-    """`check_task` (with `kwargs`) on every task of a suite, plus the suite's own promises: every preset's
+    """`check_task` (with `kwargs`) on every task of a suite (and `check_multiagent_task` on its multi-agent
+    ones), plus the suite's own promises: every preset's
     budget resolves for every task, and the default agents (and each preset's own comparison,
     `Suite.preset_agents`) are valid specs of registered agents.
 
@@ -234,10 +473,12 @@ def check_suite(suite: Suite, **kwargs: Any) -> None:
                 suite.budget(preset, t)
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"task {t.id}: preset {preset!r}: {type(exc).__name__}: {exc}")
-        try:
-            check_task(t, **kwargs)
-        except ConformanceError as exc:
-            problems.append(str(exc).replace("\n", "\n  "))
+        checks = (check_task, check_multiagent_task) if t.multiagent else (check_task,)
+        for check in checks:
+            try:
+                check(t, **kwargs)
+            except ConformanceError as exc:
+                problems.append(str(exc).replace("\n", "\n  "))
     if problems:
         raise ConformanceError(f"suite {suite.name} breaks its promises:\n  " + "\n  ".join(problems))
 

@@ -15,10 +15,10 @@ actions, 25-step episodes that end truncated) simple_spread_v3 (3 agents cover 3
 simple_speaker_listener_v4 (a speaker that only talks and a listener that only moves: their observation and
 action sizes differ) and simple_reference_v3 (2 agents that talk and move, each told where the other must
 go). SISL waterworld_v4 is left out on purpose: its pymunk physics is not reproducible from the seed within
-one process (`benchmarks/waterworld_seeding.py`: the same env reset with seeds 0-9 twice, every reset
-seeded, gave 9 of 10 equal episode returns, seed 8's -105.69 then -114.67; one seeded reset followed by
-30 episodes, run twice, gave equal returns for the first 7 episodes only), which breaks the seeding
-contract.
+one process, which breaks the seeding contract. `benchmarks/waterworld_seeding.py` (results in
+benchmarks/results/waterworld_seeding.md): one env reset with seeds 0-9 twice, every reset seeded, under the
+same actions gave 9 of 10 equal episode returns (seed 7: -110.35, then -120.35); a fresh env reset once with
+seed 0 and run for 30 episodes, twice, gave equal returns up to episode 5 only (means -93.71 and -98.82).
 
 Normalizers: low = the uniform random policy of the centralized controller measured by
 benchmarks/random_scores.py (the team's mean reward summed over an episode); no published reference

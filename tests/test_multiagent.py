@@ -1,0 +1,263 @@
+"""The multi-agent task interface (viac_bench.multiagent) on the real PettingZoo envs: per-agent
+observations and actions as upstream has them, seeding, the masks and slots of agents that leave, the
+team reward as the declared reduction, terminated apart from truncated; and its conformance check."""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+from typing import Any
+
+import numpy as np
+import pytest
+
+from viac_bench.api import MULTIAGENT, TaskSpec
+from viac_bench.core import registry
+from viac_bench.errors import UsageError
+from viac_bench.testing import ConformanceError, check_multiagent_task, check_suite
+
+SPECS, _ = registry.task_index()
+MULTIAGENT_TASKS = [t for t, s in SPECS.items() if s.multiagent]
+
+
+def _task(name: str, **changes: Any) -> TaskSpec:
+    return dataclasses.replace(registry.get_suite("multiagent").task(name), **changes)
+
+
+@pytest.mark.parametrize("task_id", MULTIAGENT_TASKS)
+def test_every_registered_multiagent_task_conforms(task_id: str) -> None:
+    check_multiagent_task(SPECS[task_id], seed=0, steps=50, compare=20)
+
+
+def test_the_multiagent_suite_has_the_promised_tasks() -> None:
+    suite = registry.get_suite("multiagent")
+    assert {t.upstream_id for t in suite.tasks} == {
+        "pettingzoo.sisl.multiwalker_v9",
+        "mpe2.simple_spread_v3",
+        "mpe2.simple_speaker_listener_v4",
+        "mpe2.simple_reference_v3",
+    }
+    assert all(t.multiagent and t.team_reward == "mean" and MULTIAGENT in t.tags for t in suite.tasks)
+    assert all(t.kwargs.get("continuous_actions") for t in suite.tasks if t.upstream_id.startswith("mpe2"))
+    assert not any("waterworld" in t.upstream_id for t in suite.tasks)
+    from viac_bench_tasks import multiagent
+
+    assert "waterworld_v4 is left out" in (multiagent.__doc__ or ""), (
+        "the suite says why, with the measurement"
+    )
+
+
+def test_observations_and_actions_are_upstreams_per_agent_padded_for_the_learner() -> None:
+    """simple_speaker_listener's agents differ (speaker: 3 observations, 3 actions; listener: 11 and 5):
+    each agent gets upstream's own observation, its [-1, 1] action is mapped onto MPE's [0, 1], and the
+    learner's rows are zero-padded, with the joint observation the centralized controller sees."""
+    from mpe2 import simple_speaker_listener_v4
+
+    spec = _task("simple_speaker_listener")
+    env = spec.make_multiagent(3)
+    raw = simple_speaker_listener_v4.parallel_env(max_cycles=25, continuous_actions=True)
+    team = env.team
+    assert team.agents == ("speaker_0", "listener_0") and not team.homogeneous
+    assert (team.obs_dims, team.act_dims, team.obs_dim, team.act_dim) == ((3, 11), (3, 5), 11, 5)
+
+    first = env.reset_arrays()
+    raw_obs, _ = raw.reset(seed=3)
+    np.testing.assert_array_equal(first.obs[0, :3], raw_obs["speaker_0"])
+    np.testing.assert_array_equal(first.obs[1], raw_obs["listener_0"])
+    assert not first.obs[0, 3:].any(), "padding past the speaker's 3 observations is zero"
+    joint = np.concatenate([raw_obs["speaker_0"], raw_obs["listener_0"]])
+    np.testing.assert_array_equal(first.joint_obs, joint)
+    centralized, _ = spec.make(3).reset()
+    np.testing.assert_array_equal(centralized, joint)
+
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        action = rng.uniform(-1, 1, (2, 5)).astype(np.float32)
+        step = env.step_arrays(action)
+        raw_obs, raw_rewards, _, _, _ = raw.step(
+            {"speaker_0": (action[0, :3] + 1) / 2, "listener_0": (action[1] + 1) / 2}
+        )
+        np.testing.assert_allclose(step.obs[1], raw_obs["listener_0"], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(step.obs[0, :3], raw_obs["speaker_0"], rtol=1e-6, atol=1e-6)
+        assert step.rewards == pytest.approx([raw_rewards["speaker_0"], raw_rewards["listener_0"]])
+    assert env.action_space("speaker_0").shape == (3,) and env.action_space("listener_0").shape == (5,)
+    assert env.observation_space("listener_0").dtype == np.float32
+
+
+def test_seeding_reproduces_episodes_and_seeds_every_agents_spaces() -> None:
+    spec = _task("simple_spread")
+
+    def episode(env: Any, seed: int | None = None) -> list[np.ndarray]:
+        rng = np.random.default_rng(7)
+        out = [env.reset_arrays(seed=seed).obs]
+        for _ in range(spec.horizon):
+            out.append(env.step_arrays(rng.uniform(-1, 1, (3, 5))).obs)
+        return out
+
+    a, b, c = spec.make_multiagent(0), spec.make_multiagent(0), spec.make_multiagent(1)
+    first = episode(a)
+    assert all(np.array_equal(x, y) for x, y in zip(first, episode(b), strict=True))
+    assert all(np.array_equal(x, y) for x, y in zip(first, episode(a, seed=0), strict=True))
+    assert not np.array_equal(first[0], episode(c)[0])
+    samples = [a.action_space(agent).sample() for agent in a.possible_agents]
+    again = [b.action_space(agent).sample() for agent in b.possible_agents]
+    assert all(np.array_equal(x, y) for x, y in zip(samples, again, strict=True))
+    assert not np.array_equal(samples[0], samples[1]), "each agent's space draws from its own stream"
+
+
+def test_team_reward_is_the_declared_reduction_and_returns_are_kept_per_agent() -> None:
+    """simple_reference pays each agent its own reward; the team reward is their mean (the task's
+    declaration) or their sum (declared so), the centralized controller is paid the same, and the
+    episode's team and per-agent returns add up its steps."""
+    mean_env = _task("simple_reference").make_multiagent(0)
+    sum_env = _task("simple_reference", team_reward="sum").make_multiagent(0)
+    centralized = _task("simple_reference").make(0)
+    for env in (mean_env, sum_env):
+        env.reset_arrays()
+    centralized.reset()
+    rng = np.random.default_rng(1)
+    per_agent, team, differed = np.zeros(2), 0.0, False
+    for _ in range(25):
+        action = rng.uniform(-1, 1, (2, 15)).astype(np.float32)
+        m, s = mean_env.step_arrays(action), sum_env.step_arrays(action)
+        _, c_reward, _, _, _ = centralized.step(action.reshape(-1))
+        np.testing.assert_array_equal(m.rewards, s.rewards)
+        assert m.reward == pytest.approx(m.rewards.mean()) and s.reward == pytest.approx(s.rewards.sum())
+        assert c_reward == pytest.approx(m.reward)
+        differed |= bool(m.rewards[0] != m.rewards[1])
+        per_agent += m.rewards
+        team += m.reward
+    assert differed, "simple_reference's agents are paid apart: the reduction is exercised"
+    np.testing.assert_allclose(mean_env.agent_returns, per_agent)
+    assert mean_env.episode_return == pytest.approx(team)
+    assert sum_env.episode_return == pytest.approx(per_agent.sum())
+    mean_env.reset_arrays()
+    assert mean_env.episode_return == 0.0 and not mean_env.agent_returns.any()
+
+
+def test_mpe_episodes_end_truncated_at_the_horizon() -> None:
+    spec = _task("simple_spread")
+    env = spec.make_multiagent(0)
+    env.reset_arrays()
+    for t in range(1, spec.horizon + 1):
+        step = env.step_arrays(np.zeros((3, 5), np.float32))
+        if t < spec.horizon:
+            assert step.alive.all() and not (step.terminated or step.truncated)
+    assert step.truncated and not step.terminated
+    assert step.truncations.all() and not step.terminations.any() and not step.alive.any()
+    assert env.agents == []
+
+
+def test_a_falling_walker_terminates_the_whole_team() -> None:
+    """multiwalker as declared: when one walker falls, every walker is done (terminated, not truncated)."""
+    env = _task("multiwalker").make_multiagent(0)
+    env.reset_arrays()
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        step = env.step_arrays(rng.uniform(-1, 1, (3, 4)))
+        if step.terminated or step.truncated:
+            break
+    assert step.terminated and not step.truncated
+    assert step.terminations.all() and step.acted.all() and not step.alive.any()
+    assert env.episode_return < -50, "the fall's penalty is paid"
+
+
+def test_a_walker_that_leaves_is_masked_and_its_slot_holds_zeros() -> None:
+    """multiwalker with a fallen walker removed and the others walking on (`terminate_on_fall=False`,
+    `remove_on_fall=True`): the step where it falls gives its final observation, reward and termination;
+    afterwards it is out of both masks, its row, reward and flags are zeros, the garbage in its action row
+    is never used, and the team reward is the mean over the walkers still acting."""
+    spec = _task("multiwalker", kwargs={"terminate_on_fall": False, "remove_on_fall": True})
+    env = spec.make_multiagent(0)
+    env.reset_arrays()
+    rng = np.random.default_rng(0)
+    fell = None
+    for _ in range(spec.horizon):
+        step = env.step_arrays(rng.uniform(-1, 1, (3, 4)))
+        if step.terminations.any() and step.alive.any():
+            fell = step
+            break
+        assert not (step.terminated or step.truncated), "no walker fell before the episode ended"
+    assert fell is not None, "no walker fell under these seeded actions"
+    (gone,) = np.flatnonzero(fell.terminations)
+    assert fell.acted.all() and not fell.alive[gone] and fell.alive.sum() == 2
+    assert fell.obs[gone].any(), "the step where it falls carries its final observation"
+    assert not (fell.terminated or fell.truncated), "the team goes on"
+    assert env.agents == [a for i, a in enumerate(env.possible_agents) if i != gone]
+
+    action = rng.uniform(-1, 1, (3, 4)).astype(np.float32)
+    action[gone] = np.nan
+    after = env.step_arrays(action)
+    assert not after.acted[gone] and not after.alive[gone] and after.acted.sum() == 2
+    assert not after.obs[gone].any() and after.rewards[gone] == 0.0
+    assert not (after.terminations[gone] or after.truncations[gone])
+    assert np.all(np.isfinite(after.obs)), "the NaN action of the walker that left never reached upstream"
+    assert after.reward == pytest.approx(after.rewards[after.acted].mean())
+    width = env.team.obs_dims[gone]  # the walkers are alike: each holds 31 entries of the joint observation
+    assert not after.joint_obs[gone * width : (gone + 1) * width].any()
+    with pytest.raises(ValueError, match="unknown agents"):
+        env.step({"walker_9": np.zeros(4)} | {a: np.zeros(4) for a in env.agents})
+    with pytest.raises(ValueError, match="none for"):
+        env.step({})
+    # PettingZoo's dict API: the agent that left is absent, an action for it is ignored
+    before = set(env.agents)
+    obs, rewards, terms, truncs, _ = env.step({a: np.zeros(4) for a in env.possible_agents})
+    assert set(obs) == set(rewards) == set(terms) == set(truncs) == before
+    assert env.possible_agents[gone] not in before
+
+
+def test_a_spec_declares_its_team_reward() -> None:
+    spec = _task("simple_spread")
+    assert pickle.loads(pickle.dumps(spec)).team_reward == "mean"
+    with pytest.raises(ValueError, match="team_reward must be one of sum, mean"):
+        _task("simple_spread", team_reward="max")
+    with pytest.raises(ValueError, match="needs the 'multiagent' tag"):
+        _task("simple_spread", tags=frozenset())
+    single = registry.get_task("classic/Pendulum-v1")
+    assert not single.multiagent and single.team_reward is None
+    with pytest.raises(UsageError, match="is not multi-agent"):
+        single.make_multiagent(0)
+
+
+# --- the check can fail: broken multi-agent tasks are caught -------------------------------------------
+
+
+def _long_spread(spec: TaskSpec, seed: int) -> Any:
+    from mpe2 import simple_spread_v3
+
+    return simple_spread_v3.parallel_env(max_cycles=spec.horizon + 5, continuous_actions=True)
+
+
+class _IgnoresSeeds:
+    """A broken parallel env: every reset draws a fresh seed, whatever it is given."""
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        return self.env.reset(seed=int(np.random.SeedSequence().generate_state(1)[0]), options=options)
+
+
+def _unseeded_spread(spec: TaskSpec, seed: int) -> Any:
+    from mpe2 import simple_spread_v3
+
+    return _IgnoresSeeds(simple_spread_v3.parallel_env(max_cycles=spec.horizon, continuous_actions=True))
+
+
+def test_the_check_catches_a_wrong_horizon_and_ignored_seeds() -> None:
+    with pytest.raises(ConformanceError, match="no episode end within the declared horizon 25"):
+        check_multiagent_task(_task("simple_spread", builder=_long_spread), steps=10, compare=5)
+    with pytest.raises(ConformanceError, match="seed 0 twice gave different observations"):
+        check_multiagent_task(_task("simple_spread", builder=_unseeded_spread), steps=10, compare=5)
+    with pytest.raises(ConformanceError, match="is not multi-agent"):
+        check_multiagent_task(registry.get_task("classic/Pendulum-v1"))
+
+
+def test_check_suite_checks_the_multiagent_form_too() -> None:
+    suite = registry.get_suite("multiagent")
+    broken = dataclasses.replace(suite, tasks=(_task("simple_spread", builder=_long_spread),))
+    with pytest.raises(ConformanceError, match="breaks the multi-agent task interface"):
+        check_suite(broken, steps=10, compare=5)
