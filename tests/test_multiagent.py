@@ -14,6 +14,7 @@ import pytest
 from viac_bench.api import MULTIAGENT, TaskSpec
 from viac_bench.core import registry
 from viac_bench.errors import UsageError
+from viac_bench.multiagent import Team
 from viac_bench.testing import ConformanceError, check_multiagent_task, check_suite
 
 SPECS, _ = registry.task_index()
@@ -82,6 +83,24 @@ def test_observations_and_actions_are_upstreams_per_agent_padded_for_the_learner
         assert step.rewards == pytest.approx([raw_rewards["speaker_0"], raw_rewards["listener_0"]])
     assert env.action_space("speaker_0").shape == (3,) and env.action_space("listener_0").shape == (5,)
     assert env.observation_space("listener_0").dtype == np.float32
+
+
+def test_the_joint_view_drops_the_padding_of_numpy_arrays_and_torch_tensors_alike() -> None:
+    """A centralized critic's input from a batch of padded rows: every agent's own entries in agent order."""
+    import torch
+
+    team = Team(("speaker_0", "listener_0"), (3, 11), (3, 5), "mean")
+    rng = np.random.default_rng(0)
+    obs, act = rng.normal(size=(4, 7, 2, 11)), rng.normal(size=(4, 7, 2, 5))  # [seeds, batch, agents, dim]
+    want_obs = np.concatenate([obs[..., 0, :3], obs[..., 1, :]], axis=-1)
+    want_act = np.concatenate([act[..., 0, :3], act[..., 1, :]], axis=-1)
+    np.testing.assert_array_equal(team.joint_obs(obs), want_obs)
+    np.testing.assert_array_equal(team.joint_action(act), want_act)
+    np.testing.assert_array_equal(team.joint_obs(torch.from_numpy(obs)).numpy(), want_obs)
+    np.testing.assert_array_equal(team.joint_action(torch.from_numpy(act)).numpy(), want_act)
+    assert (team.joint_obs_dim, team.joint_act_dim) == (14, 8)
+    with pytest.raises(ValueError, match="unique"):
+        Team(("a", "a"), (1, 1), (1, 1), "sum")
 
 
 def test_seeding_reproduces_episodes_and_seeds_every_agents_spaces() -> None:

@@ -172,7 +172,7 @@ class TeamStep(NamedTuple):
     infos: dict[str, dict[str, Any]]
 
 
-def team_reward(rewards: Mapping[str, float], reduction: TeamReward) -> float:
+def reduce_rewards(rewards: Mapping[str, float], reduction: TeamReward) -> float:
     """The team reward of one step: the `sum` or the `mean` of the rewards of the agents that acted."""
     values = [rewards[a] for a in rewards]
     if not values:
@@ -302,14 +302,14 @@ class MultiAgentTaskEnv:
         truncs = {a: bool(t) for a, t in truncs.items()}
         # An agent that reported its end has left, whatever the upstream list still says.
         self._alive = {a for a in self.env.agents if not (terms.get(a) or truncs.get(a))}
-        self.episode_return += team_reward(rewards, self.team.team_reward)
+        self.episode_return += reduce_rewards(rewards, self.team.team_reward)
         for a, r in rewards.items():
             self.agent_returns[self._index[a]] += r
         return {a: _flat_obs(o) for a, o in obs.items()}, rewards, terms, truncs, _copy_infos(infos)
 
     def team_reward(self, rewards: Mapping[str, float]) -> float:
         """The team reward of a step from its per-agent rewards (the task's declared reduction)."""
-        return team_reward(rewards, self.team.team_reward)
+        return reduce_rewards(rewards, self.team.team_reward)
 
     def close(self) -> None:
         self.env.close()
@@ -375,7 +375,7 @@ class MultiAgentTaskEnv:
             acted=acted,
             alive=alive,
             rewards=per_agent,
-            reward=team_reward(rewards, team.team_reward),
+            reward=reduce_rewards(rewards, team.team_reward),
             terminations=term,
             truncations=trunc,
             terminated=terminated,
@@ -439,7 +439,7 @@ class CentralizedParallelEnv(gym.Env):
         obs, rewards, terms, truncs, infos = self.env.step(actions)
         terminated = any(terms.values())
         truncated = not terminated and (any(truncs.values()) or not self.env.agents)
-        reward = team_reward(rewards, self.reduction)
+        reward = reduce_rewards(rewards, self.reduction)
         return self._flat(obs), reward, terminated, truncated, {"agents": _copy_infos(infos)}
 
     def close(self) -> None:
