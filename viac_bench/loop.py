@@ -6,7 +6,9 @@ uses.
         ...  # EvalRecord every `eval_every` env steps and at the end; TrainRecord every `train_every`
 
 Seeds of a group train in lockstep: their envs step together and one agent holds their networks on a
-leading axis; each keeps its own env, buffer and random streams (`RunState`).
+leading axis; each keeps its own env, buffer and random streams (`RunState`). The S envs of a group are one
+`gymnasium.vector` env (`make_envs`), stepped in this process or, with `env_workers`, each in a worker process
+of its own; the records are the same either way.
 
 Protocol (the VIAC paper's public code and Fujimoto's TD3):
 - uniform random actions for the first `learning_starts` env steps (the budget's, else the agent's), then the
@@ -39,14 +41,19 @@ buffer starts a new episode (HER never takes a goal across the cut).
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
+import multiprocessing
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from dataclasses import replace as dataclasses_replace
 from typing import Any, SupportsFloat
 
+import gymnasium
 import numpy as np
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from viac_bench import allocator
 from viac_bench import her as her_
@@ -55,6 +62,10 @@ from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
 
 #: Evaluation envs are seeded apart from training envs.
 EVAL_SEED_OFFSET = 1_000_000
+#: A group's envs as one vector env (`make_envs`): stepped in this process, or in worker processes.
+VectorEnvs = SyncVectorEnv | AsyncVectorEnv
+#: The info key of an evaluation env that tells its episode ended (`_HoldAtEpisodeEnd`).
+EPISODE_ENDED = "episode_ended"
 
 
 def eval_reset_seed(seed: int, episode: int) -> int:
@@ -321,6 +332,82 @@ def _store(
         buffer.add(obs, action, reward, next_obs, terminated, truncated)
 
 
+def make_envs(task: TaskSpec, seeds: list[int], env_workers: int = 0, evaluation: bool = False) -> VectorEnvs:
+    """The envs of a group as one vector env, env k that of seed `seeds[k]`. `env_workers` 0: they step one
+    after the other in this process (SyncVectorEnv); N >= 1: each env steps in a worker process of its own
+    (AsyncVectorEnv, started with `spawn`), at most N at once (N >= S: all at once). The records are the same
+    either way.
+
+    Training envs (`task.make(seed)`) autoreset within a step (SAME_STEP): an env whose episode ended is reset
+    (unseeded) in the step that ended it, whose real next observation and info come back in `infos`
+    (`transition_of`). Evaluation envs (seeded apart, `_HoldAtEpisodeEnd`) never autoreset: every evaluation
+    episode starts with a seeded reset of them all."""
+    if env_workers < 0:
+        raise ValueError(f"env_workers must be >= 0, got {env_workers}")
+    make, mode = (_eval_env, AutoresetMode.DISABLED) if evaluation else (_train_env, AutoresetMode.SAME_STEP)
+    fns = [functools.partial(make, task, s) for s in seeds]
+    if env_workers == 0:
+        return SyncVectorEnv(fns, autoreset_mode=mode)
+    if multiprocessing.current_process().daemon:
+        raise ValueError("env_workers needs worker processes, which a daemonic process cannot start: use 0")
+    cap = None if env_workers >= len(seeds) else env_workers
+    return AsyncVectorEnv(fns, context="spawn", autoreset_mode=mode, max_concurrency=cap)
+
+
+def _train_env(task: TaskSpec, seed: int) -> gymnasium.Env:
+    return task.make(seed)
+
+
+def info_of(infos: dict[str, Any], k: int) -> dict[str, Any]:
+    """Env k's info out of a vector env's infos (each key batched over the envs, with a mask `_key` of the
+    envs that gave it)."""
+    out: dict[str, Any] = {}
+    for key, value in infos.items():
+        mask = infos.get(f"_{key}")
+        if mask is not None and mask[k]:
+            out[key] = info_of(value, k) if isinstance(value, dict) else value[k]
+    return out
+
+
+def transition_of(
+    next_obs: np.ndarray, ended: bool, infos: dict[str, Any], k: int
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Env k's real next observation and info of the step just taken. Where the step ended an episode, the
+    env was reset within it (SAME_STEP autoreset): `next_obs[k]` is the next episode's first observation,
+    and what the step ended with is kept in `infos["final_obs"]` and `infos["final_info"]`."""
+    if ended:
+        return infos["final_obs"][k], info_of(infos["final_info"], k)
+    return next_obs[k], info_of(infos, k)
+
+
+class _HoldAtEpisodeEnd(gymnasium.Wrapper):
+    """An evaluation env plays one episode per reset: once it ended, a step leaves the env untouched and gives
+    back its last observation, so the seeds of a group evaluate in lockstep and one whose episode ended waits
+    for the others (Meta-World, for one, refuses steps past its path length). The end is told in
+    `info[EPISODE_ENDED]`, never as terminated or truncated, so the vector env never resets it itself."""
+
+    def __init__(self, env: gymnasium.Env) -> None:
+        super().__init__(env)
+        self._last: Any = None
+        self._ended = False
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        self._last, info = self.env.reset(**kwargs)
+        self._ended = False
+        return self._last, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._ended:
+            return self._last, 0.0, False, False, {}
+        self._last, reward, terminated, truncated, info = self.env.step(action)
+        self._ended = bool(terminated or truncated)
+        return self._last, reward, False, False, {**info, EPISODE_ENDED: self._ended}
+
+
+def _eval_env(task: TaskSpec, seed: int) -> gymnasium.Env:
+    return _HoldAtEpisodeEnd(task.make(eval_reset_seed(seed, 0)))
+
+
 class _Lockstep:
     """The agent as the loop sees it: every input and output with a leading seed axis [S, ...]. A one-seed
     agent (not batched) gets and gives the plain shapes of `viac_bench.api.Agent`."""
@@ -356,6 +443,7 @@ def train(
     state: RunState | None = None,
     her: str | None = None,
     device: str | None = None,
+    env_workers: int = 0,
 ) -> Iterator[tuple[int, Record]]:
     """Train `agent_spec` on `task` for `budget.steps` env steps with each of `seeds`, yielding (seed, record)
     pairs (see the module docstring). One seed is the ordinary run; several train in lockstep: S envs step
@@ -366,7 +454,8 @@ def train(
 
     `state` continues a job (from `new_state`/`new_seeds_state` and `RunState.load_state_dict`); otherwise
     a fresh one starts, with hindsight relabeling `her` (a spec such as `future:k=4`; None: off), on `device`
-    (a resolved torch device, `viac_bench.devices.resolve`; None: the CPU).
+    (a resolved torch device, `viac_bench.devices.resolve`; None: the CPU). `env_workers` steps the envs in
+    worker processes (`make_envs`; 0: in this process), with the same records.
     """
     seeds = list(seeds)
     if len(set(seeds)) != len(seeds):
@@ -384,62 +473,62 @@ def train(
         raise ValueError(f"{agent_spec}: an agent that defers updates to its episode ends cannot batch seeds")
     end_episode = getattr(agent, "end_episode", None) if n == 1 else None
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
-    envs = [task.make(s) for s in seeds]
-    eval_envs = [task.make(eval_reset_seed(s, 0)) for s in seeds]
-    t_start = time.perf_counter()
-    t_last, step_last = t_start, st.step
-    windows = [_TrainWindow() for _ in seeds]
+    with (
+        contextlib.closing(make_envs(task, seeds, env_workers)) as envs,
+        contextlib.closing(make_envs(task, seeds, env_workers, evaluation=True)) as eval_envs,
+    ):
+        t_start = time.perf_counter()
+        t_last, step_last = t_start, st.step
+        windows = [_TrainWindow() for _ in seeds]
 
-    obs = np.stack(
-        [e.reset(seed=None if st.step == 0 else s + st.step)[0] for e, s in zip(envs, seeds, strict=True)]
-    )
-    if st.step:
-        for b in st.buffers:
-            b.end_episode()  # resumed: the envs restart, so the buffers' episodes end here too
-    ep_return = np.zeros(n)
-    ep_start = [st.step] * n
-    while st.step < budget.steps:
-        t = st.step
-        if t < learning_starts:
-            shape = envs[0].action_space.shape
-            actions = np.stack([r.uniform(-1.0, 1.0, shape).astype(np.float32) for r in st.rngs])
-        else:
-            actions = lockstep.act(obs, explore=True)  # [S, act_dim]
-        train_now = not defers
-        for k, env in enumerate(envs):
-            next_obs, reward, terminated, truncated, info = env.step(actions[k])
-            _store(st.buffers[k], obs[k], actions[k], reward, next_obs, terminated, truncated, info)
-            ep_return[k] += reward
-            if terminated or truncated:
-                if end_episode is not None and ep_start[k] >= learning_starts:  # every action was the agent's
-                    train_now = bool(end_episode(float(ep_return[k]))) or train_now
-                next_obs, _ = env.reset()
-                st.episodes[k] += 1
-                windows[k].finished.append(float(ep_return[k]))
-                ep_return[k], ep_start[k] = 0.0, t + 1
-            obs[k] = next_obs
-        st.step += 1
+        obs, _ = envs.reset(seed=[None if st.step == 0 else s + st.step for s in seeds])
+        if st.step:
+            for b in st.buffers:
+                b.end_episode()  # resumed: the envs restart, so the buffers' episodes end here too
+        ep_return = np.zeros(n)
+        ep_start = [st.step] * n
+        while st.step < budget.steps:
+            t = st.step
+            if t < learning_starts:
+                shape = envs.single_action_space.shape
+                actions = np.stack([r.uniform(-1.0, 1.0, shape).astype(np.float32) for r in st.rngs])
+            else:
+                actions = lockstep.act(obs, explore=True)  # [S, act_dim]
+            train_now = not defers
+            next_obs, rewards, terminated, truncated, infos = envs.step(actions)
+            for k, buffer in enumerate(st.buffers):
+                ended = bool(terminated[k] or truncated[k])
+                nxt, info = transition_of(next_obs, ended, infos, k)
+                _store(buffer, obs[k], actions[k], rewards[k], nxt, terminated[k], truncated[k], info)
+                ep_return[k] += rewards[k]
+                if ended:
+                    # TD7's end_episode: after an episode whose every action was the agent's
+                    if end_episode is not None and ep_start[k] >= learning_starts:
+                        train_now = bool(end_episode(float(ep_return[k]))) or train_now
+                    st.episodes[k] += 1
+                    windows[k].finished.append(float(ep_return[k]))
+                    ep_return[k], ep_start[k] = 0.0, t + 1
+            obs = next_obs  # where an episode ended, the next one's first observation
+            st.step += 1
+            if t >= learning_starts and train_now:
+                due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
+                while st.updates < due:
+                    metrics = lockstep.update(st.sample(cfg.batch_size))
+                    for window, seed_metrics in zip(windows, metrics, strict=True):
+                        window.add(seed_metrics)
+                    st.updates += 1
 
-        if t >= learning_starts and train_now:
-            due = math.floor((t + 1 - learning_starts) * cfg.replay_ratio + 1e-9)
-            while st.updates < due:
-                for window, metrics in zip(windows, lockstep.update(st.sample(cfg.batch_size)), strict=True):
-                    window.add(metrics)
-                st.updates += 1
-
-        if st.step % train_every == 0 or st.step == budget.steps:
-            now = time.perf_counter()
-            rate = (st.step - step_last) / max(now - t_last, 1e-9)
-            for k, seed in enumerate(seeds):
-                yield seed, windows[k].record(st.step, st.updates, st.episodes[k], rate, now - t_start)
-            t_last, step_last = now, st.step
-        if st.step % budget.eval_every == 0 or st.step == budget.steps:
-            records = evaluate(task, lockstep, eval_envs, seeds, budget.eval_episodes, st)
-            wall = time.perf_counter() - t_start
-            for s, rec in zip(seeds, records, strict=True):
-                yield s, dataclasses_replace(rec, wall_s=wall)
-    for e in envs + eval_envs:
-        e.close()
+            if st.step % train_every == 0 or st.step == budget.steps:
+                now = time.perf_counter()
+                rate = (st.step - step_last) / max(now - t_last, 1e-9)
+                for k, seed in enumerate(seeds):
+                    yield seed, windows[k].record(st.step, st.updates, st.episodes[k], rate, now - t_start)
+                t_last, step_last = now, st.step
+            if st.step % budget.eval_every == 0 or st.step == budget.steps:
+                records = evaluate(task, lockstep, eval_envs, seeds, budget.eval_episodes, st)
+                wall = time.perf_counter() - t_start
+                for s, rec in zip(seeds, records, strict=True):
+                    yield s, dataclasses_replace(rec, wall_s=wall)
 
 
 def run_one(task: TaskSpec, agent_spec: str, seed: int, budget: Budget, **options: Any) -> Iterator[Record]:
@@ -459,11 +548,11 @@ def run_seeds(
 
 
 def evaluate(
-    task: TaskSpec, agent: _Lockstep, envs: list[Any], seeds: list[int], episodes: int, st: RunState
+    task: TaskSpec, agent: _Lockstep, envs: VectorEnvs, seeds: list[int], episodes: int, st: RunState
 ) -> list[EvalRecord]:
     """K deterministic episodes per seed: returns, lengths, success and the overestimation bias. Episode k of
-    every seed runs in lockstep (seed s's env reset with `eval_reset_seed(s, k)`); a seed whose episode ended
-    waits for the others."""
+    every seed runs in lockstep (seed s's env reset with `eval_reset_seed(s, k)`, `make_envs(...,
+    evaluation=True)`); a seed whose episode ended waits for the others."""
     gamma = agent.agent.config.gamma
     policy = getattr(agent.agent, "evaluation_policy", None)
     n = len(seeds)
@@ -471,9 +560,8 @@ def evaluate(
         {"returns": [], "lengths": [], "successes": [], "biases": []} for _ in seeds
     ]
     for ep in range(episodes):
-        obs = np.stack(
-            [env.reset(seed=eval_reset_seed(s, ep))[0] for env, s in zip(envs, seeds, strict=True)]
-        )
+        reset_seeds: list[int | None] = [eval_reset_seed(s, ep) for s in seeds]
+        obs, _ = envs.reset(seed=reset_seeds)
         states: list[list[np.ndarray]] = [[] for _ in seeds]
         acts: list[list[np.ndarray]] = [[] for _ in seeds]
         rewards: list[list[float]] = [[] for _ in seeds]
@@ -481,16 +569,17 @@ def evaluate(
         running = [True] * n
         while any(running):
             actions = agent.act(obs, explore=False)
-            for k, env in enumerate(envs):
-                if not running[k]:
-                    continue
-                states[k].append(obs[k].copy())
-                acts[k].append(actions[k])
-                o, reward, terminated, truncated, info = env.step(actions[k])
-                rewards[k].append(float(reward))
-                success[k] = success[k] or bool(info.get("success", False))
-                obs[k] = o
-                running[k] = not (terminated or truncated)
+            for k in range(n):
+                if running[k]:
+                    states[k].append(obs[k].copy())
+                    acts[k].append(actions[k])
+            obs, reward, _, _, infos = envs.step(actions)  # an env whose episode ended holds still
+            for k in range(n):
+                if running[k]:
+                    info = info_of(infos, k)
+                    rewards[k].append(float(reward[k]))
+                    success[k] = success[k] or bool(info.get("success", False))
+                    running[k] = not info[EPISODE_ENDED]
         longest = max(len(x) for x in states)
         pad_s = np.zeros((n, longest, obs.shape[-1]), dtype=np.float32)
         pad_a = np.zeros((n, longest, actions.shape[-1]), dtype=np.float32)
