@@ -81,6 +81,8 @@ def check_limits(args: argparse.Namespace) -> None:
     if args.eval_episodes is not None and args.eval_episodes > MAX_EVAL_EPISODES:
         raise UsageError(f"--eval-episodes must be at most {MAX_EVAL_EPISODES:,}, got {args.eval_episodes}")
     _positive("--checkpoint-every", args.checkpoint_every)
+    if args.env_workers is not None and args.env_workers < 0:
+        raise UsageError(f"--env-workers must be >= 0, got {args.env_workers}")
     if not (math.isfinite(args.log_every) and args.log_every > 0):
         raise UsageError(f"--log-every must be a number of seconds > 0, got {args.log_every}")
     if args.torch_threads is not None:
@@ -345,6 +347,7 @@ def _run(args: argparse.Namespace) -> int:
             keep_checkpoints=args.keep_checkpoints,
             vectorize_seeds=vectorize,
             device=device,
+            env_workers=args.env_workers or 0,
         )
         cluster = getattr(executor, "cluster", "")
         if cluster:
@@ -477,6 +480,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="train up to S seeds of the same (task, agent) in one process, their networks batched on a "
         "leading axis (each seed is still its own run in the store); default auto: as many as keep every "
         "local worker busy (1 with --executor ray); 1: one run per process",
+    )
+    p.add_argument(
+        "--env-workers",
+        type=int,
+        metavar="N",
+        help="step each job's envs in worker processes, one per env (gymnasium's AsyncVectorEnv), at most N "
+        "stepping at once; the records are the same as in-process ones (default 0: the envs step in the "
+        "job's own process)",
     )
     p.add_argument(
         "--device",

@@ -307,6 +307,9 @@ class RunOptions:
     (resolved in each worker, so a Ray cluster's GPU nodes use theirs), else the CPU."""
     vectorize_seeds: int = 1
     """Seeds of one (task, agent) trained together in one process (`group_seeds`); 1: each run alone."""
+    env_workers: int = 0
+    """Step a job's envs in worker processes, at most this many at once (`viac_bench.loop.make_envs`); 0: in
+    the job's own process. The records are the same either way."""
     store_covers: Mapping[str, int] = field(default_factory=dict)
     """Per run key, the env step up to which the store held every evaluation when the driver started
     (`Store.coverage`): what a checkpoint that does not carry its records (format 1) is checked against."""
@@ -604,7 +607,13 @@ def execute_job(
 
     def records(state: Any) -> Iterator[tuple[int, Any]]:
         return loop.train(
-            first.task, first.agent, seeds, first.budget, train_every=options.train_every, state=state
+            first.task,
+            first.agent,
+            seeds,
+            first.budget,
+            train_every=options.train_every,
+            state=state,
+            env_workers=options.env_workers,
         )
 
     keys = {s.seed: s.key for s in specs}
