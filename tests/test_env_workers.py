@@ -17,8 +17,9 @@ from run_helpers import PENDULUM, drive_into_store, specs
 
 from viac_bench import registry
 from viac_bench.api import Budget
-from viac_bench.loop import Record, make_envs, new_state, run_one, run_seeds
+from viac_bench.loop import Record, new_state, run_one, run_seeds
 from viac_bench.runner import RunOptions
+from viac_bench.vector_envs import make_envs
 
 HOPPER = registry.get_task("mujoco/Hopper-v1")
 #: Hopper's episodes end (terminated) at different steps for each seed, in training and in evaluation.
@@ -33,8 +34,7 @@ def _bare(record: Record) -> dict[str, Any]:
     return {"type": type(record).__name__, **fields}
 
 
-@pytest.mark.parametrize("workers", [1, 3])  # 1: the three envs step one at a time; 3: all at once
-def test_seeds_whose_episodes_end_apart_give_the_same_records_with_env_workers(workers: int) -> None:
+def test_seeds_whose_episodes_end_apart_give_the_same_records_with_env_workers() -> None:
     def records(env_workers: int) -> list[tuple[int, dict[str, Any]]]:
         out = run_seeds(HOPPER, "td3", [0, 1, 2], SHORT, train_every=50, env_workers=env_workers)
         return [(s, _bare(r)) for s, r in out]
@@ -42,9 +42,11 @@ def test_seeds_whose_episodes_end_apart_give_the_same_records_with_env_workers(w
     in_process = records(0)
     episodes = {r["episodes"] for _, r in in_process if r["type"] == "TrainRecord" and r["step"] == 300}
     assert len(episodes) > 1  # the seeds' episodes did end apart
-    assert records(workers) == in_process
+    for workers in (1, 3):  # 1: the three envs step one at a time; 3: all at once
+        assert records(workers) == in_process, workers
 
 
+@pytest.mark.heavy
 def test_a_her_run_gives_the_same_records_with_an_env_worker() -> None:
     fetch = registry.get_task("robotics/FetchReach-v1")  # truncated at 50 steps: HER reads the final info
     budget = Budget(steps=120, eval_every=120, eval_episodes=1, seeds=1, learning_starts=60)

@@ -7,8 +7,8 @@ uses.
 
 Seeds of a group train in lockstep: their envs step together and one agent holds their networks on a
 leading axis; each keeps its own env, buffer and random streams (`RunState`). The S envs of a group are one
-`gymnasium.vector` env (`make_envs`), stepped in this process or, with `env_workers`, each in a worker process
-of its own; the records are the same either way.
+`gymnasium.vector` env (`viac_bench.vector_envs`), stepped in this process or, with `env_workers`, each in a
+worker process of its own; the records are the same either way.
 
 Protocol (the VIAC paper's public code and Fujimoto's TD3):
 - uniform random actions for the first `learning_starts` env steps (the budget's, else the agent's), then the
@@ -42,30 +42,23 @@ buffer starts a new episode (HER never takes a goal across the cut).
 from __future__ import annotations
 
 import contextlib
-import functools
 import math
-import multiprocessing
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from dataclasses import replace as dataclasses_replace
 from typing import Any, SupportsFloat
 
-import gymnasium
 import numpy as np
-from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from viac_bench import allocator
 from viac_bench import her as her_
 from viac_bench.api import Agent, Budget, TaskSpec
 from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
+from viac_bench.vector_envs import EPISODE_ENDED, VectorEnvs, info_of, make_envs, transition_of
 
 #: Evaluation envs are seeded apart from training envs.
 EVAL_SEED_OFFSET = 1_000_000
-#: A group's envs as one vector env (`make_envs`): stepped in this process, or in worker processes.
-VectorEnvs = SyncVectorEnv | AsyncVectorEnv
-#: The info key of an evaluation env that tells its episode ended (`_HoldAtEpisodeEnd`).
-EPISODE_ENDED = "episode_ended"
 
 
 def eval_reset_seed(seed: int, episode: int) -> int:
@@ -332,82 +325,6 @@ def _store(
         buffer.add(obs, action, reward, next_obs, terminated, truncated)
 
 
-def make_envs(task: TaskSpec, seeds: list[int], env_workers: int = 0, evaluation: bool = False) -> VectorEnvs:
-    """The envs of a group as one vector env, env k that of seed `seeds[k]`. `env_workers` 0: they step one
-    after the other in this process (SyncVectorEnv); N >= 1: each env steps in a worker process of its own
-    (AsyncVectorEnv, started with `spawn`), at most N at once (N >= S: all at once). The records are the same
-    either way.
-
-    Training envs (`task.make(seed)`) autoreset within a step (SAME_STEP): an env whose episode ended is reset
-    (unseeded) in the step that ended it, whose real next observation and info come back in `infos`
-    (`transition_of`). Evaluation envs (seeded apart, `_HoldAtEpisodeEnd`) never autoreset: every evaluation
-    episode starts with a seeded reset of them all."""
-    if env_workers < 0:
-        raise ValueError(f"env_workers must be >= 0, got {env_workers}")
-    make, mode = (_eval_env, AutoresetMode.DISABLED) if evaluation else (_train_env, AutoresetMode.SAME_STEP)
-    fns = [functools.partial(make, task, s) for s in seeds]
-    if env_workers == 0:
-        return SyncVectorEnv(fns, autoreset_mode=mode)
-    if multiprocessing.current_process().daemon:
-        raise ValueError("env_workers needs worker processes, which a daemonic process cannot start: use 0")
-    cap = None if env_workers >= len(seeds) else env_workers
-    return AsyncVectorEnv(fns, context="spawn", autoreset_mode=mode, max_concurrency=cap)
-
-
-def _train_env(task: TaskSpec, seed: int) -> gymnasium.Env:
-    return task.make(seed)
-
-
-def info_of(infos: dict[str, Any], k: int) -> dict[str, Any]:
-    """Env k's info out of a vector env's infos (each key batched over the envs, with a mask `_key` of the
-    envs that gave it)."""
-    out: dict[str, Any] = {}
-    for key, value in infos.items():
-        mask = infos.get(f"_{key}")
-        if mask is not None and mask[k]:
-            out[key] = info_of(value, k) if isinstance(value, dict) else value[k]
-    return out
-
-
-def transition_of(
-    next_obs: np.ndarray, ended: bool, infos: dict[str, Any], k: int
-) -> tuple[np.ndarray, dict[str, Any]]:
-    """Env k's real next observation and info of the step just taken. Where the step ended an episode, the
-    env was reset within it (SAME_STEP autoreset): `next_obs[k]` is the next episode's first observation,
-    and what the step ended with is kept in `infos["final_obs"]` and `infos["final_info"]`."""
-    if ended:
-        return infos["final_obs"][k], info_of(infos["final_info"], k)
-    return next_obs[k], info_of(infos, k)
-
-
-class _HoldAtEpisodeEnd(gymnasium.Wrapper):
-    """An evaluation env plays one episode per reset: once it ended, a step leaves the env untouched and gives
-    back its last observation, so the seeds of a group evaluate in lockstep and one whose episode ended waits
-    for the others (Meta-World, for one, refuses steps past its path length). The end is told in
-    `info[EPISODE_ENDED]`, never as terminated or truncated, so the vector env never resets it itself."""
-
-    def __init__(self, env: gymnasium.Env) -> None:
-        super().__init__(env)
-        self._last: Any = None
-        self._ended = False
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        self._last, info = self.env.reset(**kwargs)
-        self._ended = False
-        return self._last, info
-
-    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        if self._ended:
-            return self._last, 0.0, False, False, {}
-        self._last, reward, terminated, truncated, info = self.env.step(action)
-        self._ended = bool(terminated or truncated)
-        return self._last, reward, False, False, {**info, EPISODE_ENDED: self._ended}
-
-
-def _eval_env(task: TaskSpec, seed: int) -> gymnasium.Env:
-    return _HoldAtEpisodeEnd(task.make(eval_reset_seed(seed, 0)))
-
-
 class _Lockstep:
     """The agent as the loop sees it: every input and output with a leading seed axis [S, ...]. A one-seed
     agent (not batched) gets and gives the plain shapes of `viac_bench.api.Agent`."""
@@ -455,7 +372,7 @@ def train(
     `state` continues a job (from `new_state`/`new_seeds_state` and `RunState.load_state_dict`); otherwise
     a fresh one starts, with hindsight relabeling `her` (a spec such as `future:k=4`; None: off), on `device`
     (a resolved torch device, `viac_bench.devices.resolve`; None: the CPU). `env_workers` steps the envs in
-    worker processes (`make_envs`; 0: in this process), with the same records.
+    worker processes (`viac_bench.vector_envs.make_envs`; 0: in this process), with the same records.
     """
     seeds = list(seeds)
     if len(set(seeds)) != len(seeds):
@@ -473,9 +390,10 @@ def train(
         raise ValueError(f"{agent_spec}: an agent that defers updates to its episode ends cannot batch seeds")
     end_episode = getattr(agent, "end_episode", None) if n == 1 else None
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
+    eval_seeds = [eval_reset_seed(s, 0) for s in seeds]  # evaluation envs are seeded apart
     with (
         contextlib.closing(make_envs(task, seeds, env_workers)) as envs,
-        contextlib.closing(make_envs(task, seeds, env_workers, evaluation=True)) as eval_envs,
+        contextlib.closing(make_envs(task, eval_seeds, env_workers, evaluation=True)) as eval_envs,
     ):
         t_start = time.perf_counter()
         t_last, step_last = t_start, st.step
@@ -551,7 +469,7 @@ def evaluate(
     task: TaskSpec, agent: _Lockstep, envs: VectorEnvs, seeds: list[int], episodes: int, st: RunState
 ) -> list[EvalRecord]:
     """K deterministic episodes per seed: returns, lengths, success and the overestimation bias. Episode k of
-    every seed runs in lockstep (seed s's env reset with `eval_reset_seed(s, k)`, `make_envs(...,
+    every seed runs in lockstep (seed s's env reset with `eval_reset_seed(s, k)`; `make_envs(...,
     evaluation=True)`); a seed whose episode ended waits for the others."""
     gamma = agent.agent.config.gamma
     policy = getattr(agent.agent, "evaluation_policy", None)

@@ -308,8 +308,8 @@ class RunOptions:
     vectorize_seeds: int = 1
     """Seeds of one (task, agent) trained together in one process (`group_seeds`); 1: each run alone."""
     env_workers: int = 0
-    """Step a job's envs in worker processes, at most this many at once (`viac_bench.loop.make_envs`); 0: in
-    the job's own process. The records are the same either way."""
+    """Step a job's envs in worker processes, one per env, at most this many at once
+    (`viac_bench.vector_envs.make_envs`); 0: in the job's own process. The records are the same either way."""
     store_covers: Mapping[str, int] = field(default_factory=dict)
     """Per run key, the env step up to which the store held every evaluation when the driver started
     (`Store.coverage`): what a checkpoint that does not carry its records (format 1) is checked against."""
