@@ -26,7 +26,8 @@ import torch  # noqa: E402
 from viac_bench.api import Budget  # noqa: E402
 from viac_bench.core import registry  # noqa: E402
 from viac_bench.results import stats
-from viac_bench.run.loop import EvalRecord, run_one  # noqa: E402
+from viac_bench.run.events import EvalRecord  # noqa: E402
+from viac_bench.run.loop import run_one  # noqa: E402
 
 TARGET = 0.9
 

@@ -75,7 +75,7 @@ Ready = Callable[[], object]
 def _window_rate(records: Iterable[Any], start: int, stop: int) -> float:
     """Env steps per second of one seed between the TrainRecords at steps `start` and `stop`, clocked as they
     arrive (the last record at `start`, the first at `stop`: with several seeds they come in a burst)."""
-    from viac_bench.run.loop import TrainRecord
+    from viac_bench.run.events import TrainRecord
 
     t0: float | None = None
     for rec in records:

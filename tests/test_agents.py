@@ -9,7 +9,8 @@ import torch
 
 from viac_bench.api import Budget
 from viac_bench.core import agentspec, registry
-from viac_bench.run.loop import EvalRecord, TrainRecord, discounted_returns, run_one
+from viac_bench.run.events import EvalRecord, TrainRecord
+from viac_bench.run.loop import discounted_returns, run_one
 from viac_bench.testing import check_agent, check_operator
 
 PAIRS = [(a, o) for a in registry.agents.names() for o in registry.operators.names()]

@@ -15,8 +15,7 @@ from conftest import cli
 
 from viac_bench.api import Budget
 from viac_bench.core import agentspec, registry
-from viac_bench.run.events import Evaluated, Finished, Started, Trained
-from viac_bench.run.loop import EvalRecord, TrainRecord
+from viac_bench.run.events import EvalRecord, Evaluated, Finished, Started, Trained, TrainRecord
 from viac_bench.run.plan import grid
 from viac_bench.run.progress import LONG_PLAN_LEVERS, PlainReporter, eta_text, fmt_duration
 

@@ -13,9 +13,9 @@ from viac_bench.api import Budget
 from viac_bench.core import registry
 from viac_bench.results.store import Store
 from viac_bench.run.driver import drive
-from viac_bench.run.events import Checkpointed
+from viac_bench.run.events import Checkpointed, EvalRecord, TrainRecord
 from viac_bench.run.executors.local import LocalExecutor
-from viac_bench.run.loop import EvalRecord, TrainRecord, new_state, run_one, run_seeds
+from viac_bench.run.loop import new_state, run_one, run_seeds
 from viac_bench.run.plan import RunGroup, RunOptions, group_seeds
 
 #: 100 random steps, then 100 updates (one per env step); an evaluation of one episode at the end.

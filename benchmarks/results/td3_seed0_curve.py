@@ -12,7 +12,8 @@ import torch  # noqa: E402
 
 from viac_bench.api import Budget  # noqa: E402
 from viac_bench.core import registry  # noqa: E402
-from viac_bench.run.loop import EvalRecord, run_one  # noqa: E402
+from viac_bench.run.events import EvalRecord  # noqa: E402
+from viac_bench.run.loop import run_one  # noqa: E402
 
 torch.set_num_threads(1)
 task = registry.get_task("classic/Pendulum-v1")

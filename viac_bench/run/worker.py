@@ -88,7 +88,13 @@ def execute_job(
 
     def records(state: Any) -> Iterator[tuple[int, Any]]:
         return loop.train(
-            first.task, first.agent, seeds, first.budget, train_every=options.train_every, state=state
+            first.task,
+            first.agent,
+            seeds,
+            first.budget,
+            train_every=options.train_every,
+            state=state,
+            env_workers=options.env_workers,
         )
 
     keys = {s.seed: s.key for s in specs}
