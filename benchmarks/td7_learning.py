@@ -31,7 +31,8 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 AGENTS = ("td7", "td3:learning_starts=25000")
-DEFAULT_STORE = Path("viac-results") / "td7_learning.db"
+#: The campaign's store, committed as its runs complete (a rerun on another machine then only adds the rest).
+DEFAULT_STORE = Path(__file__).resolve().parent / "results" / "td7_learning.db"
 
 
 def run(args: argparse.Namespace) -> int:
