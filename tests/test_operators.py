@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from viac_bench.core import agentspec, registry
-from viac_bench.multiagent import team_obs_dim
+from viac_bench.multiagent import team_act_dim, team_obs_dim
 from viac_bench.targets import td_target
 from viac_bench.testing import TEST_TEAM, random_batch
 
@@ -19,8 +19,9 @@ def _agent(spec: str, seed: int = 0):
     return agentspec.parse(spec).build(OBS, ACT, seed)
 
 
-def _batch(seed: int = 1, sizes: tuple[int, int] = (OBS, ACT)):
-    return random_batch(*sizes, B, torch.Generator().manual_seed(seed))
+def _batch(seed: int = 1, sizes: tuple[int, int] = (OBS, ACT), team=None):
+    """Random transitions; with `team`, valid TeamEnv observations with every agent in play."""
+    return random_batch(*sizes, B, torch.Generator().manual_seed(seed), team, 0.0)
 
 
 def _sizes(algo: str) -> tuple[int, int, dict]:
@@ -28,7 +29,7 @@ def _sizes(algo: str) -> tuple[int, int, dict]:
     for one that learns a team the arrays of `testing.TEST_TEAM`'s TeamEnv."""
     if not agentspec.parse(algo).learns_team:
         return OBS, ACT, {}
-    return team_obs_dim(TEST_TEAM), TEST_TEAM.n_agents * TEST_TEAM.act_dim, {"team": TEST_TEAM}
+    return team_obs_dim(TEST_TEAM), team_act_dim(TEST_TEAM), {"team": TEST_TEAM}
 
 
 def _plain_mlp(net, x: torch.Tensor, member: int) -> torch.Tensor:
@@ -333,7 +334,8 @@ def test_pg_target_is_the_td3_target_of_the_improved_copy():
 def test_truncated_bootstraps_terminated_does_not(algo):
     # td7 clips bootstraps to the range of targets seen up to its last target update, [0, 0] before the first
     agent, _, _ = _captured("td7:target_update_every=1" if algo == "td7" else algo)
-    b = _batch(sizes=_sizes(algo)[:2])
+    obs_dim, act_dim, kwargs = _sizes(algo)
+    b = _batch(sizes=(obs_dim, act_dim), team=kwargs.get("team"))
     ones, zeros = torch.ones(B), torch.zeros(B)
     ended = type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=ones, truncated=zeros)
     m = agent.update(ended)

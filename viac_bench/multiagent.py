@@ -451,6 +451,11 @@ def team_obs_dim(team: Team) -> int:
     return team.n_agents * team.obs_dim + team.n_agents
 
 
+def team_act_dim(team: Team) -> int:
+    """The size of `TeamEnv`'s flat action: every agent's padded action row."""
+    return team.n_agents * team.act_dim
+
+
 def split_team_obs(team: Team, obs: _Array) -> tuple[_Array, _Array]:
     """`TeamEnv`'s flat observation [..., team_obs_dim] as rows [..., n_agents, obs_dim] and the in-play mask
     [..., n_agents] (1.0 for an agent in play, 0.0 for one that has left), numpy arrays or torch tensors."""
@@ -485,9 +490,7 @@ class TeamEnv(gym.Env):
         self.observation_space = gym.spaces.Box(
             -np.inf, np.inf, (team_obs_dim(team),), np.float32, seed=rng(0)
         )
-        self.action_space = gym.spaces.Box(
-            -1.0, 1.0, (team.n_agents * team.act_dim,), np.float32, seed=rng(1)
-        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (team_act_dim(team),), np.float32, seed=rng(1))
 
     def __str__(self) -> str:
         return f"<TeamEnv {self.task.id} of {self.env.env}>"

@@ -16,6 +16,7 @@ Each check raises `ConformanceError` listing every broken promise it found, not 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any, Literal
@@ -23,7 +24,7 @@ from typing import Any, Literal
 import numpy as np
 
 from viac_bench.api import AgentPlugin, OperatorPlugin, Suite, TaskSpec
-from viac_bench.multiagent import Team, team_obs_dim
+from viac_bench.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
 
 Kind = Literal["suites", "agents", "operators"]
 
@@ -87,7 +88,7 @@ def _team_of(parsed: Any, team: Team | None, obs_dim: int, act_dim: int) -> tupl
     if not parsed.learns_team:
         return None, obs_dim, act_dim
     team = TEST_TEAM if team is None else team
-    return team, team_obs_dim(team), team.n_agents * team.act_dim
+    return team, team_obs_dim(team), team_act_dim(team)
 
 
 def _team_kwargs(team: Team | None) -> dict[str, Any]:
@@ -524,14 +525,18 @@ def check_suite(suite: Suite, **kwargs: Any) -> None:
 REQUIRED_METRICS = ("critic_loss", "target_mean", "bootstrap_mean")
 
 
-def random_batch(obs_dim: int, act_dim: int, size: int, generator: Any) -> Any:
-    """A `viac_bench.buffer.Batch` of random transitions (about 10% terminated, 10% truncated)."""
+def random_batch(
+    obs_dim: int, act_dim: int, size: int, generator: Any, team: Team | None = None, out_of_play: float = 0.1
+) -> Any:
+    """A `viac_bench.buffer.Batch` of random transitions (about 10% terminated, 10% truncated). With `team`,
+    observations are `TeamEnv`'s: each agent's row (zeros past its own size) and the in-play mask, an agent
+    out of play (its row zeros, mask 0.0) with probability `out_of_play` at each state."""
     import torch
 
     from viac_bench.buffer import Batch
 
     g = generator
-    return Batch(
+    batch = Batch(
         obs=torch.randn(size, obs_dim, generator=g),
         action=torch.rand(size, act_dim, generator=g) * 2 - 1,
         reward=torch.randn(size, generator=g),
@@ -539,6 +544,25 @@ def random_batch(obs_dim: int, act_dim: int, size: int, generator: Any) -> Any:
         terminated=(torch.rand(size, generator=g) < 0.1).float(),
         truncated=(torch.rand(size, generator=g) < 0.1).float(),
     )
+    if team is None:
+        return batch
+    return dataclasses.replace(
+        batch,
+        obs=_team_obs(team, batch.obs, g, out_of_play),
+        next_obs=_team_obs(team, batch.next_obs, g, out_of_play),
+    )
+
+
+def _team_obs(team: Team, obs: Any, generator: Any, out_of_play: float) -> Any:
+    """Random team observations [B, team_obs_dim] made valid: padding and rows out of play zeroed, the mask
+    1.0 / 0.0."""
+    import torch
+
+    rows, _ = split_team_obs(team, obs)
+    own = (torch.arange(team.obs_dim) < torch.tensor(team.obs_dims).unsqueeze(-1)).float()  # [n, obs_dim]
+    in_play = (torch.rand(obs.shape[0], team.n_agents, generator=generator) >= out_of_play).float()
+    rows = rows * own * in_play.unsqueeze(-1)
+    return torch.cat([rows.flatten(-2), in_play], dim=-1)
 
 
 class _SpyOperator:
@@ -659,7 +683,7 @@ def _check_seed_axis(
     singles = [parsed.build(obs_dim, act_dim, s, team=team) for s in seeds]
     gen = torch.Generator().manual_seed(seed + 7)
     for i in range(updates):
-        per_seed = [random_batch(obs_dim, act_dim, batch_size, gen) for _ in seeds]
+        per_seed = [random_batch(obs_dim, act_dim, batch_size, gen, team) for _ in seeds]
         m = batched.update(stack_batches(per_seed))
         for k, (agent, b) in enumerate(zip(singles, per_seed, strict=True)):
             mk = agent.update(b)
@@ -743,7 +767,7 @@ def _check_agent(
     )
 
     gen = torch.Generator().manual_seed(seed)
-    batches = [random_batch(obs_dim, act_dim, batch_size, gen) for _ in range(2 * updates)]
+    batches = [random_batch(obs_dim, act_dim, batch_size, gen, team) for _ in range(2 * updates)]
     seen: set[str] = set()
     for i, b in enumerate(batches[:updates]):
         m = agent.update(b)
@@ -875,7 +899,7 @@ def _check_target(
     import torch
 
     agent = parsed.build(obs_dim, act_dim, seed, team=team)
-    b = random_batch(obs_dim, act_dim, size, torch.Generator().manual_seed(seed + 7))
+    b = random_batch(obs_dim, act_dim, size, torch.Generator().manual_seed(seed + 7), team, 0.0)
     ones, zeros = torch.ones(size), torch.zeros(size)
     reward = b.reward.mean().item()
     m = agent.update(type(b)(b.obs, b.action, b.reward, b.next_obs, terminated=ones, truncated=zeros))
@@ -923,6 +947,13 @@ def check_operator(name: str, **kwargs: Any) -> None:
         raise ConformanceError(f"operator {name} breaks the operator contract:\n  " + "\n  ".join(problems))
 
 
+def _value_batch(model: Any, batch: Any) -> Any:
+    """A replay batch as `model` hands it to its operator: its `value_batch` where it has one (its device,
+    seed axis and any axes of its own, such as itd3's agents), else the batch itself."""
+    convert = getattr(model, "value_batch", None)
+    return batch if convert is None else convert(batch)
+
+
 def _check_operator_on(
     spec: str,
     problems: list[str],
@@ -946,12 +977,13 @@ def _check_operator_on(
         lead = parsed.supports_seed_axis
         seeds: list[int] = [seed, seed + 1] if lead else [seed]
         gen = torch.Generator().manual_seed(seed)
-        batches = [random_batch(obs_dim, act_dim, batch_size, gen) for _ in seeds]
+        batches = [random_batch(obs_dim, act_dim, batch_size, gen, team) for _ in seeds]
         op = registry.operators.get(parsed.operator).build(parsed.operator_config)
         build = registry.agents.get(parsed.algorithm).build
         model = build(obs_dim, act_dim, parsed.config, op, seeds if lead else seed, **_team_kwargs(team))
-        batch = stack_batches(batches) if lead else batches[0]
-        want = (len(seeds), batch_size) if lead else (batch_size,)
+        # As the agent hands it to its operator, the bootstrap of the reward's shape.
+        batch = _value_batch(model, stack_batches(batches) if lead else batches[0])
+        want = tuple(batch.reward.shape)
         v = op.next_value(model, batch)
         if not (isinstance(v, torch.Tensor) and v.shape == want):
             got = getattr(v, "shape", type(v))
@@ -966,7 +998,7 @@ def _check_operator_on(
             for k, s in enumerate(seeds if lead else []):
                 op_k = registry.operators.get(parsed.operator).build(parsed.operator_config)
                 alone = build(obs_dim, act_dim, parsed.config, op_k, s, **_team_kwargs(team))
-                v_k = op_k.next_value(alone, stack_batches([batches[k]]))[0]
+                v_k = op_k.next_value(alone, _value_batch(alone, stack_batches([batches[k]])))[0]
                 if not torch.allclose(v[k], v_k, rtol=1e-4, atol=1e-5):
                     problems.append(
                         f"{where}.next_value of seed {k} of a two-seed agent differs from a one-seed "

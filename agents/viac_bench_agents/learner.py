@@ -88,8 +88,13 @@ class OffPolicyLearner(Generic[ConfigT]):
 
     # --- learning ----------------------------------------------------------------------------------
     def _begin_update(self, batch: Batch) -> Batch:
-        """Count the update; the batch on this agent's device and seed axis: [S, B, ...]."""
+        """Count the update; the batch as the update and its operator read it (`value_batch`)."""
         self.updates += 1
+        return self.value_batch(batch)
+
+    def value_batch(self, batch: Batch) -> Batch:
+        """A replay batch as this agent's operator sees it: on the agent's device and seed axis, [S, B, ...]
+        (itd3, isac: agent-leading, [S, n_agents, B, ...])."""
         return self.seed_axis.batch(batch.to(self.device))
 
     def _critic_step(self, batch: Batch) -> dict[str, torch.Tensor]:
@@ -98,16 +103,26 @@ class OffPolicyLearner(Generic[ConfigT]):
         with autocast(cfg.precision, self.device):  # forward passes only (fp32: a no-op)
             target, next_value = critic_target(model, self.operator, batch, cfg.gamma)  # the hook, THE target
             q = self.critic(batch.obs, batch.action)  # [2, S, B]
-            critic_loss = self.operator.critic_loss(target.unsqueeze(0) - q)  # summed over critics, seeds
+            td_error = self._td_in_play(target.unsqueeze(0) - q)
+            critic_loss = self.operator.critic_loss(td_error)  # summed over critics, seeds
         clear_grads(self.critic_opt)
         critic_loss.backward()
         adam_step(self.critic_opt)
         return {
-            "critic_loss": self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, q, target),
+            "critic_loss": self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, td_error),
             "target_mean": mean_per_seed(target),
             "bootstrap_mean": mean_per_seed(next_value),
             "q_mean": mean_per_seed(q.detach().transpose(0, 1)),
         }
+
+    def _td_in_play(self, td_error: torch.Tensor) -> torch.Tensor:
+        """The TD errors the critic loss reads: every row (itd3, isac: zero for an agent out of play)."""
+        return td_error
+
+    def _batch_mean(self, x: torch.Tensor) -> torch.Tensor:
+        """A per-row loss [S, B] as each seed's mean over the batch [S] (itd3, isac: each agent's mean over
+        its rows in play, summed over the agents)."""
+        return x.mean(dim=-1)
 
     # --- checkpointing ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -58,7 +58,7 @@ class MASAC(TeamLearner, SAC):
         in_play = split_team_obs(self.team, obs)[1]  # [S, *lead, n]
         weight = (in_play.unsqueeze(-1) * self._own_entries).flatten(-2)  # [S, *lead, n * act_dim]
         if x.dim() > weight.dim():  # n samples per state: [S, n, *lead, A]
-            weight = weight.unsqueeze(1)
+            weight = weight.unsqueeze(-3)
         return (x * weight).sum(-1)
 
 

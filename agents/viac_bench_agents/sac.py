@@ -88,19 +88,20 @@ class SAC(OffPolicyLearner[SACConfig]):
         return mean, log_std
 
     def _sum_actions(self, x: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-        """A per-entry log-density [S, (n,) *lead, A] summed over the action's entries (masac: over the
-        entries of the agents in play at `obs`)."""
+        """A per-entry log-density [S, *lead, (n,) B, A] summed over the action's entries (masac: over the
+        entries of the agents in play at `obs`; isac: over each agent's own entries)."""
         return x.sum(-1)
 
     def _sample(
         self, params: list[torch.Tensor], obs: torch.Tensor, n: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A reparameterized sample tanh(mean + std * eps) and its log-prob for obs [S, *lead, o]:
-        [S, *lead, A] and [S, *lead]; with n, n samples each: [S, n, *lead, A] and [S, n, *lead]."""
+        """A reparameterized sample tanh(mean + std * eps) and its log-prob for obs [S, *lead, B, o]:
+        [S, *lead, B, A] and [S, *lead, B]; with n, n samples each: [S, *lead, n, B, A] and
+        [S, *lead, n, B]."""
         mean, log_std = self._gaussian(params, obs)
-        if n is not None:
-            mean, log_std = mean.unsqueeze(1), log_std.unsqueeze(1)
-            mean = mean.expand(mean.shape[0], n, *mean.shape[2:])
+        if n is not None:  # the candidates' axis before the batch's (and after any agent axis: isac)
+            mean, log_std = mean.unsqueeze(-3), log_std.unsqueeze(-3)
+            mean = mean.expand(*mean.shape[:-3], n, *mean.shape[-2:])
         eps = self.seed_axis.randn(mean.shape)
         u = mean + log_std.exp() * eps
         # log N(u; mean, std) - log|d tanh(u)/du|, the latter as 2 (log 2 - u - softplus(-2u)) (stable form)
@@ -135,7 +136,7 @@ class SAC(OffPolicyLearner[SACConfig]):
     def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
         a, logp = self._sample(policy, obs)
         alpha = self.seed_axis.per_seed(self.alpha, logp)
-        return mean_per_seed(alpha * logp - self.critic_target.q1(obs, a)).sum()
+        return self._batch_mean(alpha * logp - self.critic_target.q1(obs, a)).sum()
 
     # --- learning ----------------------------------------------------------------------------------
     def update(self, batch: Batch) -> dict[str, Any]:
@@ -156,7 +157,7 @@ class SAC(OffPolicyLearner[SACConfig]):
         # The updated critics, read through detached weights: no gradient for critic weights here.
         with autocast(cfg.precision, self.device):
             q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
-            actor_loss = (alpha * logp_pi - q_pi).mean(dim=-1)
+            actor_loss = self._batch_mean(alpha * logp_pi - q_pi)
         clear_grads(self.actor_opt)
         actor_loss.sum().backward()
         # The temperature's step, here rather than before the critics' (nothing in between reads log_alpha:

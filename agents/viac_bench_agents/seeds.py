@@ -64,14 +64,12 @@ class SeedAxis:
         return torch.stack([torch.randn(tuple(shape[1:]), generator=g, device=dev) for g in self.gens])
 
     @torch.no_grad()
-    def loss_per_seed(
-        self, loss_fn: Any, total: torch.Tensor, q: torch.Tensor, target: torch.Tensor
-    ) -> torch.Tensor:
+    def loss_per_seed(self, loss_fn: Any, total: torch.Tensor, td_error: torch.Tensor) -> torch.Tensor:
         """The critic loss of each seed [S] (for metrics): `total` itself when S = 1, else `loss_fn` on each
-        seed's TD errors [2, 1, B] (q [2, S, B], target [S, B])."""
+        seed's TD errors [2, 1, ..., B] (td_error [2, S, ..., B], the errors `total` was made of)."""
         if self.size == 1:
             return total.detach().reshape(1)
-        td = target.unsqueeze(0) - q.detach()
+        td = td_error.detach()
         return torch.stack([loss_fn(td[:, s : s + 1]) for s in range(self.size)])
 
     def per_seed(self, x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:

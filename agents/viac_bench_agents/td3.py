@@ -26,7 +26,6 @@ from viac_bench_agents.config import OffPolicyConfig
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.learner import OffPolicyLearner
 from viac_bench_agents.nets import batched_mlp
-from viac_bench_agents.seeds import mean_per_seed
 from viac_bench_agents.training import autocast
 
 
@@ -104,7 +103,7 @@ class TD3(OffPolicyLearner[TD3Config]):
         return self.actor_target.params()
 
     def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
-        return -mean_per_seed(self.critic_target.q1(obs, self._pi(policy, obs))).sum()
+        return -self._batch_mean(self.critic_target.q1(obs, self._pi(policy, obs))).sum()
 
     # --- learning ----------------------------------------------------------------------------------
     def update(self, batch: Batch) -> dict[str, Any]:
@@ -116,7 +115,7 @@ class TD3(OffPolicyLearner[TD3Config]):
             # Critic weights are read detached: the actor loss builds no gradient for them.
             with autocast(cfg.precision, self.device):
                 q_pi = self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs))  # [S, B]
-                actor_loss = -q_pi.mean(dim=-1)
+                actor_loss = -self._batch_mean(q_pi)
             clear_grads(self.actor_opt)
             actor_loss.sum().backward()
             adam_step(self.actor_opt)
