@@ -465,3 +465,109 @@ def test_masacs_team_log_probability_counts_own_entries_of_agents_in_play() -> N
     assert samples.shape == (1, 7, 4) and torch.equal(samples[:, 3], counted)
     _, logp = agent._sample(agent.actor.params(), obs[:, :1])
     assert torch.isfinite(logp).all()
+
+
+# --- the independent learners: itd3, isac -----------------------------------------------------------------
+
+
+def _rows(n: int, *shape: int, seed: int = 0) -> torch.Tensor:
+    """Random agent-leading rows [S=1, n, *shape]."""
+    return torch.randn(1, n, *shape, generator=torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("spec", ["itd3", "itd3:share=false", "isac:share=false"])
+def test_independent_critics_read_their_own_agent_only(spec: str) -> None:
+    """Agent i's twin critics read agent i's observation and action rows and nothing of the other agents:
+    changing agent b's rows moves b's Q alone."""
+    agent = agentspec.parse(spec).build(15, 6, 0, team=HOMOGENEOUS)
+    obs, action = _rows(3, 8, 4), _rows(3, 8, 2, seed=1).tanh()  # [S=1, n=3, B=8, *]
+    q = agent.critic(obs, action)
+    assert q.shape == (2, 1, 3, 8)
+    moved_obs, moved_action = obs.clone(), action.clone()
+    moved_obs[:, 1] += 1.0
+    moved_action[:, 1] *= -1.0
+    for changed in (agent.critic(moved_obs, action), agent.critic(obs, moved_action)):
+        assert torch.equal(changed[:, :, [0, 2]], q[:, :, [0, 2]])
+        assert not torch.allclose(changed[:, :, 1], q[:, :, 1])
+
+
+@pytest.mark.parametrize("op", ["none", "bon:n=8", "pg:k=1"])
+def test_each_agents_bootstrap_is_from_its_own_next_observation(op: str) -> None:
+    """The operators see each agent as one more leading axis (`value_batch`): the bootstrap V_i(s') of
+    agent i (its own target action, the best of n by i's critics, or i's improved actor copy) moves with
+    agent i's next observation only. TD3's target noise is drawn per call, so it is switched off here."""
+    agent = agentspec.parse(f"itd3:share=false,target_noise=0+{op}").build(15, 6, 0, team=HOMOGENEOUS)
+    batch = _team_batch([1.0, 1.0, 1.0], [1.0, 1.0, 1.0])
+    seen = agent.value_batch(batch)
+    value = agent.operator.next_value(agent, seen)
+    assert value.shape == seen.reward.shape == (1, 3, 32)
+    moved = batch.next_obs.clone()
+    moved[:, 8:12] += 1.0  # agent c's row
+    other = agent.operator.next_value(agent, agent.value_batch(dataclasses.replace(batch, next_obs=moved)))
+    if op == "pg:k=1":  # the improved copy is trained on the states s, which did not change
+        assert torch.allclose(other[:, :2], value[:, :2], atol=1e-6)
+    else:
+        assert torch.equal(other[:, :2], value[:, :2])
+    assert not torch.allclose(other[:, 2], value[:, 2])
+
+
+def _team_batch(in_play: list[float], next_in_play: list[float], size: int = 32) -> Any:
+    """A batch of TeamEnv observations of HOMOGENEOUS with the given masks at s and s'."""
+    from viac_bench.buffer import Batch
+
+    g = torch.Generator().manual_seed(3)
+
+    def obs(mask: list[float]) -> torch.Tensor:
+        rows = torch.randn(size, 3, 4, generator=g) * torch.tensor(mask).reshape(1, 3, 1)
+        return torch.cat([rows.flatten(-2), torch.tensor(mask).expand(size, 3)], dim=-1)
+
+    zeros = torch.zeros(size)
+    action = torch.rand(size, 6, generator=g) * 2 - 1
+    return Batch(obs(in_play), action, torch.randn(size, generator=g), obs(next_in_play), zeros, zeros)
+
+
+@pytest.mark.parametrize("algo", ["itd3", "isac"])
+def test_an_agent_out_of_play_feeds_no_loss(algo: str) -> None:
+    """Agent c out of play at every state of the batch: two updates (td3's delayed actor step included)
+    move agents a's and b's own actor and critics and leave c's exactly as they were."""
+    agent = agentspec.parse(f"{algo}:share=false").build(15, 6, 0, team=HOMOGENEOUS)
+    before = [p.detach().clone() for p in (*agent.actor.params(), *agent.critic.net.params())]
+    for _ in range(2):
+        agent.update(_team_batch([1.0, 1.0, 0.0], [1.0, 1.0, 0.0]))
+    after = [*agent.actor.params(), *agent.critic.net.params()]
+    for b, a in zip(before, after, strict=True):
+        members = a.shape[0] // 3  # per agent: 1 (actor) or 2 critics x 1 seed, agent-major within a critic
+        agents = a.detach().reshape(-1, 3, *a.shape[1:]) if members == 2 else a.detach().unsqueeze(0)
+        old = b.reshape(agents.shape)
+        assert torch.equal(agents[:, 2], old[:, 2])
+        assert not torch.equal(agents[:, 0], old[:, 0]) and not torch.equal(agents[:, 1], old[:, 1])
+
+
+def test_an_agent_leaving_at_the_next_state_bootstraps_nothing() -> None:
+    """With no team termination, the agent whose row is out of play at s' has target = reward: what the
+    critic step's target is made of, agent by agent."""
+    agent = agentspec.parse("itd3").build(15, 6, 0, team=HOMOGENEOUS)
+    b = agent.value_batch(_team_batch([1.0, 1.0, 1.0], [1.0, 0.0, 1.0]))
+    assert b.obs.shape == (1, 3, 32, 4) and b.action.shape == (1, 3, 32, 2) and b.reward.shape == (1, 3, 32)
+    assert b.terminated[:, 1].eq(1.0).all() and b.terminated[:, [0, 2]].eq(0.0).all()
+
+
+def test_independent_q_value_is_the_mean_of_the_agents_in_play() -> None:
+    agent = agentspec.parse("itd3").build(15, 6, 0, team=HOMOGENEOUS)
+    b = _team_batch([1.0, 0.0, 1.0], [1.0, 1.0, 1.0], size=5)
+    q = agent.q_value(b.obs.numpy(), b.action.numpy())
+    rows = split_team_obs(HOMOGENEOUS, b.obs)[0].movedim(-2, 0).unsqueeze(0)  # [1, 3, 5, 4]
+    per_agent = agent.critic(rows, b.action.reshape(5, 3, 2).movedim(-2, 0).unsqueeze(0)).min(dim=0).values
+    assert q.shape == (5,)
+    assert np.allclose(q, per_agent[0, [0, 2]].mean(dim=0).detach().numpy(), atol=1e-6)
+
+
+def test_isac_log_probability_and_entropy_target_are_each_agents_own() -> None:
+    """Agents of different sizes: each agent's log-probability sums its own action entries (not the
+    padding), and the temperature aims at -|A_i| per agent (the team's mean reads -4)."""
+    team = Team(("speaker", "listener"), (3, 11), (3, 5), "mean")
+    agent = agentspec.parse("isac").build(team_obs_dim(team), 10, 0, team=team)
+    assert not agent.share and agent.target_entropy == -4.0
+    counted = agent._sum_actions(torch.ones(1, 2, 4, 5), torch.zeros(1, 2, 4, 11))
+    assert counted.tolist() == [[[3.0] * 4, [5.0] * 4]]
+    assert agent._sum_actions(torch.ones(1, 2, 7, 4, 5), torch.zeros(1, 2, 4, 11)).shape == (1, 2, 7, 4)

@@ -1,5 +1,6 @@
 """The networks of TD3 and SAC: ensembles of MLPs as batched matmuls, and the twin critics built on them;
-and for a team (matd3, masac) every agent's actor and the centralized critics, laid out over the agents.
+and for a team every agent's actor, with the centralized critics (matd3, masac) or each agent's own
+(itd3, isac), laid out over the agents.
 
 An `EnsembleMLP` holds E independent MLPs as weights [E, in, out] and evaluates all of them with one
 `torch.baddbmm` per layer. Agents carry a leading seed axis S everywhere (S = 1 for an ordinary run; S > 1
@@ -23,7 +24,7 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import nn
 
-from viac_bench.multiagent import Team, split_team_obs
+from viac_bench.multiagent import Team, split_team_obs, team_obs_dim
 from viac_bench_agents import kernels
 
 
@@ -158,7 +159,15 @@ class TeamActor(EnsembleMLP):
         self.register_buffer("agent_ids", torch.eye(n), persistent=False)
 
     def forward_with(self, params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-        rows, _ = split_team_obs(self.team, x)  # [S, *lead, n, obs_dim]
+        """A team observation [S, *lead, team_obs_dim] -> [S, *lead, n_agents, out]; agent rows laid out
+        agent-leading, [S, n_agents, *lead, obs_dim] (the independent learners' update) -> [S, n_agents,
+        *lead, out]. The two sizes never meet: team_obs_dim is n_agents x (obs_dim + 1)."""
+        if x.shape[-1] != team_obs_dim(self.team):
+            return self._on_rows(params, x.movedim(1, -2)).movedim(-2, 1)
+        return self._on_rows(params, split_team_obs(self.team, x)[0])
+
+    def _on_rows(self, params: Sequence[torch.Tensor], rows: torch.Tensor) -> torch.Tensor:
+        """Rows [S, *lead, n, obs_dim] -> [S, *lead, n, out]."""
         if self.share:
             ids = self.agent_ids.expand(*rows.shape[:-1], self.team.n_agents)
             return batched_mlp(params, torch.cat([rows, ids], dim=-1))  # [S, *lead, n, out]
@@ -192,3 +201,46 @@ def _joint(team: Team, rows: torch.Tensor, gather: Callable[[torch.Tensor], torc
     """Rows [..., n_agents, width] as the joint vector: concatenated (no padding to drop: a homogeneous
     team), else `gather` (Team.joint_obs or joint_action) picks each agent's own entries."""
     return rows.flatten(-2) if team.homogeneous else gather(rows)
+
+
+class AgentCritic(TwinCritic):
+    """Each agent's own twin critics (independent learners: itd3, isac), Q1_i, Q2_i on agent i's observation
+    row and action row alone: [2, S, n_agents, *lead] from rows laid out agent-leading, obs [S, n_agents,
+    *lead, obs_dim] and actions [S, n_agents, *lead, act_dim] (the agent axis before any candidate axis, so
+    an operator reading axes from the right treats each agent as one more leading axis).
+
+    With `share` one pair per seed serves every agent, its input the row and the agent's one-hot id; without,
+    each agent has a pair of its own: n_agents x S members per critic, agent-major, seed s's drawn from
+    generators[s] in agent order (so a batched seed's critics are its unbatched run's). Padding past an
+    agent's own action entries (agents of different sizes) is zeroed before a critic reads it."""
+
+    agent_ids: torch.Tensor  # [n_agents, n_agents] one-hot ids
+    own_entries: torch.Tensor  # [n_agents, act_dim]: 1.0 at an agent's own action entries, 0.0 at padding
+
+    def __init__(
+        self, team: Team, share: bool, hidden: Sequence[int], generators: Sequence[torch.Generator]
+    ) -> None:
+        n = team.n_agents
+        gens = list(generators) if share else [g for _ in range(n) for g in generators]
+        super().__init__(team.obs_dim + (n if share else 0), team.act_dim, hidden, gens)
+        self.team, self.share, self.n_seeds = team, share, len(generators)
+        self.register_buffer("agent_ids", torch.eye(n), persistent=False)
+        own = torch.arange(team.act_dim) < torch.tensor(team.act_dims).unsqueeze(-1)
+        self.register_buffer("own_entries", own.float(), persistent=False)
+
+    def forward_with(
+        self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor
+    ) -> torch.Tensor:
+        n = self.team.n_agents
+        if not self.team.homogeneous:
+            action = action * self.own_entries.reshape(n, *[1] * (action.dim() - 3), action.shape[-1])
+        if self.share:
+            ids = self.agent_ids.reshape(n, *[1] * (obs.dim() - 3), n).expand(*obs.shape[:-1], n)
+            return super().forward_with(params, torch.cat([obs, ids], dim=-1), action)
+        s = self.n_seeds
+
+        def members(x: torch.Tensor) -> torch.Tensor:  # [S, n, *lead, w] -> [n * S, *lead, w], agent-major
+            return x.movedim(1, 0).reshape(n * s, *x.shape[2:])
+
+        q = super().forward_with(params, members(obs), members(action))  # [groups, n * S, *lead]
+        return q.reshape(q.shape[0], n, s, *q.shape[2:]).transpose(1, 2)

@@ -1,0 +1,80 @@
+"""ISAC: independent SAC learners for a team, with every operator.
+
+Each agent's squashed Gaussian policy acts on its own observation (one shared actor with a one-hot agent id,
+or one per agent, as masac's) and learns its own twin soft critics Q_i(o_i, a_i) on its own observation and
+action, towards the team reward (nets.AgentCritic). An agent's log-probability sums its own action entries
+(padding left out). The temperature is one per seed for the team's agents (as BenchMARL's ISAC, one per
+group of agents), aiming at each agent's entropy -|A_i| on average over the agents in play. Everything else
+is SAC's (sac.py), for each agent at once; operators act per agent as in itd3 (team.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from viac_bench.api import AgentPlugin, Operator
+from viac_bench.multiagent import Team
+from viac_bench_agents.sac import SAC, SACConfig
+from viac_bench_agents.team import IndependentLearner, TeamConfig
+
+
+@dataclass(frozen=True)
+class ISACConfig(SACConfig, TeamConfig):
+    """SAC's hyperparameters (`target_entropy` None: minus each agent's own action entries), and `share`."""
+
+
+class ISAC(IndependentLearner, SAC):
+    """SAC with an actor and twin soft critics of its own for every agent of a team (the module docstring)."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: ISACConfig,
+        operator: Operator,
+        seed: int | list[int],
+        device: str = "cpu",
+        *,
+        team: Team,
+    ) -> None:
+        super().__init__(obs_dim, act_dim, config, operator, seed, device, team=team)
+        own = torch.arange(team.act_dim) < torch.tensor(team.act_dims).unsqueeze(-1)
+        self._own_entries = own.float().to(self.device)  # [n_agents, act_dim]
+        entropy = torch.tensor(team.act_dims, dtype=torch.float32).neg()
+        if config.target_entropy is not None:
+            entropy = torch.full_like(entropy, config.target_entropy)
+        self._agent_entropy = entropy.unsqueeze(-1).to(self.device)  # [n_agents, 1]: broadcasts over B
+        self.target_entropy = float(entropy.mean())  # the team's average, for reading
+
+    def _mean_log_std(
+        self, params: list[torch.Tensor], obs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.actor.forward_with(params, obs).chunk(2, dim=-1)
+        return self._team_layout(mean, obs), self._team_layout(log_std, obs)
+
+    def _sum_actions(self, x: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """Each agent's own entries: x [S, n, (N,) B, act_dim] -> [S, n, (N,) B] (acting's team layout
+        [S, *lead, n * act_dim] never asks for a log-probability)."""
+        if self.team.homogeneous:
+            return x.sum(-1)
+        return (x * self._own_entries.reshape(self.team.n_agents, *[1] * (x.dim() - 3), x.shape[-1])).sum(-1)
+
+    def _temperature_grad(self, logp: torch.Tensor) -> torch.Tensor:
+        """SAC's temperature loss -(log_alpha * (logp + H_i)) averaged over each seed's rows of agents in
+        play (logp [S, n, B]); sets log_alpha's gradient and returns the loss [S]."""
+        with torch.no_grad():
+            in_play = self._in_play
+            count = in_play.sum(dim=(-2, -1)).clamp(min=1.0)  # [S]
+            gap = ((logp + self._agent_entropy) * in_play).sum(dim=(-2, -1)) / count  # mean of logp + H_i
+            self.log_alpha.grad = -gap
+        return -(self.log_alpha.detach() * gap)
+
+
+PLUGIN = AgentPlugin(
+    "isac",
+    ISACConfig,
+    ISAC,
+    "ISAC: independent SAC learners, each agent's twin soft critics on its own observation and action",
+)
