@@ -67,6 +67,7 @@ from viac_bench.run.vector_envs import (
     info_of,
     make_env,
     make_envs,
+    team_of,
     transition_of,
 )
 
@@ -237,7 +238,7 @@ def _new(
     her_spec = her_.check_task(task, her)
     parsed = agentspec.parse(agent_spec)
     envs = [make_env(task, s, parsed.learns_team) for s in seeds]
-    team = getattr(envs[0], "team", None) if parsed.learns_team else None
+    team = team_of(envs[0])
     agent = parsed.build(*_dims(envs[0]), seeds if batched else seeds[0], device, team=team)
     replays = [_replay(task, env, s, agent, budget, her_spec) for env, s in zip(envs, seeds, strict=True)]
     return RunState(

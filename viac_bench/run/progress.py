@@ -261,7 +261,7 @@ def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int
 
     from viac_bench.buffer import ReplayBuffer
     from viac_bench.core import agentspec
-    from viac_bench.run.vector_envs import make_env
+    from viac_bench.run.vector_envs import make_env, team_of
 
     torch.set_num_threads(threads)
     groups = [job.specs if isinstance(job, RunGroup) else (job,) for job in jobs]
@@ -283,7 +283,7 @@ def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int
         obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
         assert obs_shape is not None and act_shape is not None  # flat Boxes (the task contract)
         obs_dim, act_dim = obs_shape[0], act_shape[0]
-        team = getattr(env, "team", None) if parsed.learns_team else None
+        team = team_of(env)
         env.close()
         seeds: int | list[int] = list(range(size)) if size > 1 else 0
         agent = parsed.build(obs_dim, act_dim, seeds, team=team)

@@ -20,6 +20,7 @@ import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from viac_bench.api import TaskSpec
+from viac_bench.multiagent import Team, TeamEnv
 
 #: A group's envs as one vector env: stepped in this process, or in worker processes.
 VectorEnvs = SyncVectorEnv | AsyncVectorEnv
@@ -31,6 +32,12 @@ def make_env(task: TaskSpec, seed: int, team: bool = False) -> gymnasium.Env:
     """The env a run of `task` steps: `task.make(seed)`, or with `team` (an agent that learns a multi-agent
     task's team, `AgentSpec.learns_team`) the task's `TeamEnv` (`task.make_team(seed)`)."""
     return task.make_team(seed) if team else task.make(seed)
+
+
+def team_of(env: gymnasium.Env) -> Team | None:
+    """The team a multi-agent task's `TeamEnv` lays out (what a team learner is built with, `team=`); None
+    for any other env."""
+    return env.team if isinstance(env, TeamEnv) else None
 
 
 def make_envs(
