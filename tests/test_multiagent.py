@@ -35,6 +35,14 @@ def test_every_registered_multiagent_task_conforms(task_id: str) -> None:
     check_multiagent_task(SPECS[task_id], seed=0, steps=50, compare=20)
 
 
+def test_the_multiagent_suites_comparison_is_the_team_learners_and_the_centralized_controller() -> None:
+    suite = registry.get_suite("multiagent")
+    assert suite.comparison("quick") == (
+        "matd3", "matd3+expectile", "matd3+bon:n=16", "masac", "itd3", "td3"
+    )  # fmt: skip
+    assert [agentspec.parse(a).learns_team for a in suite.comparison("smoke")] == [True] * 5 + [False]
+
+
 def test_the_multiagent_suite_has_the_promised_tasks() -> None:
     suite = registry.get_suite("multiagent")
     assert {t.upstream_id for t in suite.tasks} == {
@@ -449,6 +457,13 @@ def test_matd3_and_the_centralized_controller_run_a_multiagent_task_and_store_pe
             assert np.mean(per_agent.mean(axis=1)) == pytest.approx(r["return_mean"])
         else:
             assert r["agent_returns"] is None
+    # The leaderboard lists the centralized controller as its own agent, marked and explained.
+    board = cli("leaderboard", "--store", str(store), "--format", "markdown")
+    assert board.returncode == 0, board.stderr
+    rows = [line for line in board.stdout.splitlines() if line.startswith("| ")]
+    assert any("| td3:hidden=32x32 (centralized) |" in line for line in rows)
+    assert any("| matd3:hidden=32x32 |" in line for line in rows)
+    assert "(centralized): a single-agent algorithm as one controller of the whole team" in board.stdout
 
 
 def test_masacs_team_log_probability_counts_own_entries_of_agents_in_play() -> None:

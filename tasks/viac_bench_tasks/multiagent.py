@@ -85,6 +85,11 @@ TASKS = (
     _mpe("simple_reference", "mpe2.simple_reference_v3", -26.72),
 )
 
+COMPARISON = ("matd3", "matd3+expectile", "matd3+bon:n=16", "masac", "itd3", "td3")
+"""The suite's comparison: the team learners (matd3 and its value-improved variants; bon at n=16, since a
+team's joint action makes each of its n candidates a critic pass over the whole team), masac, the
+independent learners (itd3) and the centralized controller (td3) as the single-agent baseline."""
+
 SUITE = Suite(
     name="multiagent",
     description="PettingZoo multi-agent tasks (multiwalker, MPE spread, speaker-listener, reference)",
@@ -95,5 +100,6 @@ SUITE = Suite(
         "smoke": Budget(2_000, 1_000, 1, 2, learning_starts=500),
     },
     presets_source="chosen here: no standard single-controller budget exists for these tasks",
+    default_agents=COMPARISON,
     tags=frozenset({MULTIAGENT}),
 )

@@ -9,6 +9,7 @@ the tasks), columns the board's tasks, NaN a missing run.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -58,12 +59,30 @@ def label(run: RunRow) -> str:
     (``td3+expectile|her:final``), so runs with and without HER are different rows
     (`viac_bench.her.label_suffix`); last ``' (paper code)'`` when the agent is the variant of the paper's
     public code that an alias names (`viac_bench.core.agentspec.paper_code_alias`:
-    ``td3+bon:resample=true``)."""
+    ``td3+bon:resample=true``), or ``' (centralized)'`` for a single-agent algorithm on a multi-agent task:
+    the centralized controller, one policy for the whole team, its own row beside the team learners."""
     from viac_bench.her import label_suffix
 
     spec = agentspec.relabel(run.agent, run.config)
     note = agentspec.PAPER_CODE_NOTE if agentspec.paper_code_alias(spec) else ""
+    if _centralized(spec, run.task_id):
+        note += CENTRALIZED_NOTE
     return spec + label_suffix(run.config.get("her")) + note
+
+
+CENTRALIZED_NOTE = " (centralized)"
+
+
+@functools.lru_cache(maxsize=1024)
+def _centralized(spec: str, task_id: str) -> bool:
+    """A single-agent algorithm on a multi-agent task (so it ran as the centralized controller); False where
+    the task or the algorithm is not installed here."""
+    from viac_bench.core import registry
+
+    try:
+        return registry.get_task(task_id).multiagent and not agentspec.parse(spec).learns_team
+    except ViacError:
+        return False
 
 
 # --- tasks ----------------------------------------------------------------------------------------

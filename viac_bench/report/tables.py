@@ -106,6 +106,18 @@ def _paper_code_notes(board: Board) -> list[str]:
     ]
 
 
+def _centralized_notes(board: Board) -> list[str]:
+    """A note naming the rows marked ``(centralized)`` (`viac_bench.report.data.label`), if any."""
+    from viac_bench.report.data import CENTRALIZED_NOTE
+
+    if not any(CENTRALIZED_NOTE in a for a in board.agents):
+        return []
+    return [
+        f"{CENTRALIZED_NOTE.strip()}: a single-agent algorithm as one controller of the whole team "
+        "(observations and actions concatenated), the baseline beside the team learners."
+    ]
+
+
 def _aggregate_flag(board: Board, agent: str, rows_left_out: int = 0) -> str:
     parts = []
     missing = board.missing_tasks(agent)
@@ -136,7 +148,7 @@ def normalized_score(board: Board) -> Table:
         left_out = int(np.isfinite(m).any(axis=1).sum()) - ms.n
         results.append((a, ms, len(have), _aggregate_flag(board, a, left_out)))
     results.sort(key=lambda x: -x[1].mean if math.isfinite(x[1].mean) else math.inf)
-    t.notes += _paper_code_notes(board)
+    t.notes += _paper_code_notes(board) + _centralized_notes(board)
     for a, ms, ntasks, flag in results:
         t.rows.append(
             [
@@ -199,7 +211,7 @@ def final_performance(board: Board) -> Table:
     no_base = [a for a, b in board.baselines.items() if b is None and split_spec(a)[1]]
     if no_base:
         t.notes.append(f"No baseline in the store for: {', '.join(no_base)} (no test).")
-    t.notes += _paper_code_notes(board)
+    t.notes += _paper_code_notes(board) + _centralized_notes(board)
     return t
 
 
