@@ -15,7 +15,7 @@ evaluation ran (the updates it had had, of the updates made). Smoke test (proves
 `run --steps 4000 --eval-every 2000 --eval-episodes 1 --seeds 1 --learning-starts 1000 --store /tmp/s.db`.
 
 This is learning compute, not a timing: run it niced in the background. Timings of td7 against td3 are
-`benchmarks/td7_speed.py`, on an idle machine.
+`benchmarks/agent_speed.py`, on an idle machine.
 """
 
 from __future__ import annotations

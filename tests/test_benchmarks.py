@@ -87,10 +87,10 @@ def test_time_to_leaderboard_plans_each_setting_as_the_runner_does():
 TD7_SMALL = "td7:zs_dim=16,encoder_hidden=16,critic_hidden=16,actor_hidden=16,batch_size=32"
 
 
-def test_td7_speed_script_times_td7_beside_td3():
+def test_agent_speed_script_times_td7_beside_td3():
     """Pendulum's 200-step episodes: td7's updates at its episode ends (400, 600) fall inside the window."""
     proc = _run_benchmark(
-        "td7_speed.py",
+        "agent_speed.py",
         *("--steps", "600", "--learning-starts", "200", "--rounds", "1", "--tasks", "classic/Pendulum-v1"),
         *("--agents", "td3:hidden=16x16,batch_size=32", TD7_SMALL),
     )
@@ -98,6 +98,19 @@ def test_td7_speed_script_times_td7_beside_td3():
     rows = [line for line in proc.stdout.splitlines() if line.strip().startswith("classic/Pendulum-v1")]
     assert len(rows) == 2 and rows[0].rstrip().endswith("1.00x"), proc.stdout
     assert re.search(r"td7:\S+\s+\d+\.\d steps/s\s+\d+\.\d\dx", rows[1]), rows[1]
+
+
+def test_agent_speed_script_times_team_learners_beside_the_centralized_controller():
+    proc = _run_benchmark(
+        "agent_speed.py",
+        *("--steps", "300", "--learning-starts", "100", "--rounds", "1"),
+        *("--tasks", "pettingzoo/simple_spread-v1", "--agents", "td3:hidden=16x16,batch_size=32"),
+        *("matd3:hidden=16x16,batch_size=32,share=false", "itd3:hidden=16x16,batch_size=32"),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [line for line in proc.stdout.splitlines() if line.strip().startswith("pettingzoo/simple_spread")]
+    assert [row.split()[1].split(":")[0] for row in rows] == ["td3", "matd3", "itd3"], proc.stdout
+    assert all(re.search(r"\d+\.\d steps/s\s+\d+\.\d\dx", row) for row in rows), proc.stdout
 
 
 def test_td7_learning_script_runs_into_a_store_and_reports(tmp_path: Path):

@@ -1,18 +1,24 @@
-"""Training throughput of td7 against td3, side by side: env steps per second through the product's loop.
+"""Training throughput of agents side by side: env steps per second through the product's loop, as ratios
+to the first agent.
 
-    MUJOCO_GL=egl python benchmarks/td7_speed.py [--steps 6000] [--learning-starts 1000] [--rounds 3]
+    MUJOCO_GL=egl python benchmarks/agent_speed.py [--steps 6000] [--learning-starts 1000] [--rounds 3]
         [--threads 1] [--tasks mujoco/HalfCheetah-v1,dmc/cheetah-run-v1] [--agents td3 td7 td7+expectile]
+    # a team's learners against its centralized controller, three agents, parameter sharing on and off:
+    MUJOCO_GL=egl python benchmarks/agent_speed.py --tasks pettingzoo/simple_spread-v1 \
+        --agents td3 matd3:share=true matd3:share=false itd3
     # smoke test (proves it runs, measures nothing): --steps 2200 --rounds 1
 
 RUN IT ON AN IDLE MACHINE (benchmarks/throughput.py says why). Each timed run is a fresh spawned process
 (`throughput.in_processes`) running `viac_bench.run.loop.run_one`, timed between its TrainRecords at steps
 `--learning-starts` and `--steps` (`throughput.ours_single`); within a round the agents alternate, and the
-order rotates between rounds. td7 trains at the ends of its episodes (policy checkpoints): on these tasks'
-1000-step episodes, with `--learning-starts` and `--steps` multiples of 1000, its updates land inside the
-window all the same, as many as td3's (one per env step). Its LAP buffer searches a running sum over every
-stored row at each update, which a window of a few thousand rows hardly sees; at a million rows it costs
-more (benchmarks/results/td7_learning.md). Prints each run's steps/s, then per task the median over rounds
-of each agent and its ratio to the first agent (per round, median).
+order rotates between rounds. Every agent here makes one update per env step; a team learner steps the
+task's TeamEnv, the centralized controller (a single-agent algorithm) the same task's concatenated env.
+td7 trains at the ends of its episodes (policy checkpoints): on 1000-step episodes, with `--learning-starts`
+and `--steps` multiples of 1000, its updates land inside the window all the same, as many as td3's. Its LAP
+buffer searches a running sum over every stored row at each update, which a window of a few thousand rows
+hardly sees; at a million rows it costs more (benchmarks/results/td7_learning.md). Prints each run's
+steps/s, then per task the median over rounds of each agent and its ratio to the first agent (per round,
+median).
 """
 
 from __future__ import annotations
