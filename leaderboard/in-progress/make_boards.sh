@@ -18,3 +18,9 @@ run --suite sparse --tasks PointMaze_UMaze --preset quick --steps 30000 --eval-e
 run --suite sparse --tasks FetchPush --preset quick --steps 50000 --eval-every 5000 $COMMON --store $HERE/sparse/results.db
 # dmc-easy at its quick budget (all five tasks)
 run --suite dmc-easy --preset quick $COMMON --store $HERE/dmc-easy/results.db
+# multiagent at its quick budget, 3 seeds: the suite's comparison (matd3, matd3+expectile,
+# matd3+bon:n=16, masac, itd3 and the centralized td3); the MPE tasks (20k env steps) first, multiwalker's 100k
+# after them
+MA="--seeds 3 --vectorize-seeds 3 --workers 2 --torch-threads 1 --store $HERE/multiagent/results.db"
+run --suite multiagent --preset quick --tasks simple_spread simple_speaker_listener $MA
+run --suite multiagent --preset quick --tasks multiwalker $MA
