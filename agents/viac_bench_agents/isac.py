@@ -10,12 +10,12 @@ is SAC's (sac.py), for each agent at once; operators act per agent as in itd3 (t
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
 
-from viac_bench.api import AgentPlugin, Operator
-from viac_bench.multiagent import Team
+from viac_bench.api import AgentPlugin
 from viac_bench_agents.sac import SAC, SACConfig
 from viac_bench_agents.team import IndependentLearner, TeamConfig
 
@@ -28,25 +28,17 @@ class ISACConfig(SACConfig, TeamConfig):
 class ISAC(IndependentLearner, SAC):
     """SAC with an actor and twin soft critics of its own for every agent of a team (the module docstring)."""
 
-    def __init__(
-        self,
-        obs_dim: int,
-        act_dim: int,
-        config: ISACConfig,
-        operator: Operator,
-        seed: int | list[int],
-        device: str = "cpu",
-        *,
-        team: Team,
-    ) -> None:
-        super().__init__(obs_dim, act_dim, config, operator, seed, device, team=team)
-        own = torch.arange(team.act_dim) < torch.tensor(team.act_dims).unsqueeze(-1)
-        self._own_entries = own.float().to(self.device)  # [n_agents, act_dim]
-        entropy = torch.tensor(team.act_dims, dtype=torch.float32).neg()
-        if config.target_entropy is not None:
-            entropy = torch.full_like(entropy, config.target_entropy)
-        self._agent_entropy = entropy.unsqueeze(-1).to(self.device)  # [n_agents, 1]: broadcasts over B
-        self.target_entropy = float(entropy.mean())  # the team's average, for reading
+    def _default_target_entropy(self) -> float:
+        return float(self._agent_entropy.mean())  # the agents' average, for reading
+
+    @functools.cached_property
+    def _agent_entropy(self) -> torch.Tensor:
+        """[n_agents, 1] (broadcasts over the batch): each agent's target entropy, -|A_i|, or the config's
+        `target_entropy` for every agent."""
+        given = self.config.target_entropy
+        sizes = torch.tensor(self.team.act_dims, dtype=torch.float32)
+        entropy = sizes.neg() if given is None else torch.full_like(sizes, given)
+        return entropy.unsqueeze(-1).to(self.device)
 
     def _mean_log_std(
         self, params: list[torch.Tensor], obs: torch.Tensor

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import torch
 
-from viac_bench.api import AgentPlugin, Operator
-from viac_bench.multiagent import Team, split_team_obs
+from viac_bench.api import AgentPlugin
+from viac_bench.multiagent import split_team_obs
 from viac_bench_agents.sac import SAC, SACConfig
 from viac_bench_agents.team import TeamConfig, TeamLearner
 
@@ -30,23 +30,8 @@ class MASACConfig(SACConfig, TeamConfig):
 class MASAC(TeamLearner, SAC):
     """SAC with decentralized actors and centralized twin soft critics over a team (the module docstring)."""
 
-    def __init__(
-        self,
-        obs_dim: int,
-        act_dim: int,
-        config: MASACConfig,
-        operator: Operator,
-        seed: int | list[int],
-        device: str = "cpu",
-        *,
-        team: Team,
-    ) -> None:
-        super().__init__(obs_dim, act_dim, config, operator, seed, device, team=team)
-        if config.target_entropy is None:
-            self.target_entropy = -float(team.joint_act_dim)
-        # 1.0 at each agent's own action entries of its row, 0.0 at the padding: [n_agents, act_dim]
-        own = torch.arange(team.act_dim) < torch.tensor(team.act_dims).unsqueeze(-1)
-        self._own_entries = own.float().to(self.device)
+    def _default_target_entropy(self) -> float:
+        return -float(self.team.joint_act_dim)
 
     def _mean_log_std(
         self, params: list[torch.Tensor], obs: torch.Tensor

@@ -197,6 +197,11 @@ class JointCritic(TwinCritic):
         return super().forward_with(params, joint_obs, _joint(team, acts, team.joint_action))
 
 
+def own_action_entries(team: Team) -> torch.Tensor:
+    """[n_agents, act_dim]: 1.0 at each agent's own entries of its action row, 0.0 at the padding."""
+    return (torch.arange(team.act_dim) < torch.tensor(team.act_dims).unsqueeze(-1)).float()
+
+
 def _joint(team: Team, rows: torch.Tensor, gather: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
     """Rows [..., n_agents, width] as the joint vector: concatenated (no padding to drop: a homogeneous
     team), else `gather` (Team.joint_obs or joint_action) picks each agent's own entries."""
@@ -225,8 +230,7 @@ class AgentCritic(TwinCritic):
         super().__init__(team.obs_dim + (n if share else 0), team.act_dim, hidden, gens)
         self.team, self.share, self.n_seeds = team, share, len(generators)
         self.register_buffer("agent_ids", torch.eye(n), persistent=False)
-        own = torch.arange(team.act_dim) < torch.tensor(team.act_dims).unsqueeze(-1)
-        self.register_buffer("own_entries", own.float(), persistent=False)
+        self.register_buffer("own_entries", own_action_entries(team), persistent=False)
 
     def forward_with(
         self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor

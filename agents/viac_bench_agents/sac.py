@@ -70,10 +70,15 @@ class SAC(OffPolicyLearner[SACConfig]):
         self.log_alpha = torch.full(
             (self.seed_axis.size,), math.log(config.alpha_init), device=self.device, requires_grad=True
         )
-        self.target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
+        given = config.target_entropy
+        self.target_entropy = self._default_target_entropy() if given is None else given
         self.alpha_opt = adam([self.log_alpha], config.lr)
         self.alpha = self.log_alpha.detach().exp()  # the temperature this update uses (before its own step)
         operator.setup(self)
+
+    def _default_target_entropy(self) -> float:
+        """The temperature's target where the config gives none: -|A| (masac: the team's action entries)."""
+        return -float(self.act_dim)
 
     # --- the policy ------------------------------------------------------------------------------
     def _gaussian(self, params: list[torch.Tensor], obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

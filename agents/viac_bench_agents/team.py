@@ -31,7 +31,7 @@ import torch
 from viac_bench.api import Operator, UsageError
 from viac_bench.buffer import Batch
 from viac_bench.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
-from viac_bench_agents.nets import AgentCritic, JointCritic, TeamActor, TwinCritic
+from viac_bench_agents.nets import AgentCritic, JointCritic, TeamActor, TwinCritic, own_action_entries
 from viac_bench_agents.seeds import SeedAxis
 
 
@@ -54,6 +54,7 @@ class TeamLearner:
     team: Team
     share: bool
     config: Any
+    device: torch.device
 
     def __init__(
         self,
@@ -80,6 +81,7 @@ class TeamLearner:
                 f"{team.obs_dims} and {team.act_dims}: use share=false"
             )
         super().__init__(obs_dim, act_dim, config, operator, seed, device)  # type: ignore[call-arg]
+        self._own_entries = own_action_entries(team).to(self.device)  # [n_agents, act_dim]
 
     def _make_actor(self, n_seeds: int, actor_out: int, gens: list[torch.Generator]) -> TeamActor:
         """Each agent's actor; `actor_out` is the team's width, n_agents x the agent's."""
