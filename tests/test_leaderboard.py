@@ -489,3 +489,38 @@ def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path
     # a --baseline spec given without the note finds the marked row
     assert load(tmp_path / "s.db", baseline="td3+bon:resample=true").baselines["td3"] == marked
     assert f"| {marked} |" in render("markdown", tables, metadata(board), [])
+
+
+def test_a_paper_code_row_on_a_team_task_carries_both_notes(tmp_path: Path) -> None:
+    """The paper code's best-of-64 run as the centralized controller of a multi-agent task reads
+    `td3+bon:resample=true (paper code) (centralized)`, and the table notes explain both marks."""
+    from viac_bench.core import agentspec, registry
+    from viac_bench.run.plan import grid
+
+    suite = registry.get_suite("multiagent")
+    task = suite.task("simple_spread")
+    with Store(tmp_path / "s.db") as store:
+        for agent, final in (("td3", -30.0), ("vi-td3-bon", -20.0)):
+            (run,) = grid(
+                "multiagent", [task], [agentspec.parse(agent)], [0], lambda t: suite.presets["smoke"]
+            )
+            store.upsert_run(
+                key=run.key,
+                suite="multiagent",
+                task_id=task.id,
+                task_version=1,
+                agent=run.agent,
+                config=run.config,
+                seed=0,
+                budget=BUDGET,
+            )
+            store.mark_running(run.key)
+            store.finish_run(run.key, "completed")
+            evaluate_all(store, run.key, [final], [1000])
+    marked = "td3+bon:resample=true (paper code) (centralized)"
+    board = load(tmp_path / "s.db")
+    assert board.agents == ["td3 (centralized)", marked]
+    notes = table(build_tables(board), "final").notes
+    (paper,) = [n for n in notes if n.startswith("(paper code)")]
+    assert "td3+bon:resample=true = vi-td3-bon" in paper
+    assert any(n.startswith("(centralized)") for n in notes)
