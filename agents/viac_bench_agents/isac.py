@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import torch
 
 from viac_bench.api import AgentPlugin
+from viac_bench_agents import nets
 from viac_bench_agents.sac import SAC, SACConfig
-from viac_bench_agents.team import IndependentLearner, TeamConfig
+from viac_bench_agents.team import IndependentLearner, TeamConfig, masked_mean
 
 
 @dataclass(frozen=True)
@@ -51,15 +52,13 @@ class ISAC(IndependentLearner, SAC):
         [S, *lead, n * act_dim] never asks for a log-probability)."""
         if self.team.homogeneous:
             return x.sum(-1)
-        return (x * self._own_entries.reshape(self.team.n_agents, *[1] * (x.dim() - 3), x.shape[-1])).sum(-1)
+        return (x * nets.per_agent(self._own_entries, x)).sum(-1)
 
     def _temperature_grad(self, logp: torch.Tensor) -> torch.Tensor:
         """SAC's temperature loss -(log_alpha * (logp + H_i)) averaged over each seed's rows of agents in
         play (logp [S, n, B]); sets log_alpha's gradient and returns the loss [S]."""
         with torch.no_grad():
-            in_play = self._in_play
-            count = in_play.sum(dim=(-2, -1)).clamp(min=1.0)  # [S]
-            gap = ((logp + self._agent_entropy) * in_play).sum(dim=(-2, -1)) / count  # mean of logp + H_i
+            gap = masked_mean(logp + self._agent_entropy, self._in_play, dim=(-2, -1))  # [S]: mean logp + H_i
             self.log_alpha.grad = -gap
         return -(self.log_alpha.detach() * gap)
 

@@ -202,6 +202,12 @@ def own_action_entries(team: Team) -> torch.Tensor:
     return (torch.arange(team.act_dim) < torch.tensor(team.act_dims).unsqueeze(-1)).float()
 
 
+def per_agent(rows: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """Per-agent rows [n_agents, w] shaped to broadcast against a tensor laid out agent-leading, like
+    [S, n_agents, *lead, w'] (any number of lead axes, such as best-of-n's candidates)."""
+    return rows.reshape(rows.shape[0], *[1] * (like.dim() - 3), rows.shape[-1])
+
+
 def _joint(team: Team, rows: torch.Tensor, gather: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
     """Rows [..., n_agents, width] as the joint vector: concatenated (no padding to drop: a homogeneous
     team), else `gather` (Team.joint_obs or joint_action) picks each agent's own entries."""
@@ -237,9 +243,9 @@ class AgentCritic(TwinCritic):
     ) -> torch.Tensor:
         n = self.team.n_agents
         if not self.team.homogeneous:
-            action = action * self.own_entries.reshape(n, *[1] * (action.dim() - 3), action.shape[-1])
+            action = action * per_agent(self.own_entries, action)
         if self.share:
-            ids = self.agent_ids.reshape(n, *[1] * (obs.dim() - 3), n).expand(*obs.shape[:-1], n)
+            ids = per_agent(self.agent_ids, obs).expand(*obs.shape[:-1], n)
             return super().forward_with(params, torch.cat([obs, ids], dim=-1), action)
         s = self.n_seeds
 

@@ -35,6 +35,11 @@ from viac_bench_agents.nets import AgentCritic, JointCritic, TeamActor, TwinCrit
 from viac_bench_agents.seeds import SeedAxis
 
 
+def masked_mean(x: torch.Tensor, mask: torch.Tensor, dim: int | tuple[int, ...]) -> torch.Tensor:
+    """The mean of x over `dim` where mask is 1 (agents in play), 0 where none is."""
+    return (x * mask).sum(dim) / mask.sum(dim).clamp(min=1.0)
+
+
 @dataclass(frozen=True)
 class TeamConfig:
     """The option every team learner adds to its algorithm's config."""
@@ -141,8 +146,7 @@ class IndependentLearner(TeamLearner):
         return td_error * self._in_play  # [2, S, n, B]: an agent out of play at s contributes no error
 
     def _batch_mean(self, x: torch.Tensor) -> torch.Tensor:
-        in_play = self._in_play
-        return ((x * in_play).sum(-1) / in_play.sum(-1).clamp(min=1.0)).sum(-1)  # [S, n, B] -> [S]
+        return masked_mean(x, self._in_play, dim=-1).sum(-1)  # [S, n, B] -> [S]
 
     @torch.no_grad()
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
@@ -151,5 +155,5 @@ class IndependentLearner(TeamLearner):
         o, a = axis.tensor(obs), axis.tensor(action)
         rows, in_play = self._agent_rows(axis.lead(o))
         q = self.critic(rows, self._action_rows(axis.lead(a))).min(dim=0).values  # [S, n, M]
-        q = (q * in_play).sum(1) / in_play.sum(1).clamp(min=1.0)
+        q = masked_mean(q, in_play, dim=1)
         return axis.numpy(q.reshape(o.shape[:-1]))
