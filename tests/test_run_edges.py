@@ -17,7 +17,7 @@ from viac_bench.api import Budget
 from viac_bench.core import agentspec, registry
 from viac_bench.run.events import EvalRecord, Evaluated, Finished, Started, Trained, TrainRecord
 from viac_bench.run.plan import grid
-from viac_bench.run.progress import LONG_PLAN_LEVERS, PlainReporter, eta_text, fmt_duration
+from viac_bench.run.progress import LONG_PLAN_LEVERS, PlainReporter, eta_text, fmt_duration, long_plan_levers
 
 # --- learning_starts >= steps ----------------------------------------------------------------------------
 
@@ -95,6 +95,18 @@ def test_a_plan_longer_than_a_day_says_so_and_names_the_levers() -> None:
         assert lever in long and lever in LONG_PLAN_LEVERS
 
 
+def test_the_levers_leave_out_what_the_plan_already_does() -> None:
+    """A long plan already at the quick preset, seeds batched, is told of smoke and Ray, not of quick and
+    batching; at smoke (or under --steps) of --steps; on Ray of more nodes."""
+    quick = long_plan_levers(["smoke"], batched=True, executor="local")
+    assert quick == "fewer steps with --preset smoke, more machines with --executor ray"
+    assert long_plan_levers([], batched=False, executor="ray") == (
+        "fewer steps with --steps N, seeds batched in one process with --vectorize-seeds S, "
+        "more nodes in the Ray cluster"
+    )
+    assert eta_text(2 * 86400, quick).endswith(f"more than a day: {quick}")
+
+
 def test_the_plan_line_of_a_months_long_plan(tmp_path: Path) -> None:
     """The paper's DMC budget for one task (3M steps x 5 agents x 20 seeds): the real plan line, probe and
     all; the run is stopped as soon as the line is out."""
@@ -115,7 +127,10 @@ def test_the_plan_line_of_a_months_long_plan(tmp_path: Path) -> None:
     assert line.startswith("plan: 100 runs"), line
     eta = line.split("; ETA ", 1)[1]
     assert " d" in eta.split("(timing probe)")[0], eta  # days, not thousands of hours
-    assert eta.rstrip().endswith(f"more than a day: {LONG_PLAN_LEVERS}"), eta
+    # the seeds are batched by default (`--vectorize-seeds auto`), so batching is not offered as a lever
+    assert " seeds on " in line, line
+    levers = long_plan_levers(["quick", "smoke"], batched=True, executor="local")
+    assert eta.rstrip().endswith(f"more than a day: {levers}"), eta
 
 
 # --- progress lines --------------------------------------------------------------------------------------

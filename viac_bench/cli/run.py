@@ -28,7 +28,7 @@ from viac_bench.run import allocator, devices, experiment, tracking
 from viac_bench.run.driver import drive
 from viac_bench.run.executors import EXECUTORS
 from viac_bench.run.plan import RunOptions, grid, group_seeds, members, seed_bucket
-from viac_bench.run.progress import make_reporter, probe_eta
+from viac_bench.run.progress import SHORT_PRESETS, long_plan_levers, make_reporter, probe_eta
 from viac_bench.run.tracking import TRACKERS
 
 #: The largest count or seed a run takes: SQLite stores integers in 64 bits.
@@ -212,6 +212,16 @@ def check_learning_starts(plan: Plan) -> None:
             )
 
 
+def _levers(plan: Plan, batched: bool, executor: str) -> str:
+    """What would shorten this plan (`long_plan_levers`): the suite's presets shorter than the one it runs
+    (none where --steps sets the budget), batching and Ray where not already in use."""
+    shorter: list[str] = []
+    if "steps" not in plan.overrides:
+        after = SHORT_PRESETS.index(plan.preset) + 1 if plan.preset in SHORT_PRESETS else 0
+        shorter = [p for p in SHORT_PRESETS[after:] if p in plan.suite.presets]
+    return long_plan_levers(shorter, batched, executor)
+
+
 def _executor_class(args: argparse.Namespace) -> Any:
     """The class `--executor` names, with its own flags checked (before anything is stored)."""
     name = args.executor
@@ -356,7 +366,9 @@ def _run(args: argparse.Namespace) -> int:
         if cluster:
             print(cluster, flush=True)
         total_steps = sum(s.budget.steps for s in specs)
-        eta = probe_eta(jobs, workers, threads) if jobs and not args.no_probe else None
+        eta = None
+        if jobs and not args.no_probe:
+            eta = probe_eta(jobs, workers, threads, _levers(plan, vectorize > 1, args.executor))
         print(
             f"plan: {len(specs)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
             f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "

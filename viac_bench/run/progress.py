@@ -216,10 +216,29 @@ def make_reporter(
 
 #: Past this, the plan line says the plan is long and names what shortens it.
 LONG_PLAN_S = 86_400.0
-LONG_PLAN_LEVERS = (
-    "fewer steps with --preset quick (or smoke), seeds batched in one process with --vectorize-seeds S, "
-    "more machines with --executor ray"
-)
+
+#: The presets shorter than a suite's full budget, shortest last.
+SHORT_PRESETS = ("quick", "smoke")
+
+
+def long_plan_levers(shorter_presets: Sequence[str], batched: bool, executor: str) -> str:
+    """What would shorten a long plan, leaving out what it already does: a shorter preset where the suite
+    has one (else fewer steps by --steps), seeds batched unless they are, more machines unless on Ray."""
+    if shorter_presets:
+        first, *rest = shorter_presets
+        levers = [f"fewer steps with --preset {first}" + (f" (or {', '.join(rest)})" if rest else "")]
+    else:
+        levers = ["fewer steps with --steps N"]
+    if not batched:
+        levers.append("seeds batched in one process with --vectorize-seeds S")
+    levers.append(
+        "more nodes in the Ray cluster" if executor == "ray" else "more machines with --executor ray"
+    )
+    return ", ".join(levers)
+
+
+#: The levers of a plan that uses none of them (the suite's full preset, one seed a process, local).
+LONG_PLAN_LEVERS = long_plan_levers(SHORT_PRESETS, batched=False, executor="local")
 
 
 def fmt_duration(seconds: float) -> str:
@@ -236,17 +255,19 @@ def fmt_duration(seconds: float) -> str:
     return f"~{days} d" + (f" {hours} h" if hours else "")
 
 
-def eta_text(seconds: float) -> str:
-    """The plan line's ETA; a plan longer than a day says so and names the levers."""
+def eta_text(seconds: float, levers: str = LONG_PLAN_LEVERS) -> str:
+    """The plan line's ETA; a plan longer than a day says so and names the levers (`long_plan_levers`)."""
     text = fmt_duration(seconds) + " (timing probe)"
     if seconds >= LONG_PLAN_S:
-        text += f"; more than a day: {LONG_PLAN_LEVERS}"
+        text += f"; more than a day: {levers}"
     return text
 
 
-def probe_eta(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int) -> str:
+def probe_eta(
+    jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int, levers: str = LONG_PLAN_LEVERS
+) -> str:
     """`eta_text` of `probe_seconds`."""
-    return eta_text(probe_seconds(jobs, workers, threads))
+    return eta_text(probe_seconds(jobs, workers, threads), levers)
 
 
 def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int) -> float:
