@@ -442,29 +442,23 @@ def test_bon_runs_stored_under_the_old_bf16_default_keep_their_meaning(tmp_path:
     assert record(final, agent="td3+bon")["mean"] == pytest.approx(-200.0)
 
 
-def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path) -> None:
-    """Runs of the paper code's best-of-64 (`vi-td3-bon`, which `dmc`'s paper preset runs) reach the board as
-    `td3+bon:resample=true (paper code)`, are tested against `td3` like any bon row, and tables 1 and 2 name
-    the alias; the definition's `td3+bon` is not marked."""
+def store_planned(path: Path, suite_name: str, task_name: str, finals: dict[str, list[float]]) -> None:
+    """Completed runs as `viac-bench run` plans them (key and config by `grid`, so aliases are expanded):
+    for each agent spec, one run per seed with one evaluation returning `finals[agent][seed]`."""
     from viac_bench.core import agentspec, registry
     from viac_bench.run.plan import grid
 
-    suite = registry.get_suite("dmc")
-    task = suite.task("cheetah-run")
-    finals = {
-        "td3": [100.0, 110.0, 120.0],
-        "vi-td3-bon": [300.0, 310.0, 320.0],
-        "td3+bon": [200.0, 200.0, 210.0],
-    }
-    with Store(tmp_path / "s.db") as store:
+    suite = registry.get_suite(suite_name)
+    task = suite.task(task_name)
+    with Store(path) as store:
         for agent, scores in finals.items():
             for seed, final in enumerate(scores):
                 (run,) = grid(
-                    "dmc", [task], [agentspec.parse(agent)], [seed], lambda t: suite.presets["smoke"]
+                    suite_name, [task], [agentspec.parse(agent)], [seed], lambda t: suite.presets["smoke"]
                 )
                 store.upsert_run(
                     key=run.key,
-                    suite="dmc",
+                    suite=suite_name,
                     task_id=task.id,
                     task_version=1,
                     agent=run.agent,
@@ -475,6 +469,18 @@ def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path
                 store.mark_running(run.key)
                 store.finish_run(run.key, "completed")
                 evaluate_all(store, run.key, [final], [1000])
+
+
+def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path) -> None:
+    """Runs of the paper code's best-of-64 (`vi-td3-bon`, which `dmc`'s paper preset runs) reach the board as
+    `td3+bon:resample=true (paper code)`, are tested against `td3` like any bon row, and tables 1 and 2 name
+    the alias; the definition's `td3+bon` is not marked."""
+    finals = {
+        "td3": [100.0, 110.0, 120.0],
+        "vi-td3-bon": [300.0, 310.0, 320.0],
+        "td3+bon": [200.0, 200.0, 210.0],
+    }
+    store_planned(tmp_path / "s.db", "dmc", "cheetah-run", finals)
     marked = "td3+bon:resample=true (paper code)"
     board = load(tmp_path / "s.db")
     assert board.agents == ["td3", "td3+bon", marked]
@@ -494,29 +500,7 @@ def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path
 def test_a_paper_code_row_on_a_team_task_carries_both_notes(tmp_path: Path) -> None:
     """The paper code's best-of-64 run as the centralized controller of a multi-agent task reads
     `td3+bon:resample=true (paper code) (centralized)`, and the table notes explain both marks."""
-    from viac_bench.core import agentspec, registry
-    from viac_bench.run.plan import grid
-
-    suite = registry.get_suite("multiagent")
-    task = suite.task("simple_spread")
-    with Store(tmp_path / "s.db") as store:
-        for agent, final in (("td3", -30.0), ("vi-td3-bon", -20.0)):
-            (run,) = grid(
-                "multiagent", [task], [agentspec.parse(agent)], [0], lambda t: suite.presets["smoke"]
-            )
-            store.upsert_run(
-                key=run.key,
-                suite="multiagent",
-                task_id=task.id,
-                task_version=1,
-                agent=run.agent,
-                config=run.config,
-                seed=0,
-                budget=BUDGET,
-            )
-            store.mark_running(run.key)
-            store.finish_run(run.key, "completed")
-            evaluate_all(store, run.key, [final], [1000])
+    store_planned(tmp_path / "s.db", "multiagent", "simple_spread", {"td3": [-30.0], "vi-td3-bon": [-20.0]})
     marked = "td3+bon:resample=true (paper code) (centralized)"
     board = load(tmp_path / "s.db")
     assert board.agents == ["td3 (centralized)", marked]
