@@ -94,14 +94,12 @@ def _final_caption(board: Board) -> str:
 def _paper_code_notes(board: Board) -> list[str]:
     """A note naming the rows marked ``(paper code)`` (`viac_bench.report.data.label`), if any."""
     from viac_bench.core.agentspec import PAPER_CODE_NOTE, paper_code_alias
-    from viac_bench.report.data import CENTRALIZED_NOTE
 
     marked = [a for a in board.agents if PAPER_CODE_NOTE in a]
     if not marked:
         return []
-    # the spec without its marks (a centralized controller's follows the paper code's) and without |her
-    bare = (a.replace(PAPER_CODE_NOTE, "").replace(CENTRALIZED_NOTE, "") for a in marked)
-    specs = sorted({a.partition("|")[0] for a in bare})
+    # the spec alone: a label's notes follow a space (as `split_spec` reads them), its |her the spec
+    specs = sorted({a.partition(" ")[0].partition("|")[0] for a in marked})
     names = ", ".join(f"{spec} = {paper_code_alias(spec)}" for spec in specs)
     return [
         f"{PAPER_CODE_NOTE.strip()}: the variant the paper's public code runs where it differs from the "
