@@ -56,7 +56,16 @@ def evaluate_all(store: Store, key: str, returns: list[float], lengths: list[int
         store.add_evaluation(key, step=step, updates=step, wall_s=wall, returns=returns, lengths=lengths)
 
 
-def declare(store: Store, suite: str, task: str, agent: str, seed: int, status: str = "completed") -> str:
+def declare(
+    store: Store,
+    suite: str,
+    task: str,
+    agent: str,
+    seed: int,
+    status: str = "completed",
+    **recorded: object,
+) -> str:
+    """A run of `status` whose provenance is this machine's, plus the `recorded` fields."""
     key = f"{suite}|{task}|{agent}|{seed}"
     store.upsert_run(
         key=key,
@@ -67,7 +76,7 @@ def declare(store: Store, suite: str, task: str, agent: str, seed: int, status: 
         config={},
         seed=seed,
         budget=BUDGET,
-        provenance=provenance(),
+        provenance={**provenance(), **recorded},
     )
     store.mark_running(key)
     store.finish_run(key, status)
@@ -177,6 +186,20 @@ def test_aggregates_bias_compute_and_sweeps(classic_store: Path) -> None:
     sweep = table(tables, "sweeps")
     assert [r["value"] for r in sweep.records] == ["4", "64"]
     assert table(tables, "success").notes == ["No task in this selection defines success."]
+
+
+def test_the_compute_table_names_how_many_seeds_shared_each_runs_process(tmp_path: Path) -> None:
+    """A batched run's wall time is its process's, spent on every seed of it: table 6 says how many."""
+    with Store(tmp_path / "s.db") as store:
+        for seed, n in enumerate([2, 2, 1]):  # seeds 0 and 1 batched together, seed 2 alone
+            evaluate_all(store, declare(store, "classic", P, "td3", seed, seeds_batched=n), [-9.0], [200])
+        for seed in range(3):  # stored before the runner recorded it
+            evaluate_all(store, declare(store, "classic", P, "sac", seed), [-9.0], [200])
+    cost = table(build_tables(load(tmp_path / "s.db")), "compute")
+    assert record(cost, agent="td3")["seeds_per_process"] == "1, 2"
+    assert record(cost, agent="sac")["seeds_per_process"] == "?"
+    column = cost.columns.index("seeds / process")
+    assert {r[0].text: r[column].text for r in cost.rows} == {"td3": "1, 2", "sac": "?"}
 
 
 def test_success_rate_and_area_under_the_success_curve(tmp_path: Path) -> None:

@@ -518,14 +518,31 @@ _COSTS: dict[str, Callable[[Run], float]] = {
 }
 
 
+def _seeds_per_process(runs: list[Run]) -> str:
+    """The distinct numbers of seeds that shared a process with these runs (provenance `seeds_batched`),
+    ascending, as text ("3", "1, 2"); "?" for runs stored before the runner recorded it."""
+    found = {(r.row.provenance or {}).get("seeds_batched") for r in runs}
+    return ", ".join("?" if n is None else str(n) for n in sorted(found, key=lambda n: (n is None, n or 0)))
+
+
 def compute_cost(board: Board) -> Table:
     t = Table(
         "compute",
         "6. Compute cost",
         "Gradient updates and wall-clock seconds per 1000 env steps at each run's last evaluation, mean over "
         "the agent's runs. Relative: per task, the agent's mean over its baseline's, averaged over shared "
-        "tasks. Wall time depends on the host (see the hosts above).",
-        ["agent", "updates / 1k steps", "wall s / 1k steps", "baseline", "updates (rel.)", "wall (rel.)"],
+        "tasks. Wall time depends on the host (see the hosts above) and on how many seeds shared the run's "
+        "process (seeds / process: a run trained with others on a seed axis, `--vectorize-seeds`, reports "
+        "its process's wall time, spent on all of them; ? for runs stored before it was recorded).",
+        [
+            "agent",
+            "updates / 1k steps",
+            "wall s / 1k steps",
+            "seeds / process",
+            "baseline",
+            "updates (rel.)",
+            "wall (rel.)",
+        ],
     )
     mats = {(a, k): board.matrix(a, f) for a in board.agents for k, f in _COSTS.items()}
 
@@ -544,11 +561,13 @@ def compute_cost(board: Board) -> Table:
         base = board.baselines[a]
         vals = {k: stats.mean_sem(mats[a, k].ravel()).mean for k in _COSTS}
         rel = {k: relative(a, base, k) for k in _COSTS}
+        batched = _seeds_per_process([r for r in board.runs if r.agent == a])
         t.rows.append(
             [
                 Cell(a),
                 Cell(num(vals["updates"], 1)),
                 Cell(num(vals["wall_s"], 2)),
+                Cell(batched),
                 Cell(base or DASH),
                 Cell(num(rel["updates"], 2) + ("\u00d7" if math.isfinite(rel["updates"]) else "")),
                 Cell(num(rel["wall_s"], 2) + ("\u00d7" if math.isfinite(rel["wall_s"]) else "")),
@@ -559,6 +578,7 @@ def compute_cost(board: Board) -> Table:
                 "agent": a,
                 "updates_per_1k": _r(vals["updates"]),
                 "wall_s_per_1k": _r(vals["wall_s"]),
+                "seeds_per_process": batched,
                 "baseline": base,
                 "updates_rel": _r(rel["updates"]),
                 "wall_s_rel": _r(rel["wall_s"]),
