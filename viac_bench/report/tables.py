@@ -522,7 +522,8 @@ def _seeds_per_process(runs: list[Run]) -> str:
     """The distinct numbers of seeds that shared a process with these runs (provenance `seeds_batched`),
     ascending, as text ("3", "1, 2"); "?" for runs stored before the runner recorded it."""
     found = {(r.row.provenance or {}).get("seeds_batched") for r in runs}
-    return ", ".join("?" if n is None else str(n) for n in sorted(found, key=lambda n: (n is None, n or 0)))
+    known = [str(n) for n in sorted(n for n in found if n is not None)]
+    return ", ".join(known + (["?"] if None in found else []))
 
 
 def compute_cost(board: Board) -> Table:
