@@ -16,8 +16,7 @@ run() { echo "=== $(date -Is) $*"; nice -n 19 $V run "$@"; echo "=== $(date -Is)
 run --suite sparse --tasks FetchReach --preset quick --steps 10000 --eval-every 1000 $COMMON --store $HERE/sparse/results.db
 run --suite sparse --tasks PointMaze_UMaze --preset quick --steps 30000 --eval-every 2500 $COMMON --store $HERE/sparse/results.db
 run --suite sparse --tasks FetchPush --preset quick --steps 50000 --eval-every 5000 $COMMON --store $HERE/sparse/results.db
-# dmc-easy at its quick budget (all five tasks)
-run --suite dmc-easy --preset quick $COMMON --store $HERE/dmc-easy/results.db
+# dmc-easy, the two DMC tasks and metaworld are not here: their ETAs (README.md) do not fit the plan.
 # multiagent at its quick budget, 3 seeds: the suite's comparison (matd3, matd3+expectile,
 # matd3+bon:n=16, masac, itd3 and the centralized td3); the MPE tasks (20k env steps) first, multiwalker's 100k
 # after them
