@@ -23,8 +23,9 @@ run --suite multiagent --preset quick --tasks multiwalker --agents matd3 matd3+e
 run --suite multiagent --preset quick --tasks multiwalker --agents td3 masac itd3 matd3+bon:n=16 \
     --vectorize-seeds 1 $MA
 # sparse, HER future:k=4 (the suite's default): FetchReach at 10k env steps (its quick 5k leaves every agent
-# under 50% success), PointMaze_UMaze at 30k, FetchPush at 50k
+# under 50% success) and PointMaze_UMaze at 30k. FetchPush is not here: at 50k its best FetchReach agent
+# (td3+expectile) stayed at 0% success at every evaluation (README.md), and a budget where it could pass 50%
+# does not fit the plan.
 run --suite sparse --tasks FetchReach --preset quick --steps 10000 --eval-every 1000 $COMMON --store $HERE/sparse/results.db
 run --suite sparse --tasks PointMaze_UMaze --preset quick --steps 30000 --eval-every 2500 $COMMON --store $HERE/sparse/results.db
-run --suite sparse --tasks FetchPush --preset quick --steps 50000 --eval-every 5000 $COMMON --store $HERE/sparse/results.db
 # dmc-easy, the two DMC tasks and metaworld are not here: their ETAs (README.md) do not fit the plan.
