@@ -12,10 +12,11 @@ HERE=leaderboard/in-progress
 COMMON="--seeds 5 --vectorize-seeds 5 --workers 2 --torch-threads 1"
 run() { echo "=== $(date -Is) $*"; nice -n 19 $V run "$@"; echo "=== $(date -Is) exit $?"; }
 # multiagent: the campaign of its experiment file (quick budget, 3 seeds, the suite's comparison); the MPE
-# tasks (20k env steps) first, multiwalker's 100k after them. multiwalker's matd3 and matd3+expectile ran 3 seeds batched (each job about 2.7 h); its other
-# agents run one seed per process (30-100 min a job), so that a restart of the machine, whose checkpoints are
-# not committed, costs at most the jobs in flight. A seed's numbers do not depend on it: an agent's batched
-# seeds equal its seeds built alone (viac_bench.testing's seed-axis check).
+# tasks (20k env steps) first, multiwalker's 100k after them. multiwalker's matd3 and matd3+expectile ran
+# 3 seeds batched (each job about 2.7 h); its other agents run one seed per process (30-100 min a job), so
+# that a restart of the machine, whose checkpoints are not committed, costs at most the jobs in flight. A
+# seed's numbers do not depend on it: an agent's batched seeds equal its seeds built alone (viac_bench.testing's
+# seed-axis check).
 MA="--config $HERE/multiagent/experiment.toml --store $HERE/multiagent/results.db"
 run $MA --tasks simple_spread simple_speaker_listener
 run $MA --tasks multiwalker --agents matd3 matd3+expectile
