@@ -961,6 +961,21 @@ def test_names_with_dollars_render_in_plots_as_text(tmp_path: Path) -> None:
     assert plain("a$^$b") == "a\\$^\\$b"  # shown as written, never as math
 
 
+def test_step_ticks_are_short() -> None:
+    from viac_bench.report.plots import steps_label
+
+    assert [steps_label(x) for x in (0, 500, 2500, 20000, 12500, 100000, 3_000_000, 1_250_000)] == [
+        "0",
+        "500",
+        "2.5k",
+        "20k",
+        "12.5k",
+        "100k",
+        "3M",
+        "1.25M",
+    ]
+
+
 # --- the kill-at-random test --------------------------------------------------------------------------------
 
 FIXED_START = '''
