@@ -11,16 +11,7 @@ HERE=leaderboard/in-progress
 # (task, agent) in one process, 2 workers x 1 torch thread (this machine's 2 cores).
 COMMON="--seeds 5 --vectorize-seeds 5 --workers 2 --torch-threads 1"
 run() { echo "=== $(date -Is) $*"; nice -n 19 $V run "$@"; echo "=== $(date -Is) exit $?"; }
-# multiagent: the campaign of its experiment file (quick budget, 3 seeds, the suite's comparison); the MPE
-# tasks (20k env steps) first, multiwalker's 100k after them. multiwalker's matd3 and matd3+expectile ran
-# 3 seeds batched (each job about 2.7 h); its other agents run one seed per process (30-100 min a job), so
-# that a restart of the machine, whose checkpoints are not committed, costs at most the jobs in flight. A
-# seed's numbers do not depend on it: an agent's batched seeds equal its seeds built alone (viac_bench.testing's
-# seed-axis check).
-MA="--config $HERE/multiagent/experiment.toml --store $HERE/multiagent/results.db"
-run $MA --tasks simple_spread simple_speaker_listener
-run $MA --tasks multiwalker --agents matd3 matd3+expectile
-run $MA --tasks multiwalker --agents td3 masac itd3 matd3+bon:n=16 --vectorize-seeds 1
+# multiagent: complete, published in leaderboard/multiagent-quick/ (its README section has the commands).
 # sparse, HER future:k=4 (the suite's default): FetchReach at 10k env steps (its quick 5k leaves every agent
 # under 50% success) and PointMaze_UMaze at 30k. FetchPush is not here: at 50k its best FetchReach agent
 # (td3+expectile) stayed at 0% success at every evaluation (README.md), and a budget where it could pass 50%
