@@ -962,9 +962,10 @@ def test_names_with_dollars_render_in_plots_as_text(tmp_path: Path) -> None:
 
 
 def test_step_ticks_are_short() -> None:
-    from viac_bench.report.plots import steps_label
+    from viac_bench.report.plots import steps_formatter
 
-    assert [steps_label(x) for x in (0, 500, 2500, 20000, 12500, 100000, 3_000_000, 1_250_000)] == [
+    label = steps_formatter()
+    assert [label(x) for x in (0, 500, 2500, 20000, 12500, 100000, 3_000_000, 1_250_000)] == [
         "0",
         "500",
         "2.5k",

@@ -43,13 +43,13 @@ def plain(text: str) -> str:
     return text.replace("$", r"\$")
 
 
-def steps_label(x: float) -> str:
-    """An env-step count as an axis tick: 2500 -> "2.5k", 20000 -> "20k", 3000000 -> "3M"; full numbers
-    crowd one another on a task's x axis once they pass five digits."""
-    for scale, suffix in ((1e6, "M"), (1e3, "k")):
-        if abs(x) >= scale:
-            return f"{x / scale:.3g}{suffix}"
-    return f"{x:.3g}"
+def steps_formatter():
+    """Env-step ticks in engineering notation (2.5k, 20k, 3M): full numbers crowd one another on a task's x
+    axis once they pass five digits. matplotlib's own formatter, imported with matplotlib."""
+    _pyplot()
+    from matplotlib.ticker import EngFormatter
+
+    return EngFormatter(sep="")
 
 
 def _label(board: Board, agent: str) -> str:
@@ -85,7 +85,7 @@ def learning_curves(board: Board) -> bytes:
                 ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
         ax.set_title(plain(task), fontsize=9)
         ax.set_xlabel("env steps")
-        ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _pos: steps_label(x)))
+        ax.xaxis.set_major_formatter(steps_formatter())
         ax.set_ylabel("success rate" if metric == "success" else "return")
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
