@@ -89,6 +89,81 @@ def test_the_file_gives_what_the_flags_give_and_the_command_line_wins(tmp_path: 
     assert (off.force, off.keep_checkpoints, off.no_probe) == (False, False, False)
 
 
+def test_a_task_budget_sets_its_task_over_the_plan_wide_flags_and_runs_so(tmp_path: Path) -> None:
+    """One campaign, two budgets: `--task-budget` (or the file's [task-budget] table) sets one task's fields
+    over --steps and the preset; the other task keeps the plan-wide ones; the store holds each run's own."""
+    store = tmp_path / "r.db"
+    flags = (
+        "--suite classic --tasks Pendulum InvertedPendulum --agents td3 --seeds 1 --steps 300 "
+        "--learning-starts 100 --eval-every 150 --eval-episodes 1 --workers 1 --torch-threads 1 --no-probe "
+        f"--store {store}"
+    ).split()
+    budget = ["--task-budget", "InvertedPendulum:steps=200,eval-every=100,learning-starts=50"]
+    config = _write(
+        tmp_path,
+        TINY.replace('tasks = ["Pendulum"]', 'tasks = ["Pendulum", "InvertedPendulum"]')
+        + "[task-budget]\nInvertedPendulum = { steps = 200, eval-every = 100, learning-starts = 50 }\n",
+    )
+    as_table = _args("--config", str(config))
+    assert as_table.task_budget == ["InvertedPendulum:steps=200,eval-every=100,learning-starts=50"]
+    plan = make_plan(as_table)
+    pendulum, inverted = plan.tasks
+    assert (plan.budget_for(pendulum).steps, plan.budget_for(pendulum).eval_every) == (300, 150)
+    assert plan.budget_for(inverted).steps == 200 and plan.budget_for(inverted).learning_starts == 50
+    assert plan.budget_for(inverted).eval_episodes == 3  # the file's plan-wide value where the task sets none
+    over = make_plan(_args("--config", str(config), "--task-budget", "InvertedPendulum:steps=250"))
+    assert plan.budget_for(pendulum) == over.budget_for(pendulum)
+    assert (over.budget_for(inverted).steps, over.budget_for(inverted).eval_every) == (250, 150)
+
+    proc = cli("run", *flags, *budget)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "2 runs (2 tasks x 1 agents x 1 seeds, preset paper), 500 env steps" in proc.stdout
+    with Store(store) as s:
+        runs = {r.task_id: r for r in s.runs()}
+        steps = sorted((e["run_key"] == runs["classic/Pendulum-v1"].key, e["step"]) for e in s.evaluations())
+    assert runs["classic/Pendulum-v1"].budget["steps"] == 300
+    assert runs["classic/InvertedPendulum-v1"].budget | {"seeds": 0} == {
+        "steps": 200,
+        "eval_every": 100,
+        "eval_episodes": 1,
+        "seeds": 0,
+        "learning_starts": 50,
+    }
+    assert steps == [(False, 100), (False, 200), (True, 150), (True, 300)]
+    again = cli("run", *flags, *budget)  # the same campaign is done: both runs are skipped
+    assert again.returncode == 0 and "2 already complete, 0 to run" in again.stdout, again.stdout
+
+
+@pytest.mark.parametrize(
+    ("value", "needle"),
+    [
+        ("Pendulum", "--task-budget 'Pendulum': expected TASK:KEY=N[,KEY=N...], e.g. Pendulum:steps="),
+        ("Pendulum:stpes=5", "unknown key 'stpes'; valid: steps, eval-every, eval-episodes, learning-starts"),
+        ("Pendulum:steps=many", "--task-budget 'Pendulum:steps=many': steps must be an integer, got 'many'"),
+        ("Pendulum:steps=0", "steps must be > 0 and at most 2^63 - 1, got 0"),
+        ("Pendulum:learning-starts=-1", "learning-starts must be >= 0 and at most 2^63 - 1, got -1"),
+        ("Pendulum:steps=5,steps=6", "steps given twice"),
+        ("Hopper:steps=5", "unknown task 'Hopper'"),
+        (
+            "InvertedPendulum:steps=5",
+            "classic/InvertedPendulum-v1 is not one of the plan's tasks (classic/Pe",
+        ),
+    ],
+)
+def test_a_bad_task_budget_is_one_line_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str, needle: str
+) -> None:
+    store = tmp_path / "r.db"
+    argv = ["run", "--suite", "classic", "--tasks", "Pendulum", "--no-probe", "--store", str(store)]
+    assert cli_module.main([*argv, "--task-budget", value]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1, err
+    twice = ["--task-budget", "Pendulum:steps=5", "--task-budget", "Pendulum-v1:steps=6"]
+    assert cli_module.main([*argv, *twice]) == 2
+    assert "--task-budget names classic/Pendulum-v1 twice" in capsys.readouterr().err
+    assert not store.exists()
+
+
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
@@ -116,6 +191,12 @@ def test_the_file_gives_what_the_flags_give_and_the_command_line_wins(tmp_path: 
         ("eval-every = 10\neval_every = 20", "'eval-every' and 'eval_every' are the same key"),
         ("steps =", "{file}: not valid TOML: "),
         ("[run]\nsteps = 300", "unknown key 'run'"),
+        ("[task-budget]\nPendulum = 300", "expected a table by task of integer budget fields"),
+        (
+            "[task-budget]\nPendulum = { stpes = 3 }",
+            "unknown key 'stpes'; valid: steps, eval-every, eval-episodes, learning-starts (set in {file}: "
+            'task-budget = {{"Pendulum": {{"stpes": 3}}}})',
+        ),
     ],
 )
 def test_a_bad_key_or_value_is_one_line_naming_it_and_nothing_runs(

@@ -48,6 +48,61 @@ def _positive(name: str, value: int | None) -> None:
         raise UsageError(f"{name} must be at most 2^63 - 1 (SQLite's integers), got {value}")
 
 
+#: The budget fields `--task-budget` sets, as its KEY=N items spell them.
+TASK_BUDGET_KEYS = {
+    "steps": "steps",
+    "eval-every": "eval_every",
+    "eval-episodes": "eval_episodes",
+    "learning-starts": "learning_starts",
+}
+
+
+def parse_task_budgets(
+    specs: list[str] | None, suite: Suite, tasks: list[TaskSpec]
+) -> dict[str, dict[str, int]]:
+    """`--task-budget TASK:KEY=N[,KEY=N...]` (repeatable): one task's budget fields, by task id. A campaign
+    whose tasks need different budgets (a sparse task that needs more steps) is then one plan and one file."""
+    out: dict[str, dict[str, int]] = {}
+    planned = [t.id for t in tasks]
+    for spec in specs or []:
+        name, sep, body = spec.partition(":")
+        if not sep or not name or not body:
+            raise UsageError(
+                f"--task-budget {spec!r}: expected TASK:KEY=N[,KEY=N...], e.g. "
+                f"{tasks[0].name}:steps=10000,eval-every=1000"
+            )
+        task = suite.task(name)
+        if task.id not in planned:
+            raise UsageError(
+                f"--task-budget {spec!r}: {task.id} is not one of the plan's tasks ({', '.join(planned)})"
+            )
+        if task.id in out:
+            raise UsageError(f"--task-budget names {task.id} twice")
+        fields: dict[str, int] = {}
+        for item in body.split(","):
+            key, _, text = (part.strip() for part in item.partition("="))
+            if key not in TASK_BUDGET_KEYS:
+                raise UsageError(
+                    f"--task-budget {spec!r}: unknown key {key!r}; valid: {', '.join(TASK_BUDGET_KEYS)}"
+                )
+            field = TASK_BUDGET_KEYS[key]
+            if field in fields:
+                raise UsageError(f"--task-budget {spec!r}: {key} given twice")
+            try:
+                value = int(text)
+            except ValueError:
+                raise UsageError(f"--task-budget {spec!r}: {key} must be an integer, got {text!r}") from None
+            lowest = 0 if field == "learning_starts" else 1
+            if not lowest <= value <= MAX_INT:
+                raise UsageError(
+                    f"--task-budget {spec!r}: {key} must be {'>= 0' if lowest == 0 else '> 0'} and at most "
+                    f"2^63 - 1, got {value}"
+                )
+            fields[field] = value
+        out[task.id] = fields
+    return out
+
+
 def parse_seeds(seeds: int | None, seed_list: str | None, default: int) -> list[int]:
     if seeds is not None and seed_list is not None:
         raise UsageError("give --seeds N or --seed-list, not both")
@@ -110,9 +165,18 @@ class Plan:
     overrides: dict[str, int]
     her: dict[str, str | None] = dataclasses.field(default_factory=dict)
     """Each task's canonical HER spec by task id (None: off); see `viac_bench.her.for_tasks`."""
+    task_overrides: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    """`--task-budget`'s fields by task id; they win over the plan-wide `overrides` on their task."""
 
     def budget_for(self, task: TaskSpec) -> Budget:
-        return dataclasses.replace(self.suite.budget(self.preset, task), **self.overrides)
+        fields = {**self.overrides, **self.task_overrides.get(task.id, {})}
+        return dataclasses.replace(self.suite.budget(self.preset, task), **fields)
+
+    def sets(self, field: str, task: TaskSpec) -> str | None:
+        """The flag that set `field` of `task`'s budget (None: the preset or the agent did)."""
+        if field in self.task_overrides.get(task.id, {}):
+            return "--task-budget"
+        return "--" + field.replace("_", "-") if field in self.overrides else None
 
     def her_for(self, task: TaskSpec) -> str | None:
         return self.her.get(task.id)
@@ -165,7 +229,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
             f"more than one `viac-bench run` takes ({MAX_RUNS:,}); split it"
         )
     her = her_.for_tasks(tasks, getattr(args, "her", None), tasks_named=bool(args.tasks))
-    plan = Plan(suite, tasks, agents, seeds, preset, overrides, her)
+    task_overrides = parse_task_budgets(args.task_budget, suite, tasks)
+    plan = Plan(suite, tasks, agents, seeds, preset, overrides, her, task_overrides)
     check_agents_fit_tasks(plan)
     check_learning_starts(plan)
     return plan
@@ -198,13 +263,10 @@ def check_learning_starts(plan: Plan) -> None:
             assert starts is not None
             if starts < budget.steps:
                 continue
-            if "learning_starts" in plan.overrides:
-                where = "--learning-starts"
-            elif own:
-                where = f"{agent.algorithm}'s default"
-            else:
-                where = f"preset {plan.preset}"
-            steps = "--steps" if "steps" in plan.overrides else f"preset {plan.preset}"
+            where = plan.sets("learning_starts", task)
+            if where is None:
+                where = f"{agent.algorithm}'s default" if own else f"preset {plan.preset}"
+            steps = plan.sets("steps", task) or f"preset {plan.preset}"
             raise UsageError(
                 f"{agent.canonical} on {task.id} would never update: learning_starts={starts} ({where}) is "
                 f"not below steps={budget.steps} ({steps}); give --learning-starts N with N < {budget.steps} "
@@ -216,7 +278,7 @@ def _levers(plan: Plan, batched: bool, executor: str) -> str:
     """What would shorten this plan (`long_plan_levers`): the suite's presets shorter than the one it runs
     (none where --steps sets the budget), batching and Ray where not already in use."""
     shorter: list[str] = []
-    if "steps" not in plan.overrides:
+    if not any(plan.sets("steps", task) for task in plan.tasks):
         after = SHORT_PRESETS.index(plan.preset) + 1 if plan.preset in SHORT_PRESETS else 0
         shorter = [p for p in SHORT_PRESETS[after:] if p in plan.suite.presets]
     return long_plan_levers(shorter, batched, executor)
@@ -446,6 +508,7 @@ DEFAULTS: dict[str, Any] = {
     "no_probe": False,
     "keep_checkpoints": False,
     "track": [],
+    "task_budget": [],
 }
 
 
@@ -470,6 +533,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, metavar="N", help="env steps per run (overrides the preset)")
     p.add_argument("--eval-every", type=int, metavar="N", help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, metavar="K", help="episodes per evaluation")
+    p.add_argument(
+        "--task-budget",
+        action="append",
+        metavar="TASK:KEY=N,...",
+        help="one task's budget, over the preset and the flags above: steps, eval-every, eval-episodes, "
+        "learning-starts (e.g. FetchReach:steps=10000,eval-every=1000); repeatable, one task each",
+    )
     p.add_argument(
         "--learning-starts",
         type=int,

@@ -3,7 +3,11 @@
 A file's keys are `run`'s flags without their leading dashes (`eval-every = 1000`; `eval_every` is the same
 key), its values TOML's own: strings, integers and floats, `true` for a switch (`force = true`), lists for
 the flags that take several values (`tasks`, `agents`, `track`; `seed-list` takes a list of integers or the
-flag's comma-separated string). The file is turned into the flags' tokens and parsed by a parser with the
+flag's comma-separated string). `task-budget` takes the flag's strings or a table by task:
+
+    [task-budget]
+    FetchReach = { steps = 10000, eval-every = 1000 }
+ The file is turned into the flags' tokens and parsed by a parser with the
 very arguments of `run`, so a bad value gets the check (and the message) the flag would; the command line
 then overrides the file key by key (`viac_bench.cli.run.resolve_args`).
 """
@@ -25,7 +29,7 @@ from viac_bench.errors import UsageError
 SWITCHES = frozenset({"force", "no_probe", "keep_checkpoints"})
 #: Flags that take several values: `nargs="+"` ones get one flag then the values, repeatable ones (`append`)
 #: the flag before each value.
-MANY = {"tasks": "nargs", "agents": "nargs", "track": "append"}
+MANY = {"tasks": "nargs", "agents": "nargs", "track": "append", "task_budget": "append"}
 #: Destinations of `run`'s parser that are not options of a campaign.
 NOT_KEYS = frozenset({"config", "func"})
 
@@ -98,8 +102,15 @@ def _tokens(path: Path, key: str, dest: str, value: Any) -> list[str]:
         if not isinstance(value, bool):
             bad("true or false")
         return [flag] if value else []
+    if dest == "task_budget" and isinstance(value, dict):  # [task-budget] FetchReach = { steps = 10000 }
+        tokens: list[str] = []
+        for task, fields in value.items():
+            if not (isinstance(fields, dict) and fields and all(_is_int(v) for v in fields.values())):
+                bad("a table by task of integer budget fields, e.g. FetchReach = { steps = 10000 }")
+            tokens += [flag, f"{task}:" + ",".join(f"{k}={v}" for k, v in fields.items())]
+        return tokens
     if dest == "seed_list" and isinstance(value, list):
-        if not value or not all(isinstance(s, int) and not isinstance(s, bool) for s in value):
+        if not value or not all(_is_int(s) for s in value):
             bad("a list of integers (seeds), e.g. [0, 1, 2]")
         return [f"{flag}={','.join(str(s) for s in value)}"]
     if dest in MANY:
@@ -111,6 +122,10 @@ def _tokens(path: Path, key: str, dest: str, value: Any) -> list[str]:
             return [t for v in values for t in (flag, v)]
         return [flag, *values]
     return [f"{flag}={scalar(value)}"]
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def as_toml(value: Any) -> str:
