@@ -114,6 +114,8 @@ def test_a_task_budget_sets_its_task_over_the_plan_wide_flags_and_runs_so(tmp_pa
     over = make_plan(_args("--config", str(config), "--task-budget", "InvertedPendulum:steps=250"))
     assert plan.budget_for(pendulum) == over.budget_for(pendulum)
     assert (over.budget_for(inverted).steps, over.budget_for(inverted).eval_every) == (250, 150)
+    part = make_plan(_args("--config", str(config), "--tasks", "Pendulum"))  # the file serves part of it
+    assert [t.id for t in part.tasks] == ["classic/Pendulum-v1"] and part.budget_for(pendulum).steps == 300
 
     proc = cli("run", *flags, *budget)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -144,10 +146,6 @@ def test_a_task_budget_sets_its_task_over_the_plan_wide_flags_and_runs_so(tmp_pa
         ("Pendulum:learning-starts=-1", "learning-starts must be >= 0 and at most 2^63 - 1, got -1"),
         ("Pendulum:steps=5,steps=6", "steps given twice"),
         ("Hopper:steps=5", "unknown task 'Hopper'"),
-        (
-            "InvertedPendulum:steps=5",
-            "classic/InvertedPendulum-v1 is not one of the plan's tasks (classic/Pe",
-        ),
     ],
 )
 def test_a_bad_task_budget_is_one_line_naming_it(

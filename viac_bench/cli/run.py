@@ -61,9 +61,10 @@ def parse_task_budgets(
     specs: list[str] | None, suite: Suite, tasks: list[TaskSpec]
 ) -> dict[str, dict[str, int]]:
     """`--task-budget TASK:KEY=N[,KEY=N...]` (repeatable): one task's budget fields, by task id. A campaign
-    whose tasks need different budgets (a sparse task that needs more steps) is then one plan and one file."""
+    whose tasks need different budgets (a sparse task that needs more steps) is then one plan and one file. A
+    task of the suite that the plan leaves out is no error (its budget goes unused), so that one campaign file
+    also serves `--tasks` runs of part of it."""
     out: dict[str, dict[str, int]] = {}
-    planned = [t.id for t in tasks]
     for spec in specs or []:
         name, sep, body = spec.partition(":")
         if not sep or not name or not body:
@@ -72,10 +73,6 @@ def parse_task_budgets(
                 f"{tasks[0].name}:steps=10000,eval-every=1000"
             )
         task = suite.task(name)
-        if task.id not in planned:
-            raise UsageError(
-                f"--task-budget {spec!r}: {task.id} is not one of the plan's tasks ({', '.join(planned)})"
-            )
         if task.id in out:
             raise UsageError(f"--task-budget names {task.id} twice")
         fields: dict[str, int] = {}
