@@ -7,9 +7,10 @@ flag's comma-separated string). `task-budget` takes the flag's strings or a tabl
 
     [task-budget]
     FetchReach = { steps = 10000, eval-every = 1000 }
- The file is turned into the flags' tokens and parsed by a parser with the
-very arguments of `run`, so a bad value gets the check (and the message) the flag would; the command line
-then overrides the file key by key (`viac_bench.cli.run.resolve_args`).
+
+The file is turned into the flags' tokens and parsed by a parser with the very arguments of `run`, so a bad
+value gets the check (and the message) the flag would; the command line then overrides the file key by key
+(`viac_bench.cli.run.resolve_args`).
 """
 
 from __future__ import annotations
