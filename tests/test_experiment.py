@@ -269,3 +269,69 @@ def test_the_readmes_experiment_file_plans_the_classic_boards_campaign(tmp_path:
     assert [a.canonical for a in plan.agents] == [a.canonical for a in board.agents]
     assert plan.tasks == board.tasks and plan.seeds == board.seeds and args.track == ["tensorboard"]
     assert [plan.budget_for(t) for t in plan.tasks] == [board.budget_for(t) for t in board.tasks]
+
+
+ANALYSIS = """\
+[analysis]
+metric = "final"
+last-k = 3
+aggregate = "iqm"
+comparisons = [["vi-td3", "td3"]]
+correction = "holm"
+"""
+
+
+def test_an_analysis_table_is_read_checked_and_not_a_flag(tmp_path: Path) -> None:
+    from viac_bench.run.experiment import Analysis, read_analysis
+
+    config = _write(
+        tmp_path, TINY.replace('agents = ["td3"]', 'agents = ["td3", "td3+expectile"]') + ANALYSIS
+    )
+    plan = make_plan(_args("--config", str(config)))
+    assert [a.canonical for a in plan.agents] == ["td3", "td3+expectile"]
+    assert read_analysis(config) == Analysis(comparisons=(("vi-td3", "td3"),), last_k=3)
+    assert read_analysis(_write(tmp_path, TINY)) is None
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        (
+            'comparisons = [["td3+bon", "td3"]]',
+            "names 'td3+bon', which is not one of the file's agents; valid: td3",
+        ),
+        ('comparisons = [["td3"]]', 'comparisons = [["td3"]]: expected a list of [agent, baseline] pairs'),
+        ('comparisons = [["td3+nope", "td3"]]', "[analysis] comparisons: unknown operator 'nope'"),
+        ("last-k = 3", "comparisons is required"),
+        ('comparisons = [["td3", "td3"]]\naggregate = "max"', 'aggregate = "max": expected one of iqm, mean'),
+        ('comparisons = [["td3", "td3"]]\nalpha = 1.5', "alpha = 1.5: expected a number in (0, 1)"),
+        ('comparisons = [["td3", "td3"]]\nlast-k = 0', "last-k = 0: expected an integer >= 1"),
+        (
+            'comparisons = [["td3", "td3"]]\ncorection = "holm"',
+            "unknown key 'corection' (did you mean 'correction'?)",
+        ),
+    ],
+)
+def test_a_bad_analysis_table_is_one_line_exit_2_before_anything_runs(
+    tmp_path: Path, table: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = _write(tmp_path, TINY + f"store = {str(tmp_path / 'r.db')!r}\n[analysis]\n{table}\n")
+    assert cli_module.main(["run", "--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "r.db").exists()
+
+
+@pytest.mark.parametrize(
+    "path",
+    sorted((REPO / "leaderboard" / "in-progress").glob("*/experiment.toml")),
+    ids=lambda p: p.parent.name,
+)
+def test_an_in_progress_boards_experiment_file_plans_and_declares_its_analysis(path: Path) -> None:
+    from viac_bench.run.experiment import read_analysis
+
+    plan = make_plan(_args("--config", str(path)))
+    analysis = read_analysis(path)
+    assert analysis is not None, f"{path}: a board declares its [analysis] before its runs start"
+    planned = {a.canonical for a in plan.agents}
+    assert {c for pair in analysis.comparisons for c in pair} <= planned

@@ -1,4 +1,5 @@
-"""`dmc`: the paper's 12 DeepMind Control tasks, and `dmc-easy`: five quicker ones. Through shimmy.
+"""`dmc`: the paper's 12 DeepMind Control tasks, `dmc-easy`: five quicker ones, and `dmc-planet`: the six
+tasks of the PlaNet benchmark. Through shimmy.
 
 No action repeat; 1000-step episodes that always end in truncation (the dm_control time limit bootstraps:
 its discount at the last step is 1). Normalizer [0, 1000]: every DMC reward lies in [0, 1] per step (Tassa
@@ -83,4 +84,25 @@ EASY_SUITE = Suite(
         "smoke": _PRESETS["smoke"],
     },
     presets_source="chosen here: a sixth of the paper's DMC budget, for a cheaper comparison",
+)
+
+#: The PlaNet benchmark's six tasks (Hafner et al. 2019, arXiv 1811.04551), on which CURL (arXiv 2004.04136),
+#: SAC-AE (arXiv 1910.01741) and DrQ (arXiv 2004.13649) report returns at 100k and 500k env steps, state-based
+#: SAC among them. Those tables step each task with an action repeat (2 to 8) and count env steps, not
+#: agent steps; this suite has no action repeat (the VIAC paper's protocol), so its 100k is 100k decisions.
+PLANET_TASKS = EASY_TASKS + tuple(t for t in PAPER_TASKS if t.name == "walker-walk")
+
+PLANET_SUITE = Suite(
+    name="dmc-planet",
+    description="DeepMind Control: the PlaNet benchmark's six tasks (500k and 100k env steps)",
+    tasks=PLANET_TASKS,
+    presets={
+        "paper": Budget(500_000, 5_000, 10, 10),
+        "quick": Budget(100_000, 5_000, 10, 5),
+        "smoke": _PRESETS["smoke"],
+    },
+    presets_source=(
+        "the PlaNet benchmark's budgets as CURL and DrQ report them (500k and 100k env steps, 10 seeds); "
+        "an evaluation every 5000 steps over 10 episodes, as the VIAC paper's"
+    ),
 )

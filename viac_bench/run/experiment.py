@@ -11,6 +11,20 @@ flag's comma-separated string). `task-budget` takes the flag's strings or a tabl
 The file is turned into the flags' tokens and parsed by a parser with the very arguments of `run`, so a bad
 value gets the check (and the message) the flag would; the command line then overrides the file key by key
 (`viac_bench.cli.run.resolve_args`).
+
+One table is not a flag: `[analysis]`, the board's analysis declared before its runs start (its confirmatory
+comparisons; every other test of the board is exploratory):
+
+    [analysis]
+    metric = "final"          # each seed's score: the mean of its last `last-k` evaluations
+    last-k = 5
+    normalize = "reference"   # each task's fixed normalizer (or "paper": min-max over the comparison)
+    aggregate = "iqm"         # over tasks x seeds: iqm, mean or median
+    comparisons = [["td3+expectile", "td3"], ["sac+expectile", "sac"]]   # [agent, its baseline]
+    alpha = 0.05
+    correction = "holm"       # over the family of every comparison x task (or "bh", "none")
+
+`read_analysis` checks it; `run` also checks that each comparison's agents are in the plan.
 """
 
 from __future__ import annotations
@@ -21,9 +35,11 @@ import json
 import re
 import tomllib
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
+from viac_bench.core import agentspec
 from viac_bench.errors import UsageError
 
 #: Flags that take no value: `true` gives the flag, `false` leaves it out.
@@ -33,6 +49,32 @@ SWITCHES = frozenset({"force", "no_probe", "keep_checkpoints"})
 MANY = {"tasks": "nargs", "agents": "nargs", "track": "append", "task_budget": "append"}
 #: Destinations of `run`'s parser that are not options of a campaign.
 NOT_KEYS = frozenset({"config", "func"})
+#: The table of an experiment file that declares its analysis rather than a flag.
+ANALYSIS = "analysis"
+METRICS = ("final",)
+NORMALIZE = ("reference", "paper")
+AGGREGATES = ("iqm", "mean", "median")
+CORRECTIONS = ("holm", "bh", "none")
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """A board's analysis as its experiment file declares it, before its runs: the primary metric and the
+    planned comparisons, tested per task and corrected over their family (every comparison x task)."""
+
+    comparisons: tuple[tuple[str, str], ...]
+    """(agent, baseline) pairs, as the file spells the specs; `run` canonicalizes and checks them."""
+    metric: str = "final"
+    """`final`: each seed's score is the mean of its last `last_k` evaluations."""
+    last_k: int = 5
+    normalize: str = "reference"
+    """`reference`: each task's fixed normalizer; `paper`: min-max over every final score compared."""
+    aggregate: str = "iqm"
+    """The score over tasks x seeds: `iqm` (interquartile mean), `mean` or `median`."""
+    alpha: float = 0.05
+    correction: str = "holm"
+    """Over the family of every comparison x task: `holm` (Holm-Bonferroni), `bh` (Benjamini-Hochberg) or
+    `none`."""
 
 
 class _FileParser(argparse.ArgumentParser):
@@ -70,11 +112,16 @@ def read(
     raw: dict[str, Any] = {}
     tokens: list[str] = []
     for key, value in data.items():
+        if key == ANALYSIS:  # checked here, so a bad table stops a run before it starts
+            check_comparisons(path, parse_analysis(path, value), data.get("agents"))
+            continue
         dest = key.replace("-", "_")
         if dest not in dests:
             close = difflib.get_close_matches(key_name(dest), valid, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise UsageError(f"{path}: unknown key {key!r}{hint}; valid: {', '.join(valid)}")
+            raise UsageError(
+                f"{path}: unknown key {key!r}{hint}; valid: {', '.join(valid)} (and the table [analysis])"
+            )
         if dest in given:
             raise UsageError(f"{path}: {given[dest]!r} and {key!r} are the same key")
         given[dest], raw[dest] = key, value
@@ -85,6 +132,90 @@ def read(
         message = re.sub(r"argument --([\w-]+)", r"key \1", str(exc))
         raise UsageError(f"{path}: {message}") from None
     return {dest: parsed[dest] for dest in given}, raw
+
+
+def read_analysis(path: str | Path) -> Analysis | None:
+    """The `[analysis]` table of the experiment file at `path`, checked; None where it declares none."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read it ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"{path}: not valid TOML: {exc}") from None
+    return parse_analysis(path, data[ANALYSIS]) if ANALYSIS in data else None
+
+
+def parse_analysis(path: Path, table: Any) -> Analysis:
+    """`[analysis]` as an Analysis; a bad key or value is one UsageError naming the file, key and choices."""
+    where = f"{path}: [analysis]"
+    if not isinstance(table, dict):
+        raise UsageError(
+            f'{where} must be a table, e.g. [analysis] with comparisons = [["td3+expectile", "td3"]]'
+        )
+    fields = {"comparisons", "metric", "last_k", "normalize", "aggregate", "alpha", "correction"}
+    values: dict[str, Any] = {}
+    for key, value in table.items():
+        dest = key.replace("-", "_")
+        if dest not in fields:
+            close = difflib.get_close_matches(key_name(dest), [key_name(f) for f in fields], n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            valid = ", ".join(sorted(key_name(f) for f in fields))
+            raise UsageError(f"{where}: unknown key {key!r}{hint}; valid: {valid}")
+        values[dest] = value
+
+    def bad(key: str, expected: str) -> NoReturn:
+        raise UsageError(f"{where}: {key_name(key)} = {as_toml(values[key])}: expected {expected}")
+
+    pairs = values.get("comparisons")
+    if pairs is None:
+        raise UsageError(f'{where}: comparisons is required, e.g. comparisons = [["td3+expectile", "td3"]]')
+    if not (
+        isinstance(pairs, list)
+        and pairs
+        and all(
+            isinstance(p, list) and len(p) == 2 and all(isinstance(a, str) and a for a in p) for p in pairs
+        )
+    ):
+        bad(
+            "comparisons", 'a list of [agent, baseline] pairs of agent specs, e.g. [["td3+expectile", "td3"]]'
+        )
+    for key, choices in (
+        ("metric", METRICS),
+        ("normalize", NORMALIZE),
+        ("aggregate", AGGREGATES),
+        ("correction", CORRECTIONS),
+    ):
+        if key in values and values[key] not in choices:
+            bad(key, f"one of {', '.join(choices)}")
+    if "last_k" in values and not (_is_int(values["last_k"]) and values["last_k"] >= 1):
+        bad("last_k", "an integer >= 1")
+    alpha = values.get("alpha", 0.05)
+    if not (isinstance(alpha, int | float) and not isinstance(alpha, bool) and 0 < alpha < 1):
+        bad("alpha", "a number in (0, 1)")
+    values["comparisons"] = tuple((a, b) for a, b in pairs)
+    values["alpha"] = float(alpha)
+    return Analysis(**values)
+
+
+def check_comparisons(path: Path, analysis: Analysis, agents: Any) -> None:
+    """Each comparison's specs parse; where the file lists its `agents`, both sides are among them (as
+    canonical specs, so `vi-td3` names `td3+expectile`)."""
+    planned = None
+    if isinstance(agents, list) and all(isinstance(a, str) for a in agents):
+        planned = {agentspec.canonical(a): a for a in agents}
+    for pair in analysis.comparisons:
+        for spec in pair:
+            try:
+                canonical = agentspec.canonical(spec)
+            except UsageError as exc:
+                raise UsageError(f"{path}: [analysis] comparisons: {exc}") from None
+            if planned is not None and canonical not in planned:
+                raise UsageError(
+                    f"{path}: [analysis] comparisons names {spec!r}, which is not one of the file's agents; "
+                    f"valid: {', '.join(planned.values())}"
+                )
 
 
 def _tokens(path: Path, key: str, dest: str, value: Any) -> list[str]:
