@@ -1,4 +1,6 @@
-"""The speed benchmark runs end to end (tiny budgets: it proves the script works, it measures nothing)."""
+"""The benchmark scripts: their arguments, their output formats and one tiny call each (tiny budgets: a call
+proves the script works, it measures nothing; the measuring itself is benchmarks/'s). The tiny calls spawn
+processes that import torch and SB3, so they are marked slow."""
 
 from __future__ import annotations
 
@@ -26,11 +28,14 @@ def _run_benchmark(script: str, *args: str) -> subprocess.CompletedProcess[str]:
     return proc
 
 
+@pytest.mark.slow
 def test_throughput_script_runs_every_measurement_and_prints_its_summary():
+    """Every measurement once, on the smallest windows the script takes (40 timed env steps, one update per
+    cost spec): what is checked is that each runs and reports, not what it measures."""
     pytest.importorskip("stable_baselines3")
     proc = _run_benchmark(
         "throughput.py",
-        *("--steps", "1100", "--learning-starts", "1000", "--rounds", "1", "--reps", "3", "--seeds", "2"),
+        *("--steps", "300", "--learning-starts", "260", "--rounds", "1", "--reps", "1", "--seeds", "2"),
         *("--tasks", "classic/Pendulum-v1", "--capacity", "2000", "--threads", "1"),
     )
     summary = proc.stdout.strip().splitlines()[-1]
@@ -39,6 +44,21 @@ def test_throughput_script_runs_every_measurement_and_prints_its_summary():
     assert list(values) == keys, summary
     assert all(re.fullmatch(r"\d+\.\d\d", v) and float(v) > 0 for v in values.values()), summary
     assert "RSS growth after filling" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--only", "single,speed"], "unknown --only ['speed']; valid: single, batched, cost, memory"),
+        (["--learning-starts", "0"], "--learning-starts must be >= 1"),
+        (["--steps", "500", "--learning-starts", "500"], "--steps (500) must exceed --learning-starts (500)"),
+    ],
+)
+def test_throughput_script_refuses_bad_arguments_before_measuring(args: list[str], message: str) -> None:
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "throughput.py"), *args]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert "throughput:" not in proc.stdout  # refused before its first line
 
 
 def test_update_fingerprints_repeat_and_see_a_one_ulp_change(monkeypatch: pytest.MonkeyPatch):
@@ -65,6 +85,7 @@ def test_update_fingerprints_repeat_and_see_a_one_ulp_change(monkeypatch: pytest
     assert update_hash.fingerprint("td3", [0, 1], updates=3) != first
 
 
+@pytest.mark.slow
 def test_time_to_leaderboard_plans_each_setting_as_the_runner_does():
     proc = _run_benchmark(
         "time_to_leaderboard.py",
@@ -87,6 +108,7 @@ def test_time_to_leaderboard_plans_each_setting_as_the_runner_does():
 TD7_SMALL = "td7:zs_dim=16,encoder_hidden=16,critic_hidden=16,actor_hidden=16,batch_size=32"
 
 
+@pytest.mark.slow
 def test_agent_speed_script_times_td7_beside_td3():
     """Pendulum's 200-step episodes: td7's updates at its episode ends (400, 600) fall inside the window."""
     proc = _run_benchmark(
@@ -100,6 +122,7 @@ def test_agent_speed_script_times_td7_beside_td3():
     assert re.search(r"td7:\S+\s+\d+\.\d steps/s\s+\d+\.\d\dx", rows[1]), rows[1]
 
 
+@pytest.mark.slow
 def test_agent_speed_script_times_team_learners_beside_the_centralized_controller():
     proc = _run_benchmark(
         "agent_speed.py",
@@ -113,6 +136,7 @@ def test_agent_speed_script_times_team_learners_beside_the_centralized_controlle
     assert all(re.search(r"\d+\.\d steps/s\s+\d+\.\d\dx", row) for row in rows), proc.stdout
 
 
+@pytest.mark.slow
 def test_td7_learning_script_runs_into_a_store_and_reports(tmp_path: Path):
     store = str(tmp_path / "r.db")
     proc = _run_benchmark(
@@ -160,6 +184,7 @@ def test_fidelity_scores_seeds_by_their_last_evaluations_and_compares_by_welch()
     assert (same["diff"], same["low"], same["high"]) == (0.0, 0.0, 0.0) and math.isnan(same["welch_p"])
 
 
+@pytest.mark.slow
 def test_fidelity_script_stores_curves_for_both_libraries_and_reports_them(tmp_path: Path):
     """benchmarks/fidelity.py end to end on a tiny budget (it proves the script works, it measures nothing):
     every run stores an evaluation every --eval-every steps, SB3's included, and the report scores them."""
@@ -183,6 +208,7 @@ def test_fidelity_script_stores_curves_for_both_libraries_and_reports_them(tmp_p
     assert row in again.stdout  # the table comes from the stored runs alone
 
 
+@pytest.mark.slow
 def test_kernels_ab_times_every_fast_path_against_its_eager_reference():
     proc = _run_benchmark("kernels_ab.py", "--blocks", "2", "--reps", "2", "td3+pg")
     row = proc.stdout.strip().splitlines()[-1].split()
@@ -206,6 +232,7 @@ def test_fidelity_claims_a_run_once_and_takes_over_a_claim_whose_process_is_gone
     assert fidelity._claim(lock) and lock.read_text() == str(os.getpid())
 
 
+@pytest.mark.slow
 def test_waterworld_seeding_script_runs_both_measurements():
     proc = _run_benchmark("waterworld_seeding.py", "--seeds", "1", "--episodes", "1")
     lines = proc.stdout.splitlines()

@@ -37,6 +37,7 @@ def test_cuda_on_a_machine_without_it_says_what_there_is():
         devices.resolve("cuda:1")
 
 
+@pytest.mark.slow
 def test_the_cli_refuses_an_absent_device_before_running(tmp_path):
     bad = "cuda:7" if not HAS_CUDA else "cuda:99"
     proc = cli(

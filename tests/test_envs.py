@@ -49,6 +49,8 @@ def test_dmc_episode_is_truncated_never_terminated() -> None:
     assert ends == [(1000, False, True)]
 
 
+@pytest.mark.heavy
+@pytest.mark.slow
 def test_metaworld_success_is_a_bool_and_the_seed_picks_the_goal() -> None:
     spec = registry.get_task("metaworld/reach-v2")
     first = [spec.make(s).reset()[0] for s in (0, 0, 1)]

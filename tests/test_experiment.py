@@ -44,6 +44,7 @@ def _args(*argv: str):
     return args
 
 
+@pytest.mark.slow
 def test_a_config_file_runs_end_to_end_with_the_command_line_overriding_it(tmp_path: Path) -> None:
     config = _write(tmp_path, TINY + f"store = {str(tmp_path / 'file.db')!r}\n")
     store = tmp_path / "flag.db"
@@ -89,6 +90,7 @@ def test_the_file_gives_what_the_flags_give_and_the_command_line_wins(tmp_path: 
     assert (off.force, off.keep_checkpoints, off.no_probe) == (False, False, False)
 
 
+@pytest.mark.slow
 def test_a_task_budget_sets_its_task_over_the_plan_wide_flags_and_runs_so(tmp_path: Path) -> None:
     """One campaign, two budgets: `--task-budget` (or the file's [task-budget] table) sets one task's fields
     over --steps and the preset; the other task keeps the plan-wide ones; the store holds each run's own."""

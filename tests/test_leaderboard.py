@@ -287,6 +287,7 @@ def test_plots_are_valid_pngs_linked_by_markdown_and_embedded_by_html(
     assert page.count("data:image/png;base64,") == 4
 
 
+@pytest.mark.slow
 def test_cli_end_to_end(classic_store: Path, tmp_path: Path) -> None:
     out = tmp_path / "out" / "board.md"
     proc = cli(

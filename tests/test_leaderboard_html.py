@@ -226,6 +226,7 @@ def _png_size(png: bytes) -> tuple[int, int]:
 
 
 @needs_chromium
+@pytest.mark.slow
 def test_the_page_loads_without_console_errors_sorts_and_renders(
     browser: Any, published_page: Path, tmp_path: Path
 ) -> None:

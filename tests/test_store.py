@@ -156,6 +156,7 @@ def test_directory_and_unwritable_paths_are_usage_errors(tmp_path: Path) -> None
         Store(tmp_path / "missing.db", create=False)
 
 
+@pytest.mark.slow
 def test_results_and_status_commands_read_the_store(tmp_path: Path) -> None:
     import csv
     import io
