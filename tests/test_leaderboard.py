@@ -20,6 +20,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import cli
 
@@ -144,6 +145,84 @@ def test_final_performance_marks_best_and_bolds_significant_cells(classic_store:
     # the ragged cell shows its n; the missing one a dash
     exp = next(r for r in t.rows if r[0].text == "td3+expectile")
     assert exp[1].text == "-550.0 \u00b1 50.0 (n=2)" and exp[2].text == "\u2014"
+
+
+def test_final_performance_adjusts_p_over_the_tables_family_of_tests(classic_store: Path) -> None:
+    """The family is every (agent vs baseline) x task test the table makes: 3 agents with td3 as baseline x
+    2 tasks, less td3+expectile on MountainCar (no runs), is 5 tests."""
+    final = lambda **kw: table(build_tables(load(classic_store, **kw)), "final")  # noqa: E731
+    holm, bh, raw = final(), final(correction="bh"), final(correction="none")
+    assert "Holm-adjusted" in holm.caption and "over the 5 tests of this table" in holm.caption
+    tested = [r for r in holm.records if r["p_value"] is not None]
+    assert len(tested) == 5 and all(r["correction"] == "holm" and r["alpha"] == 0.05 for r in tested)
+    # Holm: the k-th smallest raw p of 5 times (5 - k + 1), kept monotone
+    ps = sorted(r["p_value"] for r in tested)
+    want = np.maximum.accumulate([min(1.0, (5 - k) * p) for k, p in enumerate(ps)])
+    assert sorted(r["p_adjusted"] for r in tested) == pytest.approx(list(want))
+    for r in tested:
+        assert r["significant"] == (r["p_adjusted"] < 0.05)
+    # td3+bon:n=4 on Pendulum (-500 x 3 vs -900 +- 100): raw p ~ 0.02 is bold uncorrected, not after Holm
+    cell = dict(agent="td3+bon:n=4", task=P)
+    assert 0.01 < record(raw, **cell)["p_value"] < 0.05 and record(raw, **cell)["significant"]
+    assert not record(holm, **cell)["significant"] and record(holm, **cell)["p_adjusted"] > 0.05
+    assert record(raw, **cell)["p_adjusted"] == record(raw, **cell)["p_value"]
+    assert "uncorrected" in raw.caption and "Benjamini-Hochberg" in bh.caption
+    # BH is never stricter than Holm; an untested cell has no p of either kind
+    assert all(record(bh, agent=r["agent"], task=r["task"])["p_adjusted"] <= r["p_adjusted"] for r in tested)
+    td3 = record(holm, agent="td3", task=P)
+    assert td3["p_value"] is None and td3["p_adjusted"] is None and not td3["significant"]
+    # a smaller alpha unbolds the cell bold at 0.05 (adjusted p ~ 0.01)
+    strict = record(final(alpha=0.001), agent="td3+bon:n=64", task=P)
+    assert not strict["significant"] and "p < 0.001" in final(alpha=0.001).caption
+
+
+def test_a_bold_cell_shows_its_adjusted_p_in_markdown_and_html(classic_store: Path) -> None:
+    board = load(classic_store)
+    tables, meta = build_tables(board), metadata(board)
+    p_adj = record(table(tables, "final"), agent="td3+bon:n=64", task=P)["p_adjusted"]
+    shown = f"{p_adj:.3f}"
+    md = render("markdown", tables, meta, [])
+    row = next(line for line in md.splitlines() if line.startswith("| td3+bon:n=64 | **"))
+    assert f"\u2605 (p\\_adj {shown})" in row
+    assert f"<b>-300.0 \u00b1 57.7</b> \u2605 (p_adj {shown})" in render("html", tables, meta, [])
+    # the CSV carries raw and adjusted p side by side; the provenance names the correction
+    rows = list(csv.DictReader(io.StringIO(render("csv", tables, meta, []))))
+    cell = next(r for r in rows if r["table"] == "final" and r["agent"] == "td3+bon:n=64" and r["task"] == P)
+    assert float(cell["p_adjusted"]) == pytest.approx(p_adj) and float(cell["p_value"]) < p_adj
+    assert "Holm" in meta["significance"]
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [
+        ("--alpha", "1.5", "'1.5' is not a significance level: give a number in (0, 1)"),
+        ("--alpha", "0", "'0' is not a significance level"),
+        ("--alpha", "nan", "'nan' is not a significance level"),
+        ("--alpha", "five", "'five' is not a significance level"),
+        ("--correction", "sidak", "invalid choice: 'sidak'"),
+    ],
+)
+def test_bad_alpha_or_correction_is_one_line_exit_2(
+    flag: str, value: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from viac_bench.cli.main import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["leaderboard", flag, value])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and message in err and err.count("\n") == 1, err
+
+
+def test_the_clis_defaults_are_the_statistics_defaults() -> None:
+    from viac_bench.cli import leaderboard as cli_leaderboard
+    from viac_bench.results import stats
+
+    assert cli_leaderboard.ALPHA == stats.ALPHA and cli_leaderboard.CORRECTION == stats.CORRECTION
+    assert cli_leaderboard.CORRECTIONS == stats.CORRECTIONS
+    with pytest.raises(UsageError, match="strictly between 0 and 1"):
+        load("unused.db", alpha=1.0)
+    with pytest.raises(UsageError, match="--correction 'x' is unknown"):
+        load("unused.db", correction="x")
 
 
 def test_paper_normalization_by_hand_and_the_ragged_agent_is_flagged(classic_store: Path) -> None:

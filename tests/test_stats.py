@@ -130,3 +130,55 @@ def test_first_reach_and_its_summary_never_average_in_runs_that_did_not_reach() 
     assert r.sem == pytest.approx(math.sqrt(2_000_000) / math.sqrt(2))
     none = stats.reach_summary([NAN, NAN])
     assert none.reached == 0 and none.runs == 2 and math.isnan(none.mean)
+
+
+def test_holm_by_hand_leaves_nan_out_of_the_family() -> None:
+    # 4 finite p-values (the NaN is no test): sorted 0.005, 0.01, 0.03, 0.04, multiplied by 4, 3, 2, 1:
+    # 0.02, 0.03, 0.06, 0.04; the running maximum keeps them monotone: 0.02, 0.03, 0.06, 0.06.
+    p = [0.01, 0.04, 0.03, NAN, 0.005]
+    np.testing.assert_allclose(stats.holm(p), [0.03, 0.06, 0.06, NAN, 0.02])
+    # capped at 1: 2 * 0.5 = 1.0, then max(1.0, 0.6) = 1.0; ties share their adjusted value (2 * 0.02)
+    np.testing.assert_allclose(stats.holm([0.6, 0.5]), [1.0, 1.0])
+    np.testing.assert_allclose(stats.holm([0.02, 0.02]), [0.04, 0.04])
+    # one test is its own family; no finite test leaves everything NaN
+    assert stats.holm([0.03]).tolist() == [0.03]
+    assert np.isnan(stats.holm([NAN, NAN])).all() and stats.holm([]).size == 0
+
+
+def test_holm_lies_between_the_raw_p_and_bonferroni() -> None:
+    p = np.random.default_rng(0).random(20) ** 3
+    adjusted = stats.holm(p)
+    assert (adjusted >= p).all() and (adjusted <= np.minimum(20 * p, 1.0) + 1e-15).all()
+    # Holm rejects what its step-down definition does: walk up the sorted p while p_(k) < a / (m - k + 1)
+    order = np.argsort(p)
+    k = 0
+    while k < 20 and p[order[k]] < 0.05 / (20 - k):
+        k += 1
+    assert set(np.flatnonzero(adjusted < 0.05)) == set(order[:k].tolist())
+
+
+def test_benjamini_hochberg_by_hand_and_against_scipy() -> None:
+    # sorted 0.005, 0.01, 0.03, 0.04 times m / rank = 4/1, 4/2, 4/3, 4/4: 0.02, 0.02, 0.04, 0.04; the running
+    # minimum from the top keeps them as they are.
+    p = [0.01, 0.04, 0.03, NAN, 0.005]
+    np.testing.assert_allclose(stats.benjamini_hochberg(p), [0.02, 0.04, 0.04, NAN, 0.02])
+    # 0.04 * 2 / 1 = 0.08 at rank 1 but 0.045 * 2 / 2 = 0.045 at rank 2: the minimum from above wins
+    np.testing.assert_allclose(stats.benjamini_hochberg([0.04, 0.045]), [0.045, 0.045])
+    rng = np.random.default_rng(1)
+    q = rng.random(30) ** 2
+    np.testing.assert_allclose(stats.benjamini_hochberg(q), scipy.stats.false_discovery_control(q))
+    with_nan = np.concatenate([q[:10], [NAN], q[10:]])
+    ours = stats.benjamini_hochberg(with_nan)
+    assert math.isnan(ours[10])
+    np.testing.assert_allclose(np.delete(ours, 10), scipy.stats.false_discovery_control(q))
+
+
+def test_adjust_pvalues_by_name() -> None:
+    p = [0.01, NAN, 0.02]
+    np.testing.assert_allclose(stats.adjust_pvalues(p, "holm"), stats.holm(p))
+    np.testing.assert_allclose(stats.adjust_pvalues(p, "bh"), stats.benjamini_hochberg(p))
+    np.testing.assert_allclose(stats.adjust_pvalues(p, "none"), p)
+    with pytest.raises(ValueError, match="unknown correction"):
+        stats.adjust_pvalues(p, "sidak")
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        stats.holm([1.5])

@@ -24,6 +24,8 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         baseline=args.baseline,
         last_k=args.last_k,
         all_runs=args.all_runs,
+        alpha=args.alpha,
+        correction=args.correction,
     )
     tables = build_tables(board)
     plots_dir = Path(args.plots) if args.plots else None
@@ -42,6 +44,24 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UsageError(f"cannot write --out {str(out)!r}: {exc}") from exc
     return 0
+
+
+# viac_bench.results.stats' ALPHA, CORRECTIONS and CORRECTION, spelled out: importing stats loads scipy, which
+# every other command would pay for (tests/test_leaderboard.py checks they agree).
+ALPHA = 0.05
+CORRECTIONS = ("holm", "bh", "none")
+CORRECTION = "holm"
+
+
+def _alpha(text: str) -> float:
+    """``--alpha``: a significance level, strictly between 0 and 1 (argparse makes the error one line)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a significance level: give a number in (0, 1)")
+    return value
 
 
 def refuse_store_as_output(out: Path, store: Path) -> None:
@@ -67,7 +87,8 @@ def configure(sub: argparse._SubParsersAction) -> None:
         help="the paper's tables and robust statistics from a results store",
         description=(
             "Read a results store and write the leaderboard: normalized score, final performance per task "
-            "(with Welch's t-test against each agent's baseline), robust aggregates with "
+            "(with Welch's t-test against each agent's baseline, p-values adjusted over each table's tests), "
+            "robust aggregates with "
             "stratified-bootstrap intervals (scipy.stats), success rates, overestimation bias, compute cost "
             "and sweeps. Only completed runs count unless --all-runs is given."
         ),
@@ -96,6 +117,20 @@ def configure(sub: argparse._SubParsersAction) -> None:
         default=1,
         metavar="K",
         help="final performance = the mean of each seed's last K evaluations (default 1: the last)",
+    )
+    p.add_argument(
+        "--alpha",
+        type=_alpha,
+        default=ALPHA,
+        metavar="A",
+        help=f"significance level of the tests against the baseline, in (0, 1) (default {ALPHA})",
+    )
+    p.add_argument(
+        "--correction",
+        choices=CORRECTIONS,
+        default=CORRECTION,
+        help="adjust each table's p-values over its tests: holm (Holm-Bonferroni, the default), bh "
+        "(Benjamini-Hochberg) or none",
     )
     p.add_argument(
         "--all-runs",

@@ -188,6 +188,10 @@ class Board:
     """Runs left out, by status."""
     maps: list[stats.Affine] = field(default_factory=list)
     """One normalizer per task column (reference, or the paper's min-max over the final scores)."""
+    alpha: float = stats.ALPHA
+    """The significance level of the tables that test (a cell is bold where its adjusted p is below it)."""
+    correction: str = stats.CORRECTION
+    """How those tables adjust their p-values over their family of tests (`stats.CORRECTIONS`)."""
 
     # --- matrices ---------------------------------------------------------------------------------
     def seeds(self, agent: str) -> list[int]:
@@ -252,6 +256,15 @@ def _refuse_collisions(runs: list[Run]) -> None:
             )
 
 
+def check_alpha(alpha: float) -> float:
+    """`alpha` if it is a significance level, strictly between 0 and 1 (NaN is not); else a `UsageError`."""
+    if not 0.0 < alpha < 1.0:
+        raise UsageError(
+            f"--alpha {alpha!r} is not a significance level: give a number strictly between 0 and 1"
+        )
+    return alpha
+
+
 def load(
     store_path: str | Path,
     *,
@@ -260,10 +273,15 @@ def load(
     baseline: str | None = None,
     last_k: int = 1,
     all_runs: bool = False,
+    alpha: float = stats.ALPHA,
+    correction: str = stats.CORRECTION,
 ) -> Board:
     """Read a store into a `Board`. Every problem a user can cause is a one-line `UsageError`."""
     if last_k < 1:
         raise UsageError(f"--last-k must be >= 1, got {last_k}")
+    check_alpha(alpha)
+    if correction not in stats.CORRECTIONS:
+        raise UsageError(f"--correction {correction!r} is unknown; valid: {', '.join(stats.CORRECTIONS)}")
     path = Path(store_path)
     with Store(path, read_only=True) as store:
         rows = store.runs()
@@ -325,6 +343,8 @@ def load(
         last_k=last_k,
         all_runs=all_runs,
         excluded=excluded,
+        alpha=alpha,
+        correction=correction,
     )
     if normalize == "paper":
         board.maps = stats.minmax_normalizers({a: board.finals(a) for a in agents})
@@ -372,11 +392,20 @@ def metadata(board: Board) -> dict[str, Any]:
         "normalize": board.normalize,
         "last_k": board.last_k,
         "baselines": {a: b for a, b in board.baselines.items()},
+        "significance": f"alpha {board.alpha}, p-values adjusted by {_CORRECTION_NAMES[board.correction]}",
         "statistics": (
             f"scipy {_version('scipy')}: scipy.stats.bootstrap (stratified by task, percentile, "
             f"{stats.BOOTSTRAP_RESAMPLES} resamples), scipy.stats.ttest_ind(equal_var=False)"
         ),
     }
+
+
+#: How the provenance and the captions name each of `stats.CORRECTIONS`.
+_CORRECTION_NAMES = {
+    "holm": "Holm-Bonferroni over each table's tests",
+    "bh": "Benjamini-Hochberg over each table's tests",
+    "none": "nothing (uncorrected)",
+}
 
 
 def _version(dist: str) -> str:

@@ -42,14 +42,14 @@ def _md_cell(c: Cell) -> str:
     text = md_escape(c.text)
     if c.bold:
         text = f"**{text}**"
-    return text + (f" {BEST}" if c.best else "")
+    return text + (f" {BEST}" if c.best else "") + (f" {md_escape(c.note)}" if c.note else "")
 
 
 def _html_cell(c: Cell) -> str:
     text = html_escape(c.text)
     if c.bold:
         text = f"<b>{text}</b>"
-    return text + (f" {BEST}" if c.best else "")
+    return text + (f" {BEST}" if c.best else "") + (f" {html_escape(c.note)}" if c.note else "")
 
 
 def _meta_lines(meta: Mapping[str, Any]) -> list[tuple[str, str]]:

@@ -18,8 +18,8 @@ from viac_bench.core import agentspec
 from viac_bench.report.data import Array, Board, Curve, Run, split_spec
 from viac_bench.results import stats
 
-#: Significance level of the per-cell test against the baseline.
-ALPHA = 0.05
+#: The default significance level of the per-cell test against the baseline (`Board.alpha` is the one used).
+ALPHA = stats.ALPHA
 BEST = "\u2605"  # the best agent of a task
 DASH = "\u2014"
 
@@ -29,6 +29,8 @@ class Cell:
     text: str
     bold: bool = False
     best: bool = False
+    note: str = ""
+    """Shown after the cell's text and marks, never bold (a bold cell's adjusted p)."""
 
 
 @dataclass
@@ -169,31 +171,59 @@ def normalized_score(board: Board) -> Table:
 # --- 2: final performance per task ----------------------------------------------------------------
 
 
+def p_text(p: float) -> str:
+    """A p-value as a reader needs it: three decimals, or ``< 0.001``."""
+    return DASH if not math.isfinite(p) else "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
+#: The caption's name of each correction (`stats.CORRECTIONS`) and of the p it bolds by.
+CORRECTION_CAPTIONS = {
+    "holm": "Holm-adjusted (Holm-Bonferroni, family-wise error rate)",
+    "bh": "Benjamini-Hochberg-adjusted (false-discovery rate)",
+    "none": "uncorrected for multiple comparisons",
+}
+
+
 def final_performance(board: Board) -> Table:
     full = board.max_seeds()
+    finals = {a: board.finals(a) for a in board.agents}
+    # The family: every (agent vs its baseline) x task test the table makes; a test that cannot be made
+    # (a side with fewer than two seeds) has a NaN p and is no member of it.
+    cells_of = [(j, a) for j in range(len(board.tasks)) for a in board.agents]
+    tests = {
+        (j, a): stats.welch_test(finals[a][:, j], finals[base][:, j])
+        if (base := board.baselines[a])
+        else stats.Welch(math.nan, math.nan)
+        for j, a in cells_of
+    }
+    raw = np.array([tests[c].p for c in cells_of])
+    adjusted = dict(zip(cells_of, stats.adjust_pvalues(raw, board.correction), strict=True))
+    family = int(np.isfinite(raw).sum())
+    how = CORRECTION_CAPTIONS[board.correction]
+    over = (
+        f" over the {family} test{'s' if family != 1 else ''} of this table"
+        if board.correction != "none"
+        else ""
+    )
     t = Table(
         "final",
         "2. Final performance per task",
         f"{_final_caption(board)} Mean \u00b1 SEM over seeds; {BEST} marks the best mean of each task; bold: "
         f"differs from the agent's baseline by Welch's t-test (scipy.stats.ttest_ind, equal_var=False), "
-        f"p < {ALPHA}, uncorrected for multiple comparisons. (n=k): a cell with fewer seeds than the others.",
+        f"{how} p < {board.alpha}{over} (every agent with a baseline x every task; p_adj beside a bold "
+        "cell, raw and adjusted p in the CSV and JSON). (n=k): a cell with fewer seeds than the others.",
         ["agent", *board.tasks],
     )
-    finals = {a: board.finals(a) for a in board.agents}
     cells: dict[str, list[Cell]] = {a: [Cell(a)] for a in board.agents}
     for j, task in enumerate(board.tasks):
         means = {a: stats.mean_sem(finals[a][:, j]) for a in board.agents}
         best = max((ms.mean for ms in means.values() if ms.n), default=math.nan)
         for a in board.agents:
-            ms, base = means[a], board.baselines[a]
-            test = (
-                stats.welch_test(finals[a][:, j], finals[base][:, j])
-                if base
-                else stats.Welch(math.nan, math.nan)
-            )
-            sig = bool(math.isfinite(test.p) and test.p < ALPHA)
+            ms, base, test, p_adj = means[a], board.baselines[a], tests[j, a], float(adjusted[j, a])
+            sig = bool(math.isfinite(p_adj) and p_adj < board.alpha)
             is_best = bool(ms.n and ms.mean == best)
-            cells[a].append(Cell(mean_sem_text(ms, full), bold=sig, best=is_best))
+            note = f"(p_adj {p_text(p_adj)})" if sig else ""
+            cells[a].append(Cell(mean_sem_text(ms, full), bold=sig, best=is_best, note=note))
             t.records.append(
                 {
                     "task": task,
@@ -205,6 +235,9 @@ def final_performance(board: Board) -> Table:
                     "best": is_best,
                     "baseline": base,
                     "p_value": _r(test.p),
+                    "p_adjusted": _r(p_adj),
+                    "correction": board.correction,
+                    "alpha": board.alpha,
                     "significant": sig,
                 }
             )

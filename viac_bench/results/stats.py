@@ -17,7 +17,10 @@ Conventions, all as in rliable (Agarwal et al. 2021, "Deep RL at the edge of the
 - ``probability_of_improvement``: per task, ``P(X > Y) + P(X = Y) / 2`` over all pairs of runs (the
   Mann-Whitney U statistic divided by ``n_x * n_y``), averaged over the tasks both agents ran.
 
-Significance per cell is Welch's t-test (``scipy.stats.ttest_ind(equal_var=False)``).
+Significance per cell is Welch's t-test (``scipy.stats.ttest_ind(equal_var=False)``), its p-values adjusted
+over the family of tests a table makes: ``holm`` (Holm-Bonferroni, controls the family-wise error rate) or
+``benjamini_hochberg`` (controls the false-discovery rate). A NaN p-value (a test that could not be made) is
+no member of the family and stays NaN.
 """
 
 from __future__ import annotations
@@ -36,6 +39,9 @@ Array = NDArray[np.float64]
 #: 95% bounds stable to about the third digit on the table sizes a leaderboard has, in well under a second.
 BOOTSTRAP_RESAMPLES = 2000
 CONFIDENCE = 0.95
+#: The default significance level and multiple-comparison correction of the leaderboard's tests.
+ALPHA = 0.05
+CORRECTION = "holm"
 
 
 def _columns(scores: Array) -> list[Array]:
@@ -91,6 +97,66 @@ def welch_test(x: Sequence[float] | Array, y: Sequence[float] | Array) -> Welch:
         warnings.filterwarnings("ignore", "Precision loss occurred", RuntimeWarning)
         res = scipy.stats.ttest_ind(a, b, equal_var=False)
     return Welch(float(res.statistic), float(res.pvalue))
+
+
+# --- multiple comparisons -------------------------------------------------------------------------
+
+#: The corrections `adjust_pvalues` knows: the name a caller (the leaderboard's ``--correction``) passes.
+CORRECTIONS = ("holm", "bh", "none")
+
+
+def _family(pvalues: Sequence[float] | Array) -> tuple[Array, NDArray[np.intp]]:
+    """The p-values as an array and the indices of its finite members (the family), in ascending p."""
+    p = np.asarray(pvalues, dtype=float)
+    if p.ndim != 1:
+        raise ValueError(f"p-values are one vector, got shape {p.shape}")
+    finite = np.flatnonzero(np.isfinite(p))
+    if ((p[finite] < 0) | (p[finite] > 1)).any():
+        raise ValueError("p-values lie in [0, 1]")
+    return p, finite[np.argsort(p[finite], kind="stable")]
+
+
+def holm(pvalues: Sequence[float] | Array) -> Array:
+    """Holm-Bonferroni adjusted p-values: the i-th smallest of m is ``max_{k<=i} min(1, (m - k + 1) p_(k))``.
+
+    Rejecting where the adjusted p is below alpha is Holm's step-down procedure, which keeps the
+    probability of any false rejection in the family at most alpha under any dependence between the tests.
+    NaN entries are left out of the family (m counts the finite ones) and stay NaN.
+    """
+    p, order = _family(pvalues)
+    out = np.full(p.shape, np.nan)
+    m = order.size
+    if m:
+        scaled = (m - np.arange(m)) * p[order]
+        out[order] = np.minimum(np.maximum.accumulate(scaled), 1.0)
+    return out
+
+
+def benjamini_hochberg(pvalues: Sequence[float] | Array) -> Array:
+    """Benjamini-Hochberg adjusted p-values (q-values): the i-th smallest of m is
+    ``min_{k >= i} min(1, m p_(k) / k)``, as ``scipy.stats.false_discovery_control(method='bh')``.
+
+    Rejecting below alpha keeps the expected share of false rejections among the rejections at most alpha
+    (for independent or positively dependent tests). NaN entries are left out of the family and stay NaN.
+    """
+    p, order = _family(pvalues)
+    out = np.full(p.shape, np.nan)
+    m = order.size
+    if m:
+        scaled = m * p[order] / np.arange(1, m + 1)
+        out[order] = np.minimum(np.minimum.accumulate(scaled[::-1])[::-1], 1.0)
+    return out
+
+
+def adjust_pvalues(pvalues: Sequence[float] | Array, correction: str) -> Array:
+    """`holm`, `benjamini_hochberg` or (``"none"``) the p-values unchanged, by name (`CORRECTIONS`)."""
+    if correction == "holm":
+        return holm(pvalues)
+    if correction == "bh":
+        return benjamini_hochberg(pvalues)
+    if correction == "none":
+        return _family(pvalues)[0].copy()
+    raise ValueError(f"unknown correction {correction!r}; valid: {', '.join(CORRECTIONS)}")
 
 
 # --- normalization --------------------------------------------------------------------------------
