@@ -253,7 +253,10 @@ def test_reference_normalization_and_last_k(classic_store: Path) -> None:
 def test_aggregates_bias_compute_and_sweeps(classic_store: Path) -> None:
     tables = build_tables(load(classic_store, normalize="paper"))
     agg = record(table(tables, "aggregates"), agent="td3+bon:n=64")
-    assert agg["iqm_low"] <= agg["iqm"] <= agg["iqm_high"]
+    if agg["iqm_interval"] == "too few seeds":  # 3 seeds x 2 tasks: as the measured coverage decides
+        assert agg["iqm_low"] is None and agg["iqm"] is not None
+    else:
+        assert agg["iqm_low"] <= agg["iqm"] <= agg["iqm_high"]
     # P(bon > td3): Pendulum all 9 pairs won: 1; MountainCar: 52>50; 58>50; 71>50,60,70: 5/9; (1 + 5/9)/2
     assert agg["p_improvement"] == pytest.approx((1 + 5 / 9) / 2) and agg["baseline"] == "td3"
     gain = table(tables, "gain_vs_bias")
@@ -611,3 +614,41 @@ def test_a_paper_code_row_on_a_team_task_carries_both_notes(tmp_path: Path) -> N
     (paper,) = [n for n in notes if n.startswith("(paper code)")]
     assert "td3+bon:resample=true = vi-td3-bon" in paper
     assert any(n.startswith("(centralized)") for n in notes)
+
+
+def test_table_3_withholds_intervals_where_the_measured_coverage_is_too_low(
+    classic_store: Path, tmp_path: Path
+) -> None:
+    """Each interval cell of table 3 prints "too few seeds for a 95% interval" exactly where
+    `stats.interval_supported` (the measured coverage of benchmarks/results/coverage.md) says no: the classic
+    store's 3 seeds x 2 tasks, and a store of 10 seeds x 3 tasks."""
+    from viac_bench.report.tables import TOO_FEW_SEEDS
+    from viac_bench.results import stats
+
+    # 10 seeds x 3 tasks of two agents
+    with Store(tmp_path / "s.db") as store:
+        for task in (P, MC, "classic/InvertedPendulum-v1"):
+            for agent, level in (("td3", 10.0), ("td3+bon", 20.0)):
+                for seed in range(10):
+                    final = level + 3 * seed + (seed % 3) ** 2
+                    evaluate_all(store, declare(store, "classic", task, agent, seed), [final], [200])
+    columns = {"iqm": "IQM", "median": "median", "mean": "mean", "optimality_gap": "optimality gap"}
+    seen = set()
+    for path, agent, seeds, tasks in (
+        (classic_store, "td3+bon:n=64", 3, 2),
+        (tmp_path / "s.db", "td3+bon", 10, 3),
+    ):
+        t = table(build_tables(load(path)), "aggregates")
+        row, rec = next(r for r in t.rows if r[0].text == agent), record(t, agent=agent)
+        for key, column in (*columns.items(), ("poi", "P(improvement)")):
+            supported = stats.interval_supported(key, seeds, tasks)
+            seen.add(supported)
+            text = row[t.columns.index(column)].text
+            field = "p_improvement" if key == "poi" else key
+            assert (TOO_FEW_SEEDS in text) == (not supported), (path, key, text)
+            assert (rec[f"{field}_low"] is None) == (not supported)
+            assert rec[f"{field}_interval"] == (
+                stats.DEFAULT_INTERVALS[key] if supported else "too few seeds"
+            )
+        assert "coverage" in t.caption and f"below {stats.MIN_COVERAGE:.0%}" in t.caption
+    assert seen == {True, False}  # both a withheld and a printed interval were checked

@@ -69,18 +69,41 @@ def test_ragged_matrix_weighs_each_task_equally_and_task_average_uses_complete_r
 
 def test_bootstrap_intervals_bracket_the_point_and_are_reproducible() -> None:
     rng = np.random.default_rng(3)
-    m = rng.random((5, 3))
-    first = stats.aggregate_intervals(m, seed=1, resamples=500)
-    again = stats.aggregate_intervals(m, seed=1, resamples=500)
-    assert first == again
-    for est in first.values():
-        assert est.low <= est.value <= est.high
+    cols = list(rng.random((3, 5)))  # 3 tasks of 5 runs
+    methods = ["percentile", "basic", "bca"]
+    for statistic in stats.AGGREGATES:
+        first = stats.batch_intervals(cols, statistic, methods, rng=np.random.default_rng(1), resamples=500)
+        again = stats.batch_intervals(cols, statistic, methods, rng=np.random.default_rng(1), resamples=500)
+        assert first[0] == again[0] and first[1] == again[1]
+        for low, high in first[1].values():
+            assert low <= first[0] <= high
     # a constant matrix: every resample is the same, the interval collapses on the point
-    flat = stats.aggregate_intervals(np.full((3, 2), 0.4), resamples=200)["iqm"]
-    assert flat.low == pytest.approx(0.4) and flat.high == pytest.approx(0.4)
+    flat = stats.batch_intervals([np.full(10, 0.4)] * 2, "iqm", methods + ["t"], rng=rng, resamples=200)[1]
+    for low, high in flat.values():
+        assert low == pytest.approx(0.4) and high == pytest.approx(0.4)
     # one run per task: nothing to resample, no interval
     single = stats.aggregate_intervals(np.array([[0.2, 0.4]]))["mean"]
-    assert single.value == pytest.approx(0.3) and math.isnan(single.low)
+    assert single.value == pytest.approx(0.3) and math.isnan(single.low) and single.supported
+
+
+def test_the_bootstrap_intervals_are_scipys_stratified_ones() -> None:
+    # the same intervals as scipy.stats.bootstrap with one sample per task, up to resampling noise
+    rng = np.random.default_rng(5)
+    cols = [rng.beta(2, 8, 5), rng.beta(2, 8, 4) + 0.2, rng.normal(0.5, 0.2, 6)]
+
+    def iqm(*c: np.ndarray, axis: int = -1) -> np.ndarray:
+        return scipy.stats.trim_mean(np.concatenate(c, axis=-1), 0.25, axis=-1)
+
+    ours = stats.batch_intervals(cols, "iqm", ["percentile", "basic", "bca"], rng=rng, resamples=20000)[1]
+    for method in ("percentile", "basic", "BCa"):
+        ref = scipy.stats.bootstrap(cols, iqm, n_resamples=20000, method=method, rng=rng).confidence_interval
+        np.testing.assert_allclose(ours[method.lower()], (ref.low, ref.high), atol=0.006)
+    # the t interval of one task is the textbook one; of several, Welch-Satterthwaite
+    one = stats.batch_intervals(cols[:1], "mean", ["t"], rng=rng, resamples=1)[1]["t"]
+    ref_t = scipy.stats.t.interval(0.95, 4, loc=cols[0].mean(), scale=scipy.stats.sem(cols[0]))
+    np.testing.assert_allclose(one, ref_t)
+    with pytest.raises(ValueError, match="no interval"):
+        stats.batch_intervals(cols, "median", ["t"], rng=rng, resamples=1)
 
 
 def test_probability_of_improvement_is_mann_whitney_u_over_pairs() -> None:
@@ -90,9 +113,17 @@ def test_probability_of_improvement_is_mann_whitney_u_over_pairs() -> None:
     y = np.array([[2.0, 0.0], [2.0, 1.0], [0.0, 2.0]])
     est = stats.probability_of_improvement(x, y, resamples=300)
     assert est.value == pytest.approx(5 / 6)
+    samples = [x[:, 0], y[:, 0], x[:, 1], y[:, 1]]
+    point, ints = stats.batch_intervals(
+        samples, "poi", stats.INTERVAL_METHODS, rng=np.random.default_rng(0), resamples=300
+    )
+    assert point == pytest.approx(5 / 6)
+    for method, (low, high) in ints.items():
+        assert low <= point <= high
+        # the reverse-percentile (basic) interval need not respect the statistic's range; the rest do
+        assert method == "basic" or 0.0 <= low <= high <= 1.0
     u = scipy.stats.mannwhitneyu(x[:, 0], y[:, 0]).statistic / 9
     assert u == pytest.approx(2 / 3)
-    assert est.low <= est.value <= est.high <= 1.0
 
 
 def test_welch_test_matches_scipy_and_handles_degenerate_samples() -> None:
@@ -182,3 +213,67 @@ def test_adjust_pvalues_by_name() -> None:
         stats.adjust_pvalues(p, "sidak")
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         stats.holm([1.5])
+
+
+def _simulated(
+    statistic: str, seeds: int, tasks: int, sims: int, rng: np.random.Generator
+) -> tuple[list, float]:
+    """`sims` score matrices as `stats.batch_intervals` takes them, from a distribution whose true value of
+    `statistic` is known in closed form: identical tasks of beta(2, 8) (mean 0.2, never above 1, so the
+    optimality gap is 0.8), N(0.5, 0.2) for the IQM (symmetric: its trimmed mean is 0.5), and for P(X > Y)
+    X = Y + 0.1 with Y ~ N(0.5, 0.2): P = Phi(0.1 / (0.2 sqrt 2))."""
+    if statistic == "poi":
+        pairs = [
+            (rng.normal(0.6, 0.2, (sims, seeds)), rng.normal(0.5, 0.2, (sims, seeds))) for _ in range(tasks)
+        ]
+        return [s for pair in pairs for s in pair], float(scipy.stats.norm.cdf(0.1 / (0.2 * math.sqrt(2))))
+    if statistic == "iqm":
+        return [rng.normal(0.5, 0.2, (sims, seeds)) for _ in range(tasks)], 0.5
+    truth = 0.8 if statistic == "optimality_gap" else 0.2
+    return [rng.beta(2.0, 8.0, (sims, seeds)) for _ in range(tasks)], truth
+
+
+def test_the_default_intervals_cover_where_the_measured_table_says_they_do() -> None:
+    """Re-measures a few cells of benchmarks/results/coverage.md: at 3 and 5 seeds, wherever `stats.COVERAGE`
+    says the leaderboard's method covers (with a margin of 0.01 over `MIN_COVERAGE`, so 1,000 simulations, a
+    standard error of 0.007, can tell), it covers at >= MIN_COVERAGE on a fresh simulation."""
+    rng = np.random.default_rng(7)
+    checked = 0
+    for statistic, method in stats.DEFAULT_INTERVALS.items():
+        for (seeds, tasks), recorded in stats.COVERAGE[statistic].items():
+            if seeds not in (3, 5) or tasks > 3 or recorded < stats.MIN_COVERAGE + 0.01:
+                continue
+            samples, truth = _simulated(statistic, seeds, tasks, 1000, rng)
+            _, ints = stats.batch_intervals(samples, statistic, [method], rng=rng, resamples=400)
+            low, high = ints[method]
+            coverage = float(((low <= truth) & (truth <= high)).mean())
+            assert coverage >= stats.MIN_COVERAGE, (statistic, method, seeds, tasks, coverage)
+            checked += 1
+    assert checked >= 2  # the table supports some cell at board seed counts, or this test checks nothing
+
+
+def test_intervals_are_withheld_exactly_where_the_measured_coverage_is_too_low() -> None:
+    rng = np.random.default_rng(0)
+    seen = set()
+    for statistic in stats.DEFAULT_INTERVALS:
+        for seeds, tasks in [(3, 1), (3, 3), (5, 3), (10, 3), (3, 2), (4, 12), (12, 20), (2, 3)]:
+            supported = stats.interval_supported(statistic, seeds, tasks)
+            seen.add(supported)
+            m = rng.random((seeds, tasks))
+            est = (
+                stats.probability_of_improvement(m, rng.random((seeds, tasks)), resamples=200)
+                if statistic == "poi"
+                else stats.aggregate_intervals(m, resamples=200)[statistic]
+            )
+            assert est.supported == supported and math.isfinite(est.low) == supported, (
+                statistic,
+                seeds,
+                tasks,
+            )
+            assert math.isfinite(est.value)
+    # between grid points both neighbours must cover; fewer seeds than the grid's least never do
+    for statistic, grid in stats.COVERAGE.items():
+        assert not stats.interval_supported(statistic, 2, 3)
+        both = grid[3, 1] >= stats.MIN_COVERAGE and grid[3, 3] >= stats.MIN_COVERAGE
+        assert stats.interval_supported(statistic, 4, 2) == both
+    assert seen == {True, False}  # the cases above include a withheld and a printed interval

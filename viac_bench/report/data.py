@@ -394,8 +394,10 @@ def metadata(board: Board) -> dict[str, Any]:
         "baselines": {a: b for a, b in board.baselines.items()},
         "significance": f"alpha {board.alpha}, p-values adjusted by {_CORRECTION_NAMES[board.correction]}",
         "statistics": (
-            f"scipy {_version('scipy')}: scipy.stats.bootstrap (stratified by task, percentile, "
-            f"{stats.BOOTSTRAP_RESAMPLES} resamples), scipy.stats.ttest_ind(equal_var=False)"
+            f"scipy {_version('scipy')}: intervals by statistic "
+            + ", ".join(f"{k} {m}" for k, m in stats.DEFAULT_INTERVALS.items())
+            + f" (stratified bootstrap, {stats.BOOTSTRAP_RESAMPLES} resamples; coverage-checked), "
+            "scipy.stats.ttest_ind(equal_var=False)"
         ),
     }
 

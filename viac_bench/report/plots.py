@@ -154,7 +154,7 @@ def improvement_bars(board: Board) -> bytes | None:
     ax.axvline(0.5, color="gray", linestyle="--")
     ax.set_yticks(y, [plain(f"P({a} > {b})") for a, b in pairs], fontsize=7)
     ax.set_xlim(0, 1)
-    ax.set_xlabel("probability of improvement (95% stratified-bootstrap interval)")
+    ax.set_xlabel("probability of improvement (95% interval where the seeds allow one, table 3)")
     return _png(fig)
 
 

@@ -64,11 +64,35 @@ def mean_sem_text(ms: stats.MeanSem, full_n: int) -> str:
     return text + (f" (n={ms.n})" if ms.n < full_n else "")
 
 
+#: What table 3 prints instead of an interval whose measured coverage at the cell's seeds is too low.
+TOO_FEW_SEEDS = "too few seeds for a 95% interval"
+
+
 def interval_text(e: stats.Estimate) -> str:
+    """The point at three decimals, the bounds at two: at `stats.BOOTSTRAP_RESAMPLES` a bootstrap bound's
+    Monte-Carlo error is below half of the second decimal, not of the third."""
     if not math.isfinite(e.value):
         return DASH
-    ci = f" [{num(e.low, 3)}, {num(e.high, 3)}]" if math.isfinite(e.low) else " (no interval: n=1)"
+    if not e.supported:
+        return f"{num(e.value, 3)} ({TOO_FEW_SEEDS})"
+    ci = f" [{num(e.low, 2)}, {num(e.high, 2)}]" if math.isfinite(e.low) else " (no interval: n=1)"
     return num(e.value, 3) + ci
+
+
+def interval_kind(statistic: str, e: stats.Estimate) -> str | None:
+    """A record's word on its interval: the method, ``too few seeds``, or None where there is none."""
+    if not e.supported:
+        return "too few seeds"
+    return stats.DEFAULT_INTERVALS[statistic] if math.isfinite(e.low) else None
+
+
+#: How a caption names each of `stats.INTERVAL_METHODS`.
+METHOD_CAPTIONS = {
+    "percentile": "stratified-bootstrap percentile",
+    "basic": "stratified-bootstrap basic (reverse percentile)",
+    "bca": "stratified-bootstrap BCa",
+    "t": "t",
+}
 
 
 def _r(x: float) -> float | None:
@@ -252,15 +276,27 @@ def final_performance(board: Board) -> Table:
 # --- 3: robust aggregates -------------------------------------------------------------------------
 
 
+def _interval_caption() -> str:
+    names = {"iqm": "IQM", "median": "median", "mean": "mean", "optimality_gap": "optimality gap"}
+    names["poi"] = "P(improvement)"
+    methods = "; ".join(f"{names[k]}: {METHOD_CAPTIONS[m]}" for k, m in stats.DEFAULT_INTERVALS.items())
+    return (
+        f"95% intervals ({methods}; {stats.BOOTSTRAP_RESAMPLES:,} bootstrap resamples, one sample per task), "
+        "each method the one whose coverage, measured on simulated score matrices "
+        f"(benchmarks/results/coverage.md), is closest to 95% at 3 and 5 seeds; where it is below "
+        f"{stats.MIN_COVERAGE:.0%} at a row's seeds (the fewest of any task) and tasks, the cell says "
+        f'"{TOO_FEW_SEEDS}" instead of printing a narrower interval.'
+    )
+
+
 def robust_aggregates(board: Board) -> Table:
     t = Table(
         "aggregates",
         "3. Robust aggregates of normalized scores",
-        f"{_norm_caption(board)} IQM, median, mean and optimality gap (gamma = 1, lower is better) with 95% "
-        f"stratified-bootstrap percentile intervals ({stats.BOOTSTRAP_RESAMPLES} resamples, "
-        "scipy.stats.bootstrap, one sample per task), as defined by rliable (Agarwal et al. 2021). "
-        "P(improvement): the probability that a run of the agent beats a run of its baseline on a task "
-        "(Mann-Whitney U / nm), averaged over shared tasks.",
+        f"{_norm_caption(board)} IQM, median, mean and optimality gap (gamma = 1, lower is better), as "
+        "defined by rliable (Agarwal et al. 2021). P(improvement): the probability that a run of the agent "
+        "beats a run of its baseline on a task (Mann-Whitney U / nm), averaged over shared tasks. "
+        + _interval_caption(),
         ["agent", "IQM", "median", "mean", "optimality gap", "baseline", "P(improvement)", "flag"],
     )
     for a in board.agents:
@@ -285,11 +321,13 @@ def robust_aggregates(board: Board) -> Table:
         rec: dict[str, Any] = {"agent": a}
         for k in stats.AGGREGATES:
             rec |= {k: _r(est[k].value), f"{k}_low": _r(est[k].low), f"{k}_high": _r(est[k].high)}
+            rec[f"{k}_interval"] = interval_kind(k, est[k])
         rec |= {
             "baseline": base,
             "p_improvement": _r(poi.value),
             "p_improvement_low": _r(poi.low),
             "p_improvement_high": _r(poi.high),
+            "p_improvement_interval": interval_kind("poi", poi),
             "flag": flag,
         }
         t.records.append(rec)
