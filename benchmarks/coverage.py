@@ -215,11 +215,17 @@ def report(
         )
         lines.append(f"| {statistic} | {m} | {worst} |")
     lines += ["", "As Python, for `viac_bench/results/stats.py`:", "", "```python"]
-    lines.append(f"DEFAULT_INTERVALS = {chosen!r}")
+    # As `ruff format` spells it (double quotes, one entry a line): the block is style-checked with the code.
+    pairs = ", ".join(f'"{k}": "{v}"' for k, v in chosen.items())
+    lines.append(f"DEFAULT_INTERVALS = {{{pairs}}}")
     lines.append("COVERAGE = {")
     for statistic, m in chosen.items():
-        grid = {(n, t): round(min(cov[statistic, m, n, t, d] for d in DISTRIBUTIONS), 3) for n, t in cells}
-        lines.append(f"    {statistic!r}: {grid!r},")
+        lines.append(f'    "{statistic}": {{')
+        for n, t in cells:
+            lines.append(
+                f"        ({n}, {t}): {round(min(cov[statistic, m, n, t, d] for d in DISTRIBUTIONS), 3)},"
+            )
+        lines.append("    },")
     lines += ["}", "```", ""]
     return "\n".join(lines)
 
