@@ -3,10 +3,16 @@
     MUJOCO_GL=egl python benchmarks/her_fetchreach.py [--seeds 0] [--steps 10000] [--her future:k=4]
                                                       [--agent td3] [--learning-starts 1000]
 
+The acceptance check of hindsight relabeling: TD3 with HER (`future`, k=4) reaches >= 90% evaluation
+success on FetchReach within 10k env steps, for every seed run. It is a learning check, minutes of
+training, so the test suite does not run it (tests/test_her.py only checks that this script's arguments
+reach the run and that its verdict is its exit status): run it after a change to HER, the replay buffer,
+TD3 or the env loop.
+
 One run per seed through the real env loop (`viac_bench.run.loop.run_one`), evaluated every 1000 env
-steps over
-10 deterministic episodes. Prints the success rate of every evaluation and, per seed, the first step with
->= 90% success (or that it was not reached). Exit status 0 iff every seed reached 90% within the budget.
+steps over 10 deterministic episodes. Prints the success rate of every evaluation and, per seed, the
+first step with >= 90% success (or that it was not reached). Exit status 0 iff every seed reached 90%
+within the budget.
 
 Why these settings: FetchReach's episodes are 50 steps, so 1000 random steps (20 episodes) fill the buffer
 with varied goals before learning starts; the agent's other hyperparameters are the paper's TD3 defaults.

@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
-from conftest import cli
+from conftest import REPO, cli
 
 from viac_bench import her
 from viac_bench.api import GOAL_CONDITIONED, Budget, TaskSpec
@@ -20,6 +22,8 @@ from viac_bench.errors import UsageError
 from viac_bench.run import loop, plan
 
 FETCH = "robotics/FetchReach-v1"
+#: Exact resume does not depend on the networks' width: small ones keep the runs short.
+SMALL_TD3 = "td3:hidden=32x32"
 
 
 # --- specs ------------------------------------------------------------------------------------------
@@ -307,25 +311,28 @@ def test_her_needs_a_goal_conditioned_task() -> None:
         TaskSpec(**{**base._fields(), "her": "fut", "tags": {GOAL_CONDITIONED}})
 
 
+@pytest.mark.slow
 def test_a_her_run_resumes_exactly(tmp_path: object) -> None:
     task = registry.get_task(FETCH)
     budget = Budget(300, 100, 1, 1, learning_starts=100)
-    whole = [r for r in loop.run_one(task, "td3", 0, budget, her="future") if isinstance(r, loop.EvalRecord)]
+    whole = [
+        r for r in loop.run_one(task, SMALL_TD3, 0, budget, her="future") if isinstance(r, loop.EvalRecord)
+    ]
     assert len(whole) == 3
     # stop at 200, checkpoint, restore into a fresh state, continue: the same updates follow the same samples
-    st = loop.new_state(task, "td3", 0, budget, "future")
-    gen = loop.run_one(task, "td3", 0, budget, state=st)
+    st = loop.new_state(task, SMALL_TD3, 0, budget, "future")
+    gen = loop.run_one(task, SMALL_TD3, 0, budget, state=st)
     for r in gen:
         if isinstance(r, loop.EvalRecord) and r.step == 200:
             break
     saved = st.state_dict()
     assert "her" in saved
-    fresh = loop.new_state(task, "td3", 0, budget, "future")
+    fresh = loop.new_state(task, SMALL_TD3, 0, budget, "future")
     fresh.load_state_dict(saved)
     x, y = st.sample(64), fresh.sample(64)
     assert torch.equal(x.obs, y.obs) and torch.equal(x.reward, y.reward)
     with pytest.raises(ValueError, match="disagree on hindsight"):
-        loop.new_state(task, "td3", 0, budget).load_state_dict(saved)
+        loop.new_state(task, SMALL_TD3, 0, budget).load_state_dict(saved)
 
 
 # --- run keys, labels, plans ------------------------------------------------------------------------
@@ -371,6 +378,7 @@ def test_plan_her_per_task() -> None:
     assert dataclasses.replace(sparse.task("FetchReach")).her == "future:k=4"
 
 
+@pytest.mark.slow
 def test_cli_her_errors_are_one_line_exit_2(tmp_path: object) -> None:
     env = {**os.environ, "MUJOCO_GL": "egl"}
     store = str(tmp_path) + "/r.db"  # type: ignore[operator]
@@ -386,21 +394,7 @@ def test_cli_her_errors_are_one_line_exit_2(tmp_path: object) -> None:
         assert text in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
-@pytest.mark.heavy
 @pytest.mark.slow
-def test_td3_with_her_solves_fetchreach_within_10k_env_steps() -> None:
-    """The issue's acceptance check (benchmarks/her_fetchreach.py, seed 0): >= 90% evaluation success."""
-    task = registry.get_suite("sparse").task("FetchReach")
-    budget = Budget(10_000, 1_000, 10, 1, learning_starts=1_000)
-    torch.manual_seed(0)
-    rates = [
-        r.success_rate
-        for r in loop.run_one(task, "td3", 0, budget, her="future")
-        if isinstance(r, loop.EvalRecord)
-    ]
-    assert max(rates) >= 0.9, rates
-
-
 def test_results_and_status_tell_her_runs_apart(tmp_path: object) -> None:
     from viac_bench.results.store import Store
 
@@ -423,3 +417,31 @@ def test_results_and_status_tell_her_runs_apart(tmp_path: object) -> None:
         assert [(e["run_key"], e["her"]) for e in store.evaluations()] == [("a", None), ("b", "future")]
     status = cli("status", "--store", path).stdout
     assert " td3|her " in status and " td3 " in status
+
+
+@pytest.mark.slow
+def test_the_fetchreach_learning_script_runs_its_arguments_and_exits_with_its_verdict() -> None:
+    """benchmarks/her_fetchreach.py is the learning check (>= 90% success within 10k env steps) the tests do
+    not run; here, on a budget far too short to learn, its arguments reach the runs, every evaluation is
+    printed, and its exit status is the verdict it prints."""
+    script = REPO / "benchmarks" / "her_fetchreach.py"
+    args = ["--seeds", "0,1", "--steps", "100", "--eval-every", "50", "--eval-episodes", "1"]
+    args += ["--learning-starts", "50", "--agent", "td3:hidden=16x16"]
+    proc = subprocess.run(
+        [sys.executable, str(script), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    header = "agent td3:hidden=16x16 her future:k=4 budget Budget(steps=100, eval_every=50, eval_episodes=1"
+    assert header in lines[0] and "learning_starts=50" in lines[0], lines[0]
+    for seed in (0, 1):
+        evals = [ln.split()[:8] for ln in lines if ln.startswith(f"seed {seed} step ")]
+        assert [(e[3], e[7]) for e in evals] == [("50", "0"), ("100", "50")], proc.stdout
+        assert any(ln.startswith(f"seed {seed}: >= 90% success ") for ln in lines), proc.stdout
+    verdict = "reached" if proc.returncode == 0 else "NOT reached"
+    assert lines[-1] == f"RESULT: {verdict} >= 90% success within 100 env steps", proc.stdout
