@@ -1,4 +1,5 @@
-"""Every registered (algorithm, operator) pair: the agent contract, and a short run through run_one."""
+"""Every registered (algorithm, operator) pair keeps the agent contract; every algorithm and every operator
+makes a short run through run_one."""
 
 import dataclasses
 import math
@@ -13,7 +14,17 @@ from viac_bench.run.events import EvalRecord, TrainRecord
 from viac_bench.run.loop import discounted_returns, run_one
 from viac_bench.testing import check_agent, check_operator
 
-PAIRS = [(a, o) for a in registry.agents.names() for o in registry.operators.names()]
+ALGORITHMS, OPERATORS = registry.agents.names(), registry.operators.names()
+PAIRS = [(a, o) for a in ALGORITHMS for o in OPERATORS]
+#: Each algorithm once and each operator once: the i-th run pairs the i-th of each list, cycling the shorter.
+#: A pair's own interplay is the contract check's (every pair); a run checks the env loop around an agent.
+RUNS = [
+    pytest.param(a, o, id=f"{a}-{o}")
+    for a, o in (
+        (ALGORITHMS[i % len(ALGORITHMS)], OPERATORS[i % len(OPERATORS)])
+        for i in range(max(len(ALGORITHMS), len(OPERATORS)))
+    )
+]
 
 
 def _spec(algo: str, op: str, **options: str) -> str:
@@ -34,19 +45,21 @@ def _width(width: int) -> dict[str, str]:
 
 @pytest.mark.parametrize(("algo", "op"), PAIRS)
 def test_pair_keeps_the_agent_contract(algo, op):
-    check_agent(_spec(algo, op, **_width(32)), updates=10)
+    # The contract's smallest: 4 updates still reach a delayed actor step (td3's policy_delay is 2).
+    check_agent(_spec(algo, op, **_width(16)), batch_size=16, updates=4)
 
 
 def test_check_operator_runs_every_algorithm():
     check_operator("expectile", batch_size=8, updates=4)
 
 
-@pytest.mark.parametrize(("algo", "op"), PAIRS)
-def test_pair_runs_a_task_through_run_one(algo, op):
+@pytest.mark.slow
+@pytest.mark.parametrize(("algo", "op"), RUNS)
+def test_each_algorithm_and_operator_runs_a_task_through_run_one(algo, op):
     """400 steps, learning from step 150: 250 updates by the end, made every step or, by an agent that defers
     them to its episode ends (td7), at the end of the episode [200, 400). On Pendulum (horizon 200), or for
     an algorithm that learns a team on simple_spread (horizon 25)."""
-    spec = _spec(algo, op, **_width(64), batch_size="64")
+    spec = _spec(algo, op, **_width(32), batch_size="32")
     team = agentspec.parse(spec).learns_team
     task = registry.get_task("pettingzoo/simple_spread-v1" if team else "classic/Pendulum-v1")
     records = list(
@@ -108,8 +121,8 @@ def test_bf16_precision_keeps_the_contract_and_tracks_fp32(algo):
     from viac_bench.core import agentspec
     from viac_bench.testing import random_batch
 
-    check_agent(f"{algo}:hidden=32x32,precision=bf16+bon:n=4", updates=10)
-    agents = [agentspec.parse(f"{algo}:precision={p}").build(5, 2, 0) for p in ("fp32", "bf16")]
+    check_agent(f"{algo}:hidden=16x16,precision=bf16+bon:n=4", batch_size=16, updates=4)
+    agents = [agentspec.parse(f"{algo}:hidden=64x64,precision={p}").build(5, 2, 0) for p in ("fp32", "bf16")]
     gen = torch.Generator().manual_seed(1)
     batches = [random_batch(5, 2, 64, gen) for _ in range(30)]
     for agent in agents:
