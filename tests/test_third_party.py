@@ -235,4 +235,5 @@ def test_viac_bench_registry_driven_tests_pass_on_a_contract_only_plugin(acme_en
     )
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
     passed = int(re.search(r"(\d+) passed", proc.stdout).group(1))  # type: ignore[union-attr]
-    assert passed >= 2 * len(names("operators")) + 4, proc.stdout[-2000:]
+    # test_agents: the contract with each operator and one run; test_operators: four tests per algorithm
+    assert passed >= len(names("operators")) + 1 + 4, proc.stdout[-2000:]
