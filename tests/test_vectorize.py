@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from conftest import cli
-from run_helpers import PENDULUM, drive_into_store, specs
+from run_helpers import PENDULUM, specs
 
 from viac_bench.api import Budget
 from viac_bench.core import registry
@@ -20,15 +20,21 @@ from viac_bench.run.plan import RunGroup, RunOptions, group_seeds
 
 #: 100 random steps, then 100 updates (one per env step); an evaluation of one episode at the end.
 HUNDRED = Budget(steps=200, eval_every=200, eval_episodes=1, seeds=1, learning_starts=100)
+#: Whether a batched seed equals its unbatched run does not depend on the networks' width: small ones.
+TD3 = "td3:hidden=32x32"
+SAC = "sac:hidden=32x32"
+DDPG = "ddpg:hidden=32x32"  # the example plugin's algorithm, which has no seed axis
 
 
 @pytest.mark.parametrize(
     ("algo", "task_id", "her"),
     [
-        ("td3", "classic/Pendulum-v1", None),
-        ("sac", "classic/Pendulum-v1", None),
-        ("td3:precision=bf16+bon:n=8", "classic/Pendulum-v1", None),
-        ("td3+expectile", "robotics/FetchReach-v1", "future:k=4"),
+        (TD3, "classic/Pendulum-v1", None),
+        (SAC, "classic/Pendulum-v1", None),
+        (f"{TD3},precision=bf16+bon:n=8", "classic/Pendulum-v1", None),
+        pytest.param(
+            f"{TD3}+expectile", "robotics/FetchReach-v1", "future:k=4", marks=pytest.mark.slow
+        ),  # the first FetchReach make of a process imports the robotics stack
     ],
 )
 def test_each_seed_of_a_batched_run_equals_its_unbatched_run(
@@ -71,20 +77,39 @@ def test_grouping_keeps_shapes_apart_and_lets_checkpointed_runs_resume_alone(tmp
     assert group_seeds(plan, 1, tmp_path) == plan
 
 
-def test_vectorized_seeds_are_ordinary_runs_in_the_store_and_match_unbatched_ones(tmp_path: Path) -> None:
-    plan = specs([PENDULUM], seeds=(0, 1, 2), budget=HUNDRED)
-    options = RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1, vectorize_seeds=2)
-    summary, runs, evals, ok = drive_into_store(tmp_path / "a", plan, 1, options=options)
-    assert ok and sorted(summary.completed) == sorted(s.key for s in plan)
-    assert {r.key: r.status for r in runs} == {s.key: "completed" for s in plan}
+@pytest.fixture(scope="module")
+def grouped_cli_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
+    """One real `viac-bench run` of three td3 seeds batched two at a time (seeds 0 and 1 as a group, seed 2
+    alone): 300 steps, learning from step 100, an evaluation every 150. Returns its output and store."""
+    store = tmp_path_factory.mktemp("grouped") / "r.db"
+    args = ["--suite", "classic", "--tasks", "Pendulum", "--agents", TD3, "--seeds", "3", "--steps", "300"]
+    args += ["--eval-every", "150", "--eval-episodes", "1", "--no-probe", "--workers", "1"]
+    proc = cli("run", *args, "--learning-starts", "100", "--vectorize-seeds", "2", "--store", str(store))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc.stdout, store
+
+
+@pytest.mark.slow
+def test_vectorized_seeds_are_ordinary_runs_in_the_store_and_match_unbatched_ones(
+    grouped_cli_run: tuple[str, Path],
+) -> None:
+    stdout, store = grouped_cli_run
+    budget = Budget(steps=300, eval_every=150, eval_episodes=1, seeds=1, learning_starts=100)
+    plan = specs([PENDULUM], agents=(TD3,), seeds=(0, 1, 2), budget=budget)
+    assert "summary: 3 completed, 0 failed" in stdout, stdout
+    with Store(store) as s:
+        runs, evals, ok = s.runs(), s.evaluations(), s.integrity_check()
+    assert ok == "ok"
+    assert {r.key: r.status for r in runs} == {p.key: "completed" for p in plan}
     # seeds 0 and 1 trained as a group, seed 2 alone: each run's provenance says which
     assert {r.seed: r.provenance["seeds_batched"] for r in runs} == {0: 2, 1: 2, 2: 1}
-    single, single_runs, evals_single, _ = drive_into_store(tmp_path / "b", plan, 1)
-    assert all(r.provenance["seeds_batched"] == 1 for r in single_runs)
-    assert [(e["run_key"], e["step"]) for e in evals] == [(e["run_key"], e["step"]) for e in evals_single]
-    for a, b in zip(evals, evals_single, strict=True):
-        assert a["returns"] == pytest.approx(b["returns"], rel=1e-3)
-    assert not list((tmp_path / "ckpt").glob("*.pt"))  # completed groups leave no checkpoint
+    for p in plan:  # each stored run's evaluations are those of the seed run alone, unbatched
+        alone = [r for r in run_one(PENDULUM, TD3, p.seed, budget) if isinstance(r, EvalRecord)]
+        stored = [e for e in evals if e["run_key"] == p.key]
+        assert [e["step"] for e in stored] == [r.step for r in alone] == [150, 300]
+        for a, b in zip(stored, alone, strict=True):
+            assert a["returns"] == pytest.approx(b.returns, rel=1e-3)
+    assert not list((store.parent / "checkpoints").glob("*.pt"))  # completed groups leave no checkpoint
 
 
 class _StopAtFirstCheckpoint(LocalExecutor):
@@ -97,9 +122,10 @@ class _StopAtFirstCheckpoint(LocalExecutor):
             yield event
 
 
+@pytest.mark.slow
 def test_an_interrupted_group_resumes_from_its_checkpoint(tmp_path: Path) -> None:
     budget = Budget(steps=400, eval_every=100, eval_episodes=1, seeds=1, learning_starts=100)
-    plan = specs([PENDULUM], seeds=(0, 1), budget=budget)
+    plan = specs([PENDULUM], agents=(TD3,), seeds=(0, 1), budget=budget)
     store = tmp_path / "r.db"
     options = RunOptions(checkpoint_dir=tmp_path / "checkpoints", torch_threads=1, vectorize_seeds=2)
     with Store(store) as s:
@@ -120,13 +146,10 @@ def test_an_interrupted_group_resumes_from_its_checkpoint(tmp_path: Path) -> Non
     assert not list((tmp_path / "checkpoints").glob("*.pt"))
 
 
-def test_the_cli_groups_seeds_and_stores_separate_runs(tmp_path: Path) -> None:
-    store = tmp_path / "r.db"
-    args = ["--suite", "classic", "--tasks", "Pendulum", "--agents", "td3", "--seeds", "3", "--steps", "300"]
-    args += ["--eval-every", "150", "--eval-episodes", "1", "--no-probe", "--workers", "1"]
-    proc = cli("run", *args, "--learning-starts", "100", "--vectorize-seeds", "2", "--store", str(store))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "3 to run as 2 job(s) of up to 2 seeds" in proc.stdout, proc.stdout
+@pytest.mark.slow
+def test_the_cli_groups_seeds_and_stores_separate_runs(grouped_cli_run: tuple[str, Path]) -> None:
+    stdout, store = grouped_cli_run
+    assert "3 to run as 2 job(s) of up to 2 seeds" in stdout, stdout
     with Store(store) as s:
         assert sorted((r.seed, r.status) for r in s.runs()) == [
             (0, "completed"),
@@ -142,6 +165,7 @@ def test_the_cli_groups_seeds_and_stores_separate_runs(tmp_path: Path) -> None:
         ]
 
 
+@pytest.mark.slow
 def test_vectorize_seeds_flag_errors_are_one_line(tmp_path: Path) -> None:
     proc = cli("run", "--suite", "classic", "--vectorize-seeds", "0", "--store", str(tmp_path / "r.db"))
     assert proc.returncode == 2 and "--vectorize-seeds must be auto or an integer >= 1, got 0" in proc.stderr
@@ -158,10 +182,11 @@ def test_auto_batches_each_bucket_of_seeds_and_keeps_every_worker_busy() -> None
     assert auto_seed_batch([], 2) == 1
 
 
+@pytest.mark.slow
 def test_auto_is_the_default_and_leaves_algorithms_without_a_seed_axis_alone(tmp_path: Path) -> None:
     """By default the CLI batches the seeds of td3 (which has a seed axis) and runs the example plugin's ddpg
     (which has none) one seed per process, instead of refusing the plan as an explicit S > 1 does."""
-    args = ["--suite", "classic", "--tasks", "Pendulum", "--agents", "td3", "ddpg", "--seeds", "2"]
+    args = ["--suite", "classic", "--tasks", "Pendulum", "--agents", TD3, DDPG, "--seeds", "2"]
     args += ["--steps", "200", "--eval-every", "100", "--eval-episodes", "1", "--learning-starts", "100"]
     args += ["--no-probe", "--workers", "1", "--torch-threads", "1", "--store", str(tmp_path / "r.db")]
     proc = cli("run", *args)
@@ -169,7 +194,7 @@ def test_auto_is_the_default_and_leaves_algorithms_without_a_seed_axis_alone(tmp
     assert "4 to run as 3 job(s) of up to 2 seeds" in proc.stdout, proc.stdout
     with Store(tmp_path / "r.db") as s:
         batched = {(r.agent, r.seed): r.provenance["seeds_batched"] for r in s.runs()}
-    assert batched == {("td3", 0): 2, ("td3", 1): 2, ("ddpg", 0): 1, ("ddpg", 1): 1}
+    assert batched == {(TD3, 0): 2, (TD3, 1): 2, (DDPG, 0): 1, (DDPG, 1): 1}
     refused = cli("run", *args[:-1], str(tmp_path / "x.db"), "--vectorize-seeds", "2")
     assert refused.returncode == 2 and "ddpg cannot batch seeds" in refused.stderr
 
@@ -179,8 +204,8 @@ def test_a_one_seed_checkpoint_of_the_earlier_format_resumes_as_the_current_one_
     their own names (`buffer`, `rng`, an `episodes` count). Such a state still loads, and the run goes on
     exactly as from the same state saved today."""
     budget = Budget(steps=300, eval_every=150, eval_episodes=1, seeds=1, learning_starts=100)
-    state = new_state(PENDULUM, "td3", 0, budget)
-    next(r for r in run_one(PENDULUM, "td3", 0, budget, state=state) if isinstance(r, EvalRecord))
+    state = new_state(PENDULUM, TD3, 0, budget)
+    next(r for r in run_one(PENDULUM, TD3, 0, budget, state=state) if isinstance(r, EvalRecord))
     saved = state.state_dict()
     earlier = {
         "agent": saved["agent"],
@@ -192,9 +217,9 @@ def test_a_one_seed_checkpoint_of_the_earlier_format_resumes_as_the_current_one_
     }
     rests = []
     for payload in (saved, earlier):
-        resumed = new_state(PENDULUM, "td3", 0, budget)
+        resumed = new_state(PENDULUM, TD3, 0, budget)
         resumed.load_state_dict(payload)
         assert (resumed.step, resumed.updates, resumed.episodes) == (150, 50, saved["episodes"])
-        run = run_one(PENDULUM, "td3", 0, budget, state=resumed)
+        run = run_one(PENDULUM, TD3, 0, budget, state=resumed)
         rests.append([(r.step, r.returns, r.q_bias) for r in run if isinstance(r, EvalRecord)])
     assert rests[0] == rests[1] and [step for step, _, _ in rests[0]] == [300]
