@@ -25,6 +25,8 @@ from viac_bench.run.vector_envs import make_envs
 HOPPER = registry.get_task("mujoco/Hopper-v1")
 #: Hopper's episodes end (terminated) at different steps for each seed, in training and in evaluation.
 SHORT = Budget(steps=300, eval_every=150, eval_episodes=2, seeds=1, learning_starts=150)
+#: Where the envs step does not depend on the networks' width: small ones.
+TD3 = "td3:hidden=32x32"
 
 
 def _bare(record: Record) -> dict[str, Any]:
@@ -35,9 +37,10 @@ def _bare(record: Record) -> dict[str, Any]:
     return {"type": type(record).__name__, **fields}
 
 
+@pytest.mark.slow
 def test_seeds_whose_episodes_end_apart_give_the_same_records_with_env_workers() -> None:
     def records(env_workers: int) -> list[tuple[int, dict[str, Any]]]:
-        out = run_seeds(HOPPER, "td3", [0, 1, 2], SHORT, train_every=50, env_workers=env_workers)
+        out = run_seeds(HOPPER, TD3, [0, 1, 2], SHORT, train_every=50, env_workers=env_workers)
         return [(s, _bare(r)) for s, r in out]
 
     in_process = records(0)
@@ -48,12 +51,11 @@ def test_seeds_whose_episodes_end_apart_give_the_same_records_with_env_workers()
 
 
 @pytest.mark.heavy
+@pytest.mark.slow
 def test_a_her_run_gives_the_same_records_with_an_env_worker() -> None:
     fetch = registry.get_task("robotics/FetchReach-v1")  # truncated at 50 steps: HER reads the final info
     budget = Budget(steps=120, eval_every=120, eval_episodes=1, seeds=1, learning_starts=60)
-    runs = [
-        list(run_one(fetch, "td3", 0, budget, train_every=60, her="future", env_workers=w)) for w in (0, 1)
-    ]
+    runs = [list(run_one(fetch, TD3, 0, budget, train_every=60, her="future", env_workers=w)) for w in (0, 1)]
     assert [_bare(r) for r in runs[1]] == [_bare(r) for r in runs[0]]
 
 
@@ -75,8 +77,9 @@ def test_the_buffer_holds_the_transitions_of_the_plain_env_across_its_episode_en
     assert rows.truncated.sum().item() == 2  # Pendulum's time limit: steps 200 and 400
 
 
+@pytest.mark.slow
 def test_the_runner_steps_env_workers_in_its_worker_processes(tmp_path: Path) -> None:
-    plan = specs([PENDULUM], seeds=(0, 1), budget=Budget(300, 300, 1, 1, learning_starts=150))
+    plan = specs([PENDULUM], agents=(TD3,), seeds=(0, 1), budget=Budget(300, 300, 1, 1, learning_starts=150))
     got = []
     for env_workers in (0, 2):
         options = RunOptions(
@@ -96,6 +99,7 @@ def _make_env_workers(queue: Any) -> None:
         queue.put(str(exc))
 
 
+@pytest.mark.slow
 def test_a_daemonic_process_is_told_in_one_line_to_step_in_process() -> None:
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
@@ -106,6 +110,7 @@ def test_a_daemonic_process_is_told_in_one_line_to_step_in_process() -> None:
     assert message == "env_workers needs worker processes, which a daemonic process cannot start: use 0"
 
 
+@pytest.mark.slow
 def test_a_negative_env_workers_flag_is_refused_in_one_line(tmp_path: Path) -> None:
     proc = cli("run", "--suite", "classic", "--env-workers", "-1", "--store", str(tmp_path / "r.db"))
     assert proc.returncode == 2 and "--env-workers must be >= 0, got -1" in proc.stderr
