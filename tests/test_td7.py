@@ -317,6 +317,7 @@ def _evals(spec: str, budget: Budget, **kw) -> list[EvalRecord]:
     return [r for r in run_one(PENDULUM, spec, 0, budget, train_every=100, **kw) if isinstance(r, EvalRecord)]
 
 
+@pytest.mark.slow
 def test_the_loop_trains_td7_at_the_ends_of_assessed_episodes():
     """Pendulum's episodes are 200 steps; learning starts at 150: the episode [0, 200) had random actions
     and is not assessed; [200, 400) is, and its end runs the 250 updates owed since step 150; [400, 600)
@@ -345,11 +346,12 @@ def test_td7s_buffer_is_prioritized_and_its_priorities_move():
     assert torch.all(buf.priority[: buf.size] >= 1.0)  # max(|delta|, 1)^0.4 >= 1, and new rows at the max
 
 
+@pytest.mark.slow
 def test_a_checkpoint_round_trip_resumes_bitwise():
     """RunState (agent, prioritized buffer with its priorities, checkpoint rule, value clip, RNGs) through
     torch.save and torch.load(weights_only=True): the resumed run's records equal the original's when both
     continue from the same state, to the last bit."""
-    budget = Budget(900, 150, 1, 1, learning_starts=150)
+    budget = Budget(750, 150, 1, 1, learning_starts=150)
     spec = f"{SMALL},batch_size=32,target_update_every=50+expectile"
     state = new_state(PENDULUM, spec, 0, budget)
     for rec in run_one(PENDULUM, spec, 0, budget, state=state):
@@ -369,7 +371,7 @@ def test_a_checkpoint_round_trip_resumes_bitwise():
     assert [(r.step, r.updates, r.returns, r.q_bias, r.policy) for r in a] == [
         (r.step, r.updates, r.returns, r.q_bias, r.policy) for r in b
     ]
-    assert a[-1].updates > 250
+    assert a[-1].updates > 250 and [r.step for r in a] == [600, 750]
     assert torch.equal(state.buffer.priority, resumed.buffer.priority)
     for (k, x), (_, y) in zip(
         state.agent.state_dict()["nets"].items(), resumed.agent.state_dict()["nets"].items(), strict=True
@@ -377,6 +379,7 @@ def test_a_checkpoint_round_trip_resumes_bitwise():
         assert all(torch.equal(x[n], y[n]) for n in x), k
 
 
+@pytest.mark.slow
 def test_the_store_keeps_which_policy_each_evaluation_ran(tmp_path):
     from run_helpers import drive_into_store, specs
 
@@ -393,6 +396,7 @@ def test_the_store_keeps_which_policy_each_evaluation_ran(tmp_path):
     assert by_agent["td7"][-1]["updates"] in (0, 200)  # [200, 400) accepted them, [400, 600) maybe its own
 
 
+@pytest.mark.slow
 def test_batching_seeds_is_refused_in_one_line_with_the_reason(tmp_path):
     store = str(tmp_path / "r.db")
     proc = cli("run", "--suite", "classic", "--agents", "td7", "--vectorize-seeds", "2", "--store", store)
@@ -409,6 +413,7 @@ def test_vi_td7_is_td7_with_expectile():
     )
 
 
+@pytest.mark.slow
 def test_the_cli_lists_td7_and_resolves_every_hyperparameter():
     import dataclasses
     import json
