@@ -45,6 +45,7 @@ def test_the_example_is_installed_from_its_own_folder() -> None:
     assert dist.version == viac_bench_example.__version__
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("what", "name"), [("agents", "ddpg"), ("operators", "softmax"), ("suites", "delayed")]
 )
@@ -57,6 +58,7 @@ def test_list_shows_the_plugin_with_its_package_and_version(what: str, name: str
     assert (row["package"], row["version"], row["status"]) == (DIST, md.version(DIST), "ok"), proc.stdout
 
 
+@pytest.mark.slow
 def test_list_tasks_of_the_plugin_suite() -> None:
     rows = _json("list", "tasks", "--suite", "delayed")
     assert [r["id"] for r in rows] == ["delayed/Pendulum-v1", "delayed/InvertedPendulum-v1"]
@@ -81,6 +83,7 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_a_smoke_run_uses_the_plugins_algorithm_operator_and_suite(store: Path) -> None:
     rows = _json("results", "--store", str(store))
     assert {r["agent"] for r in rows} == set(AGENTS)
@@ -89,6 +92,7 @@ def test_a_smoke_run_uses_the_plugins_algorithm_operator_and_suite(store: Path) 
     assert all(r["updates"] == 100 for r in last.values()), last
 
 
+@pytest.mark.slow
 def test_the_leaderboard_ranks_the_plugins_agents(store: Path) -> None:
     proc = cli("leaderboard", "--store", str(store))
     assert proc.returncode == 0, proc.stderr

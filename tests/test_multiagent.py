@@ -395,6 +395,7 @@ def test_matd3_refuses_sharing_across_agents_of_different_sizes() -> None:
         agentspec.parse("matd3").build(15, 6, 0)
 
 
+@pytest.mark.slow
 def test_a_team_learner_on_a_single_agent_task_is_refused_before_anything_runs(tmp_path) -> None:
     store = tmp_path / "s.db"
     proc = cli(
@@ -418,6 +419,7 @@ def test_a_team_learner_on_a_single_agent_task_is_refused_before_anything_runs(t
     assert not store.exists()
 
 
+@pytest.mark.slow
 def test_matd3_and_the_centralized_controller_run_a_multiagent_task_and_store_per_agent_returns(tmp_path):
     """The real CLI: matd3 (its TeamEnv) and td3 (the centralized controller) on simple_spread; every
     evaluation keeps the team return and each agent's, exported by `viac-bench results`."""

@@ -143,6 +143,7 @@ def test_both_are_distinct_agents_with_distinct_names(acme) -> None:
         registry.agents.get("other-plugin/td3")
 
 
+@pytest.mark.slow
 def test_the_cli_warns_once_lists_both_and_runs_both(acme_env: dict[str, str], tmp_path: Path) -> None:
     proc = cli("list", "agents", "--format", "json", env=acme_env)
     assert proc.returncode == 0, proc.stderr
@@ -220,6 +221,7 @@ def test_check_agent_catches_a_next_value_shape_that_broadcasting_hides(acme) ->
     assert "operator.next_value gave shape [32, 1] for a batch whose reward is [32]" in str(err.value)
 
 
+@pytest.mark.slow
 def test_viac_bench_registry_driven_tests_pass_on_a_contract_only_plugin(acme_env: dict[str, str]) -> None:
     """The test modules that run over every installed plugin, run with acme installed, on acme's algorithm:
     they must use nothing but the documented contract, and tolerances of the values' own scale."""
