@@ -69,6 +69,7 @@ def test_large_no_grad_evaluations_take_the_fused_path_with_the_same_values():
         assert net.weights[0].grad is not None
 
 
+@pytest.mark.slow
 def test_best_of_n_output_layer_is_one_compiled_fp32_kernel_and_falls_back_to_eager(monkeypatch):
     """On bf16 activations with one output (best-of-n's ranking), `fused_mlp`'s output layer is a compiled
     kernel that reads bf16 and sums in fp32: fp32's numbers up to the order of the sums. If compiling
