@@ -11,6 +11,7 @@ import importlib.metadata as md
 import subprocess
 import sys
 import warnings
+from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -44,16 +45,27 @@ def test_every_registered_task_has_an_id_that_pprint_registry_shows() -> None:
         assert gid.removeprefix("viac_bench/") in shown, gid
 
 
-@pytest.mark.parametrize("task_id", TASKS)
-def test_gymnasium_and_sb3_checkers_accept_the_task(task_id: str) -> None:
+@pytest.fixture(scope="module", params=TASKS)
+def two_envs(request: pytest.FixtureRequest) -> Iterator[tuple[str, gym.Env, gym.Env]]:
+    """A task's id and two envs of it made without a seed, shared by the checkers' test and the seed test: a
+    make builds the simulation (Meta-World's also its 50 goal variations); the checks only reset and step."""
+    task_id = request.param
+    gid = gym_ids.gym_id(SPECS[task_id])
+    a, b = gym.make(gid), gym.make(gid)
+    yield task_id, a, b
+    a.close(), b.close()
+
+
+def test_gymnasium_and_sb3_checkers_accept_the_task(two_envs: tuple[str, gym.Env, gym.Env]) -> None:
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
+    task_id, *flat = two_envs
     spec = SPECS[task_id]
     gid = gym_ids.gym_id(spec)
     forms = [False, True] if spec.goal_conditioned else [False]
     for goal_env in forms:
-        env = gym.make(gid, goal_env=goal_env)
+        env, other = (gym.make(gid, goal_env=True), gym.make(gid, goal_env=True)) if goal_env else flat
         assert type(env) is (GoalTaskEnv if goal_env else TaskEnv) and env.unwrapped is env
         assert env.spec is not None and env.spec.id == gid
         with warnings.catch_warnings():
@@ -61,16 +73,16 @@ def test_gymnasium_and_sb3_checkers_accept_the_task(task_id: str) -> None:
             warnings.filterwarnings("ignore", message=".*observation space (minimum|maximum) value")
             warnings.filterwarnings("ignore", message=".*Box observation space .* infinity")
             check_env(env)
-            sb3_check_env(gym.make(gid, goal_env=goal_env))
-        env.close()
+            sb3_check_env(other)
+        if goal_env:
+            env.close(), other.close()
 
 
-@pytest.mark.parametrize("task_id", TASKS)
-def test_a_seed_given_to_reset_is_honoured(task_id: str) -> None:
+def test_a_seed_given_to_reset_is_honoured(two_envs: tuple[str, gym.Env, gym.Env]) -> None:
     """Two envs made without a seed, reset with the same seed, give the same episode under the same actions
-    (and another seed a different start). Meta-World ignored reset seeds before its builder saw to it."""
-    gid = gym_ids.gym_id(SPECS[task_id])
-    a, b = gym.make(gid), gym.make(gid)
+    (and another seed a different start), whatever they ran before. Meta-World ignored reset seeds before
+    its builder saw to it."""
+    _, a, b = two_envs
     a.reset(seed=7)  # a history before the seeded reset must not matter
     a.step(a.action_space.sample())
     first = [a.reset(seed=123)[0], b.reset(seed=123)[0]]
@@ -81,7 +93,6 @@ def test_a_seed_given_to_reset_is_honoured(task_id: str) -> None:
         np.testing.assert_array_equal(a.step(action)[0], b.step(action)[0])
     other = [b.reset(seed=s)[0] for s in (124, 125, 126)]
     assert any(not np.array_equal(first[0], o) for o in other)
-    a.close(), b.close()
 
 
 def test_the_id_gives_the_runners_env() -> None:
@@ -171,6 +182,7 @@ def test_sb3_td3_trains_on_a_registered_id() -> None:
 
 
 @pytest.mark.heavy
+@pytest.mark.slow
 def test_sb3_her_trains_on_the_dict_form_of_a_goal_task() -> None:
     from stable_baselines3 import TD3, HerReplayBuffer
 
