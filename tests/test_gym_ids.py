@@ -28,7 +28,7 @@ HEAVY_FAMILIES = {"metaworld"}  # about 4 s per make (MT1 builds 50 goal variati
 
 
 def _param(tid: str) -> Any:
-    marks = [pytest.mark.heavy] if SPECS[tid].family in HEAVY_FAMILIES else []
+    marks = [pytest.mark.heavy, pytest.mark.slow] if SPECS[tid].family in HEAVY_FAMILIES else []
     return pytest.param(tid, marks=marks, id=tid)
 
 

@@ -20,7 +20,7 @@ HEAVY_FAMILIES = {"metaworld"}  # about 4 s per task (MT1 builds 50 goal variati
 
 
 def _param(tid: str) -> Any:
-    marks = [pytest.mark.heavy] if SPECS[tid].family in HEAVY_FAMILIES else []
+    marks = [pytest.mark.heavy, pytest.mark.slow] if SPECS[tid].family in HEAVY_FAMILIES else []
     return pytest.param(tid, marks=marks, id=tid)
 
 
@@ -197,6 +197,7 @@ def _stderr_of(code: str) -> str:
 
 
 @pytest.mark.heavy
+@pytest.mark.slow
 def test_the_dense_adroit_notice_shows_only_for_a_task_it_concerns() -> None:
     """gymnasium-robotics 1.4.2 prints, on import, that the Dense Adroit envs' rewards changed without a
     version bump; the sparse suite (FetchReach, the Sparse Adroit variants) is not concerned."""
