@@ -96,8 +96,10 @@ def test_task_lookup_by_id_short_name_and_upstream_id() -> None:
 
 def test_a_task_in_two_suites_is_one_spec() -> None:
     specs, owners = registry.task_index()
-    assert owners["dmc/cheetah-run-v1"] == ["dmc", "dmc-easy"]
-    assert registry.get_suite("dmc-easy").task("cheetah-run") is specs["dmc/cheetah-run-v1"]
+    assert owners["dmc/cheetah-run-v1"] == ["dmc", "dmc-easy", "dmc-planet"]
+    assert owners["dmc/walker-walk-v1"] == ["dmc", "dmc-planet"]
+    for suite in ("dmc-easy", "dmc-planet"):
+        assert registry.get_suite(suite).task("cheetah-run") is specs["dmc/cheetah-run-v1"]
 
 
 def test_runtime_registration_collision_is_an_error() -> None:
