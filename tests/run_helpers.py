@@ -3,9 +3,13 @@ driving a grid into a fresh store, and a short real `viac-bench run`."""
 
 from __future__ import annotations
 
+import json
+import os
 import sqlite3
 import subprocess
 import sys
+import tempfile
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import pytest
@@ -115,3 +119,63 @@ def setup_extras() -> set[str]:
     setup = Path(__file__).resolve().parents[1] / "scripts" / "setup.sh"
     (extras,) = re.findall(r"-e '\.\[([\w,-]+)\]'", setup.read_text())
     return set(extras.split(","))
+
+
+#: Runs `viac_bench.cli.main.main` (what the `viac-bench` console script calls) once per case, in this one
+#: process, each case with its own stdout, stderr, warning state and environment variables; writes
+#: [exit status, stdout, stderr, seconds] per case as JSON to argv[1]. An exception escaping `main` is
+#: printed as the console script would print it (a traceback on stderr, exit status 1).
+_BATCH = """
+import contextlib, io, json, os, sys, time, traceback, warnings
+from viac_bench.cli.main import main
+results = []
+for argv, env in json.load(sys.stdin):
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    out, err = io.StringIO(), io.StringIO()
+    t = time.time()
+    with warnings.catch_warnings(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+        except BaseException:
+            traceback.print_exc()
+            code = 1
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+    results.append([code, out.getvalue(), err.getvalue(), time.time() - t])
+with open(sys.argv[1], "w") as f:
+    json.dump(results, f)
+"""
+
+
+def cli_batch(
+    calls: Sequence[Sequence[str]], env: Mapping[str, str] | None = None
+) -> list[subprocess.CompletedProcess[str]]:
+    """The `viac-bench` commands `calls`, each as `conftest.cli` would run it, but all in one real
+    subprocess: for commands refused before they start anything, or read-only ones, where starting the
+    interpreter and importing torch once per command would cost far more than the command. Each result's
+    `args` is [command..., seconds it took]."""
+    with tempfile.TemporaryDirectory(prefix="vb-batch-") as folder:
+        dest = Path(folder) / "results.json"
+        full = dict(os.environ)
+        full.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+        proc = subprocess.run(
+            [sys.executable, "-c", _BATCH, str(dest)],
+            input=json.dumps([[list(c), dict(env or {})] for c in calls]),
+            capture_output=True,
+            text=True,
+            env=full,
+            timeout=300,
+            check=False,
+        )
+        assert proc.returncode == 0 and dest.exists(), proc.stdout + proc.stderr
+        results = json.loads(dest.read_text())
+    return [
+        subprocess.CompletedProcess([*c, seconds], code, out, err)
+        for c, (code, out, err, seconds) in zip(calls, results, strict=True)
+    ]

@@ -9,13 +9,14 @@ import json
 import os
 import signal
 import sqlite3
+import subprocess
 import time
 from pathlib import Path
 
 import pytest
 from conftest import cli
 from faulty_envs import exploding, faulty_task, nan_reward
-from run_helpers import EXECUTORS, PENDULUM, RUN_ARGS, TINY, eval_steps, popen_run
+from run_helpers import EXECUTORS, PENDULUM, RUN_ARGS, TINY, cli_batch, eval_steps, popen_run
 from run_helpers import drive_into_store as _drive
 from run_helpers import specs as _specs
 
@@ -39,13 +40,19 @@ def test_run_keys_are_stable_and_distinct() -> None:
     )
 
 
+#: td3 and sac with small networks: what the end-to-end tests check does not depend on their size, and the
+#: updates of the default ones would be most of a test's time.
+SMALL = ("td3:hidden=16x16,batch_size=16", "sac:hidden=16x16,batch_size=16")
+
+
+@pytest.mark.slow
 def test_eight_runs_on_two_workers_store_every_evaluation(tmp_path: Path) -> None:
     tasks = [PENDULUM, registry.get_task("classic/MountainCarContinuous-v1")]
-    specs = _specs(tasks, ("td3", "sac"), (0, 1))
+    specs = _specs(tasks, SMALL, (0, 1))
     summary, runs, evals, integrity = _drive(tmp_path, specs)
     assert summary.ok and len(summary.completed) == 8
     assert integrity == "ok"
-    assert all(r.status == "completed" and r.progress_step == 600 for r in runs)
+    assert all(r.status == "completed" and r.progress_step == TINY.steps for r in runs)
     by_run: dict[str, list[int]] = {}
     for e in evals:
         by_run.setdefault(e["run_key"], []).append(e["step"])
@@ -65,28 +72,42 @@ def test_eight_runs_on_two_workers_store_every_evaluation(tmp_path: Path) -> Non
     assert len(evals3) == len(evals)
 
 
-@pytest.mark.parametrize(
-    ("builder", "error", "step"),
-    [(exploding, "RuntimeError: PhysicsError: simulation unstable", 299), (nan_reward, "is nan", 600)],
-)
-def test_a_failing_run_is_marked_with_its_error_and_step_and_the_others_go_on(tmp_path, builder, error, step):
-    bad = faulty_task(builder, "Faulty")
+FAULTS = {"Exploding": exploding, "NanReward": nan_reward}
+
+
+@pytest.fixture(scope="module")
+def failing_drive(tmp_path_factory: pytest.TempPathFactory):
+    """One drive of both faulty tasks beside a good one (two workers): every case below reads it."""
     budget = Budget(steps=1200, eval_every=600, eval_episodes=1, seeds=1, learning_starts=200)
-    specs = _specs([bad, PENDULUM], ("td3",), (0,), budget)
-    summary, runs, evals, _ = _drive(tmp_path, specs)
+    tasks = [faulty_task(builder, name) for name, builder in FAULTS.items()]
+    specs = _specs([*tasks, PENDULUM], SMALL[:1], (0,), budget)
+    return _drive(tmp_path_factory.mktemp("failing"), specs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("name", "error", "step"),
+    [("Exploding", "RuntimeError: PhysicsError: simulation unstable", 299), ("NanReward", "is nan", 600)],
+)
+def test_a_failing_run_is_marked_with_its_error_and_step_and_the_others_go_on(
+    failing_drive, name, error, step
+):
+    summary, runs, evals, _ = failing_drive
     status = {r.task_id: r for r in runs}
     assert status["classic/Pendulum-v1"].status == "completed"
-    failed = status["test/Faulty-v1"]
+    failed = status[f"test/{name}-v1"]
     assert failed.status == "failed" and error in failed.error and failed.error_step == step, failed
     assert summary.failed and not summary.ok
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("executor", EXECUTORS)
 def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, executor: str) -> None:
     store = tmp_path / "r.db"
-    # Training from step 1000 keeps the run busy for seconds after its first checkpoint (step 200): with
-    # random actions only, the run can end before the Ctrl-C reaches it (seen on a loaded machine).
-    learning = ("--learning-starts", "1000")
+    # Training from step 1000 keeps the run busy for a while after its first checkpoint (step 200): with
+    # random actions only, the run can end before the Ctrl-C reaches it (seen on a loaded machine). A small
+    # td3 is enough for that, and its updates are fast.
+    learning = ("--agents", "td3:hidden=32x32,batch_size=32", "--learning-starts", "1000")
     p = popen_run(store, *learning, "--executor", executor)
     deadline = time.time() + 120
     while time.time() < deadline and not list((tmp_path / "checkpoints").glob("*.pt")):
@@ -107,27 +128,38 @@ def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, execut
     assert steps == list(range(200, 2001, 200)) and steps[: len(done)] == done
 
 
-@pytest.mark.parametrize(
-    ("args", "needle"),
-    [
-        (["--suite", "clasic"], "unknown suite 'clasic'"),
-        (["--suite", "classic", "--tasks", "Pendlum"], "did you mean: Pendulum"),
-        (["--suite", "classic", "--agents", "td4"], "td4"),
-        (["--suite", "classic", "--agents", "td3+expectile:tau=1.5"], "tau"),
-        (["--suite", "classic", "--seed-list", "0,-1"], "seeds must be >= 0, got -1"),
-        (["--suite", "classic", "--seeds", "0"], "--seeds must be > 0"),
-        (["--suite", "classic", "--steps", "0"], "--steps must be > 0, got 0"),
-        (["--suite", "classic", "--eval-episodes", "0"], "--eval-episodes must be > 0"),
-        (["--suite", "classic", "--learning-starts", "-1"], "--learning-starts must be >= 0, got -1"),
-        (["--suite", "classic", "--workers", "0"], "--workers must be >= 1"),
-        (["--suite", "classic", "--preset", "huge"], "invalid choice: 'huge'"),
-    ],
-)
+BAD_FLAGS = [
+    (["--suite", "clasic"], "unknown suite 'clasic'"),
+    (["--suite", "classic", "--tasks", "Pendlum"], "did you mean: Pendulum"),
+    (["--suite", "classic", "--agents", "td4"], "td4"),
+    (["--suite", "classic", "--agents", "td3+expectile:tau=1.5"], "tau"),
+    (["--suite", "classic", "--seed-list", "0,-1"], "seeds must be >= 0, got -1"),
+    (["--suite", "classic", "--seeds", "0"], "--seeds must be > 0"),
+    (["--suite", "classic", "--steps", "0"], "--steps must be > 0, got 0"),
+    (["--suite", "classic", "--eval-episodes", "0"], "--eval-episodes must be > 0"),
+    (["--suite", "classic", "--learning-starts", "-1"], "--learning-starts must be >= 0, got -1"),
+    (["--suite", "classic", "--workers", "0"], "--workers must be >= 1"),
+    (["--suite", "classic", "--preset", "huge"], "invalid choice: 'huge'"),
+]
+
+
+@pytest.fixture(scope="module")
+def bad_flag_runs(tmp_path_factory: pytest.TempPathFactory) -> list[tuple[Path, subprocess.CompletedProcess]]:
+    """Every case below, refused in one subprocess (`cli_batch`), each with a store path of its own."""
+    folder = tmp_path_factory.mktemp("bad-flags")
+    stores = [folder / f"{i}.db" for i in range(len(BAD_FLAGS))]
+    procs = cli_batch(
+        [["run", *args, "--store", str(store)] for (args, _), store in zip(BAD_FLAGS, stores, strict=True)]
+    )
+    return list(zip(stores, procs, strict=True))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("args", "needle"), BAD_FLAGS)
 def test_bad_flags_are_one_line_exit_2_and_touch_nothing(
-    tmp_path: Path, args: list[str], needle: str
+    bad_flag_runs: list[tuple[Path, subprocess.CompletedProcess]], args: list[str], needle: str
 ) -> None:
-    store = tmp_path / "r.db"
-    proc = cli("run", *args, "--store", str(store))
+    store, proc = bad_flag_runs[BAD_FLAGS.index((args, needle))]
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert not store.exists()
@@ -137,6 +169,7 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_bad_stores_are_refused_and_left_untouched(tmp_path: Path) -> None:
     notes = tmp_path / "notes.db"
     notes.write_text("not a database")
@@ -152,14 +185,17 @@ def test_bad_stores_are_refused_and_left_untouched(tmp_path: Path) -> None:
         (newer, "newer than this viac-bench reads"),
         (blocker / "r.db", "cannot create the store's folder"),
     ]
-    for path, needle in cases:
-        before = _digest(path) if path.exists() else None
-        proc = cli("run", "--suite", "classic", "--preset", "smoke", "--store", str(path))
+    before = [_digest(path) if path.exists() else None for path, _ in cases]
+    procs = cli_batch(
+        [["run", "--suite", "classic", "--preset", "smoke", "--store", str(p)] for p, _ in cases]
+    )
+    for (path, needle), proc, digest in zip(cases, procs, before, strict=True):
         assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1
-        assert (_digest(path) if path.exists() else None) == before
+        assert (_digest(path) if path.exists() else None) == digest
 
 
+@pytest.mark.slow
 def test_a_second_driver_on_the_same_store_is_refused(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     p = popen_run(store, "--steps", "50000")  # still running when the second driver tries (killed below)
@@ -174,6 +210,7 @@ def test_a_second_driver_on_the_same_store_is_refused(tmp_path: Path) -> None:
         p.wait()
 
 
+@pytest.mark.slow
 def test_results_json_after_a_real_run(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     args = [a if a != "2000" else "400" for a in RUN_ARGS]
