@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 import torch
 from conftest import cli, make_distribution
-from run_helpers import PENDULUM, RUN_ARGS, eval_steps, needs_ray, popen_run, read_store
+from run_helpers import PENDULUM, RUN_ARGS, cli_batch, eval_steps, needs_ray, popen_run, read_store
 from run_helpers import specs as _specs
 
 from viac_bench.api import Budget
@@ -157,9 +157,27 @@ def _complete(db: Path, steps: int, every: int = 200) -> None:
     assert read_store(db, "PRAGMA integrity_check") == [("ok",)]
 
 
+@pytest.fixture(scope="module")
+def completed_1000(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A store of one completed `_args(1000)` run, made once for the tests that read or damage a copy of it
+    (`_copy_of`): the main file alone, which `test_a_run_ends_with_the_wal_in_the_main_file...` checks is
+    the whole store."""
+    done = tmp_path_factory.mktemp("completed") / "done.db"
+    proc = cli("run", *_args(1000), "--store", str(done))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return done
+
+
+def _copy_of(store: Path, dest: Path) -> Path:
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(store, dest)
+    return dest
+
+
 # --- 1. the checkpoint can be ahead of the store --------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_checkpoint_ahead_of_a_killed_lagging_driver_still_gives_every_evaluation(tmp_path: Path) -> None:
     """The driver lags (another process holds the store's write lock) while its worker checkpoints on; the
     driver is SIGKILLed. The rerun resumes from a checkpoint the store never covered: the checkpoint carries
@@ -191,6 +209,7 @@ class _LosesAnEvaluation(LocalExecutor):
             yield event
 
 
+@pytest.mark.slow
 def test_a_run_whose_evaluation_never_reached_the_store_is_failed_not_completed(tmp_path: Path) -> None:
     budget = Budget(steps=600, eval_every=200, eval_episodes=1, seeds=1, learning_starts=600)
     plan = _specs([PENDULUM], budget=budget)
@@ -205,19 +224,25 @@ def test_a_run_whose_evaluation_never_reached_the_store_is_failed_not_completed(
         assert [e["step"] for e in s.evaluations()] == [200, 400, 600]
 
 
-def test_status_flags_a_completed_run_with_a_gap_and_run_redoes_it(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_status_flags_a_completed_run_with_a_gap_and_run_redoes_it(
+    tmp_path: Path, completed_1000: Path
+) -> None:
     """A store written before "completed" meant complete: a completed run missing an evaluation."""
-    store = tmp_path / "r.db"
-    assert cli("run", *_args(1000), "--store", str(store)).returncode == 0
+    store = _copy_of(completed_1000, tmp_path / "r.db")
     con = sqlite3.connect(store)
     con.execute("DELETE FROM evaluations WHERE step = 400")
     con.commit()
     con.close()
-    status = json.loads(cli("status", "--store", str(store), "--format", "json").stdout)
+    as_json, as_table, board = cli_batch(
+        [["status", "--store", str(store), "--format", "json"], ["status", "--store", str(store)]]
+        + [["leaderboard", "--store", str(store)]]
+    )
+    status = json.loads(as_json.stdout)
     assert status["incomplete"] == 1 and status["runs"][0]["complete"] is False
-    table = cli("status", "--store", str(store)).stdout
+    table = as_table.stdout
     assert "1 completed run(s) INCOMPLETE" in table and "misses 1 evaluation(s) (steps 400)" in table
-    board = cli("leaderboard", "--store", str(store))  # an incomplete run is no result
+    # an incomplete run is no result
     assert board.returncode == 2 and "no completed runs with evaluations" in board.stderr
     proc = cli("run", *_args(1000), "--store", str(store))
     assert proc.returncode == 0 and "0 already complete" in proc.stdout, proc.stdout
@@ -228,6 +253,7 @@ def test_status_flags_a_completed_run_with_a_gap_and_run_redoes_it(tmp_path: Pat
 # --- 2. the WAL is part of the store --------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_lost_wal_after_a_crash_is_a_gap_the_rerun_fills(tmp_path: Path) -> None:
     store, ckpts = tmp_path / "r.db", tmp_path / "checkpoints"
     p = _popen(store, LONG)
@@ -243,7 +269,10 @@ def test_a_lost_wal_after_a_crash_is_a_gap_the_rerun_fills(tmp_path: Path) -> No
     _rerun_completes(store, LONG)
 
 
-def test_a_run_ends_with_the_wal_in_the_main_file_and_backup_copies_a_live_store(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_a_run_ends_with_the_wal_in_the_main_file_and_backup_copies_a_live_store(
+    tmp_path: Path, completed_1000: Path
+) -> None:
     store = tmp_path / "r.db"
     p = _popen(store, LONG)
     try:
@@ -257,8 +286,7 @@ def test_a_run_ends_with_the_wal_in_the_main_file_and_backup_copies_a_live_store
     assert len(copied) >= 5 and copied == sorted(set(copied))
     assert not (tmp_path / "copy.db-wal").exists()  # one self-contained file
 
-    done = tmp_path / "done.db"
-    assert cli("run", *_args(1000), "--store", str(done)).returncode == 0
+    done = completed_1000
     wal = done.with_name("done.db-wal")
     assert not wal.exists() or wal.stat().st_size == 0
     alone = tmp_path / "alone" / "done.db"
@@ -270,6 +298,7 @@ def test_a_run_ends_with_the_wal_in_the_main_file_and_backup_copies_a_live_store
 # --- 3. one writer per store file, whatever path names it -----------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_symlink_or_a_hard_link_to_a_store_in_use_is_refused(tmp_path: Path) -> None:
     store = tmp_path / "a" / "r.db"
     store.parent.mkdir()
@@ -280,8 +309,8 @@ def test_a_symlink_or_a_hard_link_to_a_store_in_use_is_refused(tmp_path: Path) -
         _wait(lambda: len(eval_steps(store)) >= 1, what="a stored evaluation")
         symlink.symlink_to(store)
         os.link(store, hardlink)
-        for other in (store, symlink, hardlink):
-            proc = cli("run", *_args(10**6), "--store", str(other))
+        others = (store, symlink, hardlink)
+        for proc in cli_batch([["run", *_args(10**6), "--store", str(other)] for other in others]):
             _one_line_error(proc, f"another viac-bench run (pid {p.pid}) is using the store", 2)
             assert "plan:" not in proc.stdout
     finally:
@@ -291,6 +320,7 @@ def test_a_symlink_or_a_hard_link_to_a_store_in_use_is_refused(tmp_path: Path) -
 # --- 4. the leaderboard never overwrites a store ---------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_leaderboard_out_refuses_the_store_its_files_and_any_sqlite_file(tmp_path: Path) -> None:
     from test_leaderboard import fill_classic
 
@@ -300,8 +330,8 @@ def test_leaderboard_out_refuses_the_store_its_files_and_any_sqlite_file(tmp_pat
     link = tmp_path / "link.md"
     link.symlink_to(store)
     before = {p: _digest(p) for p in (store, other)}
-    for out in (store, tmp_path / "s.db-wal", tmp_path / "s.db-shm", other, link):
-        proc = cli("leaderboard", "--store", str(store), "--out", str(out))
+    outs = (store, tmp_path / "s.db-wal", tmp_path / "s.db-shm", other, link)
+    for proc in cli_batch([["leaderboard", "--store", str(store), "--out", str(out)] for out in outs]):
         _one_line_error(proc, "--out", 2)
     assert {p: _digest(p) for p in (store, other)} == before
     assert not (tmp_path / "s.db-wal").exists() and not (tmp_path / "s.db-shm").exists()
@@ -334,6 +364,7 @@ def test_read_commands_refuse_another_programs_database_and_leave_it_untouched(
     assert sqlite3.connect(db).execute("PRAGMA journal_mode").fetchone()[0] == "delete"
 
 
+@pytest.mark.slow
 def test_run_refuses_another_programs_database_too(tmp_path: Path) -> None:
     db = tmp_path / "notes.db"
     sqlite3.connect(db).execute("CREATE TABLE notes (body TEXT)").connection.close()
@@ -350,6 +381,7 @@ def test_results_of_dev_null_writes_no_journal() -> None:
 
 
 @pytest.mark.parametrize("version", [SCHEMA_VERSION + 1, -3])
+@pytest.mark.slow
 def test_newer_and_negative_schema_versions_are_refused_untouched(tmp_path: Path, version: int) -> None:
     db = tmp_path / "r.db"
     Store(db).close()
@@ -359,15 +391,18 @@ def test_newer_and_negative_schema_versions_are_refused_untouched(tmp_path: Path
     con.close()
     before = _files(tmp_path)
     needle = "newer than this viac-bench reads" if version > 0 else "is not a viac-bench store"
-    for command in (["status"], ["results"], ["leaderboard"], ["run", *_args(400)]):
-        _one_line_error(cli(*command, "--store", str(db)), needle, 2)
+    commands = (["status"], ["results"], ["leaderboard"], ["run", *_args(400)])
+    for proc in cli_batch([[*command, "--store", str(db)] for command in commands]):
+        _one_line_error(proc, needle, 2)
     assert _files(tmp_path) == before  # its journal mode not switched to WAL either
 
 
-def test_a_store_in_a_read_only_folder_reads_and_run_refuses_it_before_the_plan(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_a_store_in_a_read_only_folder_reads_and_run_refuses_it_before_the_plan(
+    tmp_path: Path, completed_1000: Path
+) -> None:
     with _tmpfs(tmp_path / "ro", "64m") as folder:
-        clean, crashed = folder / "clean.db", folder / "crashed.db"
-        assert cli("run", *_args(600), "--store", str(clean)).returncode == 0
+        clean, crashed = _copy_of(completed_1000, folder / "clean.db"), folder / "crashed.db"
         p = _popen(crashed, LONG)
         try:
             _wait(lambda: len(eval_steps(crashed)) >= 2, what="evaluations")
@@ -376,14 +411,19 @@ def test_a_store_in_a_read_only_folder_reads_and_run_refuses_it_before_the_plan(
         steps = eval_steps(crashed)
         _remount(folder, "ro")
         try:
-            for db, want in ((clean, [200, 400, 600]), (crashed, steps)):
-                for command in READ_COMMANDS[:2]:
-                    proc = cli(*command, "--store", str(db))
-                    assert proc.returncode == 0, proc.stderr
-                rows = json.loads(cli("results", "--store", str(db), "--format", "json").stdout)
+            reads = [
+                [*c, "--store", str(db)]
+                for db in (clean, crashed)
+                for c in (*READ_COMMANDS[:2], READ_COMMANDS[3])
+            ]
+            reads.append(["leaderboard", "--store", str(clean)])
+            *done, proc = cli_batch([*reads, ["run", *_args(1000), "--store", str(clean)]])
+            for read in done:
+                assert read.returncode == 0, read.stderr
+            for db, want in ((clean, [200, 400, 600, 800, 1000]), (crashed, steps)):
+                (as_json,) = [r for r in done if r.args[:-1] == [*READ_COMMANDS[3], "--store", str(db)]]
+                rows = json.loads(as_json.stdout)
                 assert [r["step"] for r in rows][: len(want)] == want
-            assert cli("leaderboard", "--store", str(clean)).returncode == 0
-            proc = cli("run", *_args(600), "--store", str(clean))
             _one_line_error(proc, "is read-only", 2)
             assert "plan:" not in proc.stdout
         finally:
@@ -451,6 +491,7 @@ def _resume(db: Path, options: RunOptions, plan: list) -> tuple[list[str], list[
     return log.lines, steps
 
 
+@pytest.mark.slow
 def test_a_renamed_checkpoint_of_another_seed_is_set_aside(tmp_path: Path) -> None:
     _, options, seed1 = _interrupted(tmp_path, seed=1)
     seed0 = _specs([PENDULUM], seeds=(0,), budget=BUDGET4)
@@ -469,6 +510,7 @@ def _edit(path: Path, change: Callable[[dict], None]) -> None:
     torch.save(payload, path)
 
 
+@pytest.mark.slow
 def test_a_checkpoint_edited_to_a_step_past_the_budget_cannot_complete_a_run(tmp_path: Path) -> None:
     db, options, plan = _interrupted(tmp_path)
     path = checkpoint_path(options.checkpoint_dir, plan[0].key)
@@ -482,6 +524,7 @@ def test_a_checkpoint_edited_to_a_step_past_the_budget_cannot_complete_a_run(tmp
     assert any("its step 1000000000 is outside this run's budget (1 to 800)" in line for line in lines), lines
 
 
+@pytest.mark.slow
 def test_a_checkpoint_that_drops_its_evaluations_is_set_aside(tmp_path: Path) -> None:
     db, options, plan = _interrupted(tmp_path)
     path = checkpoint_path(options.checkpoint_dir, plan[0].key)
@@ -492,6 +535,7 @@ def test_a_checkpoint_that_drops_its_evaluations_is_set_aside(tmp_path: Path) ->
 
 
 @pytest.mark.parametrize("covered", [True, False], ids=["store-covers-it", "store-lags"])
+@pytest.mark.slow
 def test_a_checkpoint_of_an_earlier_viac_bench_resumes_only_where_the_store_covers_it(
     tmp_path: Path, covered: bool
 ) -> None:
@@ -534,6 +578,7 @@ CORRUPTIONS: dict[str, Callable[[Path, Path], None]] = {
 
 
 @pytest.mark.parametrize("kind", sorted(CORRUPTIONS))
+@pytest.mark.slow
 def test_an_unloadable_checkpoint_is_set_aside_in_one_line_and_the_run_restarts(
     tmp_path: Path, kind: str
 ) -> None:
@@ -579,6 +624,7 @@ def test_stored_errors_are_one_plain_line(tmp_path: Path) -> None:
 # --- 9. faults: one line, non-zero, nothing lost ---------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_full_disk_under_the_store_is_one_line_and_loses_nothing(tmp_path: Path) -> None:
     with _tmpfs(tmp_path / "small", "2m") as disk:
         store = disk / "r.db"
@@ -609,6 +655,7 @@ def test_a_full_disk_under_the_store_is_one_line_and_loses_nothing(tmp_path: Pat
         assert steps == list(range(200, LONG + 1, 200)) and set(kept) <= set(steps)
 
 
+@pytest.mark.slow
 def test_a_full_disk_under_the_checkpoints_fails_the_run_cleanly(tmp_path: Path) -> None:
     with _tmpfs(tmp_path / "small", "1m") as disk:  # a checkpoint needs about 3 MB
         args = [*_args(600), "--checkpoint-dir", str(disk), "--store", str(tmp_path / "r.db")]
@@ -623,6 +670,7 @@ def test_a_full_disk_under_the_checkpoints_fails_the_run_cleanly(tmp_path: Path)
     _complete(tmp_path / "r.db", 600)
 
 
+@pytest.mark.slow
 def test_a_write_lock_held_elsewhere_is_waited_for_then_one_line(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     Store(store).close()
@@ -673,24 +721,27 @@ def test_a_write_lock_held_elsewhere_is_waited_for_then_one_line(tmp_path: Path)
     _complete(store, LONG)
 
 
-def test_a_damaged_store_is_one_line_for_every_command(tmp_path: Path) -> None:
-    store = tmp_path / "r.db"
-    assert cli("run", *_args(2000), "--store", str(store)).returncode == 0
+@pytest.mark.slow
+def test_a_damaged_store_is_one_line_for_every_command(tmp_path: Path, completed_1000: Path) -> None:
+    store = _copy_of(completed_1000, tmp_path / "r.db")
     page = int(read_store(store, "PRAGMA page_size")[0][0])
     data = bytearray(store.read_bytes())
     for start in range(page, len(data), page):  # every page but the first (the schema) is garbage
         data[start : start + page] = os.urandom(page)
     store.write_bytes(bytes(data))
     before = _digest(store)
-    for command in (["status"], ["results"], ["leaderboard"]):
-        _one_line_error(cli(*command, "--store", str(store)), "is damaged", 1)
-        assert _digest(store) == before
-    _one_line_error(cli("run", *_args(2000), "--store", str(store)), "is damaged", 1)
+    reads = [[*command, "--store", str(store)] for command in (["status"], ["results"], ["leaderboard"])]
+    *done, run = cli_batch([*reads, ["run", *_args(1000), "--store", str(store)]])
+    for proc in done:
+        _one_line_error(proc, "is damaged", 1)
+    assert _digest(store) == before
+    _one_line_error(run, "is damaged", 1)
 
 
+@pytest.mark.slow
 def test_a_second_ctrl_c_aborts_in_one_line_and_the_runs_resume(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
-    p = _popen(store, LONG, *SMALL_LEARNER)  # learning keeps it busy between the two signals
+    p = _popen(store, 2000, *SMALL_LEARNER)  # learning keeps it busy between the two signals
     _wait(lambda: _checkpoint_step(tmp_path / "checkpoints") >= 1200, what="a checkpoint while learning")
     os.killpg(p.pid, signal.SIGINT)
     time.sleep(0.05)  # the runs now head for their next evaluation, 200 steps of updates away
@@ -700,9 +751,10 @@ def test_a_second_ctrl_c_aborts_in_one_line_and_the_runs_resume(tmp_path: Path) 
     assert "aborted (asked twice to stop)" in out
     with Store(store, read_only=True) as s:
         assert {r.status for r in s.runs()} == {"interrupted"}
-    _rerun_completes(store, LONG, *SMALL_LEARNER)
+    _rerun_completes(store, 2000, *SMALL_LEARNER)
 
 
+@pytest.mark.slow
 def test_a_bad_malloc_choice_is_refused_before_anything_starts(tmp_path: Path) -> None:
     env = {**os.environ, "VIAC_BENCH_MALLOC": "fastest"}
     proc = subprocess.run(
@@ -776,6 +828,7 @@ def test_the_os_refusing_a_thread_is_the_machines_limit_not_a_plugins_failure(tm
     assert "failed to load" not in proc.stderr and "can't start new thread" in proc.stderr
 
 
+@pytest.mark.slow
 def test_the_os_refusing_a_worker_process_is_one_line_and_loses_nothing(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     env = {**os.environ, **ONE_THREAD}
@@ -801,33 +854,46 @@ def test_the_os_refusing_a_worker_process_is_one_line_and_loses_nothing(tmp_path
 # --- 10. values out of range before anything starts --------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    ("args", "needle"),
-    [
-        (["--steps", str(2**64)], "--steps must be at most 2^63 - 1"),
-        (["--seed-list", f"0,{2**64}"], "seeds must be at most 2^63 - 1"),
-        (["--seeds", "1000000000"], "--seeds 1000000000 plans more runs than one `viac-bench run` takes"),
-        (
-            ["--tasks", "Pendulum", "--seed-list", ",".join(map(str, range(20000))), "--agents", "td3", "sac"]
-            + ["td3+expectile", "sac+expectile", "td3+bon:n=4", "sac+pg"],
-            "the plan has 120,000 runs (1 tasks x 6 agents x 20000 seeds)",
-        ),
-        (["--torch-threads", "1000000"], "--torch-threads must be between 1 and"),
-        (["--torch-threads", "0"], "--torch-threads must be between 1 and"),
-        (["--checkpoint-every", "-5"], "--checkpoint-every must be > 0, got -5"),
-        (["--log-every", "nan"], "--log-every must be a number of seconds > 0, got nan"),
-        (["--log-every", "-1"], "--log-every must be a number of seconds > 0, got -1.0"),
-        (["--eval-episodes", "1000000000"], "--eval-episodes must be at most 10,000"),
-    ],
-)
+OUT_OF_RANGE = [
+    (["--steps", str(2**64)], "--steps must be at most 2^63 - 1"),
+    (["--seed-list", f"0,{2**64}"], "seeds must be at most 2^63 - 1"),
+    (["--seeds", "1000000000"], "--seeds 1000000000 plans more runs than one `viac-bench run` takes"),
+    (
+        ["--tasks", "Pendulum", "--seed-list", ",".join(map(str, range(20000))), "--agents", "td3", "sac"]
+        + ["td3+expectile", "sac+expectile", "td3+bon:n=4", "sac+pg"],
+        "the plan has 120,000 runs (1 tasks x 6 agents x 20000 seeds)",
+    ),
+    (["--torch-threads", "1000000"], "--torch-threads must be between 1 and"),
+    (["--torch-threads", "0"], "--torch-threads must be between 1 and"),
+    (["--checkpoint-every", "-5"], "--checkpoint-every must be > 0, got -5"),
+    (["--log-every", "nan"], "--log-every must be a number of seconds > 0, got nan"),
+    (["--log-every", "-1"], "--log-every must be a number of seconds > 0, got -1.0"),
+    (["--eval-episodes", "1000000000"], "--eval-episodes must be at most 10,000"),
+]
+
+
+@pytest.fixture(scope="module")
+def out_of_range_runs(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> list[tuple[Path, subprocess.CompletedProcess]]:
+    """Every case below, refused in one subprocess (`cli_batch`: each result carries its own seconds)."""
+    folder = tmp_path_factory.mktemp("out-of-range")
+    stores = [folder / f"{i}.db" for i in range(len(OUT_OF_RANGE))]
+    calls = [
+        ["run", "--suite", "classic", *args, "--store", str(db)]
+        for (args, _), db in zip(OUT_OF_RANGE, stores, strict=True)
+    ]
+    return list(zip(stores, cli_batch(calls), strict=True))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("args", "needle"), OUT_OF_RANGE)
 def test_values_out_of_range_are_refused_before_anything_starts(
-    tmp_path: Path, args: list[str], needle: str
+    out_of_range_runs: list[tuple[Path, subprocess.CompletedProcess]], args: list[str], needle: str
 ) -> None:
-    store = tmp_path / "r.db"
-    t = time.time()
-    proc = cli("run", "--suite", "classic", *args, "--store", str(store))
+    store, proc = out_of_range_runs[OUT_OF_RANGE.index((args, needle))]
     _one_line_error(proc, needle, 2)
-    assert not store.exists() and time.time() - t < 60
+    assert not store.exists() and proc.args[-1] < 60
 
 
 # --- 11. SIGTERM is one Ctrl-C ------------------------------------------------------------------------
@@ -849,6 +915,7 @@ def _group(pgid: int) -> list[str]:
     ("executor", "target"),
     [("local", "driver"), ("local", "group"), pytest.param("ray", "driver", marks=needs_ray)],
 )
+@pytest.mark.slow
 def test_sigterm_checkpoints_marks_interrupted_and_resumes(
     tmp_path: Path, executor: str, target: str
 ) -> None:
@@ -873,6 +940,7 @@ def test_sigterm_checkpoints_marks_interrupted_and_resumes(
     _rerun_completes(store, LONG)
 
 
+@pytest.mark.slow
 def test_status_shows_the_runs_of_a_killed_driver_as_interrupted(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     p = _popen(store, 50000)  # still running when killed
@@ -929,6 +997,7 @@ def _csv(*args: str) -> list[list[str]]:
     return list(csv.reader(io.StringIO(proc.stdout.decode(), newline="")))
 
 
+@pytest.mark.slow
 def test_csv_exports_neutralize_formulas_and_keep_numbers(tmp_path: Path) -> None:
     store = _crafted_store(tmp_path / "r.db")
     header, *rows = _csv("results", "--store", str(store))
@@ -951,6 +1020,7 @@ def _number(text: str) -> bool:
     return True
 
 
+@pytest.mark.slow
 def test_names_with_dollars_render_in_plots_as_text(tmp_path: Path) -> None:
     from viac_bench.report.plots import plain
 
@@ -1037,7 +1107,8 @@ def _evaluations(db: Path) -> dict[int, list[tuple]]:
     return out
 
 
-# Minutes (an uninterrupted job, eleven started and killed, the rerun), so marked like the learning checks.
+# Twelve jobs started (an uninterrupted one, ten killed, the rerun), each spawning two workers: the
+# longest test here however small its runs, so marked like the learning checks.
 @pytest.mark.heavy
 @pytest.mark.slow
 def test_a_job_sigkilled_at_ten_random_moments_ends_as_if_never_interrupted(tmp_path: Path) -> None:
@@ -1052,7 +1123,7 @@ def test_a_job_sigkilled_at_ten_random_moments_ends_as_if_never_interrupted(tmp_
         **os.environ,
         "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])),
     }
-    args = ["run", "--suite", "fixedstart", "--agents", "td3:hidden=32x32,batch_size=32", "--workers", "2"]
+    args = ["run", "--suite", "fixedstart", "--agents", "td3:hidden=16x16,batch_size=16", "--workers", "2"]
     args += ["--torch-threads", "1", "--no-probe"]
 
     def start(store: Path) -> subprocess.Popen:
