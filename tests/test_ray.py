@@ -27,6 +27,7 @@ from run_helpers import (
     PENDULUM,
     RUN_ARGS,
     TINY,
+    cli_batch,
     drive_into_store,
     eval_steps,
     needs_ray,
@@ -43,6 +44,9 @@ from viac_bench.run.executors.ray import INSTALL_HINT, RayExecutor
 from viac_bench.run.plan import RunOptions
 
 NEEDS = [needs_ray]
+#: Small networks: what these tests check does not depend on their size, and the updates of the default
+#: ones would be most of their time.
+SMALL_TD3, SMALL_SAC = "td3:hidden=16x16,batch_size=16", "sac:hidden=16x16,batch_size=16"
 
 
 def _free_port() -> int:
@@ -77,9 +81,10 @@ def ray_local() -> Iterator[None]:
         shutil.rmtree(temp, ignore_errors=True)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def ray_head() -> Iterator[str]:
-    """`ray start --head --block` on 127.0.0.1 as a subprocess (its own session); yields its address."""
+    """`ray start --head --block` on 127.0.0.1 as a subprocess (its own session); yields its address. One
+    head for the module: the tests that use it only connect to it (or fail to) and run a job of their own."""
     port = _free_port()
     temp = _short_tmp()
     exe = Path(sys.executable).with_name("ray")
@@ -116,6 +121,7 @@ def ray_head() -> Iterator[str]:
         shutil.rmtree(temp, ignore_errors=True)
 
 
+@pytest.mark.slow
 def test_without_ray_executor_ray_says_what_to_install(tmp_path: Path) -> None:
     """`sys.modules['ray'] = None` makes Ray look uninstalled, with or without the extra."""
     code = (
@@ -130,34 +136,50 @@ def test_without_ray_executor_ray_says_what_to_install(tmp_path: Path) -> None:
     assert not store.exists()
 
 
-@pytest.mark.parametrize(
-    ("args", "needle"),
-    [
-        (["--ray-address", "auto"], "--ray-address needs --executor ray"),
-        (["--gpus-per-run", "1"], "--gpus-per-run needs --executor ray"),
-        pytest.param(["--executor", "ray", "--cpus-per-run", "0"], "--cpus-per-run must be > 0", marks=NEEDS),
-        (["--executor", "ray", "--max-retries", "-1"], "--max-retries must be >= 0"),
-        (["--executor", "slurm"], "unknown executor 'slurm'; valid: local, ray"),
-        pytest.param(["--executor", "ray", "--ray-address", "nowhere"], "auto or HOST:PORT", marks=NEEDS),
-        pytest.param(
-            ["--executor", "ray", "--ray-address", f"127.0.0.1:{_free_port()}"],
-            "cannot reach a Ray cluster at 127.0.0.1:",
-            marks=NEEDS,
-        ),
-    ],
-)
-def test_bad_executor_flags_are_one_line_exit_2(tmp_path: Path, args: list[str], needle: str) -> None:
-    store = tmp_path / "r.db"
-    proc = cli("run", "--suite", "classic", "--preset", "smoke", *args, "--store", str(store))
+BAD_EXECUTOR_FLAGS = [
+    (["--ray-address", "auto"], "--ray-address needs --executor ray"),
+    (["--gpus-per-run", "1"], "--gpus-per-run needs --executor ray"),
+    pytest.param(["--executor", "ray", "--cpus-per-run", "0"], "--cpus-per-run must be > 0", marks=NEEDS),
+    (["--executor", "ray", "--max-retries", "-1"], "--max-retries must be >= 0"),
+    (["--executor", "slurm"], "unknown executor 'slurm'; valid: local, ray"),
+    pytest.param(["--executor", "ray", "--ray-address", "nowhere"], "auto or HOST:PORT", marks=NEEDS),
+    pytest.param(
+        ["--executor", "ray", "--ray-address", f"127.0.0.1:{_free_port()}"],
+        "cannot reach a Ray cluster at 127.0.0.1:",
+        marks=NEEDS,
+    ),
+]
+_CASES = [case.values if hasattr(case, "values") else case for case in BAD_EXECUTOR_FLAGS]
+
+
+@pytest.fixture(scope="module")
+def bad_executor_runs(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> list[tuple[Path, subprocess.CompletedProcess]]:
+    """Every case below, refused in one subprocess (`cli_batch`), each with a store path of its own."""
+    folder = tmp_path_factory.mktemp("bad-executor")
+    stores = [folder / f"{i}.db" for i in range(len(_CASES))]
+    base = ["run", "--suite", "classic", "--preset", "smoke"]
+    calls = [[*base, *args, "--store", str(db)] for (args, _), db in zip(_CASES, stores, strict=True)]
+    return list(zip(stores, cli_batch(calls), strict=True))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("args", "needle"), BAD_EXECUTOR_FLAGS)
+def test_bad_executor_flags_are_one_line_exit_2(
+    bad_executor_runs: list[tuple[Path, subprocess.CompletedProcess]], args: list[str], needle: str
+) -> None:
+    store, proc = bad_executor_runs[_CASES.index((args, needle))]
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not store.exists()
 
 
 @needs_ray
+@pytest.mark.slow
 def test_cli_connects_to_a_ray_head_by_address(ray_head: str, tmp_path: Path) -> None:
     store = tmp_path / "r.db"
-    args = [a if a != "2000" else "600" for a in RUN_ARGS]
+    args = [*(a if a != "2000" else "600" for a in RUN_ARGS), "--agents", SMALL_TD3]
     env = dict(os.environ)
     proc = cli("run", *args, "--store", str(store), "--executor", "ray", "--ray-address", ray_head, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -171,11 +193,14 @@ def test_cli_connects_to_a_ray_head_by_address(ray_head: str, tmp_path: Path) ->
 
 
 @needs_ray
+@pytest.mark.slow
 def test_ray_and_local_executors_store_the_same_contents(tmp_path: Path) -> None:
-    """The classic suite's smoke preset, cut down (two tasks, two agents, one seed, 1000 steps with 500 of
-    learning) but with real updates, run once per executor: identical stores up to timings and placement."""
+    """The classic suite's smoke preset, cut down (two tasks, two agents with small networks, one seed, 1000
+    steps with 500 of learning) but with real updates, run once per executor: identical stores up to timings
+    and placement."""
     args = ["--suite", "classic", "--preset", "smoke", "--tasks", "Pendulum", "MountainCarContinuous"]
-    args += ["--agents", "td3", "sac+expectile", "--seeds", "1", "--steps", "1000", "--no-probe"]
+    args += ["--agents", SMALL_TD3, f"{SMALL_SAC}+expectile", "--seeds", "1"]
+    args += ["--steps", "1000", "--no-probe"]
     local, on_ray = tmp_path / "local" / "r.db", tmp_path / "ray" / "r.db"
     proc = cli("run", *args, "--store", str(local))
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -190,8 +215,11 @@ def test_ray_and_local_executors_store_the_same_contents(tmp_path: Path) -> None
 
 
 @needs_ray
+@pytest.mark.slow
 def test_in_process_cluster_runs_tiny_runs_into_the_store(ray_local: None, tmp_path: Path) -> None:
-    grid = specs([PENDULUM, registry.get_task("classic/MountainCarContinuous-v1")], ("td3", "sac"), (0,))
+    grid = specs(
+        [PENDULUM, registry.get_task("classic/MountainCarContinuous-v1")], (SMALL_TD3, SMALL_SAC), (0,)
+    )
     summary, runs, evals, integrity = drive_into_store(tmp_path, grid, executor=RayExecutor(address="auto"))
     assert summary.ok and len(summary.completed) == 4 and integrity == "ok"
     assert all(r.status == "completed" and r.progress_step == TINY.steps for r in runs)
@@ -235,6 +263,7 @@ class _KillOnce:
 
 @pytest.mark.parametrize("executor", EXECUTORS)
 @pytest.mark.parametrize("max_retries", [1, 0])
+@pytest.mark.slow
 def test_a_sigkilled_worker_resumes_from_its_checkpoint(
     request: pytest.FixtureRequest, tmp_path: Path, executor: str, max_retries: int
 ) -> None:
@@ -246,7 +275,7 @@ def test_a_sigkilled_worker_resumes_from_its_checkpoint(
     else:
         pool = LocalExecutor(1, max_retries=max_retries)
     budget = Budget(steps=1600, eval_every=200, eval_episodes=1, seeds=1, learning_starts=200)
-    grid = specs([PENDULUM], ("td3",), (0,), budget)
+    grid = specs([PENDULUM], (SMALL_TD3,), (0,), budget)
     killer = _KillOnce(at_step=400)
     options = RunOptions(checkpoint_dir=tmp_path / "ckpt", torch_threads=1, checkpoint_every=200)
     summary, runs, evals, integrity = drive_into_store(
@@ -277,6 +306,7 @@ def test_setup_and_ci_install_the_ray_extra() -> None:
 
 @needs_ray
 @pytest.mark.parametrize("token", ["missing", "wrong"])
+@pytest.mark.slow
 def test_driver_without_the_clusters_token_is_one_line_exit_2(
     ray_head: str, tmp_path: Path, token: str
 ) -> None:
