@@ -29,10 +29,12 @@ def test_the_probe_times_groups_of_seeds_as_they_will_run(tmp_path: Path) -> Non
     assert probe_eta(jobs, 1, 1).endswith("(timing probe)")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vectorize", ["1", "2"])
 def test_the_plan_line_has_an_eta_batched_or_not(tmp_path: Path, vectorize: str) -> None:
     res = cli(
-        "run", "--suite", "classic", "--tasks", "Pendulum", "--agents", "td3", "--seeds", "2",
+        "run", "--suite", "classic", "--tasks", "Pendulum", "--agents", "td3:hidden=16x16,batch_size=16",
+        "--seeds", "2",
         "--preset", "smoke", "--steps", "600", "--eval-every", "300", "--eval-episodes", "1",
         "--vectorize-seeds", vectorize, "--workers", "1", "--store", str(tmp_path / "s.db"),
     )  # fmt: skip

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import cli
+from run_helpers import cli_batch
 
 from viac_bench.api import Budget
 from viac_bench.core import agentspec, registry
@@ -22,37 +22,54 @@ from viac_bench.run.progress import LONG_PLAN_LEVERS, PlainReporter, eta_text, f
 # --- learning_starts >= steps ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    ("args", "needle"),
-    [
-        (  # the case a user hit: Pendulum's paper budget learns from step 10000
-            ["--steps", "10000"],
-            "td3 on classic/Pendulum-v1 would never update: learning_starts=10000 (preset paper) is not "
-            "below steps=10000 (--steps); give --learning-starts N with N < 10000 "
-            "(e.g. --learning-starts 1000)",
-        ),
-        (
-            ["--preset", "quick", "--steps", "800"],
-            "learning_starts=1000 (preset quick) is not below steps=800 (--steps)",
-        ),
-        (
-            ["--steps", "3000", "--learning-starts", "3000"],
-            "learning_starts=3000 (--learning-starts) is not below steps=3000 (--steps)",
-        ),
-    ],
-)
-def test_a_run_that_would_never_update_is_refused(tmp_path: Path, args: list[str], needle: str) -> None:
-    store = tmp_path / "r.db"
-    base = ["run", "--suite", "classic", "--tasks", "Pendulum", "--agents", "td3", "--no-probe"]
-    proc = cli(*base, *args, "--store", str(store))
+NEVER_UPDATES = [
+    (  # the case a user hit: Pendulum's paper budget learns from step 10000
+        ["--steps", "10000"],
+        "td3 on classic/Pendulum-v1 would never update: learning_starts=10000 (preset paper) is not "
+        "below steps=10000 (--steps); give --learning-starts N with N < 10000 "
+        "(e.g. --learning-starts 1000)",
+    ),
+    (
+        ["--preset", "quick", "--steps", "800"],
+        "learning_starts=1000 (preset quick) is not below steps=800 (--steps)",
+    ),
+    (
+        ["--steps", "3000", "--learning-starts", "3000"],
+        "learning_starts=3000 (--learning-starts) is not below steps=3000 (--steps)",
+    ),
+]
+BASE = ["run", "--suite", "classic", "--tasks", "Pendulum", "--agents", "td3", "--no-probe"]
+#: The agent's own default (no budget sets learning_starts): checked by the last test of this section.
+AGENT_DEFAULT = ["run", "--suite", "mujoco", "--agents", "sac", "--steps", "5000"]
+
+
+@pytest.fixture(scope="module")
+def refusals(tmp_path_factory: pytest.TempPathFactory) -> list[tuple[Path, subprocess.CompletedProcess]]:
+    """The runs below that must never update, refused in one subprocess (`cli_batch`): NEVER_UPDATES in
+    order, then AGENT_DEFAULT; each with a store path of its own."""
+    folder = tmp_path_factory.mktemp("never-update")
+    calls = [[*BASE, *args] for args, _ in NEVER_UPDATES] + [AGENT_DEFAULT]
+    stores = [folder / f"{i}.db" for i in range(len(calls))]
+    procs = cli_batch([[*call, "--store", str(db)] for call, db in zip(calls, stores, strict=True)])
+    return list(zip(stores, procs, strict=True))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("args", "needle"), NEVER_UPDATES)
+def test_a_run_that_would_never_update_is_refused(
+    refusals: list[tuple[Path, subprocess.CompletedProcess]], args: list[str], needle: str
+) -> None:
+    store, proc = refusals[NEVER_UPDATES.index((args, needle))]
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert not store.exists()
 
 
-def test_the_agents_own_default_is_named_when_no_budget_sets_learning_starts(tmp_path: Path) -> None:
-    store = str(tmp_path / "r.db")
-    proc = cli("run", "--suite", "mujoco", "--agents", "sac", "--steps", "5000", "--store", store)
+@pytest.mark.slow
+def test_the_agents_own_default_is_named_when_no_budget_sets_learning_starts(
+    refusals: list[tuple[Path, subprocess.CompletedProcess]],
+) -> None:
+    _, proc = refusals[-1]
     assert proc.returncode == 2, proc.stderr
     assert "learning_starts=10000 (sac's default) is not below steps=5000 (--steps)" in proc.stderr
 
@@ -107,6 +124,7 @@ def test_the_levers_leave_out_what_the_plan_already_does() -> None:
     assert eta_text(2 * 86400, quick).endswith(f"more than a day: {quick}")
 
 
+@pytest.mark.slow
 def test_the_plan_line_of_a_months_long_plan(tmp_path: Path) -> None:
     """The paper's DMC budget for one task (3M steps x 5 agents x 20 seeds): the real plan line, probe and
     all; the run is stopped as soon as the line is out."""

@@ -56,6 +56,7 @@ def _same(series: list[tuple[int, float]], expected: list[tuple[int, float]]) ->
     return steps == want_steps and list(values) == pytest.approx(list(want), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_a_real_run_logs_to_tensorboard_and_wandb_what_the_store_holds(tmp_path: Path) -> None:
     """Two seeds trained batched: two runs open at once in the driver, one W&B group."""
     pytest.importorskip("wandb", reason="--track wandb is the viac-bench[wandb] extra")
@@ -116,6 +117,7 @@ def test_a_real_run_logs_to_tensorboard_and_wandb_what_the_store_holds(tmp_path:
         check_wandb_offline_run(offline[f"classic/Pendulum-v1/td3/seed-{run.seed}"], run, returns)
 
 
+@pytest.mark.slow
 @needs_ray
 def test_on_ray_the_driver_logs_what_the_workers_send(tmp_path: Path) -> None:
     """The workers are Ray tasks; the driver alone writes the event files, from the records it stores."""
