@@ -179,3 +179,13 @@ def cli_batch(
         subprocess.CompletedProcess([*c, seconds], code, out, err)
         for c, (code, out, err, seconds) in zip(calls, results, strict=True)
     ]
+
+
+def refused_in_one_batch(
+    folder: Path, calls: Sequence[Sequence[str]]
+) -> list[tuple[Path, subprocess.CompletedProcess[str]]]:
+    """`calls` (commands that must be refused), each given a store path of its own under `folder` (`--store`
+    appended), all run by one `cli_batch`: (store, result) pairs, in the order of `calls`."""
+    stores = [folder / f"{i}.db" for i in range(len(calls))]
+    procs = cli_batch([[*call, "--store", str(db)] for call, db in zip(calls, stores, strict=True)])
+    return list(zip(stores, procs, strict=True))

@@ -27,10 +27,10 @@ from run_helpers import (
     PENDULUM,
     RUN_ARGS,
     TINY,
-    cli_batch,
     drive_into_store,
     eval_steps,
     needs_ray,
+    refused_in_one_batch,
     setup_extras,
     specs,
 )
@@ -158,10 +158,8 @@ def bad_executor_runs(
 ) -> list[tuple[Path, subprocess.CompletedProcess]]:
     """Every case below, refused in one subprocess (`cli_batch`), each with a store path of its own."""
     folder = tmp_path_factory.mktemp("bad-executor")
-    stores = [folder / f"{i}.db" for i in range(len(_CASES))]
     base = ["run", "--suite", "classic", "--preset", "smoke"]
-    calls = [[*base, *args, "--store", str(db)] for (args, _), db in zip(_CASES, stores, strict=True)]
-    return list(zip(stores, cli_batch(calls), strict=True))
+    return refused_in_one_batch(folder, [[*base, *args] for args, _ in _CASES])
 
 
 @pytest.mark.slow

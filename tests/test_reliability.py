@@ -23,7 +23,16 @@ from pathlib import Path
 import pytest
 import torch
 from conftest import cli, make_distribution
-from run_helpers import PENDULUM, RUN_ARGS, cli_batch, eval_steps, needs_ray, popen_run, read_store
+from run_helpers import (
+    PENDULUM,
+    RUN_ARGS,
+    cli_batch,
+    eval_steps,
+    needs_ray,
+    popen_run,
+    read_store,
+    refused_in_one_batch,
+)
 from run_helpers import specs as _specs
 
 from viac_bench.api import Budget
@@ -878,12 +887,7 @@ def out_of_range_runs(
 ) -> list[tuple[Path, subprocess.CompletedProcess]]:
     """Every case below, refused in one subprocess (`cli_batch`: each result carries its own seconds)."""
     folder = tmp_path_factory.mktemp("out-of-range")
-    stores = [folder / f"{i}.db" for i in range(len(OUT_OF_RANGE))]
-    calls = [
-        ["run", "--suite", "classic", *args, "--store", str(db)]
-        for (args, _), db in zip(OUT_OF_RANGE, stores, strict=True)
-    ]
-    return list(zip(stores, cli_batch(calls), strict=True))
+    return refused_in_one_batch(folder, [["run", "--suite", "classic", *args] for args, _ in OUT_OF_RANGE])
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from run_helpers import cli_batch
+from run_helpers import refused_in_one_batch
 
 from viac_bench.api import Budget
 from viac_bench.core import agentspec, registry
@@ -49,9 +49,7 @@ def refusals(tmp_path_factory: pytest.TempPathFactory) -> list[tuple[Path, subpr
     order, then AGENT_DEFAULT; each with a store path of its own."""
     folder = tmp_path_factory.mktemp("never-update")
     calls = [[*BASE, *args] for args, _ in NEVER_UPDATES] + [AGENT_DEFAULT]
-    stores = [folder / f"{i}.db" for i in range(len(calls))]
-    procs = cli_batch([[*call, "--store", str(db)] for call, db in zip(calls, stores, strict=True)])
-    return list(zip(stores, procs, strict=True))
+    return refused_in_one_batch(folder, calls)
 
 
 @pytest.mark.slow

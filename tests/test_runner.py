@@ -16,7 +16,16 @@ from pathlib import Path
 import pytest
 from conftest import cli
 from faulty_envs import exploding, faulty_task, nan_reward
-from run_helpers import EXECUTORS, PENDULUM, RUN_ARGS, TINY, cli_batch, eval_steps, popen_run
+from run_helpers import (
+    EXECUTORS,
+    PENDULUM,
+    RUN_ARGS,
+    TINY,
+    cli_batch,
+    eval_steps,
+    popen_run,
+    refused_in_one_batch,
+)
 from run_helpers import drive_into_store as _drive
 from run_helpers import specs as _specs
 
@@ -147,11 +156,7 @@ BAD_FLAGS = [
 def bad_flag_runs(tmp_path_factory: pytest.TempPathFactory) -> list[tuple[Path, subprocess.CompletedProcess]]:
     """Every case below, refused in one subprocess (`cli_batch`), each with a store path of its own."""
     folder = tmp_path_factory.mktemp("bad-flags")
-    stores = [folder / f"{i}.db" for i in range(len(BAD_FLAGS))]
-    procs = cli_batch(
-        [["run", *args, "--store", str(store)] for (args, _), store in zip(BAD_FLAGS, stores, strict=True)]
-    )
-    return list(zip(stores, procs, strict=True))
+    return refused_in_one_batch(folder, [["run", *args] for args, _ in BAD_FLAGS])
 
 
 @pytest.mark.slow
