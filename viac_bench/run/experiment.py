@@ -95,15 +95,7 @@ def read(
     (checked by that parser), and as the file spells them. A missing file, bad TOML, an unknown key or a bad
     value is a one-line UsageError naming the file and the key."""
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise UsageError(f"--config {str(path)!r}: no such file") from None
-    except OSError as exc:
-        raise UsageError(f"--config {str(path)!r}: cannot read it ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"{path}: not valid TOML: {exc}") from None
+    data = _load(path)
     parser = _FileParser(prog="viac-bench run", add_help=False)
     add_arguments(parser)
     dests = {d for d in vars(parser.parse_args([])) if d not in NOT_KEYS}
@@ -137,14 +129,21 @@ def read(
 def read_analysis(path: str | Path) -> Analysis | None:
     """The `[analysis]` table of the experiment file at `path`, checked; None where it declares none."""
     path = Path(path)
+    data = _load(path)
+    return parse_analysis(path, data[ANALYSIS]) if ANALYSIS in data else None
+
+
+def _load(path: Path) -> dict[str, Any]:
+    """The experiment file's TOML; a missing, unreadable or malformed file is a one-line UsageError."""
     try:
         with open(path, "rb") as f:
-            data = tomllib.load(f)
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise UsageError(f"--config {str(path)!r}: no such file") from None
     except OSError as exc:
-        raise UsageError(f"{path}: cannot read it ({exc.strerror})") from None
+        raise UsageError(f"--config {str(path)!r}: cannot read it ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{path}: not valid TOML: {exc}") from None
-    return parse_analysis(path, data[ANALYSIS]) if ANALYSIS in data else None
 
 
 def parse_analysis(path: Path, table: Any) -> Analysis:
