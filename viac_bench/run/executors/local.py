@@ -2,10 +2,15 @@
 
 A local worker process runs one job (a RunSpec, or a RunGroup of seeds) through
 `viac_bench.run.worker.execute_job` and sends its events back over its own pipe; the driver alone writes the
-store. Workers are started with the `spawn` method (no inherited torch or env state), ignore Ctrl-C and
-SIGTERM (the driver asks them to stop through an event, so they checkpoint first), and on Linux die with the
-driver (PR_SET_PDEATHSIG): a driver killed with SIGKILL leaves no orphan to race the next `viac-bench run`
-over the same checkpoint.
+store. Workers ignore Ctrl-C and SIGTERM (the driver asks them to stop through an event, so they checkpoint
+first), and on Linux die with the driver (PR_SET_PDEATHSIG): a driver killed with SIGKILL leaves no orphan to
+race the next `viac-bench run` over the same checkpoint.
+
+Where the platform has it, workers are forked from a `forkserver` that has imported the worker's modules,
+torch and `torch._dynamo` (which every torch optimizer imports on its first use) and nothing else: no torch
+state, no env, no plugin. A run's process then starts in milliseconds instead of paying those imports
+(seconds of CPU) again for every run and every retry. Each worker takes the driver's environment variables
+as they are when it starts, as a spawned one would. Elsewhere workers are spawned.
 """
 
 from __future__ import annotations
@@ -37,12 +42,57 @@ def _die_with_parent() -> None:
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
-def _worker(spec: Job, options: RunOptions, events: Any, stop: Any, parent: int) -> None:
+#: What the forkserver imports once for all workers (see the module's docstring).
+PRELOAD = ["viac_bench.run.worker", "viac_bench.run.loop", "torch", "torch._dynamo"]
+
+
+def _context() -> Any:
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)  # read when the server starts: the first worker of this process
+    return ctx
+
+
+def _driver_alive(driver: int) -> bool:
+    try:
+        os.kill(driver, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # a pid reused by another user's process: ours is gone
+        return False
+    return True
+
+
+@contextlib.contextmanager
+def _held() -> Iterator[None]:
+    """SIGTERM held (blocked, not lost) while a worker starts. The first start also starts the forkserver,
+    which inherits the mask: a SIGTERM sent to the whole process group must leave the server alive, as it
+    leaves the workers, for the driver to stop the runs through their checkpoints. One that arrives meanwhile
+    reaches the driver when the start returns."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+def _worker(
+    spec: Job, options: RunOptions, events: Any, stop: Any, driver: int, environ: dict[str, str]
+) -> None:
+    # The parent is the driver (spawned) or the forkserver, which exits as soon as the driver is gone.
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a `kill` of the whole group: the driver decides
-    if os.getppid() != parent:  # the driver died before we got here
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})  # blocked in the forkserver (_held)
+    if not _driver_alive(driver):  # the driver died before we got here
         return
+    os.environ.clear()
+    os.environ.update(environ)
     execute_job(spec, options, events.send, stop.is_set)
     events.close()
 
@@ -68,7 +118,7 @@ class LocalExecutor(PoolExecutor):
         super().__init__(workers, max_retries)
         self.torch_threads = torch_threads or max(1, (os.cpu_count() or 1) // workers)
         """Torch threads per run that keep the machine from being oversubscribed (`viac-bench run`)."""
-        self._ctx = mp.get_context("spawn")
+        self._ctx = _context()
         self._stop = self._ctx.Event()
 
     @classmethod
@@ -89,10 +139,11 @@ class LocalExecutor(PoolExecutor):
         reader, writer = self._ctx.Pipe(duplex=False)
         proc = self._ctx.Process(
             target=_worker,
-            args=(spec, options, writer, self._stop, os.getpid()),
+            args=(spec, options, writer, self._stop, os.getpid(), dict(os.environ)),
             name=f"viac-run-{spec.key}",
         )
-        proc.start()
+        with _held():
+            proc.start()
         writer.close()  # the worker holds the only write end: its exit is the reader's end of file
         return _LocalWorker(proc, reader)
 
