@@ -41,3 +41,17 @@ def test_the_plan_line_has_an_eta_batched_or_not(tmp_path: Path, vectorize: str)
     assert res.returncode == 0, res.stderr
     plan = next(line for line in res.stdout.splitlines() if line.startswith("plan:"))
     assert "ETA ~" in plan and "(timing probe)" in plan
+
+
+def test_a_fault_in_the_probe_is_the_etas_one_line_and_the_driver_lives_on(tmp_path: Path) -> None:
+    """The probe runs plugin code in a process of its own: an env that fails to build there makes the ETA
+    unknown, with the fault's one line, instead of taking the driver (and the whole plan) down."""
+    import dataclasses
+
+    task = registry.get_task("Pendulum", "classic")
+    broken = dataclasses.replace(task, upstream_id="NoSuchEnv-v0")
+    budget = registry.get_suite("classic").presets["smoke"]
+    specs = plan.grid("classic", [broken], [agentspec.parse("td3")], [0], lambda t: budget)
+    eta = probe_eta(plan.group_seeds(specs, 1, tmp_path), 1, 1)
+    assert eta.startswith("unknown: the timing probe failed: ") and "NoSuchEnv" in eta, eta
+    assert "\n" not in eta

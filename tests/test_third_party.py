@@ -128,7 +128,7 @@ def test_the_builtin_keeps_its_name_and_the_clash_is_one_warning_naming_both(acm
     assert "viac-bench-agents" in msg and "'acme-plugin/td3'" in msg
     builtin = registry.agents.get("td3")
     assert registry.agents.entry("td3").provider.package == "viac-bench-agents"
-    assert builtin.build.__module__ == "viac_bench_agents.td3"
+    assert builtin.build.target == "viac_bench_agents.td3:TD3"
     mine = registry.agents.get("acme-plugin/td3")
     assert mine.build.__module__ == "acme_plugin" and mine is not builtin
     assert registry.agents.get("acme_plugin/td3") is mine  # package names compare as pip compares them

@@ -12,12 +12,13 @@ A suite is registered under the entry-point group ``viac_bench.tasks``; the entr
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Literal, Protocol, cast, runtime_checkable
 
 from viac_bench.errors import UnknownNameError, UsageError  # UsageError: re-exported for plugins
 
@@ -568,6 +569,41 @@ class Operator(Protocol):
 
 
 @dataclass(frozen=True)
+class Deferred:
+    """A plugin's builder named by its import path, ``"package.module:Name"``, and imported on its first call.
+
+    With it a plugin's declaration imports none of its learning code: the driver loads every plugin to list,
+    parse and check specs and to plan, and that costs seconds of torch import per command when the builder
+    is the class itself. The capabilities the driver reads before anything is built are declared here (an
+    algorithm whose `build` is its class sets them as class attributes instead):
+
+    - `supports_seed_axis`: built with a list of seeds, it holds them all on a leading axis;
+      `seed_axis_note`, where it does not, says why (shown when seeds cannot be batched);
+    - `supports_device`: built with a `device=` keyword, it trains on that torch device;
+    - `learns_team`: built with a `team=` keyword, it learns a multi-agent task's team.
+    """
+
+    target: str
+    supports_seed_axis: bool = False
+    seed_axis_note: str = ""
+    supports_device: bool = False
+    learns_team: bool = False
+
+    def __post_init__(self) -> None:
+        module, _, name = self.target.partition(":")
+        if not module or not name:
+            raise UsageError(f"Deferred({self.target!r}): the target is written 'package.module:Name'")
+
+    def load(self) -> Callable[..., Any]:
+        """The builder itself (imports its module)."""
+        module, _, name = self.target.partition(":")
+        return cast(Callable[..., Any], getattr(importlib.import_module(module), name))
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self.load()(*args, **kwargs)
+
+
+@dataclass(frozen=True)
 class AgentPlugin:
     """What an entry point in group ``viac_bench.agents`` gives: an algorithm, its config and its builder."""
 
@@ -577,7 +613,8 @@ class AgentPlugin:
     build: Callable[..., Agent]
     """`build(obs_dim, act_dim, config, operator, seed)`; the agent calls `operator.setup(agent)`. An
     algorithm that `supports_seed_axis` also takes a list of seeds, and one that runs on other devices a
-    `device=` keyword (a torch device string)."""
+    `device=` keyword (a torch device string). The class itself, or a `Deferred` naming it (which keeps
+    the plugin's declaration free of torch)."""
     description: str
 
 
@@ -589,4 +626,5 @@ class OperatorPlugin:
     config: type
     """A frozen dataclass of the operator's options, every field with a default (may have no fields)."""
     build: Callable[[Any], Operator]
+    """`build(config)`: the operator class itself, or a `Deferred` naming it."""
     description: str

@@ -11,19 +11,12 @@ is SAC's (sac.py), for each agent at once; operators act per agent as in itd3 (t
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 
 import torch
 
-from viac_bench.api import AgentPlugin
 from viac_bench_agents import nets
-from viac_bench_agents.sac import SAC, SACConfig
-from viac_bench_agents.team import IndependentLearner, TeamConfig, masked_mean
-
-
-@dataclass(frozen=True)
-class ISACConfig(SACConfig, TeamConfig):
-    """SAC's hyperparameters (`target_entropy` None: minus each agent's own action entries), and `share`."""
+from viac_bench_agents.sac import SAC
+from viac_bench_agents.team import IndependentLearner, masked_mean
 
 
 class ISAC(IndependentLearner, SAC):
@@ -61,11 +54,3 @@ class ISAC(IndependentLearner, SAC):
             gap = masked_mean(logp + self._agent_entropy, self._in_play, dim=(-2, -1))  # [S]: mean logp + H_i
             self.log_alpha.grad = -gap
         return -(self.log_alpha.detach() * gap)
-
-
-PLUGIN = AgentPlugin(
-    "isac",
-    ISACConfig,
-    ISAC,
-    "ISAC: independent SAC learners, each agent's twin soft critics on its own observation and action",
-)

@@ -17,18 +17,10 @@ critics that see only their agent.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
-from viac_bench.api import AgentPlugin
-from viac_bench_agents.td3 import TD3, TD3Config
-from viac_bench_agents.team import IndependentLearner, TeamConfig
-
-
-@dataclass(frozen=True)
-class ITD3Config(TD3Config, TeamConfig):
-    """TD3's hyperparameters, and parameter sharing (`share`: the actor's and the critics')."""
+from viac_bench_agents.td3 import TD3
+from viac_bench_agents.team import IndependentLearner
 
 
 class ITD3(IndependentLearner, TD3):
@@ -38,11 +30,3 @@ class ITD3(IndependentLearner, TD3):
         """Every agent's deterministic action tanh(actor(o_i)): the team action [S, *lead, n * act_dim] for a
         team observation, agent rows [S, n, *lead, act_dim] for the update's rows."""
         return self._team_layout(torch.tanh(self.actor.forward_with(params, obs)), obs)
-
-
-PLUGIN = AgentPlugin(
-    "itd3",
-    ITD3Config,
-    ITD3,
-    "ITD3: independent TD3 learners, each agent's twin critics on its own observation and action",
-)

@@ -35,8 +35,6 @@ class OffPolicyLearner(Generic[ConfigT]):
     """Twin critics and one actor on a seed axis (seeds.SeedAxis). A subclass builds what is its own after
     `__init__`, then calls `operator.setup(self)`, and supplies the rest of `viac_bench.api.ValueModel`."""
 
-    supports_seed_axis = True
-    supports_device = True
     _NETS: ClassVar[tuple[str, ...]]
     """Attribute names of the networks a checkpoint holds, in the order it holds them."""
     _OPTS: ClassVar[tuple[str, ...]]

@@ -12,19 +12,11 @@ with matd3 (the team, its networks) is team.py.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
-from viac_bench.api import AgentPlugin
 from viac_bench.multiagent import split_team_obs
-from viac_bench_agents.sac import SAC, SACConfig
-from viac_bench_agents.team import TeamConfig, TeamLearner
-
-
-@dataclass(frozen=True)
-class MASACConfig(SACConfig, TeamConfig):
-    """SAC's hyperparameters (`target_entropy` None: minus the team's action entries), and `share`."""
+from viac_bench_agents.sac import SAC
+from viac_bench_agents.team import TeamLearner
 
 
 class MASAC(TeamLearner, SAC):
@@ -45,11 +37,3 @@ class MASAC(TeamLearner, SAC):
         if x.dim() > weight.dim():  # n samples per state: [S, n, *lead, A]
             weight = weight.unsqueeze(-3)
         return (x * weight).sum(-1)
-
-
-PLUGIN = AgentPlugin(
-    "masac",
-    MASACConfig,
-    MASAC,
-    "MASAC: decentralized SAC actors, centralized twin soft critics on the team reward (multi-agent tasks)",
-)

@@ -16,18 +16,10 @@ expectile loss. What matd3 shares with masac (the team, its networks) is team.py
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
-from viac_bench.api import AgentPlugin
-from viac_bench_agents.td3 import TD3, TD3Config
-from viac_bench_agents.team import TeamConfig, TeamLearner
-
-
-@dataclass(frozen=True)
-class MATD3Config(TD3Config, TeamConfig):
-    """TD3's hyperparameters, and parameter sharing (`share`)."""
+from viac_bench_agents.td3 import TD3
+from viac_bench_agents.team import TeamLearner
 
 
 class MATD3(TeamLearner, TD3):
@@ -36,11 +28,3 @@ class MATD3(TeamLearner, TD3):
     def _pi(self, params: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
         """Every agent's deterministic action tanh(actor(o_i)), as the team action [S, *lead, n * act_dim]."""
         return torch.tanh(self.actor.forward_with(params, obs)).flatten(-2)
-
-
-PLUGIN = AgentPlugin(
-    "matd3",
-    MATD3Config,
-    MATD3,
-    "MATD3: decentralized TD3 actors, centralized twin critics on the team reward (multi-agent tasks)",
-)

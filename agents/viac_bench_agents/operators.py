@@ -21,16 +21,16 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import torch
 
-from viac_bench.api import OperatorPlugin, UsageError, ValueModel, check_range
+from viac_bench.api import ValueModel
 from viac_bench.buffer import Batch
 from viac_bench.offpolicy import StatelessOperator, own_critic_loss
 from viac_bench.targets import expectile_loss, mse_loss
 from viac_bench_agents import kernels
+from viac_bench_agents.config import BonConfig, ExpectileConfig, NoneConfig, PgConfig
 
 
 def default_next_value(
@@ -45,11 +45,6 @@ def default_next_value(
 # --- none -----------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class NoneConfig:
-    """The plain algorithm has no operator options."""
-
-
 class NoOperator(StatelessOperator):
     """The algorithm's own critic target and critic loss."""
 
@@ -62,15 +57,6 @@ class NoOperator(StatelessOperator):
 
 
 # --- expectile ------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ExpectileConfig:
-    tau: float = 0.75
-    """Expectile of the target the critics fit; in (0, 1); 0.5 is the plain (halved) MSE."""
-
-    def __post_init__(self) -> None:
-        check_range("expectile", "tau", self.tau, 0.0, 1.0, low_open=True, high_open=True)
 
 
 class Expectile(StatelessOperator):
@@ -91,33 +77,6 @@ class Expectile(StatelessOperator):
 
 
 # --- best of n ------------------------------------------------------------------------------------
-
-
-RANK_PRECISIONS = ("bf16", "fp32")
-
-
-@dataclass(frozen=True)
-class BonConfig:
-    n: int = 64
-    """Candidate target-policy actions per next state (the paper reports 64)."""
-    resample: bool = False
-    """The public code's variant: re-noise the best candidate (TD3: fresh clipped target noise) and bootstrap
-    from that action instead of from the best candidate's value (the paper's definition)."""
-    rank: str = "fp32"
-    """Precision in which the n candidates are ranked: `fp32` (the definition: the exact argmax) or `bf16`,
-    an opt-in approximation (autocast; on CPUs with AMX/AVX512-BF16 and on GPUs several times faster for the
-    n x B critic evaluations, which dominate the update). The bootstrap value is always the fp32 min-Q (soft
-    value) of the chosen action, so bf16 can only change which of two near-tied candidates is taken (a few
-    percent of a batch's rows), never the precision of the target. Runs stored when bf16 was the default
-    keep `rank: bf16` in their config and are labelled `bon:rank=bf16`
-    (`viac_bench.core.agentspec.relabel`)."""
-
-    def __post_init__(self) -> None:
-        check_range("bon", "n", self.n, 1)
-        if self.rank not in RANK_PRECISIONS:
-            raise UsageError(
-                f"bon: rank={self.rank!r} is not a precision; valid: {', '.join(RANK_PRECISIONS)}"
-            )
 
 
 class BestOfN(StatelessOperator):
@@ -146,15 +105,6 @@ class BestOfN(StatelessOperator):
 
 
 # --- policy gradient ------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PgConfig:
-    k: int = 1
-    """Adam steps taken by the policy copy on each update's batch."""
-
-    def __post_init__(self) -> None:
-        check_range("pg", "k", self.k, 1)
 
 
 class PolicyGradient:
@@ -245,13 +195,3 @@ class PolicyGradient:
 
 def _clone(state: dict[str, Any]) -> dict[str, Any]:
     return copy.deepcopy(state)
-
-
-NONE = OperatorPlugin("none", NoneConfig, NoOperator, "the algorithm's own target and MSE critic loss")
-EXPECTILE = OperatorPlugin(
-    "expectile", ExpectileConfig, Expectile, "expectile critic loss (tau=0.75): VI-TD3 / VI-SAC"
-)
-BON = OperatorPlugin("bon", BonConfig, BestOfN, "bootstrap from the best of n target-policy actions (n=64)")
-PG = OperatorPlugin(
-    "pg", PgConfig, PolicyGradient, "k Adam steps of policy improvement on a copy in the target"
-)

@@ -15,17 +15,16 @@ seed, and losses sum per-seed means, so seed s moves exactly as its own unbatche
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from viac_bench.api import AgentPlugin, Operator, check_range
+from viac_bench.api import Operator
 from viac_bench.buffer import Batch
 from viac_bench.targets import polyak_update
-from viac_bench_agents.config import OffPolicyConfig
+from viac_bench_agents.config import SACConfig
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.learner import OffPolicyLearner
 from viac_bench_agents.nets import batched_mlp
@@ -34,20 +33,6 @@ from viac_bench_agents.training import adam, autocast
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as in SB3 and the SAC authors' code
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
-
-
-@dataclass(frozen=True)
-class SACConfig(OffPolicyConfig):
-    alpha_init: float = 1.0
-    """Initial entropy temperature (SB3's and CleanRL's 1.0)."""
-    autotune: bool = True
-    """Learn the temperature so the policy's entropy tracks `target_entropy`; False keeps alpha_init."""
-    target_entropy: float | None = None
-    """Entropy the temperature aims at; None means -act_dim (-|A|)."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_range("sac", "alpha_init", self.alpha_init, 0.0, low_open=True)
 
 
 class SAC(OffPolicyLearner[SACConfig]):
@@ -195,8 +180,3 @@ class SAC(OffPolicyLearner[SACConfig]):
             self.log_alpha.copy_(state["log_alpha"].reshape(self.log_alpha.shape))  # older: a scalar
         super().load_state_dict(state)
         self.alpha = self.log_alpha.detach().exp()
-
-
-PLUGIN = AgentPlugin(
-    "sac", SACConfig, SAC, "SAC (Haarnoja et al. 2018): twin soft critics, learned temperature"
-)

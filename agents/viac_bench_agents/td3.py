@@ -13,39 +13,19 @@ exactly as its own unbatched run would.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
-from viac_bench.api import AgentPlugin, Operator, check_range
+from viac_bench.api import Operator
 from viac_bench.buffer import Batch
 from viac_bench.targets import frozen_copy, polyak_update
-from viac_bench_agents.config import OffPolicyConfig
+from viac_bench_agents.config import TD3Config
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.learner import OffPolicyLearner
 from viac_bench_agents.nets import batched_mlp
 from viac_bench_agents.training import autocast
-
-
-@dataclass(frozen=True)
-class TD3Config(OffPolicyConfig):
-    policy_delay: int = 2
-    """Critic updates per actor (and target network) update."""
-    target_noise: float = 0.2
-    """Std of the Gaussian noise on target-policy actions (target policy smoothing)."""
-    noise_clip: float = 0.5
-    """The target noise is clipped to [-noise_clip, noise_clip]."""
-    exploration_noise: float = 0.1
-    """Std of the Gaussian noise on acting actions while exploring (actions live in [-1, 1])."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_range("td3", "policy_delay", self.policy_delay, 1)
-        check_range("td3", "target_noise", self.target_noise, 0.0)
-        check_range("td3", "noise_clip", self.noise_clip, 0.0)
-        check_range("td3", "exploration_noise", self.exploration_noise, 0.0)
 
 
 class TD3(OffPolicyLearner[TD3Config]):
@@ -123,8 +103,3 @@ class TD3(OffPolicyLearner[TD3Config]):
             polyak_update(self.actor_target.params(), self.actor.params(), cfg.polyak)
             metrics["actor_loss"] = actor_loss
         return self.seed_axis.metrics(metrics)
-
-
-PLUGIN = AgentPlugin(
-    "td3", TD3Config, TD3, "TD3 (Fujimoto et al. 2018): twin critics, delayed deterministic actor"
-)

@@ -88,106 +88,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from viac_bench.api import AgentPlugin, Operator, UsageError, check_range
+from viac_bench.api import Operator, UsageError
 from viac_bench.buffer import Batch, ReplayBuffer
 from viac_bench.offpolicy import critic_target
 from viac_bench.prioritized import IndexedBatch, PrioritizedReplayBuffer
 from viac_bench.targets import frozen_copy
+from viac_bench_agents.config import TD7_SEED_AXIS_NOTE, TD7Config
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.training import adam, learner_state, load_learner_state
-
-CHECKPOINT_MODES = ("on", "schedule", "off")
-
-
-@dataclass(frozen=True)
-class TD7Config:
-    batch_size: int = 256
-    """Transitions per gradient update (sfujim/TD7 `batch_size`)."""
-    buffer_size: int = 1_000_000
-    """Replay capacity in transitions (TD7 `buffer_size` 1e6; the loop allocates at most the run's steps)."""
-    gamma: float = 0.99
-    """Discount factor (TD7 `discount`)."""
-    learning_starts: int = 25_000
-    """Env steps of uniform random actions before learning (TD7 main.py `timesteps_before_training` 25e3;
-    the VIAC code's TD7 5e3)."""
-    replay_ratio: float = 1.0
-    """Gradient updates per env step (TD7: one per env step, made at episode ends under checkpoints)."""
-    target_update_every: int = 250
-    """Updates between hard target updates of actor, critic and encoders (TD7 `target_update_rate`)."""
-    policy_delay: int = 2
-    """Critic updates per actor update (TD7 `policy_freq`, TD3's delay)."""
-    exploration_noise: float = 0.1
-    """Std of the Gaussian noise on exploring actions (TD7 `exploration_noise`; actions live in [-1, 1])."""
-    target_noise: float = 0.2
-    """Std of the noise on target-policy actions (TD7 `target_policy_noise`)."""
-    noise_clip: float = 0.5
-    """The target noise is clipped to [-noise_clip, noise_clip] (TD7 `noise_clip`)."""
-    prioritized: bool = True
-    """LAP's prioritized sampling (TD7); false samples uniformly, as the VIAC code's SB3 buffer does."""
-    priority_alpha: float = 0.4
-    """Exponent of the priorities max(|delta|, min_priority)^alpha (TD7 LAP `alpha`)."""
-    min_priority: float = 1.0
-    """Floor of |delta| in the priorities and the Huber loss's threshold (TD7 LAP `min_priority`)."""
-    checkpoints: Literal["on", "schedule", "off"] = "on"
-    """Policy checkpoints. `on`: TD7's (main.py `--use_checkpoints`, its default): updates at the ends of
-    assessed episodes, evaluation of the checkpoint. `schedule`: the VIAC code's, the same training schedule
-    but evaluation of the current policy. `off`: main.py `--no-use_checkpoints`, an update every env step and
-    the current policy evaluated."""
-    checkpoint_episodes: int = 20
-    """Episodes that assess a policy once `checkpoint_warmup` updates are done; 1 before (TD7
-    `max_eps_when_checkpointing`, and its initial `max_eps_before_update` 1)."""
-    checkpoint_warmup: int = 750_000
-    """Updates after which assessments take `checkpoint_episodes` episodes and the best return so far is
-    scaled by `checkpoint_reset_weight` (TD7 `steps_before_checkpointing` 75e4)."""
-    checkpoint_reset_weight: float = 0.9
-    """The best minimum return is multiplied by this once, at `checkpoint_warmup` (TD7 `reset_weight`)."""
-    zs_dim: int = 256
-    """Width of the embeddings zs and zsa (TD7 `zs_dim`)."""
-    encoder_hidden: int = 256
-    """Hidden width of the state and the state-action encoder, two ELU layers each (TD7 `enc_hdim`)."""
-    critic_hidden: int = 256
-    """Hidden width of each critic, three ELU layers (TD7 `critic_hdim`)."""
-    actor_hidden: int = 256
-    """Hidden width of the actor, three layers, ReLU after the last two (TD7 `actor_hdim`)."""
-    encoder_lr: float = 3e-4
-    """Adam learning rate of the encoder (TD7 `encoder_lr`)."""
-    critic_lr: float = 3e-4
-    """Adam learning rate of the critics (TD7 `critic_lr`)."""
-    actor_lr: float = 3e-4
-    """Adam learning rate of the actor (TD7 `actor_lr`)."""
-
-    def __post_init__(self) -> None:
-        check_range("td7", "batch_size", self.batch_size, 1)
-        check_range("td7", "buffer_size", self.buffer_size, 1)
-        check_range("td7", "gamma", self.gamma, 0.0, 1.0, high_open=True)
-        check_range("td7", "learning_starts", self.learning_starts, 0)
-        check_range("td7", "replay_ratio", self.replay_ratio, 0.0, low_open=True)
-        check_range("td7", "target_update_every", self.target_update_every, 1)
-        check_range("td7", "policy_delay", self.policy_delay, 1)
-        check_range("td7", "exploration_noise", self.exploration_noise, 0.0)
-        check_range("td7", "target_noise", self.target_noise, 0.0)
-        check_range("td7", "noise_clip", self.noise_clip, 0.0)
-        check_range("td7", "priority_alpha", self.priority_alpha, 0.0)
-        check_range("td7", "min_priority", self.min_priority, 0.0, low_open=True)
-        check_range("td7", "checkpoint_episodes", self.checkpoint_episodes, 1)
-        check_range("td7", "checkpoint_warmup", self.checkpoint_warmup, 0)
-        check_range("td7", "checkpoint_reset_weight", self.checkpoint_reset_weight, 0.0)
-        for name in ("zs_dim", "encoder_hidden", "critic_hidden", "actor_hidden"):
-            check_range("td7", name, getattr(self, name), 1)
-        for name in ("encoder_lr", "critic_lr", "actor_lr"):
-            check_range("td7", name, getattr(self, name), 0.0, low_open=True)
-        if self.checkpoints not in CHECKPOINT_MODES:
-            raise UsageError(
-                f"td7: checkpoints={self.checkpoints!r} is not a mode; valid: {', '.join(CHECKPOINT_MODES)}"
-            )
-
 
 # --- TD7's pieces ----------------------------------------------------------------------------------
 
@@ -376,13 +291,6 @@ def _copy_into(target: nn.Module, source: nn.Module) -> None:
 class TD7:
     """TD3 on SALE embeddings, LAP, value clipping, hard target updates and policy checkpoints."""
 
-    supports_seed_axis = False
-    seed_axis_note = (
-        "each td7 seed trains at the ends of its own episodes, on its own checkpoint decisions and "
-        "prioritized buffer, so seeds cannot share one update step"
-    )
-    supports_device = True
-
     def __init__(
         self,
         obs_dim: int,
@@ -393,7 +301,7 @@ class TD7:
         device: str = "cpu",
     ) -> None:
         if not isinstance(seed, int):
-            raise UsageError(f"td7 takes one seed, got {seed!r}: {self.seed_axis_note}")
+            raise UsageError(f"td7 takes one seed, got {seed!r}: {TD7_SEED_AXIS_NOTE}")
         cfg = self.config = config
         self.operator = operator
         self.obs_dim, self.act_dim = obs_dim, act_dim
@@ -636,10 +544,3 @@ _NETS = (
     "checkpoint_critic",
 )
 _OPTS = ("actor_opt", "critic_opt", "encoder_opt")
-
-PLUGIN = AgentPlugin(
-    "td7",
-    TD7Config,
-    TD7,
-    "TD7 (Fujimoto et al. 2023): TD3 on SALE embeddings, LAP replay, value clipping, policy checkpoints",
-)

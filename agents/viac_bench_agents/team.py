@@ -22,7 +22,7 @@ nothing.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -40,21 +40,8 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor, dim: int | tuple[int, ...])
     return (x * mask).sum(dim) / mask.sum(dim).clamp(min=1.0)
 
 
-@dataclass(frozen=True)
-class TeamConfig:
-    """The option every team learner adds to its algorithm's config."""
-
-    share: bool | None = None
-    """Parameter sharing: one actor for every agent, its input the agent's observation and one-hot id.
-    None: shared where the agents are homogeneous (equal observation and action sizes), else one actor per
-    agent."""
-
-
 class TeamLearner:
     """The team's layout of a seed-batched off-policy learner's actor and critics (the module docstring)."""
-
-    learns_team = True
-    """Built with `team=` (a `viac_bench.multiagent.Team`) for a multi-agent task's `TeamEnv`."""
 
     team: Team
     share: bool

@@ -8,7 +8,10 @@ declares `supports_device` (the built-in td3, sac and td7 do); `AgentSpec.build`
 
 from __future__ import annotations
 
+import glob
+import os
 import re
+import sys
 
 from viac_bench.errors import UsageError
 
@@ -24,12 +27,25 @@ def check(device: str | None) -> str:
     return name
 
 
+def gpu_driver_present() -> bool:
+    """Whether this machine could have a device torch calls CUDA: on Linux an NVIDIA device file or AMD's
+    compute device (ROCm's torch also says `cuda`); never on macOS; elsewhere assumed. Where it says no,
+    `torch.cuda.is_available()` is False, and asking torch would cost a command the seconds of its import."""
+    if sys.platform == "darwin":
+        return False
+    if sys.platform.startswith("linux"):
+        return bool(glob.glob("/dev/nvidia[0-9]*")) or os.path.exists("/dev/kfd")
+    return True
+
+
 def resolve(device: str | None) -> str:
     """The concrete device (`cpu`, `cuda`, `cuda:N`) for `device`; `auto` -> `cuda` if available, else `cpu`.
     A CUDA device on a machine without one is a UsageError naming what this machine has."""
-    import torch
-
     name = check(device)
+    if name == "cpu" or (name == "auto" and not gpu_driver_present()):
+        return "cpu"
+    import torch  # here only: the driver's commands otherwise never import torch
+
     has_cuda = torch.cuda.is_available()
     if name == "auto":
         return "cuda" if has_cuda else "cpu"

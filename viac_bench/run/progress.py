@@ -18,6 +18,8 @@ import time
 from collections.abc import Sequence
 from typing import Any, TextIO
 
+from viac_bench.core import agentspec
+from viac_bench.errors import one_line
 from viac_bench.run.events import Evaluated, Finished, Log, Started, Trained
 from viac_bench.run.plan import RunGroup, RunSpec
 
@@ -266,8 +268,16 @@ def eta_text(seconds: float, levers: str = LONG_PLAN_LEVERS) -> str:
 def probe_eta(
     jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int, levers: str = LONG_PLAN_LEVERS
 ) -> str:
-    """`eta_text` of `probe_seconds`."""
-    return eta_text(probe_seconds(jobs, workers, threads), levers)
+    """`eta_text` of `probe_seconds`; where the probe fails, says so in its one line (the runs still go on,
+    and a faulty one fails as a run, with its own error)."""
+    try:
+        return eta_text(probe_seconds(jobs, workers, threads), levers)
+    except ProbeFailed as exc:
+        return f"unknown: {exc}"
+
+
+class ProbeFailed(RuntimeError):
+    """The timing probe raised or its process died; the message is one line."""
 
 
 def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int) -> float:
@@ -276,18 +286,48 @@ def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int
     200 env steps; per agent spec and group size S, 10 updates and 50 actions of an agent holding S seeds,
     on the first task's shapes. The jobs' estimated durations are then placed on `workers` longest first
     (each on the least loaded worker), and the ETA is the busiest worker's total. Costs a second or two per
-    distinct task and (agent, S)."""
+    distinct task and (agent, S).
+
+    The probe runs plugin code (envs, agents), so it runs in a worker process of its own, as a run does: a
+    fault there is `ProbeFailed`, never the driver's, and the driver never imports torch."""
+    from viac_bench.run.executors.local import run_isolated
+
+    groups = [job.specs if isinstance(job, RunGroup) else (job,) for job in jobs]
+    tasks = list({g[0].task.id: g[0] for g in groups}.values())
+    agents = list({(g[0].agent, len(g)): g[0] for g in groups}.items())
+    try:
+        env_s, agent_s = run_isolated(_measure, tasks, agents, threads)
+    except Exception as exc:
+        raise ProbeFailed(f"the timing probe failed: {one_line(str(exc))}") from None
+    durations = []
+    for g in groups:
+        s, size = g[0], len(g)
+        upd, act = agent_s[s.agent, size]
+        step = size * env_s[s.task.id] + act  # a group steps its S envs in turn, then acts once for all
+        cfg = agentspec.parse(s.agent).config
+        starts = cfg.learning_starts if s.budget.learning_starts is None else s.budget.learning_starts
+        updates = max(0, s.budget.steps - starts) * cfg.replay_ratio
+        evals = s.budget.steps // s.budget.eval_every + 1
+        durations.append(
+            s.budget.steps * step + updates * upd + evals * s.budget.eval_episodes * s.task.horizon * step
+        )
+    return makespan(durations, workers)
+
+
+def _measure(
+    tasks: Sequence[RunSpec], agents: Sequence[tuple[tuple[str, int], RunSpec]], threads: int
+) -> tuple[dict[str, float], dict[tuple[str, int], tuple[float, float]]]:
+    """The probe's measurements (in its own process): seconds per env step of each task, and seconds per
+    update and per action of each (agent spec, group size S)."""
     import numpy as np
     import torch
 
     from viac_bench.buffer import ReplayBuffer
-    from viac_bench.core import agentspec
     from viac_bench.run.vector_envs import make_env, team_of
 
     torch.set_num_threads(threads)
-    groups = [job.specs if isinstance(job, RunGroup) else (job,) for job in jobs]
     env_s: dict[str, float] = {}
-    for spec in {g[0].task.id: g[0] for g in groups}.values():
+    for spec in tasks:
         env = spec.task.make(0)
         env.reset()
         t = time.perf_counter()
@@ -298,7 +338,7 @@ def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int
         env_s[spec.task.id] = (time.perf_counter() - t) / 200
         env.close()
     agent_s: dict[tuple[str, int], tuple[float, float]] = {}
-    for (name, size), spec in {(g[0].agent, len(g)): g[0] for g in groups}.items():
+    for (name, size), spec in agents:
         parsed = agentspec.parse(name)
         env = make_env(spec.task, 0, parsed.learns_team)
         obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
@@ -332,19 +372,7 @@ def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int
         for _ in range(50):
             agent.act(obs, explore=True)
         agent_s[name, size] = (upd, (time.perf_counter() - t) / 50)
-    durations = []
-    for g in groups:
-        s, size = g[0], len(g)
-        upd, act = agent_s[s.agent, size]
-        step = size * env_s[s.task.id] + act  # a group steps its S envs in turn, then acts once for all
-        cfg = agentspec.parse(s.agent).config
-        starts = cfg.learning_starts if s.budget.learning_starts is None else s.budget.learning_starts
-        updates = max(0, s.budget.steps - starts) * cfg.replay_ratio
-        evals = s.budget.steps // s.budget.eval_every + 1
-        durations.append(
-            s.budget.steps * step + updates * upd + evals * s.budget.eval_episodes * s.task.horizon * step
-        )
-    return makespan(durations, workers)
+    return env_s, agent_s
 
 
 def _probe_batch(bufs: Sequence[Any], batch_size: int) -> Any:

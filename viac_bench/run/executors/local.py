@@ -22,14 +22,14 @@ import os
 import pickle
 import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
 from viac_bench.run.events import Event
 from viac_bench.run.executors.pool import DEFAULT_MAX_RETRIES, Attempt, PoolExecutor, WorkerDied
 from viac_bench.run.plan import Job, RunOptions
-from viac_bench.run.worker import execute_job
+from viac_bench.run.worker import error_line, execute_job
 
 
 def _die_with_parent() -> None:
@@ -95,6 +95,56 @@ def _worker(
     os.environ.update(environ)
     execute_job(spec, options, events.send, stop.is_set)
     events.close()
+
+
+T = TypeVar("T")
+
+
+def _isolated(
+    writer: Any, fn: Callable[..., Any], args: tuple[Any, ...], driver: int, environ: dict[str, str]
+) -> None:
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+    if not _driver_alive(driver):
+        return
+    os.environ.clear()
+    os.environ.update(environ)
+    try:
+        result: tuple[bool, Any] = (True, fn(*args))
+    except BaseException as exc:  # noqa: BLE001 - the caller gets every failure as its one line
+        result = (False, error_line(exc))
+    writer.send(result)
+    writer.close()
+
+
+def run_isolated(fn: Callable[..., T], *args: Any) -> T:
+    """`fn(*args)` in a process of its own, started as a worker is (plugin code that runs outside a run, such
+    as the timing probe, must not take the driver down with it); its result comes back. A failure there,
+    or the process dying, is a RuntimeError of one line."""
+    ctx = _context()
+    reader, writer = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_isolated, args=(writer, fn, args, os.getpid(), dict(os.environ)))
+    with _held():
+        proc.start()
+    writer.close()
+    answered = False
+    try:
+        ok, value = reader.recv()
+        answered = True
+    except EOFError:
+        proc.join()
+        raise RuntimeError(f"its process died (exit code {proc.exitcode})") from None
+    finally:
+        if not answered and proc.is_alive():
+            proc.kill()  # the driver was interrupted while waiting
+        reader.close()
+    proc.join()
+    if not ok:
+        raise RuntimeError(value)
+    return cast(T, value)
 
 
 @dataclass
