@@ -29,7 +29,6 @@ from viac_bench.core import agentspec, registry
 from viac_bench.prioritized import PrioritizedReplayBuffer
 from viac_bench.run.events import EvalRecord
 from viac_bench.run.loop import new_state, run_one
-from viac_bench.targets import expectile_loss
 from viac_bench.testing import random_batch
 
 OBS, ACT, B = 4, 2, 16
@@ -188,7 +187,8 @@ def test_target_loss_and_priorities_are_td7s(op):
     m = agent.update(batch)
     assert m["bootstrap_mean"] == pytest.approx(v.mean().item(), abs=1e-6)
     assert m["target_mean"] == pytest.approx(target.mean().item(), abs=1e-6)
-    want = lap_huber(td, 1.0) if op == "none" else expectile_loss(td, 0.75) * 2
+    per_critic = [torch.where(d > 0, 0.75, 0.25).mul(d.square()).mean() for d in td]
+    want = lap_huber(td, 1.0) if op == "none" else (per_critic[0] + per_critic[1]) / 2
     assert m["critic_loss"] == pytest.approx(want.item(), rel=1e-5)
     expected = lap_priority(td, 1.0, 0.4)
     for row in batch.index.unique():  # a row drawn twice keeps one of its two (target noise differs)
@@ -403,6 +403,21 @@ def test_batching_seeds_is_refused_in_one_line_with_the_reason(tmp_path):
     assert proc.returncode == 2
     line = proc.stderr.strip()
     assert "\n" not in line and "td7: each td7 seed trains at the ends of its own episodes" in line
+
+
+def test_vi_td7_loss_is_the_mean_over_both_critics():
+    """VI-TD7's critic loss is the VIAC code's: the mean over both critics of each one's mean expectile loss,
+    0.5 (L1 + L2), where td3's and sac's expectile loss is L1 + L2 (their scripts add the two)."""
+    td = torch.tensor([[2.0, -1.0], [0.5, -3.0]])  # [critics, batch]: target - prediction
+    l1 = (0.75 * 2.0**2 + 0.25 * 1.0**2) / 2  # weight tau = 0.75 above the prediction, 0.25 below
+    l2 = (0.75 * 0.5**2 + 0.25 * 3.0**2) / 2
+    assert (l1, l2) == (1.625, 1.21875)
+    assert _agent(f"{SMALL}+expectile").operator.critic_loss(td).item() == pytest.approx(0.5 * (l1 + l2))
+    assert agentspec.parse("vi-td7").build(OBS, ACT, 0).operator.critic_loss(td).item() == pytest.approx(
+        0.5 * (l1 + l2)
+    )
+    td3 = agentspec.parse("td3+expectile").build(OBS, ACT, 0)
+    assert td3.operator.critic_loss(td.unsqueeze(1)).item() == pytest.approx(l1 + l2)  # [critics, seeds, B]
 
 
 def test_vi_td7_is_td7_with_expectile():

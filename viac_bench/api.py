@@ -537,6 +537,9 @@ class ValueModel(Protocol):
     # [n_critics, B] where it is not the mean squared error (TD7: LAP's Huber loss). Operators that change
     # only the target (none, bon, pg) use it; without it they take the mean squared error, summed over
     # critics.
+    # Optional: ``critic_loss_over_critics: str``, how a loss an operator brings in place of the algorithm's
+    # (expectile's) combines the critics' mean losses: "sum" (without it) or "mean" (TD7, whose value-improved
+    # variant in the VIAC paper's code averages its expectile loss over both critics).
 
 
 @runtime_checkable

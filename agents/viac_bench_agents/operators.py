@@ -73,21 +73,42 @@ class ExpectileConfig:
         check_range("expectile", "tau", self.tau, 0.0, 1.0, low_open=True, high_open=True)
 
 
+#: How an algorithm's value-improved variant combines its critics' expectile losses (`ValueModel`'s optional
+#: `critic_loss_over_critics`): `sum` (the default: TD3's and SAC's, as the VIAC code's VI-TD3 and VI-SAC
+#: add `qf1_loss + qf2_loss`) or `mean` (TD7: the VIAC code's VI-TD7 averages over both critics).
+OVER_CRITICS = ("sum", "mean")
+
+
 class Expectile(StatelessOperator):
     """Both critics trained with the expectile loss on the algorithm's own target (a fresh target-policy
-    action at s': TD3 with target noise, SAC a sample of the current policy). Summed over the two critics."""
+    action at s': TD3 with target noise, SAC a sample of the current policy). The critics' mean losses are
+    summed, or averaged where the algorithm's `critic_loss_over_critics` says `mean` (TD7)."""
 
     def __init__(self, config: ExpectileConfig) -> None:
         self.config = config
+        self._over_critics = "sum"
+
+    def setup(self, model: ValueModel) -> None:
+        super().setup(model)
+        over = getattr(model, "critic_loss_over_critics", "sum")
+        if over not in OVER_CRITICS:
+            raise UsageError(
+                f"expectile: critic_loss_over_critics={over!r}; valid: {', '.join(OVER_CRITICS)}"
+            )
+        self._over_critics = over
 
     @torch.no_grad()
     def next_value(self, model: ValueModel, batch: Batch) -> torch.Tensor:
         return default_next_value(model, batch.next_obs)
 
     def critic_loss(self, td_error: torch.Tensor) -> torch.Tensor:
-        # expectile_loss averages over critics (and seeds) and batch alike; x their number makes it a sum of
-        # per-critic means, the same scale as `mse_loss` (tau=0.5 is then exactly half of it).
-        return expectile_loss(td_error, self.config.tau) * (td_error.numel() // td_error.shape[-1])
+        # expectile_loss averages over critics (axis 0), seeds and batch alike; x the number of critics and
+        # seeds it is a sum of per-critic means, the scale of `mse_loss` (tau=0.5 is then exactly half of it);
+        # x the seeds alone, the mean over the critics. Seeds are always summed: each moves as its own run.
+        means = td_error.numel() // td_error.shape[-1]
+        if self._over_critics == "mean":
+            means //= td_error.shape[0]
+        return expectile_loss(td_error, self.config.tau) * means
 
 
 # --- best of n ------------------------------------------------------------------------------------

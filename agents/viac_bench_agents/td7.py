@@ -59,10 +59,12 @@ Where this differs from sfujim/TD7's main.py, and why:
 The VIAC paper's code (YanivO1123/viac, vi_td7_continuous_action.py) runs a TD7 variant for both its TD7
 and VI-TD7: SB3's uniform replay buffer (no priorities at all: LAP's Huber loss is kept for `none`, the
 expectile loss replaces it for `expectile`, and nothing is prioritized), the checkpoint schedule for training
-but its evaluation of the current policy, and learning from 5,000 env steps. Here that variant is
-`td7:checkpoints=schedule,prioritized=false,learning_starts=5000` (+expectile for its VI-TD7). Its expectile
-loss is the mean over both critics and the batch; `expectile` here sums the two critics' means (the
-scale of every other loss here), twice that, which Adam's step does not see.
+but its evaluation of the current policy, and learning from 10,000 env steps as its README runs it (the
+script's default `learning_starts` is 5,000). Here that variant is
+`td7:checkpoints=schedule,prioritized=false,learning_starts=10000` (+expectile for its VI-TD7). Its expectile
+loss is the mean over both critics and the batch, and so is `expectile`'s on td7 (`critic_loss_over_critics`;
+on TD3 and SAC it sums the two critics' means, as the VIAC code does there). The scale matters: Adam divides
+by sqrt(v) + eps, so halving a loss moves weights with near-zero gradients differently.
 
 Operators (viac_bench_agents.operators), each through the `ValueModel` below:
 - `none`: TD7's target: the target actor's action at s' (on the fixed target encoder's zs) plus clipped
@@ -116,7 +118,7 @@ class TD7Config:
     """Discount factor (TD7 `discount`)."""
     learning_starts: int = 25_000
     """Env steps of uniform random actions before learning (TD7 main.py `timesteps_before_training` 25e3;
-    the VIAC code's TD7 5e3)."""
+    the VIAC code's TD7 1e4 as its README runs it, 5e3 its script's default)."""
     replay_ratio: float = 1.0
     """Gradient updates per env step (TD7: one per env step, made at episode ends under checkpoints)."""
     target_update_every: int = 250
@@ -382,6 +384,10 @@ class TD7:
         "prioritized buffer, so seeds cannot share one update step"
     )
     supports_device = True
+    critic_loss_over_critics = "mean"
+    """The expectile loss (VI-TD7) is the mean over both critics of their mean losses, as the VIAC code's
+    VI-TD7 takes it (`expectile_loss(Q_target - Q, tau).mean()` over its [B, 2] Q); TD7's own LAP loss sums
+    them, as sfujim/TD7 does."""
 
     def __init__(
         self,
