@@ -45,10 +45,21 @@ def test_every_alias_is_documented_with_what_it_means() -> None:
 
 
 @pytest.mark.parametrize(
-    "spec", sorted(set(re.findall(r"`((?:td3|sac|vi-[a-z0-9-]+)(?:[:+][^`\s]*)?)`", DOC)))
+    "spec", sorted(set(re.findall(r"`((?:td3|td7|sac|vi-[a-z0-9-]+)(?:[:+][^`\s]*)?)`", DOC)))
 )
 def test_every_spec_in_the_doc_parses(spec: str) -> None:
     agentspec.parse(spec)
+
+
+def test_td7_as_the_viac_code_runs_it_learns_from_its_readmes_10000_steps() -> None:
+    """The VIAC code's TD7 variant: uniform replay, the checkpoint schedule, learning from the 10,000 env
+    steps its README's command gives (the script's default is 5,000); VI-TD7's expectile loss is its mean
+    over both critics."""
+    spec = "td7:checkpoints=schedule,prioritized=false,learning_starts=10000"
+    assert f"`{spec}`" in DOC and f"`{spec}+expectile`" in DOC and "learning_starts=5000" not in DOC
+    cfg = agentspec.parse(spec).config
+    assert (cfg.checkpoints, cfg.prioritized, cfg.learning_starts) == ("schedule", False, 10_000)
+    assert agentspec.parse(f"{spec}+expectile").build(4, 2, 0).critic_loss_over_critics == "mean"
 
 
 CITED = sorted(set(re.findall(r"`(tests/\w+\.py)::(\w+)`", DOC)))
