@@ -96,15 +96,15 @@ def test_none_equals_a_directly_written_sac_target():
     std = log_std.clamp(-20, 2).exp()
     u = mean + std * torch.randn((1, B, ACT), generator=_gen(agent))[0]
     a = torch.tanh(u)
-    logp = torch.distributions.Normal(mean, std).log_prob(u).sum(-1) - torch.log(1 - a.square() + 1e-6).sum(
-        -1
-    )
+    # the exact tanh correction, log(1 - tanh(u)^2), in float64 (CleanRL's and SB3's add 1e-6 inside the log)
+    correction = torch.log(1 - torch.tanh(u.double()).square()).sum(-1)
+    logp = torch.distributions.Normal(mean, std).log_prob(u).sum(-1) - correction.float()
     x = torch.cat([batch.next_obs, a], -1)
     q = torch.minimum(_plain_mlp(agent.critic_target.net, x, 0), _plain_mlp(agent.critic_target.net, x, 1))[
         :, 0
     ]
     direct = batch.reward + 0.99 * (1 - batch.terminated) * (q - alpha * logp)
-    assert torch.allclose(ours, direct, atol=1e-3)
+    assert torch.allclose(ours, direct, rtol=0.0, atol=1e-5)  # the 1e-6 form misses it by 7e-5 here
 
 
 # --- over every registered algorithm: the documented contract only (viac_bench.api.ValueModel, Agent) ------
