@@ -171,3 +171,39 @@ def test_adam_step_of_several_optimizers_equals_their_own_steps_bitwise():
         for p, q in zip(a + b, a_ref + b_ref, strict=True):
             assert torch.equal(p, q)
         assert float(opt_b.state[b[0]]["step"]) == 4
+
+
+@pytest.mark.parametrize("needs", [(True, False, False), (False, True, False), (True, False, True)])
+def test_linear_cat_is_its_eager_reference(needs):
+    """The output and the weight and bias gradients bitwise (the same calls autograd makes), the parts'
+    gradients the same sums over the layer's outputs (bitwise where the matmul kernel's order does not depend
+    on how many columns it computes, as on the CPUs measured); no gradient for the parts that take none."""
+    gen = torch.Generator().manual_seed(0)
+    layer = torch.nn.Linear(5 + 3 + 4, 6)
+    grad_out = torch.randn(7, 6, generator=gen)
+    parts = [torch.randn(7, w, generator=gen) for w in (5, 3, 4)]
+    results = []
+    for fn in (kernels.linear_cat, kernels.linear_cat_eager):
+        layer.zero_grad(set_to_none=True)
+        xs = [p.clone().requires_grad_(n) for p, n in zip(parts, needs, strict=True)]
+        y = fn(layer, xs)
+        y.backward(grad_out)
+        results.append((y.detach(), layer.weight.grad, layer.bias.grad, [x.grad for x in xs]))
+    (y, gw, gb, gx), (y_ref, gw_ref, gb_ref, gx_ref) = results
+    assert torch.equal(y, y_ref) and torch.equal(gw, gw_ref) and torch.equal(gb, gb_ref)
+    for g, g_ref, need in zip(gx, gx_ref, needs, strict=True):
+        assert (g is None) == (not need) == (g_ref is None)
+        if need:
+            assert torch.allclose(g, g_ref, rtol=1e-6, atol=1e-6)
+
+
+def test_linear_cat_takes_the_reference_where_it_saves_nothing():
+    """Without grad, with every part or no part needing one, or with 3-D parts: the plain layer."""
+    layer = torch.nn.Linear(4, 2)
+    a, b = torch.randn(3, 2), torch.randn(3, 2, requires_grad=True)
+    with torch.no_grad():
+        assert kernels.linear_cat(layer, [a, b]).grad_fn is None
+    assert type(kernels.linear_cat(layer, [a, a]).grad_fn).__name__ == "AddmmBackward0"
+    assert type(kernels.linear_cat(layer, [b, b]).grad_fn).__name__ == "AddmmBackward0"
+    assert type(kernels.linear_cat(layer, [a[None], b[None]]).grad_fn).__name__ == "ViewBackward0"
+    assert type(kernels.linear_cat(layer, [a, b]).grad_fn).__name__ == "_LinearCatBackward"

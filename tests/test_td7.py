@@ -195,6 +195,21 @@ def test_target_loss_and_priorities_are_td7s(op):
         assert torch.isclose(buf.priority[row], expected[batch.index == row]).any()
 
 
+@pytest.mark.parametrize("op", ["none", "bon:n=4", "pg"])
+def test_the_next_states_target_embedding_is_computed_once_per_update(op):
+    """TD7 embeds s' with the fixed target encoder once; the operator's actions and values both read it (pg's
+    improvement steps embed the batch's states s, which are other states)."""
+    agent = _agent(f"{SMALL}+{op}")
+    calls = []
+    zs = agent.fixed_encoder_target.zs
+    agent.fixed_encoder_target.zs = lambda obs: calls.append(obs.data_ptr()) or zs(obs)
+    batch = _batch()
+    agent.update(batch)
+    assert calls.count(batch.next_obs.data_ptr()) == 1
+    assert len(calls) == (2 if op == "pg" else 1)  # pg's k=1 step embeds s
+    assert agent._next_zs is None
+
+
 def test_uniform_replay_when_prioritized_is_false():
     agent = _agent(f"{SMALL},prioritized=false")
     buf = agent.make_replay_buffer(OBS, ACT, 8, 0, 0)

@@ -15,6 +15,10 @@ agents and the operators call the fast names; the references are what those call
   `adam_step_eager`), bitwise.
 - `clear_grads`: `opt.zero_grad(set_to_none=True)` (reference `clear_grads_eager`), the same effect.
 - `copy_`: in-place copies of tensor lists as one foreach call (reference `copy_eager`), bitwise.
+- `linear_cat`: a linear layer on a concatenation whose input gradient is computed only for the parts that
+  take one (reference `linear_cat_eager`): the output and the weight and bias gradients bitwise, the parts'
+  gradients the same sums (bitwise on the CPU measured for parts 256 wide, to float tolerance in the test:
+  a narrow part, such as an action's 6 columns, may take another matmul kernel).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 import torch.optim.optimizer as _optim
 from torch import nn
 
@@ -274,3 +279,60 @@ def copy_(dst: Sequence[torch.Tensor], src: Sequence[torch.Tensor]) -> None:
 def copy_eager(dst: Sequence[torch.Tensor], src: Sequence[torch.Tensor]) -> None:
     for d, s in zip(dst, src, strict=True):
         d.copy_(s)
+
+
+# --- a linear layer on a concatenation -----------------------------------------------------------------
+
+
+def linear_cat(layer: nn.Linear, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+    """`layer(torch.cat(parts, -1))` for parts of one leading shape (reference `linear_cat_eager`).
+
+    Buys: autograd computes a linear layer's gradient for all of its input and the concatenation's backward
+    then drops the parts that take none; TD7's critics and actor concatenate fixed embeddings beside a part
+    that learns, so 1/2 to 2/3 of that matmul is thrown away (0.18 of a td7 update's 2.72 GFLOP at its
+    defaults). Here the gradient is computed for the parts that need one (`grad @ W[:, their columns]`).
+    Taken in grad mode for 2-D parts of which some but not all need a gradient, outside autocast; anything
+    else is the reference."""
+    needs = [p.requires_grad for p in parts]
+    if (
+        torch.is_grad_enabled()
+        and any(needs)
+        and not all(needs)
+        and all(p.dim() == 2 for p in parts)
+        and not torch.is_autocast_enabled(parts[0].device.type)
+    ):
+        out: torch.Tensor = _LinearCat.apply(layer.weight, layer.bias, *parts)
+        return out
+    return linear_cat_eager(layer, parts)
+
+
+def linear_cat_eager(layer: nn.Linear, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+    return layer(torch.cat(list(parts), dim=-1))
+
+
+class _LinearCat(torch.autograd.Function):
+    """F.linear(cat(parts), weight, bias) for 2-D parts, with autograd's own backward formulas for the
+    weight (grad.T @ x) and the bias (grad summed over rows), and grad @ W[:, columns] for each part that
+    needs it."""
+
+    @staticmethod
+    def forward(
+        ctx: Any, weight: torch.Tensor, bias: torch.Tensor | None, *parts: torch.Tensor
+    ) -> torch.Tensor:
+        x = torch.cat(parts, dim=-1)
+        ctx.save_for_backward(weight, x)
+        ctx.widths = [p.shape[-1] for p in parts]
+        return F.linear(x, weight, bias)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        weight, x = ctx.saved_tensors
+        needs = ctx.needs_input_grad
+        grad_weight = grad.t().mm(x) if needs[0] else None
+        grad_bias = grad.sum(0) if needs[1] else None
+        grads: list[torch.Tensor | None] = []
+        start = 0
+        for need, width in zip(needs[2:], ctx.widths, strict=True):
+            grads.append(grad.mm(weight[:, start : start + width]) if need else None)
+            start += width
+        return (grad_weight, grad_bias, *grads)

@@ -102,7 +102,7 @@ from viac_bench.buffer import Batch, ReplayBuffer
 from viac_bench.offpolicy import critic_target
 from viac_bench.prioritized import IndexedBatch, PrioritizedReplayBuffer
 from viac_bench.targets import frozen_copy
-from viac_bench_agents.kernels import adam_step, clear_grads
+from viac_bench_agents.kernels import adam_step, clear_grads, linear_cat
 from viac_bench_agents.training import adam, learner_state, load_learner_state
 
 CHECKPOINT_MODES = ("on", "schedule", "off")
@@ -294,10 +294,23 @@ def _linear(fan_in: int, fan_out: int, generator: torch.Generator) -> nn.Linear:
     return layer
 
 
-def _cat(*xs: torch.Tensor) -> torch.Tensor:
-    """Concatenate on the last axis after broadcasting the leading ones ([.., 1, B, x] with [.., n, B, y])."""
+def _broadcast(*xs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The leading axes broadcast, the last kept ([.., 1, B, x] with [.., n, B, y]): parts to concatenate."""
+    lead = xs[0].shape[:-1]
+    if all(x.shape[:-1] == lead for x in xs[1:]):  # (torch.broadcast_shapes costs more than the cat itself)
+        return xs
     lead = torch.broadcast_shapes(*(x.shape[:-1] for x in xs))
-    return torch.cat([x.expand(*lead, x.shape[-1]) for x in xs], dim=-1)
+    return tuple(x.expand(*lead, x.shape[-1]) for x in xs)
+
+
+def _cat(*xs: torch.Tensor) -> torch.Tensor:
+    """Concatenate on the last axis after broadcasting the leading ones."""
+    return torch.cat(_broadcast(*xs), dim=-1)
+
+
+def _linear_cat(layer: nn.Linear, *xs: torch.Tensor) -> torch.Tensor:
+    """layer(_cat(*xs)), with no input gradient for the parts that take none (kernels.linear_cat)."""
+    return linear_cat(layer, _broadcast(*xs))
 
 
 class Encoder(nn.Module):
@@ -320,6 +333,8 @@ class Encoder(nn.Module):
         return avg_l1_norm(self.zs3(F.elu(self.zs2(F.elu(self.zs1(obs))))))
 
     def zsa(self, zs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        # the plain layer: `_linear_cat` would skip the fixed zs's gradient in the actor step, but the
+        # action's few columns take another matmul kernel, and td7's numbers would move in their last bits
         return self.zsa3(F.elu(self.zsa2(F.elu(self.zsa1(_cat(zs, action))))))
 
 
@@ -333,8 +348,8 @@ class QHead(nn.Module):
         self.l2 = _linear(hidden, hidden, gen)
         self.l3 = _linear(hidden, 1, gen)
 
-    def forward(self, sa: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
-        h = F.elu(self.l2(F.elu(self.l1(_cat(avg_l1_norm(self.l0(sa)), embeddings)))))
+    def forward(self, sa: torch.Tensor, zsa: torch.Tensor, zs: torch.Tensor) -> torch.Tensor:
+        h = F.elu(self.l2(F.elu(_linear_cat(self.l1, avg_l1_norm(self.l0(sa)), zsa, zs))))
         if torch.is_autocast_enabled(h.device.type):  # bon's rank=bf16: the Q-value itself stays fp32, as
             with torch.autocast(h.device.type, enabled=False):  # in nets.batched_mlp (bf16 rounds 500 to 2s)
                 return self.l3(h.float()).squeeze(-1)
@@ -352,8 +367,8 @@ class Critic(nn.Module):
     def forward(
         self, obs: torch.Tensor, action: torch.Tensor, zsa: torch.Tensor, zs: torch.Tensor
     ) -> torch.Tensor:
-        sa, embeddings = _cat(obs, action), _cat(zsa, zs)
-        return torch.stack([self.q1(sa, embeddings), self.q2(sa, embeddings)])
+        sa = _cat(obs, action)
+        return torch.stack([self.q1(sa, zsa, zs), self.q2(sa, zsa, zs)])
 
 
 class Actor(nn.Module):
@@ -367,8 +382,8 @@ class Actor(nn.Module):
         self.l3 = _linear(hidden, act_dim, gen)
 
     def forward(self, obs: torch.Tensor, zs: torch.Tensor) -> torch.Tensor:
-        h = _cat(avg_l1_norm(self.l0(obs)), zs)
-        return torch.tanh(self.l3(F.relu(self.l2(F.relu(self.l1(h))))))
+        h = _linear_cat(self.l1, avg_l1_norm(self.l0(obs)), zs)
+        return torch.tanh(self.l3(F.relu(self.l2(F.relu(h)))))
 
 
 def _copy_into(target: nn.Module, source: nn.Module) -> None:
@@ -428,6 +443,8 @@ class TD7:
         self.replay: ReplayBuffer | None = None
         self.updates = 0
         self._actor_names = [n for n, _ in self.actor.named_parameters()]
+        self._next_zs: tuple[torch.Tensor, torch.Tensor] | None = None
+        """(s', f'(s')) of the batch being updated: the embedding both target_actions and target_q need."""
         operator.setup(self)
 
     # --- the replay buffer the loop fills and samples (viac_bench.api.Agent, optional) --------------
@@ -487,12 +504,29 @@ class TD7:
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, None]:
-        a = self._pi(policy, next_obs, self.fixed_encoder_target.zs(next_obs)).unsqueeze(-3)  # [.., 1, B, A]
+        a = self._pi(policy, next_obs, self._target_zs(next_obs)).unsqueeze(-3)  # [.., 1, B, A]
         return self.renoise(a.expand(*a.shape[:-3], n, *a.shape[-2:])), None
 
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        zs = self.fixed_encoder_target.zs(obs)
+        zs = self._target_zs(obs)
         return self.critic_target(obs, action, self.fixed_encoder_target.zsa(zs, action), zs)
+
+    def _target_zs(self, obs: torch.Tensor) -> torch.Tensor:
+        """f'(obs), the fixed target encoder's zs; for the update's next states the one computed before the
+        target (TD7 computes it once; operators ask for it in target_actions and again in target_q, there
+        as [.., 1, B, obs]: the same states when they are the same memory)."""
+        if self._next_zs is not None:
+            next_obs, zs = self._next_zs
+            if (
+                obs.data_ptr() == next_obs.data_ptr()
+                and obs.numel() == next_obs.numel()
+                and obs.shape[-2:] == next_obs.shape[-2:]
+                and obs.stride()[-2:] == next_obs.stride()[-2:]
+                and obs.dtype == next_obs.dtype
+                and obs.device == next_obs.device
+            ):
+                return zs.view(*obs.shape[:-1], zs.shape[-1])
+        return self.fixed_encoder_target.zs(obs)
 
     def soft_value(self, q: torch.Tensor, logp: torch.Tensor | None) -> torch.Tensor:
         return q
@@ -532,8 +566,12 @@ class TD7:
         encoder_loss.backward()
         adam_step(self.encoder_opt)
 
-        # operator hook and THE critic target (offpolicy.critic_target), the bootstrap clipped first
-        target, next_value = critic_target(self, self.operator, batch, cfg.gamma, clip=self.value_clip)
+        with torch.no_grad():
+            self._next_zs = (batch.next_obs, self.fixed_encoder_target.zs(batch.next_obs))
+        try:  # operator hook and THE critic target (offpolicy.critic_target), the bootstrap clipped first
+            target, next_value = critic_target(self, self.operator, batch, cfg.gamma, clip=self.value_clip)
+        finally:
+            self._next_zs = None
         self.value_clip.observe(target)
         with torch.no_grad():
             zs = self.fixed_encoder.zs(batch.obs)
