@@ -126,6 +126,19 @@ def test_agent_speed_script_times_td7_beside_td3():
     assert re.search(r"td7:\S+\s+\d+\.\d steps/s\s+\d+\.\d\dx", rows[1]), rows[1]
 
 
+def test_update_flops_counts_td3s_matmuls_as_written_out():
+    """td3 with 16-16 nets on obs 3, act 1, batch 8, in multiply-adds per row: target 992 (actor' 48 + 256
+    + 16, twin critics' 2 x (64 + 256 + 16)), critic step 672 forward + 2 x 608 backward (weight gradients
+    64, 256, 16; input gradients 256, 16), actor step 1584 (actor 320, Q1 336 and its input gradients 336,
+    the actor's gradients 592); 2 FLOPs per multiply-add."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import update_flops
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    assert update_flops.update_flops("td3:hidden=16x16", 3, 1, 8) == ((2880 + 1584) * 16, 2880 * 16)
+
+
 @pytest.mark.slow
 def test_agent_speed_script_times_team_learners_beside_the_centralized_controller():
     proc = _run_benchmark(
