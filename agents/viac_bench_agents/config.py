@@ -94,7 +94,7 @@ class TD7Config:
     """Discount factor (TD7 `discount`)."""
     learning_starts: int = 25_000
     """Env steps of uniform random actions before learning (TD7 main.py `timesteps_before_training` 25e3;
-    the VIAC code's TD7 5e3)."""
+    the VIAC code's TD7 1e4 as its README runs it, 5e3 its script's default)."""
     replay_ratio: float = 1.0
     """Gradient updates per env step (TD7: one per env step, made at episode ends under checkpoints)."""
     target_update_every: int = 250
