@@ -59,6 +59,7 @@ import numpy as np
 from viac_bench import her as her_
 from viac_bench.api import Agent, Budget, TaskSpec
 from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
+from viac_bench.core import agentspec
 from viac_bench.run import allocator
 from viac_bench.run.events import EvalRecord, Record, TrainRecord
 from viac_bench.run.vector_envs import (
@@ -233,8 +234,6 @@ def _new(
     *,
     batched: bool,
 ) -> RunState:
-    from viac_bench.core import agentspec
-
     her_spec = her_.check_task(task, her)
     parsed = agentspec.parse(agent_spec)
     envs = [make_env(task, s, parsed.learns_team) for s in seeds]
@@ -359,7 +358,7 @@ def train(
     if defers and n > 1:  # its seeds' episodes end apart: no shared update step
         raise ValueError(f"{agent_spec}: an agent that defers updates to its episode ends cannot batch seeds")
     end_episode = getattr(agent, "end_episode", None) if n == 1 else None
-    team = bool(getattr(agent, "learns_team", False))  # it steps the task's TeamEnv (make_env)
+    team = agentspec.parse(agent_spec).learns_team  # it steps the task's TeamEnv (make_env)
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
     eval_seeds = [eval_reset_seed(s, 0) for s in seeds]  # evaluation envs are seeded apart
     with (
