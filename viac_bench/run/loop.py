@@ -127,6 +127,8 @@ class RunState:
     batched: bool
     """The agent carries a seed axis (built with the seed list: it acts on [S, obs_dim]); else it is one
     seed's agent with `viac_bench.api.Agent`'s plain shapes."""
+    learns_team: bool = False
+    """The agent learns a multi-agent task's team (`AgentSpec.learns_team`): it steps the task's `TeamEnv`."""
     step: int = 0
     updates: int = 0
     episodes: list[int] = field(default_factory=list)
@@ -247,6 +249,7 @@ def _new(
         [np.random.default_rng(s) for s in seeds],
         [h for _, h in replays],
         batched,
+        parsed.learns_team,
     )
 
 
@@ -358,7 +361,7 @@ def train(
     if defers and n > 1:  # its seeds' episodes end apart: no shared update step
         raise ValueError(f"{agent_spec}: an agent that defers updates to its episode ends cannot batch seeds")
     end_episode = getattr(agent, "end_episode", None) if n == 1 else None
-    team = agentspec.parse(agent_spec).learns_team  # it steps the task's TeamEnv (make_env)
+    team = st.learns_team  # it steps the task's TeamEnv (make_env)
     learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
     eval_seeds = [eval_reset_seed(s, 0) for s in seeds]  # evaluation envs are seeded apart
     with (
