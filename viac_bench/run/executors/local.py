@@ -80,19 +80,26 @@ def _held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
-def _worker(
-    spec: Job, options: RunOptions, events: Any, stop: Any, driver: int, environ: dict[str, str]
-) -> None:
-    # The parent is the driver (spawned) or the forkserver, which exits as soon as the driver is gone.
+def _started(driver: int, environ: dict[str, str]) -> bool:
+    """What every process the driver starts does first; False if the driver is already gone. Its parent is
+    the driver (spawned) or the forkserver, which exits as soon as the driver is gone."""
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a `kill` of the whole group: the driver decides
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})  # blocked in the forkserver (_held)
     if not _driver_alive(driver):  # the driver died before we got here
-        return
+        return False
     os.environ.clear()
     os.environ.update(environ)
+    return True
+
+
+def _worker(
+    spec: Job, options: RunOptions, events: Any, stop: Any, driver: int, environ: dict[str, str]
+) -> None:
+    if not _started(driver, environ):
+        return
     execute_job(spec, options, events.send, stop.is_set)
     events.close()
 
@@ -103,15 +110,8 @@ T = TypeVar("T")
 def _isolated(
     writer: Any, fn: Callable[..., Any], args: tuple[Any, ...], driver: int, environ: dict[str, str]
 ) -> None:
-    _die_with_parent()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    if hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
-    if not _driver_alive(driver):
+    if not _started(driver, environ):
         return
-    os.environ.clear()
-    os.environ.update(environ)
     try:
         result: tuple[bool, Any] = (True, fn(*args))
     except BaseException as exc:  # noqa: BLE001 - the caller gets every failure as its one line
