@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
@@ -9,7 +10,7 @@ from conftest import cli
 
 from viac_bench.core import agentspec, registry
 from viac_bench.run import plan
-from viac_bench.run.progress import makespan, probe_eta
+from viac_bench.run.progress import _timed, makespan, probe_eta
 
 
 def test_makespan_places_the_longest_jobs_first_on_the_least_loaded_worker() -> None:
@@ -18,6 +19,20 @@ def test_makespan_places_the_longest_jobs_first_on_the_least_loaded_worker() -> 
     assert makespan([3, 5, 1, 4, 3], 1) == 16
     assert makespan([3, 5], 4) == 5  # more workers than jobs: the longest job
     assert makespan([], 2) == 0
+
+
+def test_the_probe_times_a_slow_call_a_few_times_and_a_fast_one_as_often_as_asked() -> None:
+    calls: list[float] = []
+
+    def slow() -> None:
+        calls.append(0.0)
+        time.sleep(0.15)
+
+    assert _timed(slow, least=2, most=10, budget_s=0.2) >= 0.15
+    assert len(calls) == 2  # the budget was spent after the second call, and 2 is the least
+    calls.clear()
+    assert _timed(lambda: calls.append(0.0), least=2, most=10, budget_s=60) >= 0
+    assert len(calls) == 10
 
 
 def test_the_probe_times_groups_of_seeds_as_they_will_run(tmp_path: Path) -> None:

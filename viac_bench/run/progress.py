@@ -13,9 +13,10 @@ has arrived and every seed of the batch has reached that step.
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, TextIO
 
 from viac_bench.core import agentspec
@@ -283,9 +284,10 @@ class ProbeFailed(RuntimeError):
 def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int) -> float:
     """A rough ETA in seconds from a short timing probe of the jobs as they will run
     (`viac_bench.run.plan.group_seeds`: single runs, or groups of S seeds trained in one process). Per task,
-    200 env steps; per agent spec and group size S, 10 updates and 50 actions of an agent holding S seeds,
-    on the first task's shapes. The jobs' estimated durations are then placed on `workers` longest first
-    (each on the least loaded worker), and the ETA is the busiest worker's total. Costs a second or two per
+    200 env steps; per agent spec and group size S, 50 actions and 10 updates (after 3 of warm-up) of an
+    agent holding S seeds, on the first task's shapes; as few as 2 updates each where they take over a
+    second. The jobs' estimated durations are then placed on `workers` longest first (each on the least
+    loaded worker), and the ETA is the busiest worker's total. Costs a second or two per
     distinct task and (agent, S).
 
     The probe runs plugin code (envs, agents), so it runs in a worker process of its own, as a run does: a
@@ -361,18 +363,31 @@ def _measure(
                     False,
                 )
         batch_size = agent.config.batch_size
-        for _ in range(3):
-            agent.update(_probe_batch(bufs, batch_size))
-        t = time.perf_counter()
-        for _ in range(10):
-            agent.update(_probe_batch(bufs, batch_size))
-        upd = (time.perf_counter() - t) / 10
+        update = functools.partial(_probe_update, agent, bufs, batch_size)
+        _timed(update, least=2, most=3)  # warm-up
+        upd = _timed(update, least=2, most=10)
         obs = np.zeros((size, obs_dim) if size > 1 else obs_dim, np.float32)
         t = time.perf_counter()
         for _ in range(50):
             agent.act(obs, explore=True)
         agent_s[name, size] = (upd, (time.perf_counter() - t) / 50)
     return env_s, agent_s
+
+
+def _timed(call: Callable[[], object], least: int, most: int, budget_s: float = 1.0) -> float:
+    """Mean seconds of `call`, run `most` times, or fewer once `budget_s` has passed, but at least `least`:
+    a slow agent (best-of-64 on 20 seeds takes seconds an update on a CPU) is timed on a few updates, not
+    made to hold the plan line back for half a minute."""
+    t = time.perf_counter()
+    n = 0
+    while n < most and (n < least or time.perf_counter() - t < budget_s):
+        call()
+        n += 1
+    return (time.perf_counter() - t) / n
+
+
+def _probe_update(agent: Any, bufs: Sequence[Any], batch_size: int) -> None:
+    agent.update(_probe_batch(bufs, batch_size))
 
 
 def _probe_batch(bufs: Sequence[Any], batch_size: int) -> Any:
