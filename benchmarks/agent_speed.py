@@ -8,7 +8,7 @@ to the first agent.
         --agents td3 matd3:share=true matd3:share=false itd3
     # smoke test (proves it runs, measures nothing): --steps 2200 --rounds 1
 
-RUN IT ON AN IDLE MACHINE (benchmarks/throughput.py says why). Each timed run is a fresh spawned process
+RUN IT ON AN IDLE MACHINE (benchmarks/throughput.py says why). Each timed run is a fresh process
 (`throughput.in_processes`) running `viac_bench.run.loop.run_one`, timed between its TrainRecords at steps
 `--learning-starts` and `--steps` (`throughput.ours_single`); within a round the agents alternate, and the
 order rotates between rounds. Every agent here makes one update per env step; a team learner steps the

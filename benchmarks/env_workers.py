@@ -12,10 +12,11 @@ loop `viac-bench run --vectorize-seeds S` runs), on each of `--tasks`, once with
 process (`env_workers=0`, the default) and once per value of `--env-workers` (`viac-bench run --env-workers
 N`: one worker process per env, at most N stepping at once). Rate: aggregate env steps per second, seeds x the
 env steps of one seed between the TrainRecords at `--learning-starts` and `--steps` (one update per env step
-after the random phase; the one evaluation falls after the window). Every timed run is a fresh spawned process
-with `--threads` torch threads (default: the cores); within a round the variants alternate (which goes first
-alternates too), so drifting load hits them alike. Ratio: env workers / in-process per round, median over
-rounds, per task. Records are the same either way (tests/test_env_workers.py); only speed differs.
+after the random phase; the one evaluation falls after the window). Every timed run is a fresh process
+(`throughput.in_processes`) with `--threads` torch threads (default: the cores); within a round the variants
+alternate (which goes first alternates too), so drifting load hits them alike. Ratio: env workers /
+in-process per round, median over rounds, per task. Records are the same either way
+(tests/test_env_workers.py); only speed differs.
 
 bf16 (`td3:precision=bf16`) runs through autocast on any CPU; it is fast only where the CPU has bf16
 instructions, which the first line says (avx512_bf16 or amx_bf16 in /proc/cpuinfo).

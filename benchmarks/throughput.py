@@ -9,8 +9,9 @@ RUN IT ON AN IDLE MACHINE. Two-thread timings collapse under foreign load (one b
 2-thread run from 205 to 43 steps/s); the load average is printed at the
 start and the end so a loaded run can be spotted and thrown away.
 
-Measurements (`--only` picks a subset); every timed run is a fresh spawned process, and within each round the
-implementations alternate (which one goes first alternates too), so drifting background load hits both alike:
+Measurements (`--only` picks a subset); every timed run is a fresh process (`in_processes`), and within each
+round the implementations alternate (which one goes first alternates too), so drifting background load hits
+both alike:
 
 - single: env steps per second over env steps `learning_starts+1 .. --steps` (after the random-action phase,
   one gradient update per env step, batch 256, 256-256 MLPs), td3 and sac on each of --tasks, `--threads`
@@ -69,7 +70,7 @@ MEMORY_TASK = "dmc/humanoid-run-v1"
 Ready = Callable[[], object]
 
 
-# --- the timed runs (each in its own spawned process) ----------------------------------------------
+# --- the timed runs (each in a fresh process of its own) ----------------------------------------------
 
 
 def _window_rate(records: Iterable[Any], start: int, stop: int) -> float:
@@ -242,10 +243,26 @@ def _child(
         out.put((slot, False, f"{type(exc).__name__}: {exc}"))
 
 
+# What the server that forks the timed processes imports once (this script's own module included):
+# each process then starts in milliseconds instead of importing torch, torch._dynamo (which torch.optim
+# imports on its first step) and SB3 again. The server runs no torch op and builds no env, so every forked
+# process starts as clean as a spawned one did: no thread pool, no allocator state, nothing of earlier runs.
+PRELOAD = ["__main__", "torch", "torch._dynamo", "stable_baselines3", "viac_bench.run.loop"]
+
+
+def _context() -> Any:
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)  # a missing module (SB3 not installed) is skipped by the server
+    return ctx
+
+
 def in_processes(jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], threads: int) -> list[Any]:
-    """Run each job `fn(*args, ready=...)` in its own fresh spawned process with `threads` torch threads, all
-    at once; `ready()` is a barrier, so the timed parts start together. Returns the results in order."""
-    ctx = mp.get_context("spawn")
+    """Run each job `fn(*args, ready=...)` in its own fresh process (forked from a server that only imported
+    modules: `PRELOAD`) with `threads` torch threads, all at once; `ready()` is a barrier, so the timed parts
+    start together. Returns the results in order."""
+    ctx = _context()
     barrier, out = ctx.Barrier(len(jobs)), ctx.Queue()
     procs = [
         ctx.Process(target=_child, args=(i, fn, a, threads, barrier, out)) for i, (fn, a) in enumerate(jobs)

@@ -32,10 +32,10 @@ def _run_benchmark(script: str, *args: str) -> subprocess.CompletedProcess[str]:
 def test_throughput_script_runs_every_measurement_and_prints_its_summary():
     """Every measurement once, on the smallest windows the script takes (40 timed env steps, one update per
     cost spec): what is checked is that each runs and reports, not what it measures."""
-    # Over a minute, and not smaller: every timed run of the script is a fresh spawned process (SB3's and
-    # ours, per algorithm, precision and measurement), each paying for torch's and SB3's imports, and the
-    # cost measurement warms up best-of-64 ranked in bf16, which this CPU runs slowly. Those are what the
-    # script is, so one call of each measurement is the least that proves it works.
+    # About 40 s, and not smaller: every timed run of the script is a fresh process (SB3's and ours, per
+    # algorithm, precision and measurement), and the cost measurement warms up best-of-64 ranked in bf16,
+    # which this CPU runs slowly. Those are what the script is, so one call of each measurement is the least
+    # that proves it works.
     pytest.importorskip("stable_baselines3")
     proc = _run_benchmark(
         "throughput.py",
