@@ -226,8 +226,9 @@ def test_viac_bench_registry_driven_tests_pass_on_a_contract_only_plugin(acme_en
     """The test modules that run over every installed plugin, run with acme installed, on acme's algorithm:
     they must use nothing but the documented contract, and tolerances of the values' own scale."""
     modules = ["tests/test_agents.py", "tests/test_operators.py", "examples/plugin-agent/tests"]
+    # `-n 0`: in this one process (the few selected tests do not pay for starting test workers)
     proc = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-k", "acme-mini", *modules],
+        [sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", "-k", "acme-mini", *modules],
         cwd=REPO,
         env=acme_env,
         capture_output=True,
