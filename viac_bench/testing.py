@@ -236,7 +236,7 @@ def _check_task(
     first, env_a = _rollout(spec, seed, compare)
     again, env_b = _rollout(spec, seed, compare)
     other, env_c = _rollout(spec, seed + 1, compare)
-    for e in (env_a, env_b, env_c):
+    for e in (env_b, env_c):
         e.close()
     expect(
         _same(first, again), f"seed {seed} twice gave different observations within the first {compare} steps"
@@ -246,17 +246,17 @@ def _check_task(
     )
 
     if horizon:
-        env = spec.make(seed)
-        env.reset()
+        # a new episode of an env already made (a make costs seconds on Meta-World; a reset starts the count)
+        env_a.reset()
         t, terminated, truncated = 0, False, False
         zero = np.zeros(shape, np.float32)
         while not (terminated or truncated) and t <= spec.horizon:
-            _, _, terminated, truncated, _ = env.step(zero)
+            _, _, terminated, truncated, _ = env_a.step(zero)
             t += 1
         expect(terminated or truncated, f"no episode end within the declared horizon {spec.horizon}")
         if truncated and not terminated:
             expect(t == spec.horizon, f"truncated at step {t}, but the declared horizon is {spec.horizon}")
-        env.close()
+    env_a.close()
 
 
 def _multiagent_rollout(env: Any, steps: int, seed: int | None = None) -> list[np.ndarray]:
