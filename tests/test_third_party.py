@@ -227,8 +227,9 @@ def test_viac_bench_registry_driven_tests_pass_on_a_contract_only_plugin(acme_en
     they must use nothing but the documented contract, and tolerances of the values' own scale."""
     modules = ["tests/test_agents.py", "tests/test_operators.py", "examples/plugin-agent/tests"]
     # `-n 0`: in this one process (the few selected tests do not pay for starting test workers)
+    pytest_args = ["-q", "-n", "0", "-p", "no:cacheprovider", "-k", "acme-mini", *modules]
     proc = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", "-k", "acme-mini", *modules],
+        [sys.executable, "-m", "pytest", *pytest_args],
         cwd=REPO,
         env=acme_env,
         capture_output=True,
