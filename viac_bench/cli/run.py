@@ -24,7 +24,7 @@ from viac_bench.api import PRESETS, Budget, Suite, TaskSpec
 from viac_bench.core import agentspec, registry
 from viac_bench.errors import UsageError
 from viac_bench.results.store import DEFAULT_STORE, Store
-from viac_bench.run import allocator, devices, experiment, tracking
+from viac_bench.run import allocator, checkpoint_folder, devices, experiment, tracking
 from viac_bench.run.driver import drive
 from viac_bench.run.executors import EXECUTORS
 from viac_bench.run.plan import RunOptions, grid, group_seeds, members, seed_bucket
@@ -396,17 +396,18 @@ def _run(args: argparse.Namespace) -> int:
     specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
     vectorize_flag = _vectorize_seeds(args, plan.agents)
     device = _device(args, plan.agents)
-    # The store holds the one-writer lock from here on (every path and link to its file meets it).
+    checkpoint_dir = Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
+    checkpoint_folder.check(checkpoint_dir, writable=args.checkpoint_dir is not None)
+    # The store holds the one-writer lock from here on (every path and link to its file meets it), and the
+    # checkpoint folder a lock of its own (two stores in one folder share its default).
     with Store(store_path) as store, contextlib.ExitStack() as cleanup:
+        cleanup.enter_context(checkpoint_folder.hold(checkpoint_dir, store_path))
         done = store.completed([s.key for s in specs])
         todo = [s for s in specs if args.force or s.key not in done]
         vectorize = vectorize_flag
         if vectorize is None:  # auto; a cluster spreads runs over its CPUs, batching there is asked by number
             workers_hint = args.workers or os.cpu_count() or 1
             vectorize = auto_seed_batch(todo, workers_hint) if args.executor == "local" else 1
-        checkpoint_dir = (
-            Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
-        )
         jobs = group_seeds(todo, vectorize, checkpoint_dir)
         executor = executor_class.from_args(args, len(jobs))
         if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started

@@ -256,7 +256,7 @@ class Store:
             self._lock_fd = _lock_writer(self.path)
             try:
                 self._db = sqlite3.connect(
-                    self.path, timeout=min(5.0, self.lock_timeout), isolation_level=None
+                    file_uri(self.path), uri=True, timeout=min(5.0, self.lock_timeout), isolation_level=None
                 )
             except sqlite3.Error as exc:
                 self._unlock()
@@ -391,7 +391,7 @@ class Store:
             raise UsageError(f"{str(dest)!r} exists; give a new file for the copy")
         tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
         try:
-            out = sqlite3.connect(tmp)
+            out = sqlite3.connect(file_uri(tmp), uri=True)
             try:
                 with self._guard():
                     self._db.backup(out)
@@ -617,7 +617,7 @@ TIMING_METRICS = frozenset({"steps_per_s"})
 def contents_without_timings(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     """Every row of every table of the store at `path` (read only), JSON decoded, sorted, without
     `TIMING_COLUMNS` and `TIMING_METRICS`: equal for two stores that hold the same results."""
-    con = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    con = sqlite3.connect(file_uri(Path(path), "mode=ro"), uri=True)
     con.row_factory = sqlite3.Row
     try:
         out: dict[str, list[dict[str, Any]]] = {}
@@ -859,13 +859,21 @@ def writer_active(path: str | Path) -> bool:
     return False
 
 
+def file_uri(path: Path, query: str = "") -> str:
+    """The SQLite URI of the file at `path`, which is always a path: this SQLite is built with URI names
+    on (SQLITE_USE_URI), so a bare name starting with `file:` (`file:r.db?mode=memory`) would otherwise be
+    read as a URI, opening another file than the one locked and checked, or none at all. The resolved
+    path, percent-encoded (`?`, `#` and `%` in a name are the file's), names exactly that file."""
+    uri = path.resolve().as_uri()
+    return f"{uri}?{query}" if query else uri
+
+
 def _connect_read_only(path: Path) -> sqlite3.Connection:
     """`mode=ro`: SQLite writes nothing (no journal, no -shm unless a writer made one). A WAL store in a
     folder this process cannot write, with no `-wal` beside it (a writer checkpointed it on close), cannot
     open its `-shm`: it is opened `immutable`, which is exact since no WAL holds anything more."""
-    uri = path.resolve().as_uri()
     try:
-        db = sqlite3.connect(f"{uri}?mode=ro", uri=True, isolation_level=None)
+        db = sqlite3.connect(file_uri(path, "mode=ro"), uri=True, isolation_level=None)
         db.execute("PRAGMA user_version").fetchone()
         return db
     except sqlite3.OperationalError as exc:
@@ -875,7 +883,7 @@ def _connect_read_only(path: Path) -> sqlite3.Connection:
     except sqlite3.Error as exc:
         raise _fault(path, exc, 0.0) from exc
     try:
-        return sqlite3.connect(f"{uri}?immutable=1", uri=True, isolation_level=None)
+        return sqlite3.connect(file_uri(path, "immutable=1"), uri=True, isolation_level=None)
     except sqlite3.Error as exc:
         raise _fault(path, exc, 0.0) from exc
 
