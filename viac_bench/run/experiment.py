@@ -144,6 +144,11 @@ def _load(path: Path) -> dict[str, Any]:
         raise UsageError(f"--config {str(path)!r}: cannot read it ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:  # TOML is UTF-8; tomllib decodes the bytes before it parses them
+        raise UsageError(
+            f"{path}: not UTF-8 (byte {exc.object[exc.start : exc.start + 1]!r} at offset {exc.start}); "
+            "TOML files are UTF-8: save it as UTF-8"
+        ) from None
 
 
 def parse_analysis(path: Path, table: Any) -> Analysis:
