@@ -330,6 +330,12 @@ def _show_warning(message: Any, category: type[Warning], *args: Any, **kwargs: A
 _show_other_warning = warnings.showwarning
 
 
+#: Control characters (C0, DEL, C1) and the Unicode line and paragraph separators, as Python writes them in
+#: a string (a carriage return as backslash-r): an error quotes values it was given (a flag, a stored row),
+#: and one holding a line break must not break the error's one line.
+_ESCAPED = {c: repr(chr(c))[1:-1] for c in (*range(32), *range(127, 160), 0x2028, 0x2029)}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = _show_warning
     parser = build_parser()
@@ -345,10 +351,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise
             raise machine_limit_error(exc, f"running `viac-bench {args.command}`") from exc
     except FaultError as exc:  # the machine's or a file's fault: one line, exit 1 (130: aborted)
-        sys.stderr.write(f"viac-bench: error: {exc}\n")
+        sys.stderr.write(f"viac-bench: error: {str(exc).translate(_ESCAPED)}\n")
         return exc.exit_status
     except ViacError as exc:  # UsageError and registry errors alike: one line, exit 2
-        sys.stderr.write(f"viac-bench: error: {exc}\n")
+        sys.stderr.write(f"viac-bench: error: {str(exc).translate(_ESCAPED)}\n")
         return 2
     except KeyboardInterrupt:  # Ctrl-C before a run installed its own handling (planning, a read command)
         sys.stderr.write("viac-bench: interrupted (Ctrl-C); nothing stored was lost\n")
