@@ -402,6 +402,11 @@ def _run(args: argparse.Namespace) -> int:
     # checkpoint folder a lock of its own (two stores in one folder share its default).
     with Store(store_path) as store, contextlib.ExitStack() as cleanup:
         cleanup.enter_context(checkpoint_folder.hold(checkpoint_dir, store_path))
+        # A run whose stored rows are damaged is set aside, untouched, and the rest of the plan runs.
+        damaged = store.damaged([s.key for s in specs])
+        for why in damaged.values():
+            print(f"set aside: {why}", flush=True)
+        specs = [s for s in specs if s.key not in damaged]
         done = store.completed([s.key for s in specs])
         todo = [s for s in specs if args.force or s.key not in done]
         vectorize = vectorize_flag
@@ -430,9 +435,10 @@ def _run(args: argparse.Namespace) -> int:
         if jobs and not args.no_probe:
             eta = probe_eta(jobs, workers, threads, _levers(plan, vectorize > 1, args.executor))
         print(
-            f"plan: {len(specs)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
+            f"plan: {len(specs) + len(damaged)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
             f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "
-            f"{len(done)} already complete{' (rerun: --force)' if args.force and done else ''}, "
+            + (f"{len(damaged)} set aside (damaged rows, above), " if damaged else "")
+            + f"{len(done)} already complete{' (rerun: --force)' if args.force and done else ''}, "
             f"{len(todo)} to run"
             + (f" as {len(jobs)} job(s) of up to {vectorize} seeds" if vectorize > 1 else "")
             + f" on {workers} {args.executor} worker(s) x {threads} torch thread(s), device {device}"
@@ -452,7 +458,9 @@ def _run(args: argparse.Namespace) -> int:
             tracker.close()
             reporter.close()
         _print_summary(summary, specs, time.time() - t0)
-        return 0 if summary.ok else 1
+        if damaged:
+            print(f"  set aside {len(damaged)} run(s) whose stored rows are damaged (listed before the plan)")
+        return 0 if summary.ok and not damaged else 1
 
 
 def _print_summary(summary: Any, specs: Sequence[Any], seconds: float) -> None:

@@ -53,6 +53,14 @@ from pathlib import Path
 from typing import Any
 
 from viac_bench.errors import FaultError, UsageError, one_line
+from viac_bench.results.rows import (
+    DamagedRow,
+    check_budget,
+    check_evaluation,
+    check_metrics,
+    check_object,
+    check_run,
+)
 
 #: Status values of a run. `interrupted` (Ctrl-C, a lost worker) and `failed` runs are resumable.
 STATUSES = ("pending", "running", "completed", "failed", "interrupted")
@@ -475,7 +483,7 @@ class Store:
     def run(self, key: str) -> RunRow | None:
         with self._guard():
             row = self._db.execute("SELECT * FROM runs WHERE key = ?", (key,)).fetchone()
-        return _run_row(row) if row else None
+        return _run_row(row, str(self.path)) if row else None
 
     def runs(self, *, suite: str | None = None, status: str | None = None) -> list[RunRow]:
         sql, args = "SELECT * FROM runs WHERE 1=1", list[str]()
@@ -485,7 +493,7 @@ class Store:
             sql, args = sql + " AND status = ?", [*args, status]
         with self._guard():
             rows = self._db.execute(sql + " ORDER BY suite, task_id, agent, seed", args).fetchall()
-        return [_run_row(r) for r in rows]
+        return [_run_row(r, str(self.path)) for r in rows]
 
     def coverage(self, keys: Sequence[str] | None = None) -> dict[str, Coverage]:
         """Per run (of `keys`, default all): which evaluations of its budget's schedule are stored."""
@@ -502,10 +510,30 @@ class Store:
                     budgets.update(self._db.execute(sql, chunk).fetchall())
                     sql = f"SELECT run_key, step FROM evaluations WHERE run_key IN ({marks})"
                     found += self._db.execute(sql, chunk).fetchall()
+        where = str(self.path)
         stored: dict[str, set[int]] = {}
         for key, step in found:
-            stored.setdefault(key, set()).add(int(step))
-        return {key: _coverage(json.loads(b), stored.get(key, set())) for key, b in budgets.items()}
+            if not (isinstance(step, int) and step >= 0):
+                raise DamagedRow(where, key, "step", f"is {step!r}, not an integer >= 0")
+            stored.setdefault(key, set()).add(step)
+        return {
+            key: _coverage(check_budget(where, key, b), stored.get(key, set())) for key, b in budgets.items()
+        }
+
+    def damaged(self, keys: Sequence[str]) -> dict[str, str]:
+        """The runs of `keys` whose stored rows a reader cannot trust (`DamagedRow`: its run row, its
+        evaluations or its training metrics), each with its one-line reason. Read run by run, so one damaged
+        run hides no other."""
+        out: dict[str, str] = {}
+        for key in keys:
+            try:
+                if self.run(key) is not None:
+                    self.coverage([key])
+                    self.evaluations(key)
+                    self.train_metrics(key)
+            except DamagedRow as exc:
+                out[key] = str(exc)
+        return out
 
     def completed(self, keys: Sequence[str]) -> set[str]:
         """The runs of `keys` that are complete: marked completed, and holding every evaluation of their
@@ -582,30 +610,29 @@ class Store:
 
     def evaluations(self, run_key: str | None = None) -> list[dict[str, Any]]:
         """Evaluation rows joined with their run (the `results` table), ordered by run and step."""
-        sql = """SELECT e.*, r.suite, r.task_id AS task, r.agent, json_extract(r.config, '$.her') AS her,
-                        r.seed FROM evaluations e JOIN runs r ON r.key = e.run_key"""
+        sql = """SELECT e.*, r.suite, r.task_id AS task, r.agent, r.config AS run_config, r.seed
+                 FROM evaluations e JOIN runs r ON r.key = e.run_key"""
         args: list[Any] = []
         if run_key is not None:
             sql, args = sql + " WHERE e.run_key = ?", [run_key]
-        rows = []
+        out = []
         with self._guard():
             found = self._db.execute(
                 sql + " ORDER BY r.suite, r.task_id, r.agent, r.seed, e.step", args
             ).fetchall()
         for r in found:
-            d = dict(r)
-            for k in ("returns", "lengths", "successes", "policy", "agent_returns"):
-                d[k] = json.loads(d[k]) if d[k] is not None else None
+            d = check_evaluation(str(self.path), dict(r))  # checked: a damaged row is one DamagedRow line
+            d["her"] = check_object(str(self.path), d["run_key"], "config", d.pop("run_config")).get("her")
             d["episodes"] = len(d["returns"])
-            rows.append(d)
-        return rows
+            out.append(d)
+        return out
 
     def train_metrics(self, run_key: str) -> list[tuple[int, dict[str, float | None]]]:
         with self._guard():
             cur = self._db.execute(
                 "SELECT step, metrics FROM train_metrics WHERE run_key = ? ORDER BY step", (run_key,)
             ).fetchall()
-        return [(int(s), json.loads(m)) for s, m in cur]
+        return [check_metrics(str(self.path), run_key, s, m) for s, m in cur]
 
 
 #: What records when or where a run ran rather than what it computed: two stores of the same runs (on two
@@ -917,8 +944,5 @@ def _fault(path: Path, exc: sqlite3.Error, lock_timeout: float) -> FaultError:
     return FaultError(f"the store {where!r}: {type(exc).__name__}: {msg}")
 
 
-def _run_row(row: sqlite3.Row) -> RunRow:
-    d = dict(row)
-    for k in ("config", "budget", "provenance"):
-        d[k] = json.loads(d[k])
-    return RunRow(**d)
+def _run_row(row: sqlite3.Row, where: str) -> RunRow:
+    return RunRow(**check_run(where, dict(row)))  # checked: a damaged row is one DamagedRow line
