@@ -144,6 +144,9 @@ class Run:
     row: RunRow
     agent: str
     curve: Curve
+    complete: bool = True
+    """Marked completed and holding every evaluation of its budget: what counts without `--all-runs` (and
+    always in the confirmatory analysis)."""
 
     @property
     def task(self) -> str:
@@ -199,12 +202,16 @@ class Board:
 
     def matrix(self, agent: str, value: Callable[[Run], float]) -> Array:
         """``value(run)`` of each run of `agent` as a ``(seeds, tasks)`` array, NaN where no run."""
-        seeds = self.seeds(agent)
+        return self.runs_matrix([r for r in self.runs if r.agent == agent], value)
+
+    def runs_matrix(self, runs: Sequence[Run], value: Callable[[Run], float]) -> Array:
+        """``value(run)`` of each of `runs` (at most one per task and seed) as a ``(seeds, tasks)`` array over
+        the board's task columns, rows the sorted seeds of `runs`, NaN where no run."""
+        seeds = sorted({r.seed for r in runs})
         out = np.full((len(seeds), len(self.tasks)), np.nan)
         row_of, col_of = {s: i for i, s in enumerate(seeds)}, {t: j for j, t in enumerate(self.tasks)}
-        for r in self.runs:
-            if r.agent == agent:
-                out[row_of[r.seed], col_of[r.task]] = value(r)
+        for r in runs:
+            out[row_of[r.seed], col_of[r.task]] = value(r)
         return out
 
     def final(self, run: Run, series: Callable[[Curve], Array] | None = None) -> float:
@@ -310,7 +317,8 @@ def load(
             why = "completed, missing evaluations" if incomplete and r.key in by_run else why
             excluded[why] = excluded.get(why, 0) + 1
             continue
-        runs.append(Run(r, label(r), _curve(sorted(by_run[r.key], key=lambda e: e["step"]))))
+        complete = r.status == "completed" and r.key in coverage and coverage[r.key].complete
+        runs.append(Run(r, label(r), _curve(sorted(by_run[r.key], key=lambda e: e["step"])), complete))
     if not runs:
         what = "runs with evaluations" if all_runs else "completed runs with evaluations"
         raise UsageError(f"the store {str(path)!r} has no {what} for suite {suite!r}")
