@@ -22,15 +22,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.stats
 from conftest import cli
 
+from viac_bench.core import registry
 from viac_bench.errors import UsageError
 from viac_bench.report import build_tables, load, metadata, render
+from viac_bench.report.confirmatory import with_analysis
 from viac_bench.report.data import plain_agent, split_spec
 from viac_bench.report.plots import make_plots
 from viac_bench.report.render import html_escape, md_escape
-from viac_bench.report.tables import Cell, Table, sweep_groups
+from viac_bench.report.tables import TOO_FEW_SEEDS, Cell, Table, sweep_groups
+from viac_bench.results import stats
 from viac_bench.results.store import Store
+from viac_bench.run.experiment import Analysis
 from viac_bench.run.provenance import provenance
 
 P, MC = "classic/Pendulum-v1", "classic/MountainCarContinuous-v1"
@@ -652,3 +657,242 @@ def test_table_3_withholds_intervals_where_the_measured_coverage_is_too_low(
             )
         assert "coverage" in t.caption and f"below {stats.MIN_COVERAGE:.0%}" in t.caption
     assert seen == {True, False}  # both a withheld and a printed interval were checked
+
+
+# --- the confirmatory analysis: `leaderboard --config`, the [analysis] of an experiment file --------------
+
+#: The classic store's campaign as an experiment file, with an analysis declared before its runs.
+EXPERIMENT = """\
+suite = "classic"
+agents = ["td3", "td3+bon:n=64", "td3+expectile", "sac", "sac+expectile"]
+seeds = 3
+store = "results.db"
+
+[analysis]
+last-k = 2
+comparisons = [["td3+bon:n=64", "td3"], ["td3+expectile", "td3"], ["sac+expectile", "sac"]]
+"""
+
+
+def declared(**fields: object) -> Analysis:
+    """An analysis of two comparisons on the classic store, the mean of each seed's last 2 evaluations."""
+    base: dict[str, object] = {
+        "comparisons": (("td3+bon:n=64", "td3"), ("td3+expectile", "td3")),
+        "last_k": 2,
+    }
+    return Analysis(**(base | fields))  # type: ignore[arg-type]
+
+
+def with_declared(store: Path, analysis: Analysis, **flags: object) -> tuple[list[Table], dict]:
+    """The leaderboard as `leaderboard --config experiment.toml` makes it, with these flags."""
+    board = load(store, **flags)  # type: ignore[arg-type]
+    return with_analysis(board, build_tables(board), metadata(board), analysis, "experiment.toml")
+
+
+def last_two(agent: str, task: str) -> np.ndarray:
+    """Each seed's mean of its last 2 evaluations: (final - 100 + final) / 2."""
+    return np.array(FINALS[agent, task]) - 50
+
+
+def test_the_confirmatory_table_recomputed_with_scipy(classic_store: Path) -> None:
+    tables, _ = with_declared(classic_store, declared())
+    t = tables[0]
+    assert (t.key, t.title) == ("confirmatory", "Confirmatory analysis")
+    raw = {}
+    for agent, task in (("td3+bon:n=64", P), ("td3+bon:n=64", MC), ("td3+expectile", P)):
+        a, b = last_two(agent, task), last_two("td3", task)
+        rec = record(t, row="task", agent=agent, task=task)
+        assert (rec["agent_mean"], rec["agent_n"], rec["baseline_n"]) == (pytest.approx(a.mean()), a.size, 3)
+        assert rec["agent_sem"] == pytest.approx(scipy.stats.sem(a))
+        assert rec["baseline_mean"] == pytest.approx(b.mean()) and rec["baseline_sem"] == pytest.approx(
+            scipy.stats.sem(b)
+        )
+        assert rec["difference"] == pytest.approx(a.mean() - b.mean())
+        raw[agent, task] = scipy.stats.ttest_ind(a, b, equal_var=False).pvalue
+        assert rec["p_value"] == pytest.approx(raw[agent, task])
+    # the family: 2 comparisons x 2 tasks, less td3+expectile on MountainCar (no runs): 3 tests, Holm's
+    # k-th smallest raw p times (3 - k + 1), kept monotone
+    ps = sorted(raw.values())
+    holm = np.minimum(np.maximum.accumulate([(3 - k) * p for k, p in enumerate(ps)]), 1.0)
+    for (agent, task), p in raw.items():
+        rec = record(t, row="task", agent=agent, task=task)
+        assert rec["p_adjusted"] == pytest.approx(holm[ps.index(p)]) and rec["correction"] == "holm"
+        assert rec["significant"] == (rec["p_adjusted"] < 0.05)
+    untested = record(t, row="task", agent="td3+expectile", task=MC)
+    assert untested["p_value"] is None and untested["agent_n"] == 0 and not untested["significant"]
+    assert untested["verdict"] == "no test: no runs of td3+expectile"
+    assert "3 tests made" in t.caption and "2 comparisons x 2 tasks" in t.caption
+    assert "Holm-adjusted" in t.caption and "p_adj < 0.05" in t.caption
+    assert "Declared in experiment.toml before the runs" in t.caption
+    # bold "differs" exactly where the adjusted p is below alpha (Pendulum's bon: raw p ~ 0.002)
+    rows = {(r[0].text, r[1].text): r for r in t.rows}
+    assert rows["td3+bon:n=64 vs td3", P][-1] == Cell("differs", bold=True)
+    assert rows["td3+bon:n=64 vs td3", MC][-1] == Cell("no significant difference")
+    # the declared aggregate: IQM (scipy's 25% trimmed mean) of reference-normalized finals over the tasks
+    # both sides ran x their seeds
+    ref = {task: registry.get_task(task).normalizer for task in (P, MC)}
+
+    def normalized(agent: str, *tasks: str) -> np.ndarray:
+        return np.concatenate([(last_two(agent, x) - ref[x].low) / (ref[x].high - ref[x].low) for x in tasks])
+
+    agg = record(t, row="aggregate", agent="td3+bon:n=64")
+    want = scipy.stats.trim_mean(normalized("td3+bon:n=64", P, MC), 0.25)
+    base = scipy.stats.trim_mean(normalized("td3", P, MC), 0.25)
+    assert (agg["statistic"], agg["tasks"]) == ("iqm", 2)
+    assert agg["agent_value"] == pytest.approx(want) and agg["baseline_value"] == pytest.approx(base)
+    assert agg["difference"] == pytest.approx(want - base)
+    exp = record(t, row="aggregate", agent="td3+expectile")  # it ran Pendulum only: both sides over that task
+    assert exp["tasks"] == 1 and exp["baseline_value"] == pytest.approx(
+        scipy.stats.trim_mean(normalized("td3", P), 0.25)
+    )
+    # table 3's interval rule: at 3 seeds x 2 tasks the measured coverage decides
+    supported = stats.interval_supported("iqm", 3, 2)
+    assert (agg["agent_interval"] == "too few seeds") == (not supported)
+    assert (TOO_FEW_SEEDS in rows["td3+bon:n=64 vs td3", "IQM over 2 tasks"][2].text) == (not supported)
+
+
+def test_the_declared_settings_win_over_the_flags(classic_store: Path) -> None:
+    plain, _ = with_declared(classic_store, declared())
+    flags = dict(
+        last_k=1, normalize="paper", alpha=0.5, correction="none", all_runs=True, baseline="td3+bon:n=4"
+    )
+    flagged, meta = with_declared(classic_store, declared(), **flags)
+    assert flagged[0].records == plain[0].records and flagged[0].caption == plain[0].caption
+    # completed runs only: td3's failed seed 3 counts in table 2 under --all-runs, never in the analysis
+    assert record(flagged[0], row="task", agent="td3+bon:n=64", task=P)["baseline_mean"] == pytest.approx(
+        -950
+    )
+    assert record(table(flagged, "final"), agent="td3", task=P)["mean"] == pytest.approx((-2700 + 0) / 4)
+    assert meta["last_k"] == 1 and meta["analysis"].startswith("declared in experiment.toml before the runs")
+    # another declaration changes the table: uncorrected at alpha 0.001
+    strict = with_declared(classic_store, declared(correction="none", alpha=0.001))[0][0]
+    tested = [r for r in strict.records if r["row"] == "task" and r["p_value"] is not None]
+    assert len(tested) == 3 and all(r["p_adjusted"] == r["p_value"] for r in tested)
+    assert all(r["significant"] == (r["p_value"] < 0.001) for r in tested)
+    assert "uncorrected" in strict.caption and "p_adj < 0.001" in strict.caption
+    # paper normalization: min-max over the compared agents' finals (td3+bon:n=4 is not compared)
+    paper = with_declared(classic_store, declared(normalize="paper", aggregate="mean"))[0][0]
+    span = {P: (-1050, -250), MC: (0, 21)}  # td3's lowest, bon:n=64's highest, less 50 (last-k 2)
+    scaled = {x: (last_two("td3+bon:n=64", x) - lo) / (hi - lo) for x, (lo, hi) in span.items()}
+    got = record(paper, row="aggregate", agent="td3+bon:n=64")["agent_value"]
+    assert got == pytest.approx(np.mean([scaled[P].mean(), scaled[MC].mean()]))
+    # every other table is exploratory; without an analysis nothing says so
+    assert all("Exploratory: not among the comparisons experiment.toml" in x.caption for x in flagged[1:])
+    assert [x.key for x in flagged[1:]] == [x.key for x in build_tables(load(classic_store))]
+    board = load(classic_store)
+    for fmt in ("markdown", "json", "csv"):
+        assert "xploratory" not in render(fmt, build_tables(board), metadata(board), [])
+
+
+def test_a_declared_agent_without_completed_runs_is_a_row_not_an_error(classic_store: Path) -> None:
+    comparisons = (("sac+expectile", "sac"), ("td3+bon:n=64", "sac"), ("vi-td3", "td3"))
+    t = with_declared(classic_store, declared(comparisons=comparisons))[0][0]
+    missing = [r for r in t.records if r["row"] == "missing"]
+    assert [(r["comparison"], r["agent"], r["baseline"]) for r in missing] == [
+        (1, "sac+expectile", "sac"),
+        (2, "td3+bon:n=64", "sac"),
+    ]
+    assert missing[0]["note"] == "not tested: no completed runs of sac+expectile and sac in the store"
+    assert missing[1]["note"] == "not tested: no completed runs of sac in the store"
+    row = next(r for r in t.rows if r[0].text == "td3+bon:n=64 vs sac")
+    assert [c.text for c in row[2:4]] == ["\u2014", "no completed runs"]
+    # `vi-td3` meets the board's td3+expectile row by canonical spec; its one test is the whole family
+    rec = record(t, row="task", agent="td3+expectile", task=P)
+    assert rec["agent_spec"] == "vi-td3" and rec["comparison"] == 3 and rec["p_value"] is not None
+    assert "1 test made" in t.caption and "3 comparisons x 2 tasks" in t.caption
+    assert rec["p_adjusted"] == pytest.approx(rec["p_value"])  # Holm over one test
+
+
+def test_a_declared_spec_meets_its_her_rows_and_their_baseline(tmp_path: Path) -> None:
+    """On a goal-conditioned task `["td3+expectile", "td3"]` compares the rows `td3+expectile|her` and
+    `td3|her` (the label's variant pairs the sides), not a row without HER."""
+    task = "robotics/FetchReach-v1"
+    with Store(tmp_path / "s.db") as store:
+        for agent, her, rates in (
+            ("td3", "future", [0.2, 0.3, 0.4]),
+            ("td3+expectile", "future", [0.8, 0.9, 1.0]),
+            ("td3", None, [0.0, 0.0, 0.1]),
+        ):
+            for seed, rate in enumerate(rates):
+                key = f"{agent}|{her}|{seed}"
+                config = {} if her is None else {"her": her}
+                store.upsert_run(
+                    key=key, suite="sparse", task_id=task, task_version=1, agent=agent, config=config,
+                    seed=seed, budget=BUDGET,
+                )  # fmt: skip
+                store.mark_running(key)
+                store.finish_run(key, "completed")
+                wins = round(rate * 10)
+                for step in (1000, 2000):
+                    store.add_evaluation(
+                        key, step=step, updates=0, wall_s=1.0, returns=[-1.0] * 10, lengths=[50] * 10,
+                        successes=[True] * wins + [False] * (10 - wins),
+                    )  # fmt: skip
+    t = with_declared(tmp_path / "s.db", declared(comparisons=(("td3+expectile", "td3"),)))[0][0]
+    (rec,) = [r for r in t.records if r["row"] == "task"]
+    assert (rec["agent"], rec["baseline"]) == ("td3+expectile|her", "td3|her")
+    assert rec["baseline_mean"] == pytest.approx(0.3) and rec["agent_mean"] == pytest.approx(0.9)
+    # td3 without HER has no td3+expectile beside it: its own comparison, saying so
+    (missing,) = [r for r in t.records if r["row"] == "missing"]
+    assert (missing["agent"], missing["baseline"]) == ("td3+expectile", "td3")
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (None, "no such file"),
+        ("suite = [", "not valid TOML"),
+        ('suite = "classic"\n', "declares no [analysis] table, which leaderboard --config reports"),
+        ('sute = "classic"\n', "unknown key 'sute' (did you mean 'suite'?)"),
+        (
+            '[analysis]\ncomparisons = [["td3+bon:n=64", "td3"]]\nalpha = 2\n',
+            "[analysis]: alpha = 2: expected a number in (0, 1)",
+        ),
+        (
+            'agents = ["td3"]\n[analysis]\ncomparisons = [["td3+bon:n=64", "td3"]]\n',
+            "names 'td3+bon:n=64', which is not one of the file's agents; valid: td3",
+        ),
+    ],
+    ids=["missing", "toml", "no-analysis", "key", "alpha", "agents"],
+)
+def test_a_bad_config_is_one_line_exit_2(
+    classic_store: Path, tmp_path: Path, content: str | None, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from viac_bench.cli.main import main
+
+    path = tmp_path / "experiment.toml"
+    if content is not None:
+        path.write_text(content)
+    assert main(["leaderboard", "--config", str(path), "--store", str(classic_store)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and str(path) in err and err.count("\n") == 1, err
+
+
+@pytest.mark.slow
+def test_cli_config_end_to_end_in_every_format(tmp_path: Path) -> None:
+    """`leaderboard --config experiment.toml` in the board's folder: the file's relative store, its suite
+    and its analysis; the flags still rule the exploratory tables."""
+    fill_classic(tmp_path / "results.db")
+    (tmp_path / "experiment.toml").write_text(EXPERIMENT)
+    run = lambda *args: cli("leaderboard", "--config", "experiment.toml", *args, cwd=tmp_path)  # noqa: E731
+    md = run("--last-k", "1")
+    assert md.returncode == 0, md.stderr
+    text = md.stdout
+    assert text.index("## Confirmatory analysis") < text.index("## 1. Normalized")
+    header = text.split("\n## ", 1)[0]
+    assert "- **analysis**: declared in experiment.toml before the runs: td3+bon:n=64 vs td3;" in header
+    assert "every other table's tests are exploratory" in header
+    assert text.count("Exploratory: not among the comparisons experiment.toml declared") == 9
+    assert "| td3+bon:n=64 vs td3 | classic/Pendulum-v1 | -350.0 ± 57.7 | -950.0 ± 57.7 |" in text
+    assert "**differs**" in text and "not tested: no completed runs of sac+expectile and sac" in text
+    doc = json.loads(run("--format", "json", "--normalize", "paper").stdout)
+    first, rest = doc["tables"][0], doc["tables"][1:]
+    assert first["key"] == "confirmatory" and doc["meta"]["normalize"] == "paper"
+    assert record(Table("c", "", "", [], records=first["records"]), row="task", task=P)["agent_n"] == 3
+    assert all("Exploratory" in x["caption"] for x in rest) and doc["meta"]["analysis"].startswith("declared")
+    rows = list(csv.DictReader(io.StringIO(run("--format", "csv").stdout)))
+    assert any(r["table"] == "meta" and r["field"] == "analysis" for r in rows)
+    assert {r["row"] for r in rows if r["table"] == "confirmatory"} == {"task", "aggregate", "missing"}
+    page = run("--format", "html").stdout
+    assert page.index("<section id='confirmatory'>") < page.index("<section id='normalized'>")
+    assert "<a href='#confirmatory'>Confirmatory analysis</a>" in page and "<b>differs</b>" in page

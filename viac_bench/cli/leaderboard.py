@@ -5,21 +5,28 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from viac_bench.errors import UsageError
 from viac_bench.results.store import DEFAULT_STORE
 
+if TYPE_CHECKING:
+    from viac_bench.run.experiment import Analysis
+
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
     from viac_bench.report import build_tables, load, metadata, render
+    from viac_bench.report.confirmatory import with_analysis
     from viac_bench.report.plots import make_plots
 
+    analysis, file_store, file_suite = read_config(args.config) if args.config else (None, None, None)
+    store = args.store or file_store or str(DEFAULT_STORE)
     out = Path(args.out) if args.out else None
     if out is not None:
-        refuse_store_as_output(out, Path(args.store))
+        refuse_store_as_output(out, Path(store))
     board = load(
-        args.store,
-        suite=args.suite,
+        store,
+        suite=args.suite or file_suite,
         normalize=args.normalize,
         baseline=args.baseline,
         last_k=args.last_k,
@@ -27,14 +34,16 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         alpha=args.alpha,
         correction=args.correction,
     )
-    tables = build_tables(board)
+    tables, meta = build_tables(board), metadata(board)
+    if analysis is not None:
+        tables, meta = with_analysis(board, tables, meta, analysis, args.config)
     plots_dir = Path(args.plots) if args.plots else None
     if plots_dir is not None and plots_dir.exists() and not plots_dir.is_dir():
         raise UsageError(f"--plots {str(plots_dir)!r} is a file; give a folder")
     # HTML embeds the plots, so it draws them even without --plots; Markdown links only written files.
     want_plots = plots_dir is not None or args.format == "html"
     plots = make_plots(board, plots_dir) if want_plots else []
-    text = render(args.format, tables, metadata(board), plots, link_base=out.parent if out else Path.cwd())
+    text = render(args.format, tables, meta, plots, link_base=out.parent if out else Path.cwd())
     if out is None:
         sys.stdout.write(text)
     else:
@@ -44,6 +53,24 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UsageError(f"cannot write --out {str(out)!r}: {exc}") from exc
     return 0
+
+
+def read_config(path: str) -> tuple[Analysis, str | None, str | None]:
+    """The experiment file's `[analysis]`, and its `store` and `suite` keys (None where it sets none), the
+    file checked as `viac-bench run --config` checks it. A missing or bad file, or one that declares no
+    analysis, is a one-line UsageError naming the file."""
+    from viac_bench.cli.run import add_arguments
+    from viac_bench.run import experiment
+
+    values, _ = experiment.read(path, add_arguments)
+    analysis = experiment.read_analysis(path)
+    if analysis is None:
+        keys = "aggregate, alpha, comparisons (required), correction, last-k, metric, normalize"
+        raise UsageError(
+            f"{path}: declares no [analysis] table, which leaderboard --config reports; add one, e.g. "
+            f'[analysis] with comparisons = [["td3+expectile", "td3"]] (keys: {keys})'
+        )
+    return analysis, values.get("store"), values.get("suite")
 
 
 # viac_bench.results.stats' ALPHA, CORRECTIONS and CORRECTION, spelled out: importing stats loads scipy, which
@@ -90,13 +117,27 @@ def configure(sub: argparse._SubParsersAction) -> None:
             "(with Welch's t-test against each agent's baseline, p-values adjusted over each table's tests), "
             "robust aggregates with "
             "stratified-bootstrap intervals (scipy.stats), success rates, overestimation bias, compute cost "
-            "and sweeps. Only completed runs count unless --all-runs is given."
+            "and sweeps. Only completed runs count unless --all-runs is given. With --config, the analysis "
+            "the board's experiment file declared before its runs comes first, as its confirmatory table; "
+            "every other test is exploratory."
         ),
     )
     p.add_argument(
-        "--store", default=str(DEFAULT_STORE), help=f"the results store (default: {DEFAULT_STORE})"
+        "--config",
+        metavar="FILE.toml",
+        help="the board's experiment file: its [analysis] comes first, as the confirmatory table computed "
+        "with the file's settings whatever the flags say, and every other table is labelled exploratory; "
+        "its store and suite keys stand in for --store and --suite",
     )
-    p.add_argument("--suite", help="the suite to rank (required when the store holds several)")
+    p.add_argument(
+        "--store",
+        help=f"the results store (default: the --config file's store, else {DEFAULT_STORE}; a relative path "
+        "is relative to the current folder)",
+    )
+    p.add_argument(
+        "--suite",
+        help="the suite to rank (default: the --config file's suite; required when the store holds several)",
+    )
     p.add_argument("--format", choices=("markdown", "csv", "json", "html"), default="markdown")
     p.add_argument("--out", help="write to this file instead of stdout")
     p.add_argument(

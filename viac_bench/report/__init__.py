@@ -4,7 +4,8 @@
     tables = build_tables(board)
     text = render("markdown", tables, metadata(board), make_plots(board, Path("plots")))
 
-Modules: `data` (store -> `Board` and its score matrices), `tables` (the numbered tables), `render`
+Modules: `data` (store -> `Board` and its score matrices), `tables` (the numbered tables), `confirmatory`
+(the analysis an experiment file declared before the runs, the table before them: `with_analysis`), `render`
 (Markdown, HTML, CSV, JSON), `plots` (PNG, matplotlib's Agg backend); the CLI: `viac_bench.cli.leaderboard`.
 The statistics themselves are pure functions in `viac_bench.results.stats`.
 """
