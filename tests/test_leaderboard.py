@@ -817,17 +817,29 @@ def test_a_declared_spec_meets_its_her_rows_and_their_baseline(tmp_path: Path) -
                 key = f"{agent}|{her}|{seed}"
                 config = {} if her is None else {"her": her}
                 store.upsert_run(
-                    key=key, suite="sparse", task_id=task, task_version=1, agent=agent, config=config,
-                    seed=seed, budget=BUDGET,
-                )  # fmt: skip
+                    key=key,
+                    suite="sparse",
+                    task_id=task,
+                    task_version=1,
+                    agent=agent,
+                    config=config,
+                    seed=seed,
+                    budget=BUDGET,
+                )
                 store.mark_running(key)
                 store.finish_run(key, "completed")
                 wins = round(rate * 10)
                 for step in (1000, 2000):
+                    successes = [True] * wins + [False] * (10 - wins)
                     store.add_evaluation(
-                        key, step=step, updates=0, wall_s=1.0, returns=[-1.0] * 10, lengths=[50] * 10,
-                        successes=[True] * wins + [False] * (10 - wins),
-                    )  # fmt: skip
+                        key,
+                        step=step,
+                        updates=0,
+                        wall_s=1.0,
+                        returns=[-1.0] * 10,
+                        lengths=[50] * 10,
+                        successes=successes,
+                    )
     t = with_declared(tmp_path / "s.db", declared(comparisons=(("td3+expectile", "td3"),)))[0][0]
     (rec,) = [r for r in t.records if r["row"] == "task"]
     assert (rec["agent"], rec["baseline"]) == ("td3+expectile|her", "td3|her")
@@ -866,6 +878,31 @@ def test_a_bad_config_is_one_line_exit_2(
     assert main(["leaderboard", "--config", str(path), "--store", str(classic_store)]) == 2
     err = capsys.readouterr().err
     assert message in err and str(path) in err and err.count("\n") == 1, err
+
+
+def test_the_files_store_and_suite_stand_in_for_missing_flags(
+    classic_store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The file's relative store is relative to the current folder (as for `run --config`), not to the
+    file; --store and --suite win over the file's keys."""
+    from viac_bench.cli.main import main
+
+    fill_classic(tmp_path / "results.db")
+    (tmp_path / "board").mkdir()
+    (tmp_path / "board" / "experiment.toml").write_text(EXPERIMENT)
+    monkeypatch.chdir(tmp_path)
+    assert main(["leaderboard", "--config", "board/experiment.toml", "--format", "json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["meta"]["store"] == "results.db" and doc["tables"][0]["key"] == "confirmatory"
+    monkeypatch.chdir(tmp_path / "board")
+    assert main(["leaderboard", "--config", "experiment.toml"]) == 2
+    assert "no store at 'results.db'" in capsys.readouterr().err
+    (tmp_path / "board" / "experiment.toml").write_text(EXPERIMENT.replace('"classic"', '"dmc"'))
+    assert main(["leaderboard", "--config", "experiment.toml", "--store", str(classic_store)]) == 2
+    assert "no runs of suite 'dmc'" in capsys.readouterr().err
+    args = ["--config", "experiment.toml", "--store", str(classic_store), "--suite", "classic"]
+    assert main(["leaderboard", *args, "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out)["meta"]["store"] == str(classic_store)
 
 
 @pytest.mark.slow
