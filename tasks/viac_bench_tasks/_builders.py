@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
+import tempfile
+import threading
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import types
+    from collections.abc import Iterator
 
     import gymnasium
 
@@ -35,11 +40,47 @@ def dmc_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
 
 
 def robotics_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
-    """A Gymnasium-Robotics env (Fetch, Shadow hand, mazes, Adroit)."""
+    """A Gymnasium-Robotics env (Fetch, Shadow hand, mazes, Adroit), built so that it leaves no file behind
+    (`_private_tempdir`)."""
     import gymnasium as gym
 
     gym.register_envs(_import_robotics(spec.upstream_id))
-    return gym.make(spec.upstream_id, max_episode_steps=spec.horizon, disable_env_checker=True, **spec.kwargs)
+    with _private_tempdir():
+        return gym.make(
+            spec.upstream_id, max_episode_steps=spec.horizon, disable_env_checker=True, **spec.kwargs
+        )
+
+
+_tempdir_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def _private_tempdir() -> Iterator[None]:
+    """Within the block, `tempfile`'s default folder is a fresh private one, removed (with whatever was
+    written into it) when the block ends, even by an exception.
+
+    Gymnasium-Robotics' maze envs (PointMaze, AntMaze: `Maze.make_maze` in envs/maze/maze_v4.py and
+    maze.py, 1.2-1.4.2) write the maze's MuJoCo model as `ant_maze<time>.xml` into the parent of a
+    `tempfile.TemporaryDirectory()`, that is `tempfile.gettempdir()`, and never remove it: one file per
+    env made, thousands in a campaign. No argument of theirs moves it, so the build runs with
+    `tempfile.tempdir` (the module's documented setting for its default folder) pointed here. The file is
+    needed only while the env is built: MuJoCo compiles it into the env's model in the constructor and
+    never reads it again, so the folder goes as soon as `make` returns, and nothing is left even when a
+    worker is killed before it could close its env. A private folder per build also keeps two envs made
+    in the same clock tick (upstream's only name) from sharing one file.
+
+    `tempfile.tempdir` is global to the process: builds are serialized by a lock, and another thread that
+    creates a temporary file during a build gets it in this folder (and loses it when the build ends).
+    """
+    with _tempdir_lock:
+        before = tempfile.tempdir
+        folder = tempfile.mkdtemp(prefix="viac-bench-build-")
+        tempfile.tempdir = folder
+        try:
+            yield
+        finally:
+            tempfile.tempdir = before
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _import_robotics(upstream_id: str) -> types.ModuleType:
@@ -52,7 +93,6 @@ def _import_robotics(upstream_id: str) -> types.ModuleType:
     noise. It is shown when a task it names is made; anything else written to stderr during the import
     passes through.
     """
-    import contextlib
     import io
     import sys
 
