@@ -69,9 +69,15 @@ def test_gymnasium_and_sb3_checkers_accept_the_task(two_envs: tuple[str, gym.Env
         assert type(env) is (GoalTaskEnv if goal_env else TaskEnv) and env.unwrapped is env
         assert env.spec is not None and env.spec.id == gid
         with warnings.catch_warnings():
-            # both checkers warn that unbounded Box observations are "probably too low/high": they are
-            warnings.filterwarnings("ignore", message=".*observation space (minimum|maximum) value")
-            warnings.filterwarnings("ignore", message=".*Box observation space .* infinity")
+            # Gymnasium's checker warns that an infinite Box bound is "probably too low/high": allowed only
+            # for a side with an infinite bound, which the task has only where upstream has one
+            # (test_task_hygiene); a finite side (Pendulum's, every side) must not be warned about.
+            flat = gym.spaces.flatten_space(env.observation_space)
+            for side, bound in (("minimum", flat.low), ("maximum", flat.high)):
+                if np.any(np.isinf(bound)):
+                    warnings.filterwarnings("ignore", message=f".*observation space {side} value")
+                else:
+                    warnings.filterwarnings("error", message=f".*observation space {side} value")
             check_env(env)
             sb3_check_env(other)
         if goal_env:

@@ -1,4 +1,4 @@
-"""What a task leaves behind: nothing in the temp folder.
+"""What a task leaves behind and what it declares: no files in the temp folder, upstream's observation bounds.
 
 Parametrized over the registry, as the conformance tests are.
 """
@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -17,6 +18,7 @@ from viac_bench_tasks._builders import robotics_env
 from viac_bench.core import registry
 
 SPECS, _ = registry.task_index()
+HEAVY_FAMILIES = {"metaworld"}  # about 4 s per make (MT1 builds 50 goal variations)
 ROBOTICS = [t for t, s in SPECS.items() if s.builder is robotics_env]
 # Gymnasium-Robotics' maze families (PointMaze, AntMaze) write their model into the temp folder.
 MAZES = [t for t in ROBOTICS if "Maze_" in SPECS[t].upstream_id]
@@ -75,3 +77,65 @@ def test_a_failed_maze_build_leaves_nothing_and_restores_the_temp_folder(temp_fo
         broken.make(0)
     assert list(temp_folder.iterdir()) == []
     assert tempfile.tempdir == str(temp_folder)
+
+
+# --- observation bounds: upstream's, flattened ------------------------------------------------------------
+
+
+def _param(tid: str) -> Any:
+    marks = [pytest.mark.heavy, pytest.mark.slow] if SPECS[tid].family in HEAVY_FAMILIES else []
+    return pytest.param(tid, marks=marks, id=tid)
+
+
+def _flat_bounds(parts: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+    low = np.concatenate([np.ravel(p.low) for p in parts]).astype(np.float32)
+    high = np.concatenate([np.ravel(p.high) for p in parts]).astype(np.float32)
+    return low, high
+
+
+def _upstream_parts(spec: Any) -> list[Any]:
+    """The Box spaces of the builder's env that the flat observation concatenates, in order."""
+    up = spec.builder(spec, 0)
+    if spec.team_reward is not None:  # a PettingZoo parallel env: every agent's observation, in order
+        return [up.observation_space(a) for a in up.possible_agents]
+    space = up.observation_space
+    if not isinstance(space, gym.spaces.Dict):
+        return [space]
+    if {"observation", "achieved_goal", "desired_goal"} <= set(space.spaces):
+        return [space["observation"], space["desired_goal"]]
+    return list(space.spaces.values())
+
+
+@pytest.mark.parametrize("task_id", [_param(t) for t in SPECS])
+def test_observation_bounds_are_upstreams(task_id: str) -> None:
+    """The flat space keeps upstream's bounds (infinite only where upstream's are), and observations lie
+    within them."""
+    spec = SPECS[task_id]
+    low, high = _flat_bounds(_upstream_parts(spec))
+    env = spec.make(0)
+    space = env.observation_space
+    np.testing.assert_array_equal(space.low, low)
+    np.testing.assert_array_equal(space.high, high)
+    obs, _ = env.reset()
+    assert space.contains(obs), f"reset: {obs} outside {space}"
+    rng = np.random.default_rng(0)
+    for i in range(20):
+        obs, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        assert space.contains(obs), f"step {i}: {obs} outside {space}"
+    if spec.family == "metaworld":  # upstream's own space once a task is set, which each step clips to
+        live = env.env.unwrapped.sawyer_observation_space
+        np.testing.assert_array_equal(space.low, live.low.astype(np.float32))
+        np.testing.assert_array_equal(space.high, live.high.astype(np.float32))
+    if spec.goal_conditioned:
+        up = spec.builder(spec, 0).observation_space
+        goal = spec.make(0, goal_env=True).observation_space
+        for key in ("observation", "achieved_goal", "desired_goal"):
+            np.testing.assert_array_equal(goal[key].low, np.ravel(up[key].low).astype(np.float32))
+            np.testing.assert_array_equal(goal[key].high, np.ravel(up[key].high).astype(np.float32))
+
+
+def test_pendulum_keeps_its_finite_bounds() -> None:
+    """The case users saw: Pendulum's upstream bounds are finite (cos, sin in [-1, 1], speed in [-8, 8])."""
+    space = SPECS["classic/Pendulum-v1"].make(0).observation_space
+    np.testing.assert_array_equal(space.low, [-1.0, -1.0, -8.0])
+    np.testing.assert_array_equal(space.high, [1.0, 1.0, 8.0])

@@ -1,6 +1,7 @@
 """The standard env interface every task is wrapped into (one layer, so a step pays one call).
 
-- observation: a flat float32 Box. Goal-conditioned Dict observations become `observation` followed by
+- observation: a flat float32 Box whose bounds are the upstream parts' own, flattened and concatenated
+  (infinite only where upstream's are). Goal-conditioned Dict observations become `observation` followed by
   `desired_goal` (the goal is the last `goal_dim` entries, `goal_slice`), and both goals are kept in
   `info["achieved_goal"]` / `info["desired_goal"]` at every reset and step for hindsight relabeling, with
   `goal_reward(achieved, desired, info)` delegating to the upstream env's reward (vectorized where it is).
@@ -42,6 +43,18 @@ def _flat_size(space: gym.Space[Any]) -> int:
     return math.prod(space.shape)
 
 
+def _flat_box(parts: list[Any], seed: int | None = None) -> gym.spaces.Box:
+    """The flat float32 Box of the parts' samples concatenated in order, each entry with its part's bounds.
+
+    The bounds are rounded to float32 as the observations are (rounding keeps order, so a value within its
+    part's bounds stays within them); a finite float64 bound beyond float32's range becomes infinite.
+    """
+    with np.errstate(over="ignore"):
+        low = np.concatenate([np.asarray(p.low).reshape(-1).astype(np.float32) for p in parts])
+        high = np.concatenate([np.asarray(p.high).reshape(-1).astype(np.float32) for p in parts])
+    return gym.spaces.Box(low, high, dtype=np.float32, seed=seed)
+
+
 class TaskEnv(gym.Env):
     """An upstream env (`self.env`) in the standard interface described in the module docstring."""
 
@@ -65,12 +78,11 @@ class TaskEnv(gym.Env):
             parts = [space[k] for k in self._keys]
             if not all(isinstance(p, gym.spaces.Box) for p in parts):
                 raise TypeError(f"task {spec.id}: every observation part must be a Box, got {space}")
-            size = sum(_flat_size(p) for p in parts)
         elif isinstance(space, gym.spaces.Box):
-            size = _flat_size(space)
+            parts = [space]
         else:
             raise TypeError(f"task {spec.id}: unsupported observation space {space}")
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32, seed=self._seed)
+        self.observation_space = _flat_box(parts, seed=self._seed)
 
         act = env.action_space
         if not isinstance(act, gym.spaces.Box) or len(act.shape) != 1:
@@ -164,9 +176,9 @@ class TaskEnv(gym.Env):
 
 class GoalTaskEnv(TaskEnv):
     """The goal-conditioned form of a task: a Dict observation with `observation`, `achieved_goal` and
-    `desired_goal` (float32, flat each) and `compute_reward`, as Stable-Baselines3's HER and
-    Gymnasium-Robotics' GoalEnv expect. Actions, rewards, `terminated`/`truncated`, success and seeding are
-    the flat form's."""
+    `desired_goal` (float32, flat each, with upstream's bounds) and `compute_reward`, as
+    Stable-Baselines3's HER and Gymnasium-Robotics' GoalEnv expect. Actions, rewards,
+    `terminated`/`truncated`, success and seeding are the flat form's."""
 
     def __init__(self, env: gym.Env, spec: TaskSpec, seed: int | None) -> None:
         super().__init__(env, spec, seed)
@@ -174,10 +186,7 @@ class GoalTaskEnv(TaskEnv):
             raise TypeError(f"task {spec.id} has no achieved/desired goals: it has no goal-conditioned form")
         up = env.observation_space
         assert isinstance(up, gym.spaces.Dict)
-        self.observation_space = gym.spaces.Dict(
-            {k: gym.spaces.Box(-np.inf, np.inf, (_flat_size(up[k]),), np.float32) for k in _GOAL_KEYS},
-            seed=self._seed,
-        )
+        self.observation_space = gym.spaces.Dict({k: _flat_box([up[k]]) for k in _GOAL_KEYS}, seed=self._seed)
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """The reward of reaching `achieved_goal` when `desired_goal` is asked (batched over leading axes)."""

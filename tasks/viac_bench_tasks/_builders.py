@@ -7,7 +7,7 @@ import os
 import shutil
 import tempfile
 import threading
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import types
@@ -131,18 +131,32 @@ def metaworld_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
     The variations are fixed by the seed given to `gymnasium.make`. Meta-World ignores a seed passed to
     `reset` (`SawyerXYZEnv.reset` says so) and draws the variation before resetting, so `SeedsResets`
     seeds the env's generator first: a reset with a seed is then a function of that seed alone.
+
+    The observation space is the one the observations live in. Meta-World (3.x) declares its space when
+    the env is built, partially observable: the goal's entries (the last ones) bounded to [0, 0]. MT1's
+    tasks show the goal; setting one recomputes `sawyer_observation_space` with the goal's entries in
+    `goal_space` (and each step clips the observation to it), but the env's `observation_space` stays the
+    stale one, which the observed goal lies outside.
     """
     import gymnasium as gym
     import metaworld
+    import numpy as np
 
     from viac_bench_tasks._wrappers import SeedsResets
 
     gym.register_envs(metaworld)
     # upstream_id is the Meta-World env name (e.g. `reach-v3`); MT1 applies its own 500-step time limit.
-    env = gym.make(
-        "Meta-World/MT1", env_name=spec.upstream_id, seed=seed, disable_env_checker=True, **spec.kwargs
+    env = SeedsResets(
+        gym.make(
+            "Meta-World/MT1", env_name=spec.upstream_id, seed=seed, disable_env_checker=True, **spec.kwargs
+        )
     )
-    return SeedsResets(env)
+    base: Any = env.unwrapped
+    declared, goal = base.observation_space, base.goal_space
+    low, high = np.array(declared.low), np.array(declared.high)
+    low[-goal.shape[0] :], high[-goal.shape[0] :] = goal.low, goal.high
+    env.observation_space = gym.spaces.Box(low, high, dtype=declared.dtype)
+    return env
 
 
 def pettingzoo_env(spec: TaskSpec, seed: int) -> ParallelEnv:
