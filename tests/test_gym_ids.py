@@ -12,6 +12,7 @@ import subprocess
 import sys
 import warnings
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -175,6 +176,13 @@ def test_an_installed_third_party_suite_has_ids_in_a_fresh_process() -> None:
 # --- a library of the field trains on an id --------------------------------------------------------------
 
 
+@pytest.fixture
+def sb3_logdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """SB3's logger makes a folder per model, by default `SB3-<time>` in the system temp folder, kept."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))
+
+
+@pytest.mark.usefixtures("sb3_logdir")
 def test_sb3_td3_trains_on_a_registered_id() -> None:
     from stable_baselines3 import TD3
 
@@ -189,6 +197,7 @@ def test_sb3_td3_trains_on_a_registered_id() -> None:
 
 @pytest.mark.heavy
 @pytest.mark.slow
+@pytest.mark.usefixtures("sb3_logdir")
 def test_sb3_her_trains_on_the_dict_form_of_a_goal_task() -> None:
     from stable_baselines3 import TD3, HerReplayBuffer
 

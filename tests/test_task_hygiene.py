@@ -107,9 +107,9 @@ def _upstream_parts(spec: Any) -> list[Any]:
 
 
 @pytest.mark.parametrize("task_id", [_param(t) for t in SPECS])
-def test_observation_bounds_are_upstreams(task_id: str) -> None:
+def test_observation_bounds_are_upstreams(task_id: str, temp_folder: Path) -> None:
     """The flat space keeps upstream's bounds (infinite only where upstream's are), and observations lie
-    within them."""
+    within them. The envs made here leave nothing in the temp folder, whatever their family."""
     spec = SPECS[task_id]
     low, high = _flat_bounds(_upstream_parts(spec))
     env = spec.make(0)
@@ -127,11 +127,14 @@ def test_observation_bounds_are_upstreams(task_id: str) -> None:
         np.testing.assert_array_equal(space.low, live.low.astype(np.float32))
         np.testing.assert_array_equal(space.high, live.high.astype(np.float32))
     if spec.goal_conditioned:
-        up = spec.builder(spec, 0).observation_space
-        goal = spec.make(0, goal_env=True).observation_space
+        upstream, goal_env = spec.builder(spec, 0), spec.make(0, goal_env=True)
+        up, goal = upstream.observation_space, goal_env.observation_space
         for key in ("observation", "achieved_goal", "desired_goal"):
             np.testing.assert_array_equal(goal[key].low, np.ravel(up[key].low).astype(np.float32))
             np.testing.assert_array_equal(goal[key].high, np.ravel(up[key].high).astype(np.float32))
+        upstream.close(), goal_env.close()
+    env.close()
+    assert list(temp_folder.iterdir()) == []
 
 
 def test_pendulum_keeps_its_finite_bounds() -> None:
