@@ -12,6 +12,7 @@ import subprocess
 import sys
 import warnings
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -69,9 +70,15 @@ def test_gymnasium_and_sb3_checkers_accept_the_task(two_envs: tuple[str, gym.Env
         assert type(env) is (GoalTaskEnv if goal_env else TaskEnv) and env.unwrapped is env
         assert env.spec is not None and env.spec.id == gid
         with warnings.catch_warnings():
-            # both checkers warn that unbounded Box observations are "probably too low/high": they are
-            warnings.filterwarnings("ignore", message=".*observation space (minimum|maximum) value")
-            warnings.filterwarnings("ignore", message=".*Box observation space .* infinity")
+            # Gymnasium's checker warns that an infinite Box bound is "probably too low/high": allowed only
+            # for a side with an infinite bound, which the task has only where upstream has one
+            # (test_task_hygiene); a finite side (Pendulum's, every side) must not be warned about.
+            flat = gym.spaces.flatten_space(env.observation_space)
+            for side, bound in (("minimum", flat.low), ("maximum", flat.high)):
+                if np.any(np.isinf(bound)):
+                    warnings.filterwarnings("ignore", message=f".*observation space {side} value")
+                else:
+                    warnings.filterwarnings("error", message=f".*observation space {side} value")
             check_env(env)
             sb3_check_env(other)
         if goal_env:
@@ -169,6 +176,13 @@ def test_an_installed_third_party_suite_has_ids_in_a_fresh_process() -> None:
 # --- a library of the field trains on an id --------------------------------------------------------------
 
 
+@pytest.fixture
+def sb3_logdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """SB3's logger makes a folder per model, by default `SB3-<time>` in the system temp folder, kept."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))
+
+
+@pytest.mark.usefixtures("sb3_logdir")
 def test_sb3_td3_trains_on_a_registered_id() -> None:
     from stable_baselines3 import TD3
 
@@ -183,6 +197,7 @@ def test_sb3_td3_trains_on_a_registered_id() -> None:
 
 @pytest.mark.heavy
 @pytest.mark.slow
+@pytest.mark.usefixtures("sb3_logdir")
 def test_sb3_her_trains_on_the_dict_form_of_a_goal_task() -> None:
     from stable_baselines3 import TD3, HerReplayBuffer
 
