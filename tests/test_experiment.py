@@ -1,9 +1,12 @@
 """Experiment files: `viac-bench run --config FILE.toml`, its keys the flags', the command line overriding
-the file, bad keys and values refused in one line; the published boards' files plan the boards' runs."""
+the file, bad keys and values refused in one line; the published boards' files plan the boards' runs;
+stored runs moved to today's identity (`Store.rekey`) keep every number."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import re
 import sqlite3
 import textwrap
 from pathlib import Path
@@ -11,11 +14,14 @@ from pathlib import Path
 import pytest
 from conftest import REPO, cli
 
+from viac_bench.api import Budget
 from viac_bench.cli import main as cli_module
 from viac_bench.cli.run import make_plan, resolve_args
+from viac_bench.core import agentspec, registry
 from viac_bench.core.agentspec import relabel
-from viac_bench.results.store import Store
-from viac_bench.run.plan import grid
+from viac_bench.errors import UsageError
+from viac_bench.results.store import FORMER_IDENTITIES, RunIdentity, RunRow, Store, contents_without_timings
+from viac_bench.run.plan import grid, run_key
 
 TINY = """\
 suite = "classic"
@@ -228,6 +234,19 @@ def test_every_published_board_has_its_experiment_file() -> None:
     assert sorted(p.parent.name for p in (REPO / "leaderboard").glob("*/results.db")) == BOARDS
 
 
+def todays_identity(row: RunRow) -> RunIdentity:
+    """The identity under which today's code stores the computation of the stored run `row`:
+    `agentspec.restate`'s spec and config, and the key `run_key` hashes from them (a plan's key)."""
+    agent, config = agentspec.restate(row.agent, row.config)
+    task = registry.get_suite(row.suite).task(row.task_id)
+    budget = Budget(seeds=1, **row.budget)  # a run's budget is stored without the preset's seed count
+    return RunIdentity(run_key(task, agent, config, row.seed, budget), agent, config)
+
+
+def _identity(row: RunRow) -> RunIdentity:
+    return RunIdentity(row.key, row.agent, row.config)
+
+
 @pytest.mark.parametrize("board", BOARDS)
 def test_a_boards_experiment_file_plans_exactly_the_runs_it_completed(board: str) -> None:
     """Runs as the board names them: task, agent under today's defaults (`agentspec.relabel`), seed, budget
@@ -337,3 +356,177 @@ def test_an_in_progress_boards_experiment_file_plans_and_declares_its_analysis(p
     assert analysis is not None, f"{path}: a board declares its [analysis] before its runs start"
     planned = {a.canonical for a in plan.agents}
     assert {c for pair in analysis.comparisons for c in pair} <= planned
+
+
+# --- stored runs moved to today's identity (`Store.rekey`), as the classic-quick and sparse-quick stores were
+
+
+REKEY_BUDGET = Budget(steps=2000, eval_every=1000, eval_episodes=2, seeds=1, learning_starts=500)
+
+
+def _store_old_run(store: Store, agent: str, config: dict, seed: int, final: float) -> str:
+    """A completed run stored as the code of its time stored it: its key hashes `agent` and `config` as
+    given; two evaluations, training metrics and a provenance."""
+    task = registry.get_suite("classic").task("Pendulum")
+    key = run_key(task, agent, config, seed, REKEY_BUDGET)
+    budget = {k: v for k, v in dataclasses.asdict(REKEY_BUDGET).items() if k != "seeds"}
+    store.upsert_run(
+        key=key,
+        suite="classic",
+        task_id=task.id,
+        task_version=task.version,
+        agent=agent,
+        config=config,
+        seed=seed,
+        budget=budget,
+    )
+    store.mark_running(key, node="vm", provenance={"git_commit": "8346136", "torch_threads": 1})
+    for step, ret in ((1000, final - 50.5), (2000, final)):
+        store.add_evaluation(
+            key,
+            step=step,
+            updates=step - 500,
+            wall_s=step / 100,
+            returns=[ret, ret - 1.25],
+            lengths=[200, 200],
+        )
+        store.add_train_metrics(key, step, {"critic_loss": 0.5 / step, "steps_per_s": 80.0})
+    store.finish_run(key, "completed")
+    return key
+
+
+def _rows_by_run(path: Path, table: str) -> dict[str, list[dict]]:
+    """Every row of `table` (evaluations or train_metrics), by run key, the key itself left out."""
+    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    con.row_factory = sqlite3.Row
+    out: dict[str, list[dict]] = {}
+    for row in con.execute(f"SELECT * FROM {table} ORDER BY run_key, step"):
+        d = dict(row)
+        out.setdefault(d.pop("run_key"), []).append(d)
+    con.close()
+    return out
+
+
+def test_rekeying_old_runs_to_todays_identity_keeps_every_number_and_todays_plan_finds_them(
+    tmp_path: Path,
+) -> None:
+    """The two stale identities of the published boards: bon before it had `rank` (it ranked in fp32, today's
+    default, so only the config gains `rank: fp32`), and bon when bf16 was the default (stored as `td3+bon`
+    with `rank: bf16`, today's `td3+bon:rank=bf16`, its HER kept). After the move a plan of today's specs
+    finds every run complete, and each run's evaluations and metrics are the ones it had, number for
+    number."""
+    pre_rank = agentspec.parse("td3+bon:n=16").identity()
+    del pre_rank["operator_config"]["rank"]  # as stored before the field existed
+    bf16_default = {**agentspec.parse("td3+bon:rank=bf16").identity(), "spec": "td3+bon", "her": "future"}
+    path = tmp_path / "r.db"
+    with Store(path) as store:
+        old = {
+            "pre_rank": _store_old_run(store, "td3+bon:n=16", pre_rank, 0, -150.0),
+            "bf16_default": _store_old_run(store, "td3+bon", bf16_default, 1, -160.0),
+            "current": _store_old_run(store, "td3", agentspec.parse("td3").identity(), 2, -170.0),
+        }
+    evaluations, metrics = _rows_by_run(path, "evaluations"), _rows_by_run(path, "train_metrics")
+    task = registry.get_suite("classic").task("Pendulum")
+
+    def planned(spec: str, seed: int, her: str | None = None) -> str:
+        (s,) = grid("classic", [task], [agentspec.parse(spec)], [seed], lambda t: REKEY_BUDGET, lambda t: her)
+        return s.key
+
+    new = {
+        "pre_rank": planned("td3+bon:n=16", 0),
+        "bf16_default": planned("td3+bon:rank=bf16", 1, "future"),
+        "current": planned("td3", 2),
+    }
+    assert new["current"] == old["current"] and new["pre_rank"] != old["pre_rank"]
+    assert new["bf16_default"] != old["bf16_default"]
+
+    with Store(path) as store:
+        before = {r.key: r for r in store.runs()}
+        moves = {k: todays_identity(r) for k, r in before.items() if todays_identity(r) != _identity(r)}
+        assert sorted(moves) == sorted([old["pre_rank"], old["bf16_default"]])  # the current run stays
+        store.rekey(moves, why="today's identity")
+        assert store.completed(list(new.values())) == set(new.values())
+        after = {r.key: r for r in store.runs()}
+        assert [r for r in after.values() if todays_identity(r) != _identity(r)] == []  # a second pass: none
+    assert sorted(after) == sorted(new.values())
+    assert after[new["pre_rank"]].config["operator_config"] == {"n": 16, "resample": False, "rank": "fp32"}
+    assert after[new["bf16_default"]].agent == "td3+bon:rank=bf16"
+    assert after[new["bf16_default"]].config["her"] == "future"
+    moved_evaluations, moved_metrics = _rows_by_run(path, "evaluations"), _rows_by_run(path, "train_metrics")
+    for case, key in old.items():
+        assert moved_evaluations[new[case]] == evaluations[key], case
+        assert moved_metrics[new[case]] == metrics[key], case
+        was, now = before[key], after[new[case]]
+        unchanged = ("key", "agent", "config", "provenance")
+        assert {f: v for f, v in vars(now).items() if f not in unchanged} == {
+            f: v for f, v in vars(was).items() if f not in unchanged
+        }
+        if case == "current":
+            assert now.provenance == was.provenance
+            continue
+        (former,) = now.provenance.pop(FORMER_IDENTITIES)
+        assert now.provenance == was.provenance  # the rest of the provenance as it was
+        assert (former["key"], former["agent"], former["config"]) == (key, was.agent, was.config)
+        assert former["why"] == "today's identity"
+
+
+def test_a_rekey_that_would_take_a_stored_key_is_refused_whole(tmp_path: Path) -> None:
+    """A stale run whose computation was made again under today's key (a file rerun before its store was
+    moved) would collide: nothing moves, nothing is lost, and the line names both keys."""
+    pre_rank = agentspec.parse("td3+bon:n=16").identity()
+    del pre_rank["operator_config"]["rank"]
+    path = tmp_path / "r.db"
+    with Store(path) as store:
+        stale = _store_old_run(store, "td3+bon:n=16", pre_rank, 0, -150.0)
+        other = _store_old_run(store, "td3+bon:n=16", pre_rank, 1, -155.0)
+        again = _store_old_run(store, "td3+bon:n=16", agentspec.parse("td3+bon:n=16").identity(), 0, -140.0)
+    before = contents_without_timings(path)
+    with Store(path) as store:
+        rows = {r.key: r for r in store.runs()}
+        moves = {k: todays_identity(rows[k]) for k in (other, stale)}
+        assert moves[stale].key == again
+        with pytest.raises(
+            UsageError, match=f"run {stale} cannot move to key {again}: a run is stored under it"
+        ):
+            store.rekey(moves, why="test")
+        with pytest.raises(UsageError, match=f"two runs would both move to key {again}"):
+            store.rekey({stale: moves[stale], other: moves[stale]}, why="test")
+        with pytest.raises(UsageError, match="no run 0123456789abcdef in the store"):
+            store.rekey({"0123456789abcdef": moves[other]}, why="test")
+    assert contents_without_timings(path) == before
+
+
+def test_a_moved_runs_former_identity_outlives_a_new_attempts_provenance(tmp_path: Path) -> None:
+    """An unfinished run moved to today's key and resumed later: the attempt's provenance replaces the last
+    attempt's, as always, but the identity the run was stored under stays on record."""
+    pre_rank = agentspec.parse("td3+bon").identity()
+    del pre_rank["operator_config"]["rank"]
+    path = tmp_path / "r.db"
+    with Store(path) as store:
+        key = _store_old_run(store, "td3+bon", pre_rank, 0, -150.0)
+        (row,) = store.runs()
+        new = todays_identity(row)
+        store.rekey({key: new}, why="test")
+        store.mark_running(new.key, provenance={"git_commit": "abc1234"})
+        moved = store.run(new.key)
+    assert moved is not None and moved.provenance["git_commit"] == "abc1234"
+    assert [f["key"] for f in moved.provenance[FORMER_IDENTITIES]] == [key]
+
+
+@pytest.mark.parametrize(
+    ("agent", "config", "needle"),
+    [
+        ("gone+bon", {}, "cannot restate the stored agent 'gone+bon': unknown algorithm 'gone'"),
+        (
+            "td3+bon",
+            {"operator_config": {"n": 64, "temperature": 1.0}},
+            "its stored operator_config has 'temperature', no longer a field; valid: n, resample, rank",
+        ),
+        ("td3+bon", {"operator_config": {"rank": "int4"}}, "its stored rank='int4' is not valid today"),
+        ("td3+bon", {"operator": "pg"}, "its stored operator 'pg' is not its spec's ('bon')"),
+    ],
+)
+def test_a_stored_identity_that_does_not_survive_restating_is_one_line(agent, config, needle) -> None:
+    with pytest.raises(UsageError, match=re.escape(needle)) as info:
+        agentspec.restate(agent, config)
+    assert "\n" not in str(info.value)

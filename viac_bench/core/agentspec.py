@@ -27,12 +27,13 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from viac_bench.api import KEY_OMITS_DEFAULT
 from viac_bench.core import registry
-from viac_bench.errors import UnknownNameError, UsageError, ViacError, unknown_name_message
+from viac_bench.errors import UnknownNameError, UsageError, ViacError, one_line, unknown_name_message
 
 if TYPE_CHECKING:
     from viac_bench.multiagent import Team
@@ -255,6 +256,46 @@ def relabel(agent: str, config: dict[str, Any]) -> str:
     if (algo_config, operator_config) == (spec.config, spec.operator_config):
         return agent
     return AgentSpec(spec.algorithm, algo_config, spec.operator, operator_config).canonical
+
+
+def restate(agent: str, config: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
+    """The canonical spec and the config (`AgentSpec.identity()`, plus what the run adds to it: ``her``)
+    under which today's code stores the computation that a run stored as `agent` with `config` made.
+
+    For a run made under today's definitions that is what is stored. For an older one it is `relabel`'s
+    reading made exact: a default that changed since is written out in the spec (``td3+bon`` stored with
+    ``rank: bf16`` -> ``td3+bon:rank=bf16``), and a field added since enters the config at its default, which
+    by this project's rule for added fields is what the code did before the field existed (bon ranked in
+    fp32 before `rank`). `viac_bench.results.store.Store.rekey` moves a run to it, with the key that
+    `viac_bench.run.plan.run_key` gives it.
+
+    `UsageError` (one line, naming the value) unless every stored value survives: the plugins installed, the
+    stored algorithm and operator the spec's, every stored field still a field with the stored value."""
+    try:
+        spec = parse(relabel(agent, dict(config)))
+    except ViacError as exc:
+        raise UsageError(f"cannot restate the stored agent {agent!r}: {one_line(str(exc))}") from None
+    resolved = spec.resolved()
+    for name in ("algorithm", "operator"):
+        if name in config and config[name] != resolved[name]:
+            raise UsageError(
+                f"cannot restate {agent!r}: its stored {name} {config[name]!r} is not its spec's "
+                f"({resolved[name]!r})"
+            )
+    for part in ("algorithm_config", "operator_config"):
+        for key, value in (config.get(part) or {}).items():
+            if key not in resolved[part]:
+                raise UsageError(
+                    f"cannot restate {agent!r}: its stored {part} has {key!r}, no longer a field; valid: "
+                    f"{', '.join(resolved[part]) or 'none'}"
+                )
+            if resolved[part][key] != value:
+                raise UsageError(
+                    f"cannot restate {agent!r}: its stored {key}={value!r} is not valid today "
+                    f"({spec.canonical} has {key}={resolved[part][key]!r})"
+                )
+    extra = {k: v for k, v in config.items() if k not in resolved}  # the run's own entries, such as "her"
+    return spec.canonical, {**spec.identity(), **extra}
 
 
 def _replace(config: Any, stored: Any) -> Any:

@@ -32,6 +32,12 @@ Safety rules (each tested in tests/test_store.py and tests/test_reliability.py):
   is rolled back whole, so what was stored before stays.
 - A run's evaluations follow the budget's schedule (`evaluation_steps`): `coverage()` says which a run
   holds, so "completed" can mean every evaluation of the budget is stored.
+
+Besides the schema, a run's identity can need migrating: its key hashes its agent spec and config, and a
+config field added since the run, or a default that changed, makes today's plan of the same computation
+another key (the run would be trained again). `Store.rekey` moves such runs, with every record, to the
+identity today's code gives them (`viac_bench.core.agentspec.restate` and `viac_bench.run.plan.run_key`)
+and keeps the former one in their provenance (`FORMER_IDENTITIES`).
 """
 
 from __future__ import annotations
@@ -170,6 +176,21 @@ class RunRow:
     wall_s: float
     node: str | None
     provenance: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class RunIdentity:
+    """What names a run in the store: its key, and the agent spec and config that the key hashes with the
+    task, seed and budget (`viac_bench.run.plan.run_key`)."""
+
+    key: str
+    agent: str
+    config: Mapping[str, Any]
+
+
+#: The provenance entry in which a run moved by `Store.rekey` keeps the identities it was stored under before,
+#: oldest first: each ``{"key", "agent", "config", "why", "at"}`` (``at``: seconds since the epoch).
+FORMER_IDENTITIES = "former_identities"
 
 
 def _finite_or_none(x: float | None) -> float | None:
@@ -607,6 +628,58 @@ class Store:
             ).fetchall()
         return [(int(s), json.loads(m)) for s, m in cur]
 
+    # --- identities -------------------------------------------------------------------------------
+    def rekey(self, moves: Mapping[str, RunIdentity], *, why: str) -> None:
+        """Move runs to new identities, in one transaction: `moves` maps a stored run's key to the key,
+        agent and config it is stored under from now on.
+
+        A data migration, for runs whose stored identity is no longer the one today's code gives the same
+        computation (a config field added since the run, a default that changed: see
+        `viac_bench.core.agentspec.restate`), so that a campaign that plans them finds them complete instead
+        of training them again. Nothing else changes: every column of the run, every evaluation and every
+        training record stays as stored and follows the run to its new key; the identity it leaves is
+        appended to its provenance under `FORMER_IDENTITIES` (with `why` and the time), so the move can be
+        traced and undone. Refused whole (`UsageError`, nothing changed) when a key of `moves` is not stored,
+        or a new key is stored already or given twice (two runs cannot share a key)."""
+        targets = [m.key for old, m in moves.items() if m.key != old]
+        twice = sorted({k for k in targets if targets.count(k) > 1})
+        if twice:
+            raise UsageError(f"rekey: two runs would both move to key {twice[0]}")
+        with self.transaction() as db:
+            for old, new in moves.items():
+                row = db.execute("SELECT * FROM runs WHERE key = ?", (old,)).fetchone()
+                if row is None:
+                    raise UsageError(f"rekey: no run {old} in the store {str(self.path)!r}")
+                if new.key != old and db.execute("SELECT 1 FROM runs WHERE key = ?", (new.key,)).fetchone():
+                    raise UsageError(
+                        f"rekey: run {old} cannot move to key {new.key}: a run is stored under it already "
+                        "(the same run made again?); nothing was changed"
+                    )
+                provenance = json.loads(row["provenance"])
+                former = {"key": old, "agent": row["agent"], "config": json.loads(row["config"])}
+                history = [*provenance.get(FORMER_IDENTITIES, []), {**former, "why": why, "at": time.time()}]
+                values = {
+                    **dict(row),
+                    "key": new.key,
+                    "agent": new.agent,
+                    "config": json.dumps(dict(new.config), sort_keys=True),
+                    "provenance": json.dumps({**provenance, FORMER_IDENTITIES: history}, sort_keys=True),
+                }
+                if new.key == old:
+                    db.execute(
+                        "UPDATE runs SET agent = ?, config = ?, provenance = ? WHERE key = ?",
+                        (values["agent"], values["config"], values["provenance"], old),
+                    )
+                    continue
+                # The new row first, then its records, then the old row: the foreign keys hold throughout,
+                # and deleting the old row cascades to nothing.
+                columns = ", ".join(values)
+                marks = ", ".join("?" * len(values))
+                db.execute(f"INSERT INTO runs ({columns}) VALUES ({marks})", tuple(values.values()))
+                for table in ("evaluations", "train_metrics"):
+                    db.execute(f"UPDATE {table} SET run_key = ? WHERE run_key = ?", (new.key, old))
+                db.execute("DELETE FROM runs WHERE key = ?", (old,))
+
 
 #: What records when or where a run ran rather than what it computed: two stores of the same runs (on two
 #: executors, say) differ only in these. Columns of any table, and keys of a train_metrics JSON object.
@@ -736,6 +809,11 @@ def metrics_row(run_key: str, step: int, metrics: Mapping[str, float]) -> tuple[
 def _mark_running(
     db: sqlite3.Connection, key: str, node: str | None, provenance: Mapping[str, Any] | None
 ) -> None:
+    if provenance:  # an attempt's provenance replaces the last one's, but never the run's former identities
+        row = db.execute("SELECT provenance FROM runs WHERE key = ?", (key,)).fetchone()
+        former = json.loads(row[0]).get(FORMER_IDENTITIES) if row is not None else None
+        if former:
+            provenance = {**provenance, FORMER_IDENTITIES: former}
     db.execute(
         """UPDATE runs SET status = 'running', attempts = attempts + 1,
                error = NULL, error_step = NULL, started_at = COALESCE(started_at, ?),
