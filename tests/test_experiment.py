@@ -1,12 +1,12 @@
 """Experiment files: `viac-bench run --config FILE.toml`, its keys the flags', the command line overriding
-the file, bad keys and values refused in one line; the published boards' files plan the boards' runs;
-stored runs moved to today's identity (`Store.rekey`) keep every number."""
+the file, bad keys and values refused in one line; the published boards' files plan exactly their stores'
+run keys; stored runs moved to today's identity (`Store.rekey`) keep every number."""
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
+import shutil
 import sqlite3
 import textwrap
 from pathlib import Path
@@ -18,7 +18,6 @@ from viac_bench.api import Budget
 from viac_bench.cli import main as cli_module
 from viac_bench.cli.run import make_plan, resolve_args
 from viac_bench.core import agentspec, registry
-from viac_bench.core.agentspec import relabel
 from viac_bench.errors import UsageError
 from viac_bench.results.store import FORMER_IDENTITIES, RunIdentity, RunRow, Store, contents_without_timings
 from viac_bench.run.plan import grid, run_key
@@ -234,6 +233,21 @@ def test_every_published_board_has_its_experiment_file() -> None:
     assert sorted(p.parent.name for p in (REPO / "leaderboard").glob("*/results.db")) == BOARDS
 
 
+def _store_copy(board: str, tmp_path: Path) -> Path:
+    """The board's store, copied: a reader beside a WAL store would leave -wal and -shm in the repository."""
+    copy = tmp_path / f"{board}.db"
+    shutil.copyfile(REPO / "leaderboard" / board / "results.db", copy)
+    return copy
+
+
+def _planned(config: Path) -> dict[str, str]:
+    """The run keys that `viac-bench run --config FILE` plans, with their labels: its flags resolution, plan
+    and grid (`viac_bench.cli.run._run`); seed groups keep their members' keys, so grouping changes none."""
+    plan = make_plan(_args("--config", str(config)))
+    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
+    return {s.key: s.label for s in specs}
+
+
 def todays_identity(row: RunRow) -> RunIdentity:
     """The identity under which today's code stores the computation of the stored run `row`:
     `agentspec.restate`'s spec and config, and the key `run_key` hashes from them (a plan's key)."""
@@ -248,31 +262,32 @@ def _identity(row: RunRow) -> RunIdentity:
 
 
 @pytest.mark.parametrize("board", BOARDS)
-def test_a_boards_experiment_file_plans_exactly_the_runs_it_completed(board: str) -> None:
-    """Runs as the board names them: task, agent under today's defaults (`agentspec.relabel`), seed, budget
-    and HER (a run key also hashes fields added since, such as bon's `rank`, which old runs lack)."""
-    folder = REPO / "leaderboard" / board
-    plan = make_plan(_args("--config", str(folder / "experiment.toml")))
-    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
-    planned = {
-        (s.task.id, s.agent, s.seed, json.dumps(s.budget_json(), sort_keys=True), s.her) for s in specs
-    }
-    con = sqlite3.connect(f"file:{folder / 'results.db'}?mode=ro&immutable=1", uri=True)
-    rows = con.execute("SELECT task_id, agent, config, seed, budget FROM runs WHERE status = 'completed'")
-    done = set()
-    for task, agent, config, seed, budget in rows:
-        config = json.loads(config)
-        done.add(
-            (
-                task,
-                relabel(agent, config),
-                seed,
-                json.dumps(json.loads(budget), sort_keys=True),
-                config.get("her"),
-            )
-        )
-    con.close()
-    assert planned == done
+def test_a_boards_experiment_file_plans_exactly_its_stores_completed_run_keys(board: str, tmp_path) -> None:
+    """Keys, not names: a run key hashes all that decides a run (task, agent and its whole config, seed,
+    budget, HER), and `viac-bench run --config` skips exactly the keys the store completed; so the board's
+    file, run in its folder, trains nothing again (a second run of a cell, which the leaderboard refuses)."""
+    planned = _planned(REPO / "leaderboard" / board / "experiment.toml")
+    with Store(_store_copy(board, tmp_path), read_only=True) as store:
+        runs = {r.key: r for r in store.runs()}
+        done = store.completed(list(runs))
+    missing = sorted(f"{k} ({planned[k]})" for k in planned.keys() - done)
+    extra = sorted(
+        f"{k} ({runs[k].task_id} {runs[k].agent} seed {runs[k].seed})" for k in done - planned.keys()
+    )
+    assert not missing and not extra, f"planned, not completed: {missing}; completed, not planned: {extra}"
+
+
+@pytest.mark.parametrize("board", BOARDS)
+def test_every_run_of_a_boards_store_has_todays_identity(board: str, tmp_path) -> None:
+    """Completed or not, each stored run is keyed as today's code keys its computation, so any plan of it
+    (this board's file, or another campaign over the same store) finds it instead of making it again."""
+    with Store(_store_copy(board, tmp_path), read_only=True) as store:
+        stale = [
+            (r.key, r.agent, todays_identity(r).key)
+            for r in store.runs()
+            if todays_identity(r) != _identity(r)
+        ]
+    assert stale == []
 
 
 @pytest.mark.parametrize("board", BOARDS)
