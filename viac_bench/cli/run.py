@@ -397,7 +397,7 @@ def _run(args: argparse.Namespace) -> int:
     vectorize_flag = _vectorize_seeds(args, plan.agents)
     device = _device(args, plan.agents)
     checkpoint_dir = Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
-    checkpoint_folder.check(checkpoint_dir, writable=args.checkpoint_dir is not None)
+    checkpoint_folder.check(checkpoint_dir, given=args.checkpoint_dir is not None)
     # The store holds the one-writer lock from here on (every path and link to its file meets it), and the
     # checkpoint folder a lock of its own (two stores in one folder share its default).
     with Store(store_path) as store, contextlib.ExitStack() as cleanup:

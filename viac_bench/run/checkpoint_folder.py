@@ -23,15 +23,17 @@ from viac_bench.results.store import lock_holder
 LOCK_NAME = ".lock"
 
 
-def check(folder: Path, writable: bool = True) -> None:
-    """A folder `run` can create (and, with `writable`, write), checked before the store is created: a file
-    of that name, a file among its parents, or a read-only first existing parent is one `UsageError` (exit
-    2). The default folder, beside the store, is checked without `writable`: the store's own check, which
-    comes next, names that folder's being read-only."""
+def check(folder: Path, given: bool = True) -> None:
+    """A folder `run` can create and write, checked before the store is created: a file of that name, a
+    file among its parents, or a read-only first existing parent is one `UsageError` (exit 2). The default
+    folder, beside the store (`given` False), is checked for a file of its name only: its parents are the
+    store's, whose own check, next, names what is wrong with them."""
     if folder.exists() and not folder.is_dir():
         raise UsageError(
             f"--checkpoint-dir {str(folder)!r} is a file; give a folder (it is created if missing)"
         )
+    if not given:
+        return
     existing = folder
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
@@ -39,7 +41,7 @@ def check(folder: Path, writable: bool = True) -> None:
         raise UsageError(
             f"--checkpoint-dir {str(folder)!r} cannot be created: {str(existing)!r} is a file; give a folder"
         )
-    if writable and not os.access(existing, os.W_OK | os.X_OK):
+    if not os.access(existing, os.W_OK | os.X_OK):
         raise UsageError(
             f"--checkpoint-dir {str(folder)!r} is not writable ({str(existing)!r} is read-only); give a "
             "folder this user can write"
