@@ -106,3 +106,28 @@ def test_centralized_env_maps_unit_actions_onto_mpe_bounds() -> None:
     assert np.all(env.action_space.low == -1.0)
     env.reset()
     env.step(-np.ones(env.action_space.shape, np.float32))  # the lowest legal action is accepted
+
+
+def test_the_declared_horizon_ends_an_episode_whose_env_never_does() -> None:
+    """An upstream env without a time limit (Pendulum never terminates): the episode is truncated at the
+    declared horizon, and again after a reset; before, a run's evaluation on such a task never ended."""
+    from dataclasses import replace
+
+    from gymnasium.envs.classic_control.pendulum import PendulumEnv
+
+    from viac_bench.core import registry
+
+    spec = replace(
+        registry.get_task("classic/Pendulum-v1"), builder=lambda spec, seed: PendulumEnv(), horizon=37
+    )
+    env = spec.make(0)
+    for _ in range(2):
+        env.reset()
+        ends = []
+        for t in range(1, 100):
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                ends.append((t, terminated, truncated))
+                break
+        assert ends == [(37, False, True)]
+    env.close()

@@ -8,7 +8,9 @@
   Other Dict observations are concatenated in the order of the observation space's keys.
 - action: Box(-1, 1); clipped there, then mapped affinely onto the upstream bounds (DMC quadruped's are
   uneven).
-- `terminated` and `truncated` are passed through apart; never merged into a `done`.
+- `terminated` and `truncated` are passed through apart; never merged into a `done`. An episode is
+  truncated at the task's declared `horizon` whatever upstream does: an upstream env with no time limit
+  (or a longer one) cannot make a run's training or evaluation episode run on forever.
 - `info["success"]` (bool) at every reset and step when the task has a success signal.
 - the first `reset()` without a seed uses the seed the env was made with; action and observation spaces are
   seeded too, so `make(seed)` alone fixes everything the env draws. A seed given to `reset` is honoured on
@@ -65,6 +67,9 @@ class TaskEnv(gym.Env):
         self.task = spec
         self._seed = None if seed is None else int(seed)
         self._reset_once = False
+        self._t = (
+            0  # steps since the last reset: the declared horizon is enforced here, whatever upstream does
+        )
 
         space = env.observation_space
         self._keys: tuple[str, ...] | None = None
@@ -158,6 +163,7 @@ class TaskEnv(gym.Env):
             seed = self._seed
         self._reset_once = True
         super().reset(seed=seed)  # this env's own np_random, which Gymnasium's checker inspects
+        self._t = 0
         obs, info = self.env.reset(seed=seed, options=options)
         info = self._info(info, stepped=False)
         return self._observe(obs, info), info
@@ -168,7 +174,11 @@ class TaskEnv(gym.Env):
             a = self._low + (a + 1.0) * self._half_range
         obs, reward, terminated, truncated, info = self.env.step(a.astype(self._act_dtype, copy=False))
         info = self._info(info, stepped=True)
-        return self._observe(obs, info), float(reward), bool(terminated), bool(truncated), info
+        self._t += 1
+        # The task's declared horizon is a time limit of the task itself: an upstream env without one (or
+        # with a longer one) is cut there, so no episode of training or evaluation runs on forever.
+        truncated = bool(truncated) or (self._t >= self.task.horizon and not terminated)
+        return self._observe(obs, info), float(reward), bool(terminated), truncated, info
 
     def close(self) -> None:
         self.env.close()

@@ -146,7 +146,8 @@ def check_task(
     Makes the env, resets it, takes `steps` random steps (including the action bounds -1 and +1), checks
     spaces, dtypes, finiteness, success and goal information; then checks reproducibility (the same seed gives
     the same first `compare` observations under the same actions, another seed differs) and, with `horizon`,
-    that one episode ends no later than the declared horizon and by truncation exactly at it.
+    that one episode of the upstream env ends no later than the declared horizon and by truncation exactly
+    at it (the task interface enforces the horizon itself; this checks that the declaration is upstream's).
     """
     problems: list[str] = []
     try:
@@ -246,12 +247,16 @@ def _check_task(
     )
 
     if horizon:
-        # a new episode of an env already made (a make costs seconds on Meta-World; a reset starts the count)
-        env_a.reset()
+        # The upstream env's own episode (the task interface cuts every episode at the declared horizon, so
+        # only upstream can tell whether the declaration matches it), in a new episode of an env already made
+        # (a make costs seconds on Meta-World), under the midpoint of upstream's action bounds.
+        upstream: Any = env_a.env  # TaskEnv's upstream env (viac_bench.envs)
+        upstream.reset()
         t, terminated, truncated = 0, False, False
-        zero = np.zeros(shape, np.float32)
+        space = upstream.action_space
+        middle = ((np.asarray(space.low, np.float64) + space.high) / 2).astype(space.dtype)
         while not (terminated or truncated) and t <= spec.horizon:
-            _, _, terminated, truncated, _ = env_a.step(zero)
+            _, _, terminated, truncated, _ = upstream.step(middle)
             t += 1
         expect(terminated or truncated, f"no episode end within the declared horizon {spec.horizon}")
         if truncated and not terminated:
