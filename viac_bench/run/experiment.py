@@ -30,8 +30,10 @@ comparisons; every other test of the board is exploratory):
 from __future__ import annotations
 
 import argparse
+import datetime
 import difflib
 import json
+import math
 import re
 import tomllib
 from collections.abc import Callable
@@ -265,7 +267,18 @@ def _is_int(value: Any) -> bool:
 
 
 def as_toml(value: Any) -> str:
-    """A value as a TOML file spells it (strings quoted, true/false, lists in brackets)."""
+    """A value as a TOML file spells it (strings quoted, true/false, nan and inf, dates as written, lists in
+    brackets, inline tables in braces): what an error quotes from the file, whatever TOML type it has."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, datetime.date | datetime.time):  # TOML's dates and times (datetime is a date)
+        return value.isoformat()
+    if isinstance(value, list):
+        return "[" + ", ".join(as_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {as_toml(v)}" for k, v in value.items()) + " }"
     return json.dumps(value)
 
 
