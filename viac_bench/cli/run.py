@@ -28,7 +28,13 @@ from viac_bench.run import allocator, checkpoint_folder, devices, experiment, tr
 from viac_bench.run.driver import drive
 from viac_bench.run.executors import EXECUTORS
 from viac_bench.run.plan import RunOptions, grid, group_seeds, members, seed_bucket
-from viac_bench.run.progress import SHORT_PRESETS, long_plan_levers, make_reporter, probe_eta
+from viac_bench.run.progress import (
+    LONG_PLAN_S,
+    SHORT_PRESETS,
+    long_plan_levers,
+    make_reporter,
+    probe_estimate,
+)
 from viac_bench.run.tracking import TRACKERS
 
 #: The largest count or seed a run takes: SQLite stores integers in 64 bits.
@@ -398,26 +404,33 @@ def _run(args: argparse.Namespace) -> int:
     device = _device(args, plan.agents)
     checkpoint_dir = Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
     checkpoint_folder.check(checkpoint_dir, given=args.checkpoint_dir is not None)
-    # The store holds the one-writer lock from here on (every path and link to its file meets it), and the
-    # checkpoint folder a lock of its own (two stores in one folder share its default).
-    with Store(store_path) as store, contextlib.ExitStack() as cleanup:
-        cleanup.enter_context(checkpoint_folder.hold(checkpoint_dir, store_path))
+    with contextlib.ExitStack() as cleanup:
+        if args.dry_run:  # the plan only: the store is read if it exists, nothing is created or started
+            store = cleanup.enter_context(Store(store_path, read_only=True)) if store_path.exists() else None
+        else:
+            # The store holds the one-writer lock from here on (every path and link to its file meets it),
+            # and the checkpoint folder a lock of its own (two stores in one folder share its default).
+            store = cleanup.enter_context(Store(store_path))
+            cleanup.enter_context(checkpoint_folder.hold(checkpoint_dir, store_path))
         # A run whose stored rows are damaged is set aside, untouched, and the rest of the plan runs.
-        damaged = store.damaged([s.key for s in specs])
+        damaged = store.damaged([s.key for s in specs]) if store else {}
         for why in damaged.values():
             print(f"set aside: {why}", flush=True)
         specs = [s for s in specs if s.key not in damaged]
-        done = store.completed([s.key for s in specs])
+        done = store.completed([s.key for s in specs]) if store else set()
         todo = [s for s in specs if args.force or s.key not in done]
         vectorize = vectorize_flag
         if vectorize is None:  # auto; a cluster spreads runs over its CPUs, batching there is asked by number
             workers_hint = args.workers or os.cpu_count() or 1
             vectorize = auto_seed_batch(todo, workers_hint) if args.executor == "local" else 1
         jobs = group_seeds(todo, vectorize, checkpoint_dir)
-        executor = executor_class.from_args(args, len(jobs))
-        if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
-            cleanup.callback(executor.close)
-        workers, threads = executor.workers, executor.torch_threads
+        if args.dry_run and args.executor != "local":  # a cluster's size is known once it is joined
+            workers, threads = args.workers or 1, args.torch_threads or 1
+        else:
+            executor = executor_class.from_args(args, len(jobs))
+            if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
+                cleanup.callback(executor.close)
+            workers, threads = executor.workers, executor.torch_threads
         options = RunOptions(
             checkpoint_dir=checkpoint_dir,
             checkpoint_every=args.checkpoint_every,
@@ -431,9 +444,9 @@ def _run(args: argparse.Namespace) -> int:
         if cluster:
             print(cluster, flush=True)
         total_steps = sum(s.budget.steps for s in specs)
-        eta = None
+        eta, eta_s = None, None
         if jobs and not args.no_probe:
-            eta = probe_eta(jobs, workers, threads, _levers(plan, vectorize > 1, args.executor))
+            eta, eta_s = probe_estimate(jobs, workers, threads, _levers(plan, vectorize > 1, args.executor))
         print(
             f"plan: {len(specs) + len(damaged)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
             f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "
@@ -446,6 +459,17 @@ def _run(args: argparse.Namespace) -> int:
             + (f"; ETA {eta}" if eta else ""),
             flush=True,
         )
+        if args.dry_run:
+            print("dry run: nothing was created or started (run it without --dry-run)")
+            return 0
+        if (
+            eta_s is not None
+            and eta_s >= LONG_PLAN_S
+            and not args.yes
+            and _declined(f"Start this plan ({eta})?")
+        ):
+            print("not started: nothing was run (--yes starts a long plan without asking)")
+            return 1
         groups = [[s.key for s in members(job)] for job in jobs]
         reporter = make_reporter(todo, interval=args.log_every, stream=sys.stdout, groups=groups)
         tracker = tracking.Tracking(trackers, store_path.parent, reporter.message)
@@ -461,6 +485,18 @@ def _run(args: argparse.Namespace) -> int:
         if damaged:
             print(f"  set aside {len(damaged)} run(s) whose stored rows are damaged (listed before the plan)")
         return 0 if summary.ok and not damaged else 1
+
+
+def _declined(question: str) -> bool:
+    """Whether a user at a terminal declines `question` (anything but y or yes, end of input included);
+    False without asking where stdin or stdout is not a terminal: scripts and pipes go on as before."""
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        return False
+    try:
+        answer = input(f"{question} [y/N] ")
+    except EOFError:
+        return True
+    return answer.strip().lower() not in ("y", "yes")
 
 
 def _print_summary(summary: Any, specs: Sequence[Any], seconds: float) -> None:
@@ -613,6 +649,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--force",
         action=argparse.BooleanOptionalAction,
         help="rerun completed runs (their results are replaced; default: skipped)",
+    )
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the plan and its ETA, then exit: nothing is created, nothing starts (the store is read "
+        "where it exists)",
+    )
+    p.add_argument(
+        "-y",
+        "--yes",
+        action="store_true",
+        help="start a plan of more than a day without asking (at a terminal, run asks first; scripts and "
+        "pipes are never asked)",
     )
     probe = p.add_mutually_exclusive_group()
     probe.add_argument(

@@ -50,7 +50,7 @@ SWITCHES = frozenset({"force", "no_probe", "keep_checkpoints"})
 #: the flag before each value.
 MANY = {"tasks": "nargs", "agents": "nargs", "track": "append", "task_budget": "append"}
 #: Destinations of `run`'s parser that are not options of a campaign.
-NOT_KEYS = frozenset({"config", "func"})
+NOT_KEYS = frozenset({"config", "func", "dry_run", "yes"})  # what one invocation asks, not the campaign
 #: The table of an experiment file that declares its analysis rather than a flag.
 ANALYSIS = "analysis"
 METRICS = ("final",)

@@ -271,10 +271,18 @@ def probe_eta(
 ) -> str:
     """`eta_text` of `probe_seconds`; where the probe fails, says so in its one line (the runs still go on,
     and a faulty one fails as a run, with its own error)."""
+    return probe_estimate(jobs, workers, threads, levers)[0]
+
+
+def probe_estimate(
+    jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int, levers: str = LONG_PLAN_LEVERS
+) -> tuple[str, float | None]:
+    """`probe_eta`'s text and the seconds behind it (None where the probe failed)."""
     try:
-        return eta_text(probe_seconds(jobs, workers, threads), levers)
+        seconds = probe_seconds(jobs, workers, threads)
     except ProbeFailed as exc:
-        return f"unknown: {exc}"
+        return f"unknown: {exc}", None
+    return eta_text(seconds, levers), seconds
 
 
 class ProbeFailed(RuntimeError):
