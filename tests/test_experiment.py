@@ -200,7 +200,7 @@ def test_a_bad_task_budget_is_one_line_naming_it(
         (
             "[task-budget]\nPendulum = { stpes = 3 }",
             "unknown key 'stpes'; valid: steps, eval-every, eval-episodes, learning-starts (set in {file}: "
-            'task-budget = {{ Pendulum = {{ stpes = 3 }} }})',
+            "task-budget = {{ Pendulum = {{ stpes = 3 }} }})",
         ),
     ],
 )

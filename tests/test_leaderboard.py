@@ -933,3 +933,21 @@ def test_cli_config_end_to_end_in_every_format(tmp_path: Path) -> None:
     page = run("--format", "html").stdout
     assert page.index("<section id='confirmatory'>") < page.index("<section id='normalized'>")
     assert "<a href='#confirmatory'>Confirmatory analysis</a>" in page and "<b>differs</b>" in page
+
+
+def test_every_export_states_each_tasks_normalizer(tmp_path: Path) -> None:
+    """low, high and where they come from, as the normalized scores used them, in every format."""
+    import shutil
+
+    store = tmp_path / "r.db"
+    shutil.copy(Path(__file__).resolve().parents[1] / "leaderboard" / "classic-quick" / "results.db", store)
+    board = load(store)
+    meta = metadata(board)
+    for task in board.tasks:
+        ref = registry.get_task(task).normalizer
+        assert meta["normalizers"][task] == {"low": ref.low, "high": ref.high, "source": ref.source}
+    tables = build_tables(board)
+    assert json.loads(render("json", tables, meta, [], None))["meta"]["normalizers"] == meta["normalizers"]
+    low = f"low: {meta['normalizers'][board.tasks[0]]['low']}"
+    for fmt in ("markdown", "csv", "html"):
+        assert low in render(fmt, tables, meta, [], None), fmt

@@ -370,6 +370,11 @@ def load(
 # --- provenance -----------------------------------------------------------------------------------
 
 
+def _num(x: float) -> float | None:
+    """A normalizer's bound for an export: JSON has no NaN (a min-max over no finite score has none)."""
+    return float(x) if np.isfinite(x) else None
+
+
 def metadata(board: Board) -> dict[str, Any]:
     """What every export names: its store, budgets, seeds, package versions, hosts, and the options."""
     versions: dict[str, set[str]] = {}
@@ -398,6 +403,11 @@ def metadata(board: Board) -> dict[str, Any]:
         "git_commits": commits,
         "hosts": sorted(hosts),
         "normalize": board.normalize,
+        # each task's normalizer as the normalized scores of the export used it: (score - low) / (high - low)
+        "normalizers": {
+            t: {"low": _num(m.low), "high": _num(m.high), "source": m.source}
+            for t, m in zip(board.tasks, board.maps, strict=True)
+        },
         "last_k": board.last_k,
         "baselines": {a: b for a, b in board.baselines.items()},
         "significance": f"alpha {board.alpha}, p-values adjusted by {_CORRECTION_NAMES[board.correction]}",
