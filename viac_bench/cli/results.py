@@ -38,6 +38,17 @@ def _wanted(row: dict[str, Any], args: argparse.Namespace) -> bool:
     )
 
 
+def _short_task(task_id: str) -> str:
+    """`robotics/FetchReach-v1` -> `FetchReach`: the short name `run --tasks` takes."""
+    name = task_id.split("/")[-1]
+    head, _, version = name.rpartition("-v")
+    return head if head and version.isdigit() else name
+
+
+#: Above this many runs, `status` prints one row per (task, agent) and only the runs that need a look.
+SHOW_RUNS_UP_TO = 40
+
+
 def _cmd_status(args: argparse.Namespace) -> int:
     from viac_bench.cli.table import render_table
     from viac_bench.core.agentspec import relabel
@@ -47,7 +58,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
         runs = store.runs(suite=args.suite)
         coverage = store.coverage([r.key for r in runs])
     driver = writer_active(args.store)  # after the connection closed (see `writer_active`)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for r in runs:
         cov = coverage[r.key]
         status = r.status
@@ -76,6 +87,16 @@ def _cmd_status(args: argparse.Namespace) -> int:
                 "error": error,
             }
         )
+    shown = [
+        row
+        for row in rows
+        if (not args.status or row["status"] in args.status)
+        and (args.task is None or args.task in (row["task"], _short_task(row["task"])))
+        and (args.agent is None or args.agent in (row["agent"], row["agent"].split("|")[0]))
+    ]
+    if (args.status or args.task or args.agent) and not shown:
+        print(f"no run of the {len(rows)} in the store matches the filters", file=sys.stderr)
+    rows, runs = shown, [r for r in runs if r.key in {row["key"] for row in shown}]
     counts = Counter(row["status"] for row in rows)
     incomplete = sum(1 for row in rows if row["status"] == "completed" and not row["complete"])
     if args.format == "json":
@@ -88,9 +109,26 @@ def _cmd_status(args: argparse.Namespace) -> int:
     pct = 100.0 * done_steps / total_steps if total_steps else 0.0
     flag = f"; {incomplete} completed run(s) INCOMPLETE (missing evaluations)" if incomplete else ""
     print(f"{len(runs)} runs: {summary}; {done_steps:,}/{total_steps:,} env steps ({pct:.1f}%){flag}")
-    if runs:
-        columns = ("key", "task", "agent", "seed", "status", "progress", "evals", "wall_s", "error")
-        print(render_table(rows, columns))
+    columns = ("key", "task", "agent", "seed", "status", "progress", "evals", "wall_s", "error")
+    if args.runs or len(rows) <= SHOW_RUNS_UP_TO:
+        if rows:
+            print(render_table(rows, columns))
+        return 0
+    # Many runs: one row per (task, agent), then only the runs that need a look (failed, interrupted,
+    # incomplete); --runs lists every run and --status/--task/--agent choose which.
+    groups: dict[tuple[str, str], Counter[str]] = {}
+    for row in rows:
+        groups.setdefault((row["task"], row["agent"]), Counter())[row["status"]] += 1
+    summary_rows = [
+        {"task": t, "agent": a, "runs": sum(c.values()), **{st: c.get(st, 0) for st in STATUSES}}
+        for (t, a), c in groups.items()
+    ]
+    print(render_table(summary_rows, ("task", "agent", "runs", *STATUSES)))
+    attention = [r for r in rows if r["status"] in ("failed", "interrupted") or r["error"]]
+    if attention:
+        print(f"{len(attention)} run(s) to look at:")
+        print(render_table(attention, columns))
+    print(f"(--runs lists all {len(rows)} runs; --status, --task and --agent choose which)")
     return 0
 
 
@@ -121,6 +159,20 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--store", default=str(DEFAULT_STORE), help=f"results file (default {DEFAULT_STORE})")
     p.add_argument("--format", choices=("table", "json"), default="table")
     p.add_argument("--suite", help="only this suite")
+    p.add_argument("--task", help="only this task (its id or short name)")
+    p.add_argument("--agent", metavar="SPEC", help="only this agent, as the table labels it (td3+expectile)")
+    p.add_argument(
+        "--status",
+        action="append",
+        choices=STATUSES,
+        help="only runs of this status (repeatable; a running run whose driver is gone counts as "
+        "interrupted)",
+    )
+    p.add_argument(
+        "--runs",
+        action="store_true",
+        help=f"list every run (default: up to {SHOW_RUNS_UP_TO}; more are summarized by task and agent)",
+    )
     p.set_defaults(func=_cmd_status)
 
     p = sub.add_parser(
