@@ -23,3 +23,45 @@ def test_an_experiment_file_that_is_not_utf8_is_one_line(
         "as UTF-8"
     ]
     assert not store.exists()
+
+
+@pytest.mark.parametrize("fmt", ["html", "markdown"])
+def test_the_paper_normalization_of_a_one_agent_store_renders_without_a_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], fmt: str
+) -> None:
+    """One agent: the paper's min-max over the agents has nothing to spread (its performance profiles were a
+    zero-size array, and Markdown printed numpy's RuntimeWarnings)."""
+    import warnings
+
+    from viac_bench.results.store import Store
+    from viac_bench.run.provenance import provenance
+
+    store = tmp_path / "r.db"
+    with Store(store) as s:
+        for seed in range(2):
+            key = f"k{seed}"
+            s.upsert_run(
+                key=key,
+                suite="classic",
+                task_id="classic/Pendulum-v1",
+                task_version=1,
+                agent="td3",
+                config={},
+                seed=seed,
+                budget={"steps": 2000, "eval_every": 1000, "eval_episodes": 1},
+                provenance=provenance(),
+            )
+            s.mark_running(key)
+            for step in (1000, 2000):
+                s.add_evaluation(
+                    key, step=step, updates=step, wall_s=1.0, returns=[-500.0 + seed], lengths=[200]
+                )
+            s.finish_run(key, "completed")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # numpy's "Mean of empty slice" and the like fail it
+        code = cli_module.main(
+            ["leaderboard", "--store", str(store), "--normalize", "paper", "--format", fmt]
+        )
+    out, err = capsys.readouterr()
+    assert code == 0 and err == "", err
+    assert "td3" in out
