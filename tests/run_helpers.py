@@ -189,3 +189,44 @@ def refused_in_one_batch(
     stores = [folder / f"{i}.db" for i in range(len(calls))]
     procs = cli_batch([[*call, "--store", str(db)] for call, db in zip(calls, stores, strict=True)])
     return list(zip(stores, procs, strict=True))
+
+
+def declare_run(
+    store,
+    key: str,
+    *,
+    seed: int = 0,
+    task_id: str = "classic/Pendulum-v1",
+    agent: str = "td3",
+    config: Mapping[str, object] | None = None,
+    budget: Mapping[str, int] | None = None,
+) -> None:
+    """Declare a run in `store` as the driver does (`Store.upsert_run`; classic suite, this machine's
+    provenance): the rows a store test writes its evaluations and statuses under."""
+    from viac_bench.run.provenance import provenance
+
+    store.upsert_run(
+        key=key,
+        suite="classic",
+        task_id=task_id,
+        task_version=1,
+        agent=agent,
+        config=dict({"lr": 3e-4} if config is None else config),
+        seed=seed,
+        budget=dict(budget or {"steps": 2000, "eval_every": 1000, "eval_episodes": 2}),
+        provenance=provenance(),
+    )
+
+
+def fuzz_settings(examples: int):
+    """hypothesis settings of the fuzzers: `examples` examples, derandomized (the same ones every run, so CI
+    is reproducible); `VIAC_BENCH_FUZZ_EXAMPLES=N` and `VIAC_BENCH_FUZZ_SEED` search further."""
+    from hypothesis import HealthCheck, settings
+
+    return settings(
+        max_examples=int(os.environ.get("VIAC_BENCH_FUZZ_EXAMPLES", str(examples))),
+        deadline=None,
+        derandomize="VIAC_BENCH_FUZZ_SEED" not in os.environ,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+        database=None,
+    )

@@ -6,18 +6,17 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import sqlite3
 from pathlib import Path
 
 import pytest
 from conftest import cli
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
+from run_helpers import declare_run, fuzz_settings
 
 from viac_bench.cli import main as cli_module
 from viac_bench.results.store import Store
-from viac_bench.run.provenance import provenance
 
 READERS = (
     ["status"],
@@ -35,17 +34,7 @@ def _store(path: Path, seeds: int = 2) -> Path:
     with Store(path) as store:
         for seed in range(seeds):
             key = f"k{seed}"
-            store.upsert_run(
-                key=key,
-                suite="classic",
-                task_id="classic/Pendulum-v1",
-                task_version=1,
-                agent="td3",
-                config={"lr": 3e-4},
-                seed=seed,
-                budget={"steps": 2000, "eval_every": 1000, "eval_episodes": 2},
-                provenance=provenance(),
-            )
+            declare_run(store, key, seed=seed)
             store.mark_running(key)
             for step in (1000, 2000):
                 store.add_evaluation(
@@ -221,18 +210,7 @@ def pristine(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _store(tmp_path_factory.mktemp("pristine") / "r.db")
 
 
-#: Examples per run: 40 in the test command (derandomized: the same 40 every run, so CI is reproducible);
-#: `VIAC_BENCH_FUZZ_EXAMPLES=2000` (and `VIAC_BENCH_FUZZ_SEED`) searches further.
-FUZZ_EXAMPLES = int(os.environ.get("VIAC_BENCH_FUZZ_EXAMPLES", "40"))
-
-
-@settings(
-    max_examples=FUZZ_EXAMPLES,
-    deadline=None,
-    derandomize="VIAC_BENCH_FUZZ_SEED" not in os.environ,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-    database=None,
-)
+@fuzz_settings(40)
 @given(table=st.sampled_from(sorted(COLUMNS)), data=st.data(), value=VALUES)
 def test_fuzz_every_column_damaged_every_reader_is_one_line_and_changes_nothing(
     tmp_path: Path,

@@ -7,25 +7,17 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 import re
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
+from run_helpers import fuzz_settings
 
 from viac_bench.cli import main as cli_module
 
-#: As in tests/test_damaged_rows.py: derandomized in the test command, more with the variables.
-FUZZ_EXAMPLES = int(os.environ.get("VIAC_BENCH_FUZZ_EXAMPLES", "60"))
-SETTINGS = settings(
-    max_examples=FUZZ_EXAMPLES,
-    deadline=None,
-    derandomize="VIAC_BENCH_FUZZ_SEED" not in os.environ,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-    database=None,
-)
+SETTINGS = fuzz_settings(60)
 
 
 @pytest.fixture(scope="module")

@@ -33,23 +33,16 @@ def test_the_paper_normalization_of_a_one_agent_store_renders_without_a_warning(
     zero-size array, and Markdown printed numpy's RuntimeWarnings)."""
     import warnings
 
+    from run_helpers import declare_run
+
     from viac_bench.results.store import Store
-    from viac_bench.run.provenance import provenance
 
     store = tmp_path / "r.db"
     with Store(store) as s:
         for seed in range(2):
             key = f"k{seed}"
-            s.upsert_run(
-                key=key,
-                suite="classic",
-                task_id="classic/Pendulum-v1",
-                task_version=1,
-                agent="td3",
-                config={},
-                seed=seed,
-                budget={"steps": 2000, "eval_every": 1000, "eval_episodes": 1},
-                provenance=provenance(),
+            declare_run(
+                s, key, seed=seed, config={}, budget={"steps": 2000, "eval_every": 1000, "eval_episodes": 1}
             )
             s.mark_running(key)
             for step in (1000, 2000):

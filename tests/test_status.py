@@ -7,10 +7,10 @@ import json
 from pathlib import Path
 
 import pytest
+from run_helpers import declare_run
 
 from viac_bench.cli import main as cli_module
 from viac_bench.results.store import Store
-from viac_bench.run.provenance import provenance
 
 
 @pytest.fixture(scope="module")
@@ -23,17 +23,8 @@ def big(tmp_path_factory: pytest.TempPathFactory) -> Path:
             for agent in ("td3", "td3+expectile", "sac"):
                 for seed in range(5 if (task, agent) == ("classic/InvertedPendulum-v1", "sac") else 8):
                     key = f"{task[8:12]}-{agent}-{seed}"
-                    store.upsert_run(
-                        key=key,
-                        suite="classic",
-                        task_id=task,
-                        task_version=1,
-                        agent=agent,
-                        config={},
-                        seed=seed,
-                        budget={"steps": 10, "eval_every": 10, "eval_episodes": 1},
-                        provenance=provenance(),
-                    )
+                    budget = {"steps": 10, "eval_every": 10, "eval_episodes": 1}
+                    declare_run(store, key, seed=seed, task_id=task, agent=agent, config={}, budget=budget)
                     n += 1
                     if seed < 3:
                         store.mark_running(key)

@@ -7,25 +7,11 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from run_helpers import declare_run
 
 from viac_bench.errors import UsageError
 from viac_bench.results.store import MIGRATIONS, SCHEMA_VERSION, Store
 from viac_bench.run.events import EvalRecord, evaluation_fields
-from viac_bench.run.provenance import provenance
-
-
-def _declare(store: Store, key: str = "k1", seed: int = 0) -> None:
-    store.upsert_run(
-        key=key,
-        suite="classic",
-        task_id="classic/Pendulum-v1",
-        task_version=1,
-        agent="td3",
-        config={"lr": 3e-4},
-        seed=seed,
-        budget={"steps": 2000, "eval_every": 1000, "eval_episodes": 2},
-        provenance=provenance(),
-    )
 
 
 def _evaluate(store: Store, key: str, step: int, ret: float) -> None:
@@ -55,7 +41,7 @@ def test_new_store_is_wal_sqlite_at_the_current_schema(tmp_path: Path) -> None:
 
 def test_evaluations_are_replaced_never_duplicated(tmp_path: Path) -> None:
     with Store(tmp_path / "r.db") as store:
-        _declare(store)
+        declare_run(store, "k1")
         _evaluate(store, "k1", 1000, -500.0)
         _evaluate(store, "k1", 2000, -300.0)
         _evaluate(store, "k1", 2000, -250.0)  # the resumed run redoes step 2000
@@ -71,7 +57,7 @@ def test_evaluations_are_replaced_never_duplicated(tmp_path: Path) -> None:
 
 def test_truncate_after_drops_only_later_records(tmp_path: Path) -> None:
     with Store(tmp_path / "r.db") as store:
-        _declare(store)
+        declare_run(store, "k1")
         for step in (1000, 2000, 3000):
             _evaluate(store, "k1", step, float(step))
             store.add_train_metrics("k1", step, {"critic_loss": 1.0, "alpha": float("nan")})
@@ -83,11 +69,11 @@ def test_truncate_after_drops_only_later_records(tmp_path: Path) -> None:
 
 def test_run_lifecycle_and_upsert_keeps_history(tmp_path: Path) -> None:
     with Store(tmp_path / "r.db") as store:
-        _declare(store)
+        declare_run(store, "k1")
         store.mark_running("k1", node="host-a")
         _evaluate(store, "k1", 1000, 1.0)
         store.finish_run("k1", "failed", error="PhysicsError: bad", error_step=1500)
-        _declare(store)  # planning the same run again changes nothing stored
+        declare_run(store, "k1")  # planning the same run again changes nothing stored
         run = store.run("k1")
         assert run is not None and run.status == "failed" and run.error_step == 1500 and run.attempts == 1
         assert run.provenance["packages"]["viac-bench"]
@@ -115,7 +101,7 @@ def test_an_older_schema_is_migrated(tmp_path: Path) -> None:
     sqlite3.connect(path).execute("PRAGMA user_version=0").connection.close()  # an empty, version-0 store
     with Store(path) as store:
         assert store.schema_version == SCHEMA_VERSION
-        _declare(store)
+        declare_run(store, "k1")
 
 
 def test_a_schema_1_store_gains_the_policy_column_and_keeps_its_evaluations(tmp_path: Path) -> None:
@@ -123,7 +109,7 @@ def test_a_schema_1_store_gains_the_policy_column_and_keeps_its_evaluations(tmp_
     every evaluation, each read with policy None, and takes new evaluations with a policy."""
     path = tmp_path / "r.db"
     with Store(path) as store:
-        _declare(store)
+        declare_run(store, "k1")
         _evaluate(store, "k1", 1000, 1.0)
     db = sqlite3.connect(path)  # back to schema 1: the same tables without the later columns
     db.executescript(_TO_SCHEMA_1)
@@ -166,8 +152,8 @@ def test_results_and_status_commands_read_the_store(tmp_path: Path) -> None:
 
     path = tmp_path / "r.db"
     with Store(path) as store:
-        _declare(store, "k1", seed=0)
-        _declare(store, "k2", seed=1)
+        declare_run(store, "k1", seed=0)
+        declare_run(store, "k2", seed=1)
         _evaluate(store, "k1", 1000, -500.0)
         _evaluate(store, "k1", 2000, -300.0)
         store.set_progress("k1", 2000, 12.5)
@@ -218,7 +204,7 @@ def test_a_reader_of_a_schema_1_store_sees_the_current_schema_and_leaves_the_fil
     every evaluation reads (policy None), the file and its schema version stay as they were."""
     path = tmp_path / "r.db"
     with Store(path) as store:
-        _declare(store)
+        declare_run(store, "k1")
         _evaluate(store, "k1", 1000, 1.0)
         _evaluate(store, "k1", 2000, 3.0)
     db = sqlite3.connect(path)
@@ -310,7 +296,7 @@ def test_per_agent_returns_round_trip_beside_the_team_return(tmp_path: Path) -> 
     assert all(type(r) is float for episode in fields["agent_returns"] for r in episode)
     assert evaluation_fields(single, 2.0)["agent_returns"] is None
     with Store(tmp_path / "r.db") as store:
-        _declare(store)
+        declare_run(store, "k1")
         store.add_evaluation("k1", **fields)
         store.add_evaluation("k1", **evaluation_fields(single, 2.0))
         rows = store.evaluations("k1")
@@ -336,7 +322,7 @@ def test_malformed_agent_returns_are_refused_in_one_line(
     tmp_path: Path, agent_returns: object, needle: str
 ) -> None:
     with Store(tmp_path / "r.db") as store:
-        _declare(store)
+        declare_run(store, "k1")
         with pytest.raises(ValueError, match=needle) as err:
             store.add_evaluation(
                 "k1",
@@ -360,7 +346,7 @@ def test_results_command_exports_per_agent_returns(tmp_path: Path) -> None:
 
     path = tmp_path / "r.db"
     with Store(path) as store:
-        _declare(store)
+        declare_run(store, "k1")
         store.add_evaluation(
             "k1",
             step=1000,

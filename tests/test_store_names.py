@@ -13,30 +13,15 @@ from pathlib import Path
 
 import pytest
 from conftest import cli
-from run_helpers import cli_batch
+from run_helpers import cli_batch, declare_run
 
 from viac_bench.errors import UsageError
 from viac_bench.results.store import Store, file_uri
 from viac_bench.run import checkpoint_folder
-from viac_bench.run.provenance import provenance
 
 TINY_RUN = ["run", "--suite", "classic", "--tasks", "Pendulum", "--agents", "td3:hidden=16x16,batch_size=16"]
 TINY_RUN += ["--seeds", "1", "--steps", "300", "--eval-every", "150", "--eval-episodes", "1"]
 TINY_RUN += ["--learning-starts", "100", "--no-probe", "--workers", "1"]
-
-
-def _declare(store: Store, key: str) -> None:
-    store.upsert_run(
-        key=key,
-        suite="classic",
-        task_id="classic/Pendulum-v1",
-        task_version=1,
-        agent="td3",
-        config={},
-        seed=0,
-        budget={"steps": 2000, "eval_every": 1000, "eval_episodes": 1},
-        provenance=provenance(),
-    )
 
 
 @pytest.mark.parametrize("name", ["file:r.db?mode=memory", "file:r.db", "r.db#frag", "r%20.db?cache=shared"])
@@ -45,7 +30,7 @@ def test_a_name_sqlite_would_read_as_a_uri_is_the_file_of_that_name(
 ) -> None:
     monkeypatch.chdir(tmp_path)
     with Store(name) as store:
-        _declare(store, "k1")
+        declare_run(store, "k1")
     assert (tmp_path / name).is_file()  # the file of exactly that name, in the current folder
     with Store(name, read_only=True) as store:  # and it persisted (mode=memory kept nothing)
         assert [r.key for r in store.runs()] == ["k1"]
@@ -59,8 +44,8 @@ def test_r_db_and_file_r_db_are_two_stores_each_with_its_own_lock(
 ) -> None:
     monkeypatch.chdir(tmp_path)
     with Store("r.db") as plain, Store("file:r.db") as prefixed:  # two files: both writers may hold them
-        _declare(plain, "plain")
-        _declare(prefixed, "prefixed")
+        declare_run(plain, "plain")
+        declare_run(prefixed, "prefixed")
     with Store("r.db", read_only=True) as a, Store("file:r.db", read_only=True) as b:
         assert [r.key for r in a.runs()] == ["plain"] and [r.key for r in b.runs()] == ["prefixed"]
 
