@@ -29,13 +29,13 @@ READERS = (
 
 
 def _store(path: Path, seeds: int = 2) -> Path:
-    """A small real store: `seeds` completed Pendulum td3 runs with evaluations at 1000 and 2000 and one
-    record of training metrics each."""
+    """A small real store: `seeds` completed Pendulum td3 runs, one attempt each, with evaluations at 1000
+    and 2000 and one record of training metrics each."""
     with Store(path) as store:
         for seed in range(seeds):
             key = f"k{seed}"
             declare_run(store, key, seed=seed)
-            store.mark_running(key)
+            store.mark_running(key, provenance={"git_commit": "abc", "host_id": "CPU #0", "seeds_batched": 1})
             for step in (1000, 2000):
                 store.add_evaluation(
                     key,
@@ -97,6 +97,11 @@ DAMAGES = [
         "UPDATE evaluations SET lengths = '[200]' WHERE run_key = 'k1' AND step = 1000",
         "run 'k1': lengths at step 1000 is [200], not 2 integers >= 0",
         ALL - {"status"},
+    ),
+    (
+        "UPDATE attempts SET provenance = '[]' WHERE run_key = 'k1'",
+        "run 'k1': provenance is [], not a JSON object",
+        frozenset({"leaderboard"}),  # which commits and hosts made the board
     ),
     (
         "UPDATE train_metrics SET metrics = 'nope' WHERE run_key = 'k1'",
@@ -186,6 +191,7 @@ COLUMNS = {
         "success_rate", "q_bias", "policy", "agent_returns",
     ],
     "train_metrics": ["step", "metrics"],
+    "attempts": ["attempt", "started_at", "from_step", "provenance", "dirty_diff"],
 }  # fmt: skip
 _JSON = st.recursive(
     st.none() | st.booleans() | st.integers() | st.text(max_size=5),

@@ -71,20 +71,12 @@ def declare(
     status: str = "completed",
     **recorded: object,
 ) -> str:
-    """A run of `status` whose provenance is this machine's, plus the `recorded` fields."""
+    """A run of `status`, one attempt whose provenance is this machine's, plus the `recorded` fields."""
     key = f"{suite}|{task}|{agent}|{seed}"
     store.upsert_run(
-        key=key,
-        suite=suite,
-        task_id=task,
-        task_version=1,
-        agent=agent,
-        config={},
-        seed=seed,
-        budget=BUDGET,
-        provenance={**provenance(), **recorded},
+        key=key, suite=suite, task_id=task, task_version=1, agent=agent, config={}, seed=seed, budget=BUDGET
     )
-    store.mark_running(key)
+    store.mark_running(key, provenance={**provenance(), **recorded})
     store.finish_run(key, status)
     return key
 
@@ -93,7 +85,7 @@ def fill_classic(path: Path) -> Path:
     with Store(path) as store:
         for (agent, task), finals in FINALS.items():
             for seed, final in enumerate(finals):
-                key = declare(store, "classic", task, agent, seed)
+                key = declare(store, "classic", task, agent, seed, seeds_batched=1)
                 for step, ret in ((1000, final - 100), (2000, final)):
                     store.add_evaluation(
                         key,
@@ -351,6 +343,25 @@ def test_exports_parse_back_and_name_their_provenance(classic_store: Path) -> No
     assert any(
         r["field"] == "store" and r["value"] == str(classic_store) for r in rows if r["table"] == "meta"
     )
+
+
+def test_exports_name_every_attempts_commit_and_host(tmp_path: Path) -> None:
+    """A run resumed on another machine from a checkout with local changes: the export names both
+    attempts' commits (the dirty one with its diff's hash) and both hosts by their host ids."""
+    with Store(tmp_path / "s.db") as store:
+        key = declare(
+            store, "classic", P, "td3", 0, git_commit="aaa", git_dirty_diff_sha256=None, host_id="CPU A #1"
+        )
+        store.mark_running(
+            key,
+            provenance={"git_commit": "bbb+dirty", "git_dirty_diff_sha256": "f" * 64, "host_id": "CPU B #2"},
+        )
+        store.finish_run(key, "completed")
+        evaluate_all(store, key, [-9.0], [200])
+    meta = metadata(load(tmp_path / "s.db"))
+    assert meta["git_commits"] == ["aaa", "bbb+dirty (diff ffffffffffff)"]
+    assert meta["hosts"] == ["CPU A #1", "CPU B #2"]
+    assert meta["attempts"] == "2 attempts recorded over 1 runs"
 
 
 def test_plots_are_valid_pngs_linked_by_markdown_and_embedded_by_html(

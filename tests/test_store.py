@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import sqlite3
 from pathlib import Path
 
@@ -10,8 +11,9 @@ import pytest
 from run_helpers import declare_run
 
 from viac_bench.errors import UsageError
-from viac_bench.results.store import MIGRATIONS, SCHEMA_VERSION, Store
+from viac_bench.results.store import DIRTY_DIFF, MIGRATIONS, SCHEMA_VERSION, Store
 from viac_bench.run.events import EvalRecord, evaluation_fields
+from viac_bench.run.provenance import diff_hash
 
 
 def _evaluate(store: Store, key: str, step: int, ret: float) -> None:
@@ -20,8 +22,8 @@ def _evaluate(store: Store, key: str, step: int, ret: float) -> None:
 
 # A current store taken back to schema 1: without the columns schemas 2 and 3 added.
 _TO_SCHEMA_1 = (
-    "ALTER TABLE evaluations DROP COLUMN agent_returns; ALTER TABLE evaluations DROP COLUMN policy; "
-    "PRAGMA user_version=1;"
+    "DROP TABLE attempts; ALTER TABLE evaluations DROP COLUMN agent_returns; "
+    "ALTER TABLE evaluations DROP COLUMN policy; PRAGMA user_version=1;"
 )
 
 
@@ -265,7 +267,7 @@ def test_a_schema_2_store_reads_and_migrates_to_per_agent_returns(tmp_path: Path
         _old_row_intact(row)
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before
     with Store(path) as store:
-        assert store.schema_version == SCHEMA_VERSION == 3
+        assert store.schema_version == SCHEMA_VERSION
         store.add_evaluation(
             "k1",
             step=2000,
@@ -275,7 +277,7 @@ def test_a_schema_2_store_reads_and_migrates_to_per_agent_returns(tmp_path: Path
             lengths=[200],
             agent_returns=[[0.5, 0.5]],
         )
-    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 3
+    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
     with Store(path, read_only=True) as store:
         old, new = store.evaluations("k1")
     _old_row_intact(old)
@@ -368,3 +370,94 @@ def test_results_command_exports_per_agent_returns(tmp_path: Path) -> None:
     proc = cli("results", "--store", str(path), "--format", "json")
     assert proc.returncode == 0, proc.stderr
     assert [r["agent_returns"] for r in json.loads(proc.stdout)] == [[[-1.0, 4.0]], None]
+
+
+# --- attempts: each keeps its own provenance ---------------------------------------------------------
+
+
+def _provenance(commit: str, host: str, diff: str | None = None) -> dict:
+    out = {"git_commit": commit, "host_id": host, "git_dirty_diff_sha256": diff and diff_hash(diff)}
+    return {**out, DIRTY_DIFF: diff} if diff is not None else out
+
+
+def test_each_attempt_of_a_run_keeps_its_commit_host_and_dirty_diff(tmp_path: Path) -> None:
+    """A run started on one machine and resumed on another from a checkout with local changes: both
+    attempts' provenance stays, each with the env step it started from; the run's own provenance is its
+    last attempt's; the diff is kept in the attempt's row (read when asked for), its hash in the JSON."""
+    diff = "--- a/x.py\n+++ b/x.py\n@@ -1 +1 @@\n-a = 1\n+a = 2\n"
+    with Store(tmp_path / "r.db") as store:
+        declare_run(store, "k1")
+        declare_run(store, "k2", seed=1)
+        store.resume_run("k1", 0, provenance=_provenance("abc", "CPU A #111"))
+        _evaluate(store, "k1", 1000, 1.0)
+        store.resume_run("k1", 1000, wall_s=5.0, provenance=_provenance("def+dirty", "CPU B #222", diff))
+        first, second = store.attempts(["k1"])["k1"]
+        assert (first.attempt, first.from_step, first.provenance["git_commit"]) == (1, 0, "abc")
+        assert (second.attempt, second.from_step, second.provenance["host_id"]) == (2, 1000, "CPU B #222")
+        assert second.dirty_diff is None and DIRTY_DIFF not in second.provenance  # not read unless asked
+        assert second.provenance["git_dirty_diff_sha256"] == diff_hash(diff)
+        assert store.attempts(["k1"], diffs=True)["k1"][1].dirty_diff == diff
+        assert store.attempts(diffs=True)["k1"][0].dirty_diff is None
+        assert first.started_at is not None and second.started_at is not None
+        assert first.started_at <= second.started_at
+        row = store.run("k1")
+        assert row is not None and row.attempts == 2 and DIRTY_DIFF not in row.provenance
+        assert row.provenance == second.provenance
+        assert "k2" not in store.attempts()  # never started: no attempt
+
+
+def _schema_3_store(path: Path) -> dict:
+    """A store as schema 3 made it (before `attempts`): a run resumed twice, one moved to a new key, two
+    never started (one of them moved). Returns the runs' rows as stored."""
+    db = sqlite3.connect(path)
+    for script in MIGRATIONS[:3]:
+        db.executescript(script)
+    db.execute("PRAGMA user_version=3")
+    last = {"git_commit": "c3", "host": "vm", "cpu": "CPU A"}
+    moved = {**last, "former_identities": [{"key": "old", "agent": "td3+bon", "config": {}, "why": "x"}]}
+    for key, attempts, status, prov in [
+        ("k1", 3, "completed", last),
+        ("k2", 1, "interrupted", moved),
+        ("k3", 0, "pending", {}),
+        ("k4", 0, "pending", {"former_identities": moved["former_identities"]}),  # moved, never started
+    ]:
+        db.execute(
+            """INSERT INTO runs (key, suite, task_id, task_version, agent, config, seed, budget, steps,
+                                 status, attempts, created_at, started_at, provenance)
+               VALUES (?, 'classic', 'classic/Pendulum-v1', 1, 'td3', '{}', 0,
+                       '{"steps": 2000, "eval_every": 1000}', 2000, ?, ?, 0, 1.0, ?)""",
+            (key, status, attempts, json.dumps(prov)),
+        )
+    db.commit()
+    rows = {r[0]: r for r in db.execute("SELECT * FROM runs")}
+    db.close()
+    return rows
+
+
+def test_a_schema_3_store_migrates_to_attempts_and_loses_nothing(tmp_path: Path) -> None:
+    """Schema 4 added `attempts`. A store made before it kept only each run's last attempt's provenance: that
+    becomes the run's one known attempt, numbered as the run's attempts count says, marked migrated, without
+    the run's former identities (which stay on the run). Every runs row stays byte for byte; a reader sees the
+    migrated view and leaves the file as it was; a writer migrates it in place and adds the next attempt."""
+    path = tmp_path / "r.db"
+    rows = _schema_3_store(path)
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    for read_only in (True, False):
+        with Store(path, read_only=read_only) as store:
+            found = store.attempts()
+            assert sorted(found) == ["k1", "k2"]
+            [a1], [a2] = found["k1"], found["k2"]
+            assert a1.attempt == 3 and a1.started_at is None and a1.from_step is None
+            assert a1.provenance == {"git_commit": "c3", "host": "vm", "cpu": "CPU A", "recorded": "migrated"}
+            assert a2.attempt == 1 and "former_identities" not in a2.provenance
+            if read_only:
+                assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+    db = sqlite3.connect(path)
+    assert {r[0]: r for r in db.execute("SELECT * FROM runs")} == rows
+    assert db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    db.close()
+    with Store(path) as store:
+        store.resume_run("k1", 1000, provenance={"git_commit": "c4"})
+        assert [a.attempt for a in store.attempts(["k1"])["k1"]] == [3, 4]
+        row = store.run("k2")
+        assert row is not None and row.provenance["former_identities"][0]["key"] == "old"

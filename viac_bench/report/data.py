@@ -21,7 +21,7 @@ import numpy as np
 from viac_bench.core import agentspec
 from viac_bench.errors import UsageError, ViacError
 from viac_bench.results import stats
-from viac_bench.results.store import RunRow, Store
+from viac_bench.results.store import Attempt, RunRow, Store
 
 Array = stats.Array
 Normalize = Literal["reference", "paper"]
@@ -147,6 +147,13 @@ class Run:
     complete: bool = True
     """Marked completed and holding every evaluation of its budget: what counts without `--all-runs` (and
     always in the confirmatory analysis)."""
+    attempts: tuple[Attempt, ...] = ()
+    """Its attempts' provenance, first to last (`Store.attempts`; a run stored before attempts had rows
+    has its last attempt's only)."""
+
+    def provenances(self) -> list[dict[str, Any]]:
+        """Every attempt's provenance, or the run's own (its last attempt's) where none is stored."""
+        return [a.provenance for a in self.attempts] or [self.row.provenance or {}]
 
     @property
     def task(self) -> str:
@@ -294,6 +301,7 @@ def load(
         rows = store.runs()
         evals = store.evaluations()
         coverage = store.coverage()
+        attempts = store.attempts()
     if not rows:
         raise UsageError(f"the store {str(path)!r} holds no runs; `viac-bench run` fills it")
     suites = sorted({r.suite for r in rows})
@@ -318,7 +326,8 @@ def load(
             excluded[why] = excluded.get(why, 0) + 1
             continue
         complete = r.status == "completed" and r.key in coverage and coverage[r.key].complete
-        runs.append(Run(r, label(r), _curve(sorted(by_run[r.key], key=lambda e: e["step"])), complete))
+        curve = _curve(sorted(by_run[r.key], key=lambda e: e["step"]))
+        runs.append(Run(r, label(r), curve, complete, tuple(attempts.get(r.key, ()))))
     if not runs:
         what = "runs with evaluations" if all_runs else "completed runs with evaluations"
         raise UsageError(f"the store {str(path)!r} has no {what} for suite {suite!r}")
@@ -375,18 +384,39 @@ def _num(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
+def host_of(prov: dict[str, Any]) -> str | None:
+    """How exports name the machine an attempt ran on: its host id (CPU model and machine hash) where
+    recorded, else the host name and CPU model (older runs); None where nothing was recorded."""
+    if prov.get("host_id"):
+        return str(prov["host_id"])
+    if prov.get("host") or prov.get("cpu"):
+        return f"{prov.get('host', '?')} ({prov.get('cpu', '?')})"
+    return None
+
+
+def _diff_note(prov: dict[str, Any]) -> str:
+    """A dirty commit's diff, named by the start of its hash (the diff itself is in the store's attempts)."""
+    sha = prov.get("git_dirty_diff_sha256")
+    return f" (diff {str(sha)[:12]})" if sha else ""
+
+
 def metadata(board: Board) -> dict[str, Any]:
     """What every export names: its store, budgets, seeds, package versions, hosts, and the options."""
     versions: dict[str, set[str]] = {}
     hosts: set[str] = set()
+    commits: set[str] = set()
     for r in board.runs:
-        prov = r.row.provenance or {}
-        for name, v in (prov.get("packages") or {}).items():
-            versions.setdefault(name, set()).add(str(v))
-        if prov.get("host") or prov.get("cpu"):
-            hosts.add(f"{prov.get('host', '?')} ({prov.get('cpu', '?')})")
+        for prov in r.provenances():
+            for name, v in (prov.get("packages") or {}).items():
+                versions.setdefault(name, set()).add(str(v))
+            host = host_of(prov)
+            if host is not None:
+                hosts.add(host)
+            if prov.get("git_commit") is not None:
+                commits.add(str(prov["git_commit"]) + _diff_note(prov))
     budgets = sorted({json.dumps(r.row.budget, sort_keys=True) for r in board.runs})
-    commits = sorted({str(r.row.provenance.get("git_commit")) for r in board.runs if r.row.provenance})
+    attempts = [a for r in board.runs for a in r.attempts]
+    migrated = sum(a.provenance.get("recorded") == "migrated" for a in attempts)
     return {
         "store": str(board.store),
         "suite": board.suite,
@@ -400,8 +430,15 @@ def metadata(board: Board) -> dict[str, Any]:
         "seeds": sorted({r.seed for r in board.runs}),
         "budgets": [json.loads(b) for b in budgets],
         "packages": {k: ", ".join(sorted(v)) for k, v in sorted(versions.items())},
-        "git_commits": commits,
+        "git_commits": sorted(commits),
         "hosts": sorted(hosts),
+        "attempts": f"{len(attempts)} attempts recorded over {len(board.runs)} runs"
+        + (
+            f" ({migrated} by a store migration: the last attempt of a run stored before each attempt was "
+            "recorded, earlier ones unknown)"
+            if migrated
+            else ""
+        ),
         "normalize": board.normalize,
         # each task's normalizer as the normalized scores of the export used it: (score - low) / (high - low)
         "normalizers": {

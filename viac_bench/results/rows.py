@@ -207,3 +207,18 @@ def check_metrics(store: str, key: object, step: object, raw: object) -> tuple[i
         raise check.fail("metrics", f"at step {step} is {_shown(value)}, not an object of numbers")
     assert isinstance(step, int)  # checked above
     return step, value
+
+
+def check_attempt(store: str, d: dict[str, Any]) -> dict[str, Any]:
+    """An `attempts` row as a dict of checked values, its provenance decoded: an integer attempt >= 1, a
+    start time and a start step where known (NULL for an attempt recorded by the migration), a provenance
+    object, and the dirty diff as text or NULL."""
+    check = _Checker(store, d.get("run_key"))
+    check.integer(d, "attempt", least=1)
+    check.number(d, "started_at", optional=True)
+    check.integer(d, "from_step", least=0, optional=True)
+    if "dirty_diff" in d:
+        check.text(d, "dirty_diff", optional=True)
+    out = dict(d)
+    out["provenance"] = check_object(store, d["run_key"], "provenance", d["provenance"])
+    return out

@@ -11,6 +11,9 @@ Only the driver process writes (workers, local or Ray, send records back). Table
   joins each with its run, including the run's HER spec, `her` in its config, None when off.)
   `(run_key, step)` is the primary key, so an evaluation can be replaced but never duplicated.
 - `train_metrics`: training metrics at a coarser interval, one JSON object per (run, step).
+- `attempts`: one row per (run, attempt): when it started, from which env step, its provenance (as
+  `runs.provenance` holds the last attempt's) and, where the checkout had local changes, their diff (the
+  provenance names its SHA-256). `attempts()` reads them.
 
 A store written by a newer schema is refused (nothing is changed); an older one is migrated in place by a
 writer, and read by a reader through a migrated in-memory copy (the file is never written).
@@ -61,6 +64,7 @@ from typing import Any
 from viac_bench.errors import FaultError, UsageError, one_line
 from viac_bench.results.rows import (
     DamagedRow,
+    check_attempt,
     check_budget,
     check_evaluation,
     check_metrics,
@@ -129,6 +133,28 @@ MIGRATIONS: tuple[str, ...] = (
     """
     ALTER TABLE evaluations ADD COLUMN agent_returns TEXT;
     """,
+    # 4: every attempt's provenance, not only the last one's (a resumed run can move to another commit or
+    # machine): one row per (run, attempt), with the env step it started from and, for an attempt from a
+    # checkout with local changes, its diff. A run stored before keeps its last attempt's provenance (all
+    # that was kept), as that attempt's row, marked `"recorded": "migrated"`; `runs.provenance` is unchanged.
+    """
+    CREATE TABLE attempts (
+        run_key    TEXT NOT NULL REFERENCES runs (key) ON DELETE CASCADE,
+        attempt    INTEGER NOT NULL,
+        started_at REAL,
+        from_step  INTEGER,
+        provenance TEXT NOT NULL,
+        dirty_diff TEXT,
+        PRIMARY KEY (run_key, attempt)
+    ) WITHOUT ROWID;
+    INSERT INTO attempts (run_key, attempt, started_at, from_step, provenance)
+        SELECT key, attempts, NULL, NULL,
+               json_set(json_remove(provenance, '$.former_identities'), '$.recorded', 'migrated')
+        FROM runs
+        WHERE attempts > 0
+            AND CASE WHEN json_valid(provenance) THEN json_type(provenance) = 'object' ELSE 0 END
+            AND json_remove(provenance, '$.former_identities') != '{}';
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -187,6 +213,23 @@ class RunRow:
 
 
 @dataclass(frozen=True)
+class Attempt:
+    """One attempt of a run as stored (`attempts`): a fresh start or a resume from a checkpoint."""
+
+    attempt: int
+    """1 for the run's first attempt, then one more for each start or resume."""
+    started_at: float | None
+    """Seconds since the epoch; None for an attempt a store migration recorded (not known)."""
+    from_step: int | None
+    """The env step it started from (0: from scratch); None where the migration recorded it."""
+    provenance: dict[str, Any]
+    """What `viac_bench.run.provenance.provenance` recorded for it (`"recorded": "migrated"` where a
+    migration kept it, the last attempt of a run stored before attempts had rows)."""
+    dirty_diff: str | None = None
+    """The checkout's local changes (`git diff HEAD`), where it had any and they were asked for."""
+
+
+@dataclass(frozen=True)
 class RunIdentity:
     """What names a run in the store: its key, and the agent spec and config that the key hashes with the
     task, seed and budget (`viac_bench.run.plan.run_key`)."""
@@ -199,6 +242,10 @@ class RunIdentity:
 #: The provenance entry in which a run moved by `Store.rekey` keeps the identities it was stored under before,
 #: oldest first: each ``{"key", "agent", "config", "why", "at"}`` (``at``: seconds since the epoch).
 FORMER_IDENTITIES = "former_identities"
+
+#: The provenance entry that carries a dirty attempt's diff from the worker to the store
+#: (`viac_bench.run.provenance`), which keeps it in the attempt's row of `attempts`, not in the JSON.
+DIRTY_DIFF = "git_dirty_diff"
 
 
 def _finite_or_none(x: float | None) -> float | None:
@@ -541,6 +588,27 @@ class Store:
             key: _coverage(check_budget(where, key, b), stored.get(key, set())) for key, b in budgets.items()
         }
 
+    def attempts(self, keys: Sequence[str] | None = None, *, diffs: bool = False) -> dict[str, list[Attempt]]:
+        """Each run's attempts (of `keys`, default all), in order; `diffs`: with their dirty diffs (text
+        that can be long, so left out unless asked for)."""
+        columns = "run_key, attempt, started_at, from_step, provenance" + (", dirty_diff" if diffs else "")
+        sql = f"SELECT {columns} FROM attempts"
+        rows: list[sqlite3.Row] = []
+        with self._guard():
+            if keys is None:
+                rows = self._db.execute(sql).fetchall()
+            for i in range(0, len(keys or ()), 500):  # SQLite bounds the parameters of one statement
+                chunk = list(keys[i : i + 500])  # type: ignore[index]
+                marks = ", ".join("?" * len(chunk))
+                rows += self._db.execute(f"{sql} WHERE run_key IN ({marks})", chunk).fetchall()
+        out: dict[str, list[Attempt]] = {}
+        for row in rows:
+            d = check_attempt(str(self.path), dict(row))
+            out.setdefault(str(d.pop("run_key")), []).append(Attempt(**d))
+        for found in out.values():
+            found.sort(key=lambda a: a.attempt)
+        return out
+
     def damaged(self, keys: Sequence[str]) -> dict[str, str]:
         """The runs of `keys` whose stored rows a reader cannot trust (`DamagedRow`: its run row, its
         evaluations or its training metrics), each with its one-line reason. Read run by run, so one damaged
@@ -703,7 +771,7 @@ class Store:
                 columns = ", ".join(values)
                 marks = ", ".join("?" * len(values))
                 db.execute(f"INSERT INTO runs ({columns}) VALUES ({marks})", tuple(values.values()))
-                for table in ("evaluations", "train_metrics"):
+                for table in ("evaluations", "train_metrics", "attempts"):
                     db.execute(f"UPDATE {table} SET run_key = ? WHERE run_key = ?", (new.key, old))
                 db.execute("DELETE FROM runs WHERE key = ?", (old,))
 
@@ -715,13 +783,17 @@ TIMING_METRICS = frozenset({"steps_per_s"})
 
 
 def contents_without_timings(path: str | Path) -> dict[str, list[dict[str, Any]]]:
-    """Every row of every table of the store at `path` (read only), JSON decoded, sorted, without
-    `TIMING_COLUMNS` and `TIMING_METRICS`: equal for two stores that hold the same results."""
+    """Every row of every table of the store at `path` (read only, as stored: a table its schema does not
+    have yet is absent), JSON decoded, sorted, without `TIMING_COLUMNS` and `TIMING_METRICS`: equal for two
+    stores that hold the same results."""
     con = sqlite3.connect(file_uri(Path(path), "mode=ro"), uri=True)
     con.row_factory = sqlite3.Row
     try:
         out: dict[str, list[dict[str, Any]]] = {}
-        for table in ("runs", "evaluations", "train_metrics"):
+        present = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        for table in ("runs", "evaluations", "train_metrics", "attempts"):
+            if table not in present:  # a store of an older schema, read as it is
+                continue
             rows = []
             for row in con.execute(f"SELECT * FROM {table}"):
                 d = {k: v for k, v in dict(row).items() if k not in TIMING_COLUMNS}
@@ -836,18 +908,32 @@ def metrics_row(run_key: str, step: int, metrics: Mapping[str, float]) -> tuple[
 def _mark_running(
     db: sqlite3.Connection, key: str, node: str | None, provenance: Mapping[str, Any] | None
 ) -> None:
-    if provenance:  # an attempt's provenance replaces the last one's, but never the run's former identities
+    """A new attempt of run `key` starts (at its `progress_step`): the run is marked running, and the
+    attempt's provenance becomes the run's (keeping the run's former identities) and gets its own row in
+    `attempts`, with the dirty diff taken out of the JSON into that row's column."""
+    diff = None
+    if provenance:
+        provenance = dict(provenance)
+        diff = provenance.pop(DIRTY_DIFF, None)
         row = db.execute("SELECT provenance FROM runs WHERE key = ?", (key,)).fetchone()
         former = json.loads(row[0]).get(FORMER_IDENTITIES) if row is not None else None
-        if former:
-            provenance = {**provenance, FORMER_IDENTITIES: former}
+        run_provenance = {**provenance, FORMER_IDENTITIES: former} if former else provenance
+    now = time.time()
     db.execute(
         """UPDATE runs SET status = 'running', attempts = attempts + 1,
                error = NULL, error_step = NULL, started_at = COALESCE(started_at, ?),
                node = COALESCE(?, node), provenance = COALESCE(?, provenance)
            WHERE key = ?""",
-        (time.time(), node, json.dumps(dict(provenance), sort_keys=True) if provenance else None, key),
+        (now, node, json.dumps(run_provenance, sort_keys=True) if provenance else None, key),
     )
+    if provenance:
+        db.execute(
+            """INSERT INTO attempts (run_key, attempt, started_at, from_step, provenance, dirty_diff)
+               SELECT key, COALESCE((SELECT MAX(attempt) FROM attempts WHERE run_key = ?), 0) + 1, ?,
+                      progress_step, ?, ?
+               FROM runs WHERE key = ?""",
+            (key, now, json.dumps(provenance, sort_keys=True), diff, key),
+        )
 
 
 def _check_path(path: Path, *, create: bool) -> None:
