@@ -281,6 +281,50 @@ def test_the_compute_table_names_how_many_seeds_shared_each_runs_process(tmp_pat
     assert {r[0].text: r[column].text for r in cost.rows} == {"td3": "1, 2", "sac": "?"}
 
 
+def test_the_compute_table_compares_wall_time_only_like_with_like(tmp_path: Path) -> None:
+    """Relative wall time: per task, only runs of one CPU model and one number of seeds per process that
+    agent and baseline share; a task without such runs is left out and named, an agent with none reads
+    'not comparable' with why. Relative updates do not depend on the host and count every task."""
+
+    def run(store: Store, task: str, agent: str, seed: int, wall_per_1k: float, *attempts: tuple) -> None:
+        (cpu, batched), *more = attempts  # each attempt's host model and seeds per process
+        key = declare(store, "classic", task, agent, seed, cpu=cpu, seeds_batched=batched)
+        for cpu, batched in more:
+            store.mark_running(key, provenance={"cpu": cpu, "seeds_batched": batched})
+        store.finish_run(key, "completed")
+        for step in (1000, 2000):
+            w = wall_per_1k * step / 1000
+            store.add_evaluation(key, step=step, updates=step, wall_s=w, returns=[-9.0], lengths=[200])
+
+    with Store(tmp_path / "s.db") as store:
+        for seed in range(2):
+            run(store, P, "td3", seed, 2.0, ("CPU A", 1))
+            run(store, P, "td3+expectile", seed, 6.0, ("CPU A", 1))  # 3x, like with like
+            run(store, MC, "td3", seed, 2.0, ("CPU A", 5))
+            run(store, MC, "td3+expectile", seed, 1.0, ("CPU B", 5))  # another host: left out
+            run(store, P, "td3+bon:n=4", seed, 8.0, ("CPU A", 1), ("CPU B", 1))  # resumed elsewhere
+            for task in (P, MC):
+                run(store, task, "sac", seed, 2.0, ("CPU A", 1))
+                run(store, task, "sac+expectile", seed, 3.0, ("CPU A", 5))
+    cost = table(build_tables(load(tmp_path / "s.db")), "compute")
+    column = cost.columns.index("wall (rel.)")
+    cells = {r[0].text: r[column].text for r in cost.rows}
+    assert cells["td3+expectile"] == "3.00\u00d7 (1 of 2 tasks; others: hosts differ)"
+    assert cells["td3+bon:n=4"] == "not comparable: hosts differ"
+    assert cells["sac+expectile"] == "not comparable: seeds per process differ"
+    assert cells["td3"] == cells["sac"] == "\u2014"  # baselines themselves
+    exp = record(cost, agent="td3+expectile")
+    assert exp["wall_s_rel"] == pytest.approx(3.0) and (
+        exp["wall_s_rel_tasks"],
+        exp["wall_s_rel_of_tasks"],
+    ) == (
+        1,
+        2,
+    )
+    assert record(cost, agent="sac+expectile")["wall_s_rel"] is None
+    assert record(cost, agent="sac+expectile")["updates_rel"] == pytest.approx(1.0)  # every task counts
+
+
 def test_success_rate_and_area_under_the_success_curve(tmp_path: Path) -> None:
     task = "robotics/FetchReach-v1"
     with Store(tmp_path / "s.db") as store:

@@ -592,9 +592,86 @@ _COSTS: dict[str, Callable[[Run], float]] = {
 def _seeds_per_process(runs: list[Run]) -> str:
     """The distinct numbers of seeds that shared a process with these runs (provenance `seeds_batched`),
     ascending, as text ("3", "1, 2"); "?" for runs stored before the runner recorded it."""
-    found = {(r.row.provenance or {}).get("seeds_batched") for r in runs}
+    found = {p.get("seeds_batched") for r in runs for p in r.provenances()}
     known = [str(n) for n in sorted(n for n in found if n is not None)]
     return ", ".join(known + (["?"] if None in found else []))
+
+
+#: What a run's wall time depends on besides its agent: the CPU model of each attempt, and how many seeds
+#: shared each attempt's process. None where an attempt did not record one of them.
+Setting = tuple[frozenset[str], frozenset[int]]
+
+
+def _setting(run: Run) -> Setting | None:
+    provs = run.provenances()
+    cpus, batched = {p.get("cpu") for p in provs}, {p.get("seeds_batched") for p in provs}
+    if None in cpus or None in batched:
+        return None
+    return frozenset(str(c) for c in cpus), frozenset(int(n) for n in batched)  # type: ignore[arg-type]
+
+
+def _why_not_comparable(ours: set[Setting | None], theirs: set[Setting | None]) -> str:
+    if None in ours or None in theirs:
+        return "host or seeds per process not recorded"
+    hosts = {h for s in ours if s for h in s[0]} != {h for s in theirs if s for h in s[0]}
+    batched = {n for s in ours if s for n in s[1]} != {n for s in theirs if s for n in s[1]}
+    if hosts and batched:
+        return "hosts and seeds per process differ"
+    return "hosts differ" if hosts else "seeds per process differ"
+
+
+@dataclass(frozen=True)
+class RelativeWall:
+    """An agent's wall time over its baseline's, like with like: per task, the ratio of their mean wall
+    seconds per 1k steps over runs of one setting (CPU model, seeds per process) that both have, averaged
+    over the task's shared settings, then over the tasks that have one."""
+
+    ratio: float
+    tasks: int
+    """Tasks with a like-with-like comparison."""
+    of: int
+    """Tasks where both have runs."""
+    why: str
+    """Why the other tasks have none ("" when every task has)."""
+
+    def text(self) -> str:
+        if self.of == 0:
+            return DASH
+        if self.tasks == 0:
+            return f"not comparable: {self.why}"
+        out = num(self.ratio, 2) + "\u00d7"
+        return (
+            out if self.tasks == self.of else f"{out} ({self.tasks} of {self.of} tasks; others: {self.why})"
+        )
+
+
+def relative_wall(board: Board, agent: str, base: str | None) -> RelativeWall:
+    if base is None:
+        return RelativeWall(math.nan, 0, 0, "")
+    wall = _COSTS["wall_s"]
+    ratios, shared_tasks, whys = [], 0, set()
+    for task in board.tasks:
+        ours = [r for r in board.runs if r.agent == agent and r.task == task]
+        theirs = [r for r in board.runs if r.agent == base and r.task == task]
+        if not ours or not theirs:
+            continue
+        shared_tasks += 1
+        by_setting: dict[Setting | None, tuple[list[float], list[float]]] = {}
+        for side, runs in ((0, ours), (1, theirs)):
+            for r in runs:
+                if math.isfinite(w := wall(r)):
+                    by_setting.setdefault(_setting(r), ([], []))[side].append(w)
+        per_setting = [
+            float(np.mean(a) / np.mean(b))
+            for s, (a, b) in by_setting.items()
+            if s is not None and a and b and np.mean(b) > 0
+        ]
+        if per_setting:
+            ratios.append(float(np.mean(per_setting)))
+        else:
+            whys.add(_why_not_comparable({_setting(r) for r in ours}, {_setting(r) for r in theirs}))
+    ratio = float(np.mean(ratios)) if ratios else math.nan
+    return RelativeWall(ratio, len(ratios), shared_tasks, "; ".join(sorted(whys)))
 
 
 def compute_cost(board: Board) -> Table:
@@ -602,10 +679,13 @@ def compute_cost(board: Board) -> Table:
         "compute",
         "6. Compute cost",
         "Gradient updates and wall-clock seconds per 1000 env steps at each run's last evaluation, mean over "
-        "the agent's runs. Relative: per task, the agent's mean over its baseline's, averaged over shared "
-        "tasks. Wall time depends on the host (see the hosts above) and on how many seeds shared the run's "
-        "process (seeds / process: a run trained with others on a seed axis, `--vectorize-seeds`, reports "
-        "its process's wall time, spent on all of them; ? for runs stored before it was recorded).",
+        "the agent's runs (wall time depends on the host, see the hosts above, and on how many seeds shared "
+        "the run's process: seeds / process, a run trained with others on a seed axis, `--vectorize-seeds`, "
+        "reports its process's wall time, spent on all of them; ? for runs stored before it was recorded). "
+        "Relative updates: per task, the agent's mean over its baseline's, averaged over shared tasks. "
+        "Relative wall time compares like with like: per task, only runs of one CPU model and one number of "
+        "seeds per process that both the agent and its baseline have; a task with none is left out (named "
+        "in the cell), and an agent with no such task reads 'not comparable' with why.",
         [
             "agent",
             "updates / 1k steps",
@@ -618,11 +698,11 @@ def compute_cost(board: Board) -> Table:
     )
     mats = {(a, k): board.matrix(a, f) for a in board.agents for k, f in _COSTS.items()}
 
-    def relative(a: str, base: str | None, k: str) -> float:
+    def relative_updates(a: str, base: str | None) -> float:
         if base is None:
             return math.nan
         pairs = [
-            (stats.mean_sem(mats[a, k][:, j]).mean, stats.mean_sem(mats[base, k][:, j]).mean)
+            (stats.mean_sem(mats[a, "updates"][:, j]).mean, stats.mean_sem(mats[base, "updates"][:, j]).mean)
             for j in range(len(board.tasks))
         ]
         # a baseline with no updates (learning never started) has no ratio: left out, not a crash
@@ -632,7 +712,8 @@ def compute_cost(board: Board) -> Table:
     for a in board.agents:
         base = board.baselines[a]
         vals = {k: stats.mean_sem(mats[a, k].ravel()).mean for k in _COSTS}
-        rel = {k: relative(a, base, k) for k in _COSTS}
+        updates_rel = relative_updates(a, base)
+        wall_rel = relative_wall(board, a, base)
         batched = _seeds_per_process([r for r in board.runs if r.agent == a])
         t.rows.append(
             [
@@ -641,8 +722,8 @@ def compute_cost(board: Board) -> Table:
                 Cell(num(vals["wall_s"], 2)),
                 Cell(batched),
                 Cell(base or DASH),
-                Cell(num(rel["updates"], 2) + ("\u00d7" if math.isfinite(rel["updates"]) else "")),
-                Cell(num(rel["wall_s"], 2) + ("\u00d7" if math.isfinite(rel["wall_s"]) else "")),
+                Cell(num(updates_rel, 2) + ("\u00d7" if math.isfinite(updates_rel) else "")),
+                Cell(wall_rel.text()),
             ]
         )
         t.records.append(
@@ -652,8 +733,11 @@ def compute_cost(board: Board) -> Table:
                 "wall_s_per_1k": _r(vals["wall_s"]),
                 "seeds_per_process": batched,
                 "baseline": base,
-                "updates_rel": _r(rel["updates"]),
-                "wall_s_rel": _r(rel["wall_s"]),
+                "updates_rel": _r(updates_rel),
+                "wall_s_rel": _r(wall_rel.ratio),
+                "wall_s_rel_tasks": wall_rel.tasks,
+                "wall_s_rel_of_tasks": wall_rel.of,
+                "wall_s_rel_not_comparable": wall_rel.why or None,
             }
         )
     return t
