@@ -19,7 +19,14 @@ from viac_bench.cli import main as cli_module
 from viac_bench.cli.run import make_plan, resolve_args
 from viac_bench.core import agentspec, registry
 from viac_bench.errors import UsageError
-from viac_bench.results.store import FORMER_IDENTITIES, RunIdentity, RunRow, Store, contents_without_timings
+from viac_bench.results.store import (
+    FORMER_IDENTITIES,
+    SCHEMA_VERSION,
+    RunIdentity,
+    RunRow,
+    Store,
+    contents_without_timings,
+)
 from viac_bench.run.plan import grid, run_key
 
 TINY = """\
@@ -288,6 +295,22 @@ def test_every_run_of_a_boards_store_has_todays_identity(board: str, tmp_path) -
             if todays_identity(r) != _identity(r)
         ]
     assert stale == []
+
+
+@pytest.mark.parametrize("board", BOARDS)
+def test_every_published_store_is_at_todays_schema_with_an_attempt_for_every_started_run(
+    board: str, tmp_path: Path
+) -> None:
+    """Migrated in place (a reader would only see a migrated copy): each run that ever started has its known
+    attempts' provenance, and the commits they name are this repository's."""
+    path = REPO / "leaderboard" / board / "results.db"
+    with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as db:
+        assert db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    with Store(_store_copy(board, tmp_path), read_only=True) as store:
+        attempts = store.attempts()
+        started = [r for r in store.runs() if r.attempts > 0]
+    assert started and all(r.key in attempts for r in started)
+    assert all(a.provenance.get("git_commit") for found in attempts.values() for a in found)
 
 
 @pytest.mark.parametrize("board", BOARDS)
