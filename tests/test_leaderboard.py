@@ -306,12 +306,14 @@ def test_the_compute_table_compares_wall_time_only_like_with_like(tmp_path: Path
             for task in (P, MC):
                 run(store, task, "sac", seed, 2.0, ("CPU A", 1))
                 run(store, task, "sac+expectile", seed, 3.0, ("CPU A", 5))
+            run(store, P, "sac+bon:n=4", seed, 3.0, ("CPU A", None))  # stored before it was recorded
     cost = table(build_tables(load(tmp_path / "s.db")), "compute")
     column = cost.columns.index("wall (rel.)")
     cells = {r[0].text: r[column].text for r in cost.rows}
     assert cells["td3+expectile"] == "3.00\u00d7 (1 of 2 tasks; others: hosts differ)"
     assert cells["td3+bon:n=4"] == "not comparable: hosts differ"
     assert cells["sac+expectile"] == "not comparable: seeds per process differ"
+    assert cells["sac+bon:n=4"] == "not comparable: seeds per process not recorded"
     assert cells["td3"] == cells["sac"] == "\u2014"  # baselines themselves
     exp = record(cost, agent="td3+expectile")
     assert exp["wall_s_rel"] == pytest.approx(3.0) and (

@@ -610,14 +610,24 @@ def _setting(run: Run) -> Setting | None:
     return frozenset(str(c) for c in cpus), frozenset(int(n) for n in batched)  # type: ignore[arg-type]
 
 
-def _why_not_comparable(ours: set[Setting | None], theirs: set[Setting | None]) -> str:
-    if None in ours or None in theirs:
-        return "host or seeds per process not recorded"
-    hosts = {h for s in ours if s for h in s[0]} != {h for s in theirs if s for h in s[0]}
-    batched = {n for s in ours if s for n in s[1]} != {n for s in theirs if s for n in s[1]}
+def _why_not_comparable(ours: list[Run], theirs: list[Run]) -> str:
+    """Why two agents' runs on a task share no setting (`_setting`), in a few words."""
+    provs = [p for r in ours + theirs for p in r.provenances()]
+    missing = [
+        what
+        for what, k in (("host", "cpu"), ("seeds per process", "seeds_batched"))
+        if any(p.get(k) is None for p in provs)
+    ]
+    if missing:
+        return " and ".join(missing) + " not recorded"
+    a, b = ({s for r in runs if (s := _setting(r))} for runs in (ours, theirs))
+    hosts = {h for s in a for h in s[0]} != {h for s in b for h in s[0]}
+    batched = {n for s in a for n in s[1]} != {n for s in b for n in s[1]}
     if hosts and batched:
         return "hosts and seeds per process differ"
-    return "hosts differ" if hosts else "seeds per process differ"
+    if hosts or batched:
+        return "hosts differ" if hosts else "seeds per process differ"
+    return "no run of one host and seeds per process in common"
 
 
 @dataclass(frozen=True)
@@ -669,7 +679,7 @@ def relative_wall(board: Board, agent: str, base: str | None) -> RelativeWall:
         if per_setting:
             ratios.append(float(np.mean(per_setting)))
         else:
-            whys.add(_why_not_comparable({_setting(r) for r in ours}, {_setting(r) for r in theirs}))
+            whys.add(_why_not_comparable(ours, theirs))
     ratio = float(np.mean(ratios)) if ratios else math.nan
     return RelativeWall(ratio, len(ratios), shared_tasks, "; ".join(sorted(whys)))
 
