@@ -5,6 +5,7 @@ run keys; stored runs moved to today's identity (`Store.rekey`) keep every numbe
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import shutil
 import sqlite3
@@ -311,6 +312,25 @@ def test_every_published_store_is_at_todays_schema_with_an_attempt_for_every_sta
         started = [r for r in store.runs() if r.attempts > 0]
     assert started and all(r.key in attempts for r in started)
     assert all(a.provenance.get("git_commit") for found in attempts.values() for a in found)
+
+
+@pytest.mark.parametrize("board", BOARDS)
+def test_a_published_boards_exports_are_todays_rendering_of_its_store(
+    board: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """What a reader recomputes from the board's store, with the README's commands, is what is published:
+    its Markdown (less the plot links, drawn by `--plots`) and its JSON."""
+    folder = REPO / "leaderboard" / board
+    shutil.copyfile(folder / "results.db", tmp_path / "results.db")
+    monkeypatch.chdir(tmp_path)  # the exports name the store as the commands gave it: results.db
+    for fmt in ("markdown", "json"):
+        assert cli_module.main(["leaderboard", "--store", "results.db", "--format", fmt]) == 0
+        out = capsys.readouterr().out
+        published = (folder / f"leaderboard.{'md' if fmt == 'markdown' else fmt}").read_text()
+        if fmt == "json":
+            assert json.loads(out) == json.loads(published)
+        else:
+            assert out.strip() == published.partition("\n\n## Plots\n")[0].strip()
 
 
 @pytest.mark.parametrize("board", BOARDS)
