@@ -16,8 +16,16 @@ from run_helpers import refused_in_one_batch
 from viac_bench.api import Budget
 from viac_bench.core import agentspec, registry
 from viac_bench.run.events import EvalRecord, Evaluated, Finished, Started, Trained, TrainRecord
-from viac_bench.run.plan import grid
-from viac_bench.run.progress import LONG_PLAN_LEVERS, PlainReporter, eta_text, fmt_duration, long_plan_levers
+from viac_bench.run.plan import RunGroup, grid
+from viac_bench.run.progress import (
+    LONG_PLAN_LEVERS,
+    PlainReporter,
+    Rates,
+    eta_text,
+    fmt_duration,
+    long_plan_levers,
+    ranked_levers,
+)
 
 # --- learning_starts >= steps ----------------------------------------------------------------------------
 
@@ -122,6 +130,43 @@ def test_the_levers_leave_out_what_the_plan_already_does() -> None:
     assert eta_text(2 * 86400, quick).endswith(f"more than a day: {quick}")
 
 
+def test_a_long_plans_levers_are_ranked_by_the_eta_each_gives() -> None:
+    """From the probe's rates, each alternative plan is timed: the best of each family, shortest first, with
+    its ETA; an alternative with a seed group size the probe did not measure is not timed."""
+    pendulum, mc = (
+        registry.get_task("classic/Pendulum-v1"),
+        registry.get_task("classic/MountainCarContinuous-v1"),
+    )
+    budget = Budget(steps=100_000, eval_every=50_000, eval_episodes=1, seeds=1, learning_starts=0)
+
+    def jobs(agents: tuple[str, ...], tasks=(pendulum, mc), seeds=(0, 1)) -> list:
+        return grid(
+            "classic", list(tasks), [agentspec.parse(a) for a in agents], list(seeds), lambda t: budget
+        )
+
+    # an update of td3+bon costs 20 of td3's; an env step and an action cost nothing beside them
+    rates = Rates({pendulum.id: 0.0, mc.id: 0.0}, {("td3", 1): (1.0, 0.0), ("td3+bon", 1): (20.0, 0.0)})
+    both = jobs(("td3", "td3+bon"))
+    assert rates.eta(both, workers=1) == pytest.approx(4 * 100_000 * 1.0 + 4 * 100_000 * 20.0)
+    families = [
+        [
+            ("without td3 (--agents td3+bon)", jobs(("td3+bon",))),
+            ("without td3+bon (--agents td3)", jobs(("td3",))),
+        ],
+        [("without MountainCarContinuous (--tasks Pendulum)", jobs(("td3", "td3+bon"), tasks=(pendulum,)))],
+        [("--vectorize-seeds 2", [])],  # no jobs: not a plan
+    ]
+    text = ranked_levers(rates, 1, families, "also this")
+    td3_only, half = 4 * 100_000 * 1.0, 2 * 100_000 * 21.0
+    assert text == (
+        f"without td3+bon (--agents td3) gives {fmt_duration(td3_only)}; "
+        f"without MountainCarContinuous (--tasks Pendulum) gives {fmt_duration(half)}; also also this"
+    )
+    group = RunGroup(tuple(jobs(("td3",), tasks=(pendulum,))))
+    assert not rates.covers([group])  # (td3, 2 seeds) was not measured
+    assert ranked_levers(rates, 1, [[("batched", [group])]], "x") is None
+
+
 @pytest.mark.slow
 def test_the_plan_line_of_a_months_long_plan(tmp_path: Path) -> None:
     """The paper's DMC budget for one task (3M steps x 5 agents x 20 seeds): the real plan line, probe and
@@ -143,10 +188,13 @@ def test_the_plan_line_of_a_months_long_plan(tmp_path: Path) -> None:
     assert line.startswith("plan: 100 runs"), line
     eta = line.split("; ETA ", 1)[1]
     assert " d" in eta.split("(timing probe)")[0], eta  # days, not thousands of hours
-    # the seeds are batched by default (`--vectorize-seeds auto`), so batching is not offered as a lever
+    # the seeds are batched by default (`--vectorize-seeds auto`), so batching is not offered as a lever;
+    # the levers that shorten it come with the ETA each gives, the one no probe times last
     assert " seeds on " in line, line
-    levers = long_plan_levers(["quick", "smoke"], batched=True, executor="local")
-    assert eta.rstrip().endswith(f"more than a day: {levers}"), eta
+    levers = eta.split("more than a day: ", 1)[1]
+    assert "--preset quick gives ~" in levers and "--preset smoke gives ~" in levers, levers
+    assert "without td3+bon" in levers and "--vectorize-seeds" not in levers, levers
+    assert levers.rstrip().endswith("; also more machines with --executor ray"), levers
 
 
 # --- progress lines --------------------------------------------------------------------------------------

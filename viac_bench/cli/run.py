@@ -27,10 +27,11 @@ from viac_bench.results.store import DEFAULT_STORE, Store
 from viac_bench.run import allocator, checkpoint_folder, devices, experiment, tracking
 from viac_bench.run.driver import drive
 from viac_bench.run.executors import EXECUTORS
-from viac_bench.run.plan import RunOptions, grid, group_seeds, members, seed_bucket
+from viac_bench.run.plan import Job, RunOptions, grid, group_seeds, members, seed_bucket
 from viac_bench.run.progress import (
     LONG_PLAN_S,
     SHORT_PRESETS,
+    Alternative,
     long_plan_levers,
     make_reporter,
     probe_estimate,
@@ -280,11 +281,72 @@ def check_learning_starts(plan: Plan) -> None:
 def _levers(plan: Plan, batched: bool, executor: str) -> str:
     """What would shorten this plan (`long_plan_levers`): the suite's presets shorter than the one it runs
     (none where --steps sets the budget), batching and Ray where not already in use."""
-    shorter: list[str] = []
-    if not any(plan.sets("steps", task) for task in plan.tasks):
-        after = SHORT_PRESETS.index(plan.preset) + 1 if plan.preset in SHORT_PRESETS else 0
-        shorter = [p for p in SHORT_PRESETS[after:] if p in plan.suite.presets]
+    shorter = [] if any(plan.sets("steps", task) for task in plan.tasks) else _shorter_presets(plan)
     return long_plan_levers(shorter, batched, executor)
+
+
+def _alternatives(
+    plan: Plan, done: set[str], vectorize: int, checkpoint_dir: Path, batched: bool, executor: str
+) -> tuple[list[list[Alternative]], str]:
+    """The plans one lever away from `plan`, by family, for a long plan's advice (`ranked_levers`): each
+    shorter preset (unless --steps sets the budget), each agent left out, each task left out, and (seeds
+    not batched) fewer seeds; and the levers no probe can time (batching, more machines). An alternative
+    that would not plan (a preset whose learning start is past its steps) is left out."""
+
+    def jobs(other: Plan) -> list[Job]:
+        check_learning_starts(other)
+        specs = grid(
+            other.suite.name, other.tasks, other.agents, other.seeds, other.budget_for, other.her_for
+        )
+        return group_seeds([s for s in specs if s.key not in done], vectorize, checkpoint_dir)
+
+    def family(options: list[tuple[str, Plan]]) -> list[Alternative]:
+        out: list[Alternative] = []
+        for text, other in options:
+            try:
+                out.append((text, jobs(other)))
+            except UsageError:
+                continue
+        return out
+
+    presets = [] if any(plan.sets("steps", t) for t in plan.tasks) else _shorter_presets(plan)
+    names = [a.canonical for a in plan.agents]
+    families = [  # each shorter preset on its own: a smoke budget is not what a quick one is for
+        *(family([(f"--preset {p}", dataclasses.replace(plan, preset=p))]) for p in presets),
+        family(
+            [
+                (
+                    f"without {name} (--agents {' '.join(n for n in names if n != name)})",
+                    dataclasses.replace(plan, agents=[a for a in plan.agents if a.canonical != name]),
+                )
+                for name in names
+                if len(names) > 1
+            ]
+        ),
+        family(
+            [
+                (
+                    f"without {t.name} (--tasks {' '.join(o.name for o in plan.tasks if o is not t)})",
+                    dataclasses.replace(plan, tasks=[o for o in plan.tasks if o is not t]),
+                )
+                for t in plan.tasks
+                if len(plan.tasks) > 1
+            ]
+        ),
+        family(
+            [
+                (f"--seeds {n}", dataclasses.replace(plan, seeds=plan.seeds[:n]))
+                for n in (1, 3, 5)
+                if n < len(plan.seeds)
+            ]
+        ),
+    ]
+    return families, long_plan_levers([], batched, executor, budget=False)
+
+
+def _shorter_presets(plan: Plan) -> list[str]:
+    after = SHORT_PRESETS.index(plan.preset) + 1 if plan.preset in SHORT_PRESETS else 0
+    return [p for p in SHORT_PRESETS[after:] if p in plan.suite.presets]
 
 
 def _executor_class(args: argparse.Namespace) -> Any:
@@ -446,7 +508,14 @@ def _run(args: argparse.Namespace) -> int:
         total_steps = sum(s.budget.steps for s in specs)
         eta, eta_s = None, None
         if jobs and not args.no_probe:
-            eta, eta_s = probe_estimate(jobs, workers, threads, _levers(plan, vectorize > 1, args.executor))
+            levers = _levers(plan, vectorize > 1, args.executor)
+            eta, eta_s = probe_estimate(
+                jobs,
+                workers,
+                threads,
+                levers,
+                lambda: _alternatives(plan, done, vectorize, checkpoint_dir, vectorize > 1, args.executor),
+            )
         print(
             f"plan: {len(specs) + len(damaged)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
             f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "

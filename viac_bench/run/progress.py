@@ -16,7 +16,8 @@ from __future__ import annotations
 import functools
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, TextIO
 
 from viac_bench.core import agentspec
@@ -224,13 +225,17 @@ LONG_PLAN_S = 86_400.0
 SHORT_PRESETS = ("quick", "smoke")
 
 
-def long_plan_levers(shorter_presets: Sequence[str], batched: bool, executor: str) -> str:
+def long_plan_levers(
+    shorter_presets: Sequence[str], batched: bool, executor: str, *, budget: bool = True
+) -> str:
     """What would shorten a long plan, leaving out what it already does: a shorter preset where the suite
-    has one (else fewer steps by --steps), seeds batched unless they are, more machines unless on Ray."""
-    if shorter_presets:
+    has one (else fewer steps by --steps), seeds batched unless they are, more machines unless on Ray.
+    `budget=False` leaves the first out (`ranked_levers` names the budget's levers with their ETAs)."""
+    levers = []
+    if budget and shorter_presets:
         first, *rest = shorter_presets
         levers = [f"fewer steps with --preset {first}" + (f" (or {', '.join(rest)})" if rest else "")]
-    else:
+    elif budget:
         levers = ["fewer steps with --steps N"]
     if not batched:
         levers.append("seeds batched in one process with --vectorize-seeds S")
@@ -238,6 +243,34 @@ def long_plan_levers(shorter_presets: Sequence[str], batched: bool, executor: st
         "more nodes in the Ray cluster" if executor == "ray" else "more machines with --executor ray"
     )
     return ", ".join(levers)
+
+
+#: Another plan that shortens this one (one lever pulled: a shorter preset, an agent or a task left out, fewer
+#: seeds) as the flags that give it, and its jobs (`viac_bench.run.plan.group_seeds`).
+Alternative = tuple[str, Sequence[RunSpec | RunGroup]]
+
+
+def ranked_levers(
+    rates: Rates,
+    workers: int,
+    families: Sequence[Sequence[Alternative]],
+    others: str,
+    most: int = 4,
+) -> str | None:
+    """The levers that shorten this plan the most, each with the ETA it would give: per family of
+    alternatives (presets, agents left out, tasks left out, seed counts), the one the probe's rates give the
+    shortest ETA, then the `most` shortest of those, shortest first; then `others` (levers whose effect the
+    probe cannot time: batching, more machines). None where the probe timed no alternative (an alternative
+    with another seed group size than it measured is not timed)."""
+    best: list[tuple[float, str]] = []
+    for family in families:
+        timed = [(rates.eta(jobs, workers), text) for text, jobs in family if jobs and rates.covers(jobs)]
+        if timed:
+            best.append(min(timed))
+    if not best:
+        return None
+    shown = [f"{text} gives {fmt_duration(seconds)}" for seconds, text in sorted(best)[:most]]
+    return "; ".join(shown) + (f"; also {others}" if others else "")
 
 
 #: The levers of a plan that uses none of them (the suite's full preset, one seed a process, local).
@@ -262,7 +295,9 @@ def eta_text(seconds: float, levers: str = LONG_PLAN_LEVERS) -> str:
     """The plan line's ETA; a plan longer than a day says so and names the levers (`long_plan_levers`)."""
     text = fmt_duration(seconds) + " (timing probe)"
     if seconds >= LONG_PLAN_S:
-        text += f"; more than a day: {levers}"
+        text += (
+            f"; more than a day; {levers}" if levers.startswith("what ") else f"; more than a day: {levers}"
+        )
     return text
 
 
@@ -275,13 +310,23 @@ def probe_eta(
 
 
 def probe_estimate(
-    jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int, levers: str = LONG_PLAN_LEVERS
+    jobs: Sequence[RunSpec | RunGroup],
+    workers: int,
+    threads: int,
+    levers: str = LONG_PLAN_LEVERS,
+    alternatives: Callable[[], tuple[Sequence[Sequence[Alternative]], str]] | None = None,
 ) -> tuple[str, float | None]:
-    """`probe_eta`'s text and the seconds behind it (None where the probe failed)."""
+    """`probe_eta`'s text and the seconds behind it (None where the probe failed). A plan longer than a day
+    names `levers`; given `alternatives` (families of other plans and the levers no probe can time, asked
+    for only then), it names instead what shortens this plan the most, with their ETAs (`ranked_levers`)."""
     try:
-        seconds = probe_seconds(jobs, workers, threads)
+        rates = probe_rates(jobs, threads)
     except ProbeFailed as exc:
         return f"unknown: {exc}", None
+    seconds = rates.eta(jobs, workers)
+    if seconds >= LONG_PLAN_S and alternatives is not None:
+        families, others = alternatives()
+        levers = ranked_levers(rates, workers, families, others) or levers
     return eta_text(seconds, levers), seconds
 
 
@@ -289,39 +334,65 @@ class ProbeFailed(RuntimeError):
     """The timing probe raised or its process died; the message is one line."""
 
 
+@dataclass(frozen=True)
+class Rates:
+    """What the timing probe measured: seconds per env step of each task, and seconds per update and per
+    action of each (agent spec, seed group size). Any plan over those tasks, agents and group sizes is timed
+    from them (`eta`), so the levers of a long plan get their ETAs without another probe."""
+
+    env_s: Mapping[str, float]
+    agent_s: Mapping[tuple[str, int], tuple[float, float]]
+
+    def covers(self, jobs: Sequence[RunSpec | RunGroup]) -> bool:
+        return all(
+            g[0].task.id in self.env_s and (g[0].agent, len(g)) in self.agent_s for g in map(_group, jobs)
+        )
+
+    def job_seconds(self, job: RunSpec | RunGroup) -> float:
+        g = _group(job)
+        s, size = g[0], len(g)
+        upd, act = self.agent_s[s.agent, size]
+        step = size * self.env_s[s.task.id] + act  # a group steps its S envs in turn, then acts once for all
+        cfg = agentspec.parse(s.agent).config
+        starts = cfg.learning_starts if s.budget.learning_starts is None else s.budget.learning_starts
+        updates = max(0, s.budget.steps - starts) * cfg.replay_ratio
+        evals = s.budget.steps // s.budget.eval_every + 1
+        return s.budget.steps * step + updates * upd + evals * s.budget.eval_episodes * s.task.horizon * step
+
+    def eta(self, jobs: Sequence[RunSpec | RunGroup], workers: int) -> float:
+        """The jobs' estimated durations placed on `workers` longest first (each on the least loaded
+        worker): the busiest worker's total."""
+        return makespan([self.job_seconds(j) for j in jobs], workers)
+
+
+def _group(job: RunSpec | RunGroup) -> tuple[RunSpec, ...]:
+    return tuple(job.specs) if isinstance(job, RunGroup) else (job,)
+
+
 def probe_seconds(jobs: Sequence[RunSpec | RunGroup], workers: int, threads: int) -> float:
-    """A rough ETA in seconds from a short timing probe of the jobs as they will run
-    (`viac_bench.run.plan.group_seeds`: single runs, or groups of S seeds trained in one process). Per task,
-    200 env steps; per agent spec and group size S, 50 actions and 10 updates (after 3 of warm-up) of an
-    agent holding S seeds, on the first task's shapes; as few as 2 updates each where they take over a
-    second. The jobs' estimated durations are then placed on `workers` longest first (each on the least
-    loaded worker), and the ETA is the busiest worker's total. Costs a second or two per
-    distinct task and (agent, S).
+    """A rough ETA in seconds from a short timing probe of the jobs as they will run (`probe_rates`)."""
+    return probe_rates(jobs, threads).eta(jobs, workers)
+
+
+def probe_rates(jobs: Sequence[RunSpec | RunGroup], threads: int) -> Rates:
+    """A short timing probe of the jobs as they will run (`viac_bench.run.plan.group_seeds`: single runs,
+    or groups of S seeds trained in one process). Per task, 200 env steps; per agent spec and group size S,
+    50 actions and 10 updates (after 3 of warm-up) of an agent holding S seeds, on the first task's shapes;
+    as few as 2 updates each where they take over a second. Costs a second or two per distinct task and
+    (agent, S).
 
     The probe runs plugin code (envs, agents), so it runs in a worker process of its own, as a run does: a
     fault there is `ProbeFailed`, never the driver's, and the driver never imports torch."""
     from viac_bench.run.executors.local import run_isolated
 
-    groups = [job.specs if isinstance(job, RunGroup) else (job,) for job in jobs]
+    groups = [_group(job) for job in jobs]
     tasks = list({g[0].task.id: g[0] for g in groups}.values())
     agents = list({(g[0].agent, len(g)): g[0] for g in groups}.items())
     try:
         env_s, agent_s = run_isolated(_measure, tasks, agents, threads)
     except Exception as exc:
         raise ProbeFailed(f"the timing probe failed: {one_line(str(exc))}") from None
-    durations = []
-    for g in groups:
-        s, size = g[0], len(g)
-        upd, act = agent_s[s.agent, size]
-        step = size * env_s[s.task.id] + act  # a group steps its S envs in turn, then acts once for all
-        cfg = agentspec.parse(s.agent).config
-        starts = cfg.learning_starts if s.budget.learning_starts is None else s.budget.learning_starts
-        updates = max(0, s.budget.steps - starts) * cfg.replay_ratio
-        evals = s.budget.steps // s.budget.eval_every + 1
-        durations.append(
-            s.budget.steps * step + updates * upd + evals * s.budget.eval_episodes * s.task.horizon * step
-        )
-    return makespan(durations, workers)
+    return Rates(env_s, agent_s)
 
 
 def _measure(
