@@ -1008,3 +1008,179 @@ def test_every_export_states_each_tasks_normalizer(tmp_path: Path) -> None:
     low = f"low: {meta['normalizers'][board.tasks[0]]['low']}"
     for fmt in ("markdown", "csv", "html"):
         assert low in render(fmt, tables, meta, [], None), fmt
+
+
+# --- several suites in one store ------------------------------------------------------------------------
+
+
+def interrupted_sparse(path: Path) -> None:
+    """What an interrupted `run --suite sparse` leaves: runs planned, one interrupted after an evaluation,
+    none completed."""
+    with Store(path) as store:
+        key = declare(store, "sparse", "robotics/FetchReach-v1", "td3", 0, status="interrupted")
+        store.add_evaluation(key, step=1000, updates=1000, wall_s=1.0, returns=[0.0], lengths=[50])
+        for seed in (1, 2):
+            store.upsert_run(
+                key=f"sparse|pending|{seed}",
+                suite="sparse",
+                task_id="robotics/FetchReach-v1",
+                task_version=1,
+                agent="td3",
+                config={},
+                seed=seed,
+                budget=BUDGET,
+            )
+
+
+def _export(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], folder: Path, *args: str
+) -> tuple[int, str, str]:
+    from viac_bench.cli.main import main
+
+    monkeypatch.chdir(folder)  # the store by one relative name, so its exports name it alike
+    code = main(["leaderboard", "--store", "results.db", *args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+SPARSE_LEFT_OUT = "no completed runs with evaluations (1 interrupted, 2 pending)"
+
+
+@pytest.mark.parametrize("fmt", ["markdown", "csv", "json", "html"])
+def test_a_suite_with_no_completed_run_is_left_out_and_named(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], fmt: str
+) -> None:
+    """After an interrupted sparse campaign beside a completed classic one, the board is the classic board
+    as a store of classic alone gives it, plus the suite left out and why (stderr and the provenance)."""
+    alone, both = tmp_path / "alone", tmp_path / "both"
+    for folder in (alone, both):
+        folder.mkdir()
+        fill_classic(folder / "results.db")
+    interrupted_sparse(both / "results.db")
+    code, expected, err = _export(monkeypatch, capsys, alone, "--format", fmt)
+    assert code == 0 and err == ""
+    code, text, err = _export(monkeypatch, capsys, both, "--format", fmt)
+    assert code == 0 and err == f"viac-bench leaderboard: suite sparse left out: {SPARSE_LEFT_OUT}\n"
+    if fmt == "json":
+        want, got = json.loads(expected), json.loads(text)
+        assert got["meta"] == {**want["meta"], "skipped_suites": {"sparse": SPARSE_LEFT_OUT}}
+        assert got["tables"] == want["tables"]
+    elif fmt == "csv":
+        want_rows, got_rows = (
+            list(csv.DictReader(io.StringIO(expected))),
+            list(csv.DictReader(io.StringIO(text))),
+        )
+        skip = {"table": "meta", "field": "skipped_suites", "value": f"sparse: {SPARSE_LEFT_OUT}"}
+        (extra,) = [r for r in got_rows if r["field"] == "skipped_suites"]
+        assert {k: v for k, v in extra.items() if v} == skip
+        assert [r for r in got_rows if r is not extra] == want_rows
+    else:
+        bullet = (
+            f"- **skipped\\_suites**: sparse: {SPARSE_LEFT_OUT}"
+            if fmt == "markdown"
+            else f"<li><b>skipped_suites</b>: sparse: {SPARSE_LEFT_OUT}</li>"
+        )
+        lines = text.splitlines()
+        assert bullet in lines
+        lines.remove(bullet)
+        assert lines == expected.splitlines()
+
+
+def _ids(page: str) -> tuple[list[str], list[str]]:
+    """Every element id of an HTML page, and every in-page link's target."""
+    from html.parser import HTMLParser
+
+    ids: list[str] = []
+    links: list[str] = []
+
+    class Parser(HTMLParser):
+        def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+            for name, value in attrs:
+                if name == "id" and value:
+                    ids.append(value)
+                if name == "href" and value and value.startswith("#"):
+                    links.append(value[1:])
+
+    Parser().feed(page)
+    return ids, links
+
+
+def test_several_suites_with_completed_runs_get_a_section_each_in_every_format(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Each suite's section is that suite's own board (`--suite X`); CSV rows and JSON sections say their
+    suite; the HTML page's ids stay unique and its contents link to them."""
+    fill_classic(tmp_path / "results.db")
+    store_planned(tmp_path / "results.db", "dmc", "cheetah-run", {"td3": [300.0, 400.0]})
+    interrupted_sparse(tmp_path / "results.db")
+    left_out = f"viac-bench leaderboard: suite sparse left out: {SPARSE_LEFT_OUT}\n"
+    one = {
+        (suite, fmt): _export(monkeypatch, capsys, tmp_path, "--format", fmt, "--suite", suite)[1]
+        for suite in ("classic", "dmc")
+        for fmt in ("markdown", "csv", "json")
+    }
+
+    code, text, err = _export(monkeypatch, capsys, tmp_path, "--format", "json")
+    doc = json.loads(text)
+    assert code == 0 and err == left_out
+    assert [s["suite"] for s in doc["suites"]] == ["classic", "dmc"]
+    assert doc["skipped_suites"] == {"sparse": SPARSE_LEFT_OUT}
+    for section in doc["suites"]:
+        assert {k: v for k, v in section.items() if k != "suite"} == json.loads(one[section["suite"], "json"])
+
+    code, text, _ = _export(monkeypatch, capsys, tmp_path, "--format", "csv")
+    rows = list(csv.DictReader(io.StringIO(text)))
+    assert code == 0 and list(rows[0])[:2] == ["suite", "table"]
+    assert {r["suite"] for r in rows} == {"classic", "dmc", "sparse"}
+    (skipped,) = [r for r in rows if r["suite"] == "sparse"]
+    assert (skipped["table"], skipped["field"], skipped["value"]) == ("meta", "skipped", SPARSE_LEFT_OUT)
+    for suite in ("classic", "dmc"):
+        alone = list(csv.DictReader(io.StringIO(one[suite, "csv"])))
+        mine = [r for r in rows if r["suite"] == suite]
+        assert [{k: r[k] for k in alone[0]} for r in mine] == alone  # the other suites' columns empty
+        assert not [v for r in mine for k, v in r.items() if v and k not in alone[0] and k != "suite"]
+
+    code, text, _ = _export(monkeypatch, capsys, tmp_path)
+    lines = text.splitlines()
+    assert code == 0 and lines[0] == "# Leaderboard: suites classic, dmc"
+    assert f"- **skipped\\_suites**: sparse: {SPARSE_LEFT_OUT}" in lines
+    for suite in ("classic", "dmc"):
+        start = lines.index(f"## Suite {suite}")
+        alone = one[suite, "markdown"].splitlines()
+        section = lines[start + 1 : start + len(alone)]
+        # the suite's own board, each heading one level down
+        assert section == [("#" + line if line.startswith("#") else line) for line in alone[1:]]
+
+    code, page, _ = _export(monkeypatch, capsys, tmp_path, "--format", "html")
+    ids, links = _ids(page)
+    assert code == 0 and len(ids) == len(set(ids)) and set(links) <= set(ids)
+    assert {"suite-classic", "suite-dmc", "classic-final", "dmc-final", "dmc-provenance"} <= set(ids)
+    assert f"skipped suite sparse: {SPARSE_LEFT_OUT}" in page
+
+
+def test_naming_a_suite_with_no_completed_run_is_one_line_naming_those_that_have(tmp_path: Path) -> None:
+    store = tmp_path / "results.db"
+    fill_classic(store)
+    interrupted_sparse(store)
+    proc = cli("leaderboard", "--store", str(store), "--suite", "sparse")
+    assert proc.returncode == 2 and proc.stdout == "" and proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.strip().endswith(
+        "has no completed runs with evaluations for suite 'sparse' (1 interrupted, 2 pending); suites that "
+        "have: classic"
+    )
+    only_sparse = tmp_path / "sparse.db"
+    interrupted_sparse(only_sparse)
+    proc = cli("leaderboard", "--store", str(only_sparse))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "has no completed runs with evaluations for suite 'sparse'" in proc.stderr
+    with Store(only_sparse) as s:
+        declare(s, "classic", P, "td3", 0, status="failed")
+    proc = cli("leaderboard", "--store", str(only_sparse), "--all-runs")
+    assert proc.returncode == 0, proc.stderr  # the interrupted run's evaluation counts with --all-runs
+    assert "suite classic left out: no runs with evaluations (1 failed)" in proc.stderr
+    proc = cli("leaderboard", "--store", str(only_sparse))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert proc.stderr.strip().endswith(
+        "has no completed runs with evaluations in any of its suites (classic: 1 failed; sparse: 1 "
+        "interrupted, 2 pending)"
+    )

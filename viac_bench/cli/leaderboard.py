@@ -1,4 +1,9 @@
-"""`viac-bench leaderboard`: the store's results as the paper's tables, in one of four formats, with plots."""
+"""`viac-bench leaderboard`: the store's results as the paper's tables, in one of four formats, with plots.
+
+Without `--suite`, every suite of the store with runs that count is ranked, one section each (a store of one
+such suite gives the one-suite export), and each suite left out (no completed run: an interrupted campaign)
+is named with why, on stderr and in the export.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +20,7 @@ if TYPE_CHECKING:
 
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
-    from viac_bench.report import build_tables, load, metadata, render
+    from viac_bench.report import Section, build_tables, load_suites, metadata, render, render_suites
     from viac_bench.report.confirmatory import with_analysis
     from viac_bench.report.plots import make_plots
 
@@ -24,7 +29,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     if out is not None:
         refuse_store_as_output(out, Path(store))
-    board = load(
+    found = load_suites(
         store,
         suite=args.suite or file_suite,
         normalize=args.normalize,
@@ -34,16 +39,31 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         alpha=args.alpha,
         correction=args.correction,
     )
-    tables, meta = build_tables(board), metadata(board)
-    if analysis is not None:
-        tables, meta = with_analysis(board, tables, meta, analysis, args.config)
     plots_dir = Path(args.plots) if args.plots else None
     if plots_dir is not None and plots_dir.exists() and not plots_dir.is_dir():
         raise UsageError(f"--plots {str(plots_dir)!r} is a file; give a folder")
     # HTML embeds the plots, so it draws them even without --plots; Markdown links only written files.
     want_plots = plots_dir is not None or args.format == "html"
-    plots = make_plots(board, plots_dir) if want_plots else []
-    text = render(args.format, tables, meta, plots, link_base=out.parent if out else Path.cwd())
+    several = len(found.boards) > 1
+    sections = []
+    for board in found.boards:
+        tables, meta = build_tables(board), metadata(board)
+        if analysis is not None:
+            tables, meta = with_analysis(board, tables, meta, analysis, args.config)
+        # several suites' plots go to a folder each: their file names are the same
+        folder = plots_dir / board.suite if plots_dir is not None and several else plots_dir
+        plots = make_plots(board, folder) if want_plots else []
+        sections.append(Section(board.suite, tables, meta, plots))
+    for suite, why in found.skipped.items():
+        print(f"viac-bench leaderboard: suite {suite} left out: {why}", file=sys.stderr)
+    link_base = out.parent if out else Path.cwd()
+    if several:
+        text = render_suites(args.format, sections, found.skipped, link_base=link_base)
+    else:
+        (one,) = sections
+        # a one-suite board is the export it always was; suites left out are named in its provenance
+        shown = {**one.meta, "skipped_suites": found.skipped} if found.skipped else one.meta
+        text = render(args.format, one.tables, shown, one.plots, link_base=link_base)
     if out is None:
         sys.stdout.write(text)
     else:
@@ -136,7 +156,8 @@ def configure(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--suite",
-        help="the suite to rank (default: the --config file's suite; required when the store holds several)",
+        help="the suite to rank (default: the --config file's suite, else every suite of the store with "
+        "completed runs, one section each; the others are named as left out)",
     )
     p.add_argument("--format", choices=("markdown", "csv", "json", "html"), default="markdown")
     p.add_argument("--out", help="write to this file instead of stdout")

@@ -6,14 +6,27 @@
 
 Modules: `data` (store -> `Board` and its score matrices), `tables` (the numbered tables), `confirmatory`
 (the analysis an experiment file declared before the runs, the table before them: `with_analysis`), `render`
-(Markdown, HTML, CSV, JSON), `plots` (PNG, matplotlib's Agg backend); the CLI: `viac_bench.cli.leaderboard`.
+(Markdown, HTML, CSV, JSON; one section per suite where a store ranks several: `render_suites`), `plots`
+(PNG, matplotlib's Agg backend); the CLI: `viac_bench.cli.leaderboard`.
 The statistics themselves are pure functions in `viac_bench.results.stats`.
 """
 
 from __future__ import annotations
 
-from viac_bench.report.data import Board, load, metadata
-from viac_bench.report.render import FORMATS, render
+from viac_bench.report.data import Board, Suites, load, load_suites, metadata
+from viac_bench.report.render import FORMATS, Section, render, render_suites
 from viac_bench.report.tables import Table, build_tables
 
-__all__ = ["FORMATS", "Board", "Table", "build_tables", "load", "metadata", "render"]
+__all__ = [
+    "FORMATS",
+    "Board",
+    "Section",
+    "Suites",
+    "Table",
+    "build_tables",
+    "load",
+    "load_suites",
+    "metadata",
+    "render",
+    "render_suites",
+]

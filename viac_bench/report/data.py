@@ -5,6 +5,9 @@ and answers one question in many forms: "this per-run number, as a ``(runs, task
 array every function of `viac_bench.results.stats` takes. Rows are seeds (the sorted union of the agent's
 seeds over
 the tasks), columns the board's tasks, NaN a missing run.
+
+`load` reads one suite into a `Board`; `load_suites` reads every suite of a store that has runs that count
+(one board each) and says why the others have none (an interrupted campaign, no run completed).
 """
 
 from __future__ import annotations
@@ -279,6 +282,30 @@ def check_alpha(alpha: float) -> float:
     return alpha
 
 
+def _left_out(run: Any, evaluated: bool, coverage: Any, all_runs: bool) -> str | None:
+    """Why a stored run does not count on the board (None: it counts). By default only completed runs count,
+    and only with every evaluation of their budget (a store written before that rule may lack some)."""
+    incomplete = run.status == "completed" and not all_runs and not coverage[run.key].complete
+    if (run.status != "completed" and not all_runs) or not evaluated or incomplete:
+        why = run.status if run.status != "completed" or all_runs else "completed, no evaluations"
+        return "completed, missing evaluations" if incomplete and evaluated else why
+    return None
+
+
+def _counts_text(counts: dict[str, int]) -> str:
+    return ", ".join(f"{n} {why}" for why, n in sorted(counts.items()))
+
+
+@dataclass
+class Suites:
+    """A store's suites as the leaderboard sees them: the boards of those with runs that count (in the
+    store's suite order: sorted by name), and why each other suite was left out."""
+
+    boards: list[Board]
+    skipped: dict[str, str]
+    """Suite -> why it has no board (`no completed runs (4 interrupted, 596 pending)`)."""
+
+
 def load(
     store_path: str | Path,
     *,
@@ -290,7 +317,40 @@ def load(
     alpha: float = stats.ALPHA,
     correction: str = stats.CORRECTION,
 ) -> Board:
-    """Read a store into a `Board`. Every problem a user can cause is a one-line `UsageError`."""
+    """Read one suite of a store into a `Board` (`suite` None: the store's one suite with runs that count;
+    several are a `UsageError`, `load_suites` reads them all). Every problem a user can cause is a one-line
+    `UsageError`."""
+    found = load_suites(
+        store_path,
+        suite=suite,
+        normalize=normalize,
+        baseline=baseline,
+        last_k=last_k,
+        all_runs=all_runs,
+        alpha=alpha,
+        correction=correction,
+    )
+    if len(found.boards) > 1:
+        names = ", ".join(b.suite for b in found.boards)
+        raise UsageError(f"the store holds several suites ({names}); choose one with --suite")
+    return found.boards[0]
+
+
+def load_suites(
+    store_path: str | Path,
+    *,
+    suite: str | None = None,
+    normalize: Normalize = "reference",
+    baseline: str | None = None,
+    last_k: int = 1,
+    all_runs: bool = False,
+    alpha: float = stats.ALPHA,
+    correction: str = stats.CORRECTION,
+) -> Suites:
+    """Read a store into one `Board` per suite with runs that count (only `suite` where given), reading the
+    store once. A suite whose runs all stay out (an interrupted campaign: no run completed) has no board and
+    is named in `Suites.skipped` with why; `suite` naming such a suite, or a store where no suite has runs
+    that count, is a one-line `UsageError` naming the suites that have."""
     if last_k < 1:
         raise UsageError(f"--last-k must be >= 1, got {last_k}")
     check_alpha(alpha)
@@ -305,32 +365,69 @@ def load(
     if not rows:
         raise UsageError(f"the store {str(path)!r} holds no runs; `viac-bench run` fills it")
     suites = sorted({r.suite for r in rows})
-    if suite is None:
-        if len(suites) > 1:
-            raise UsageError(f"the store holds several suites ({', '.join(suites)}); choose one with --suite")
-        suite = suites[0]
-    elif suite not in suites:
+    if suite is not None and suite not in suites:
         raise UsageError(f"the store has no runs of suite {suite!r}; it holds: {', '.join(suites)}")
-    rows = [r for r in rows if r.suite == suite]
     by_run: dict[str, list[dict[str, Any]]] = {}
     for e in evals:
         by_run.setdefault(e["run_key"], []).append(e)
-    excluded: dict[str, int] = {}
-    runs = []
+    counted: dict[str, list[Run]] = {s: [] for s in suites}
+    excluded: dict[str, dict[str, int]] = {s: {} for s in suites}
     for r in rows:
-        # completed counts only with every evaluation of its budget (a store written before that rule)
-        incomplete = r.status == "completed" and not all_runs and not coverage[r.key].complete
-        if (r.status != "completed" and not all_runs) or r.key not in by_run or incomplete:
-            why = r.status if r.status != "completed" or all_runs else "completed, no evaluations"
-            why = "completed, missing evaluations" if incomplete and r.key in by_run else why
-            excluded[why] = excluded.get(why, 0) + 1
+        why = _left_out(r, r.key in by_run, coverage, all_runs)
+        if why is not None:
+            excluded[r.suite][why] = excluded[r.suite].get(why, 0) + 1
             continue
         complete = r.status == "completed" and r.key in coverage and coverage[r.key].complete
         curve = _curve(sorted(by_run[r.key], key=lambda e: e["step"]))
-        runs.append(Run(r, label(r), curve, complete, tuple(attempts.get(r.key, ()))))
-    if not runs:
-        what = "runs with evaluations" if all_runs else "completed runs with evaluations"
-        raise UsageError(f"the store {str(path)!r} has no {what} for suite {suite!r}")
+        counted[r.suite].append(Run(r, label(r), curve, complete, tuple(attempts.get(r.key, ()))))
+    what = "runs with evaluations" if all_runs else "completed runs with evaluations"
+    ranked = [s for s in suites if counted[s]]
+    skipped = {s: f"no {what} ({_counts_text(excluded[s])})" for s in suites if not counted[s]}
+    if suite is not None and suite in skipped:
+        have = f"suites that have: {', '.join(ranked)}" if ranked else "no suite of the store has any"
+        raise UsageError(
+            f"the store {str(path)!r} has no {what} for suite {suite!r} ({_counts_text(excluded[suite])}); "
+            + have
+        )
+    if not ranked:
+        if len(suites) == 1:
+            raise UsageError(f"the store {str(path)!r} has no {what} for suite {suites[0]!r}")
+        each = "; ".join(f"{s}: {_counts_text(excluded[s])}" for s in suites)
+        raise UsageError(f"the store {str(path)!r} has no {what} in any of its suites ({each})")
+    names = [suite] if suite is not None else ranked
+
+    def board(name: str) -> Board:
+        return _board(
+            path,
+            name,
+            counted[name],
+            excluded[name],
+            baseline,
+            normalize=normalize,
+            last_k=last_k,
+            all_runs=all_runs,
+            alpha=alpha,
+            correction=correction,
+        )
+
+    boards = [board(s) for s in names]
+    return Suites(boards, {} if suite is not None else skipped)
+
+
+def _board(
+    path: Path,
+    suite: str,
+    runs: list[Run],
+    excluded: dict[str, int],
+    baseline: str | None,
+    *,
+    normalize: Normalize,
+    last_k: int,
+    all_runs: bool,
+    alpha: float,
+    correction: str,
+) -> Board:
+    """The `Board` of one suite's runs that count."""
     _refuse_collisions(runs)
 
     order = suite_task_order(suite)

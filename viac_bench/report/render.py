@@ -1,5 +1,10 @@
 """Exports: Markdown and HTML (sections), CSV and JSON (records). Every name is escaped for its format.
 
+A store that ranks several suites (`viac_bench.report.data.load_suites`) gives one section per suite in
+every format (`render_suites`): Markdown and HTML a heading per suite over its board; JSON a `suites` list
+of the one-suite document (`suite`, `meta`, `tables`); CSV a `suite` column before the one-suite columns.
+Each also names the suites left out and why (`skipped_suites`; CSV: rows of table `meta`, field `skipped`).
+
 Markdown links the plots by path; HTML embeds them (base64 PNG) beside their tables, with its style and its
 one script (sortable columns) inline, so one HTML file is the whole leaderboard and fetches nothing.
 """
@@ -12,7 +17,8 @@ import io
 import json
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +29,17 @@ FORMATS = ("markdown", "csv", "json", "html")
 
 #: A rendered plot: its name, a caption, the PNG bytes, and the path it was written to (None: in memory).
 Plot = tuple[str, str, bytes, Path | None]
+
+
+@dataclass(frozen=True)
+class Section:
+    """One suite's board in an export of several (`render_suites`)."""
+
+    suite: str
+    tables: list[Table]
+    meta: Mapping[str, Any]
+    plots: list[Plot]
+
 
 _MD_SPECIAL = re.compile(r"([\\`*_\[\]|<>#~])")
 
@@ -66,10 +83,24 @@ def _meta_lines(meta: Mapping[str, Any]) -> list[tuple[str, str]]:
 
 
 def markdown(tables: list[Table], meta: Mapping[str, Any], plots: list[Plot], link_base: Path | None) -> str:
-    out = [f"# Leaderboard: suite {md_escape(meta['suite'])}", ""]
+    lines = _markdown_section(tables, meta, plots, link_base, f"Leaderboard: suite {meta['suite']}", 1)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _markdown_section(
+    tables: list[Table],
+    meta: Mapping[str, Any],
+    plots: list[Plot],
+    link_base: Path | None,
+    title: str,
+    level: int,
+) -> list[str]:
+    """One suite's board: its heading (`level` #s), provenance, tables and linked plots one level below."""
+    h, sub = "#" * level, "#" * (level + 1)
+    out = [f"{h} {md_escape(title)}", ""]
     out += [f"- **{md_escape(k)}**: {md_escape(v)}" for k, v in _meta_lines(meta)]
     for t in tables:
-        out += ["", f"## {md_escape(t.title)}", "", md_escape(t.caption), ""]
+        out += ["", f"{sub} {md_escape(t.title)}", "", md_escape(t.caption), ""]
         out += [n for note in t.notes for n in (f"_{md_escape(note)}_", "")]
         if t.rows:
             out.append("| " + " | ".join(md_escape(c) for c in t.columns) + " |")
@@ -77,12 +108,12 @@ def markdown(tables: list[Table], meta: Mapping[str, Any], plots: list[Plot], li
             out += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in t.rows]
     linked = [p for p in plots if p[3] is not None]
     if linked:
-        out += ["", "## Plots", ""]
+        out += ["", f"{sub} Plots", ""]
         for _, caption, _, path in linked:
             assert path is not None
             rel = _relative(path, link_base)
             out += [f"![{md_escape(caption)}]({rel.replace(' ', '%20').replace(')', '%29')})", ""]
-    return "\n".join(out).rstrip() + "\n"
+    return out
 
 
 def _relative(path: Path, base: Path | None) -> str:
@@ -203,24 +234,41 @@ def html_page(tables: list[Table], meta: Mapping[str, Any], plots: list[Plot]) -
     the headline table and the learning curves first, each plot beside the table it belongs to, sortable
     columns, the provenance folded at the end; readable on a narrow screen and in print."""
     title = f"Leaderboard: suite {html_escape(meta['suite'])}"
-    by_name = {p[0]: p for p in plots}
-    placed = {name for names in PLOTS_BESIDE.values() for name in names if name in by_name}
-    rest = [p for p in plots if p[0] not in placed]
+    contents, body = _html_section(tables, meta, plots, prefix="", level=2)
+    nav = ["<nav aria-label='contents'><b>Contents</b><ul>", *contents[:-1], contents[-1] + "</ul></nav>"]
+    return _html_document(title, [f"<header><h1>{title}</h1><p>{_summary(meta)}</p></header>", *nav, *body])
+
+
+def _html_document(title: str, body: list[str]) -> str:
     out = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{title}</title><style>{_CSS}</style></head><body>",
-        f"<header><h1>{title}</h1><p>{_summary(meta)}</p></header>",
-        "<nav aria-label='contents'><b>Contents</b><ul>",
+        *body,
+        f"<script>{_SCRIPT}</script></body></html>",
     ]
-    out += [f"<li><a href='#{html_escape(t.key)}'>{html_escape(t.title)}</a></li>" for t in tables]
+    return "\n".join(x for x in out if x) + "\n"
+
+
+def _html_section(
+    tables: list[Table], meta: Mapping[str, Any], plots: list[Plot], prefix: str, level: int
+) -> tuple[list[str], list[str]]:
+    """One suite's board as the contents list's items and the page's sections (headings `<h{level}>`);
+    every id starts with `prefix`, so several suites' boards share one page."""
+    by_name = {p[0]: p for p in plots}
+    placed = {name for names in PLOTS_BESIDE.values() for name in names if name in by_name}
+    rest = [p for p in plots if p[0] not in placed]
+    h = f"h{level}"
+    pre = html_escape(prefix)
+    contents = [f"<li><a href='#{pre}{html_escape(t.key)}'>{html_escape(t.title)}</a></li>" for t in tables]
     if rest:
-        out.append("<li><a href='#plots'>More plots</a></li>")
-    out.append("<li><a href='#provenance'>Provenance</a></li></ul></nav>")
+        contents.append(f"<li><a href='#{pre}plots'>More plots</a></li>")
+    contents.append(f"<li><a href='#{pre}provenance'>Provenance</a></li>")
+    out = []
     for t in tables:
-        key = html_escape(t.key)
-        out.append(f"<section id='{key}'><h2>{html_escape(t.title)}</h2>")
+        key = pre + html_escape(t.key)
+        out.append(f"<section id='{key}'><{h}>{html_escape(t.title)}</{h}>")
         # the caption as a paragraph over the table and its plots: it wraps to the page, not to the table
         out.append(f"<p class='caption' id='caption-{key}'>{html_escape(t.caption)}</p>")
         out += [f"<p class='note'>{html_escape(n)}</p>" for n in t.notes]
@@ -234,20 +282,20 @@ def html_page(tables: list[Table], meta: Mapping[str, Any], plots: list[Plot]) -
             out.append("<tbody>")
             out += ["<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in row) + "</tr>" for row in t.rows]
             out.append("</tbody></table></div>")
-        out += [_figure(name, caption, png) for name, caption, png, _ in beside]
+        out += [_figure(pre + name, caption, png) for name, caption, png, _ in beside]
         out.append("</div></section>" if beside else "</section>")
     if rest:
-        out.append("<section id='plots'><h2>More plots</h2><div class='pair'>")
-        out += [_figure(name, caption, png) for name, caption, png, _ in rest]
+        out.append(f"<section id='{pre}plots'><{h}>More plots</{h}><div class='pair'>")
+        out += [_figure(pre + name, caption, png) for name, caption, png, _ in rest]
         out.append("</div></section>")
     out.append(
-        "<section id='provenance'><details><summary>Provenance: store, budgets, seeds, package versions, "
+        f"<section id='{pre}provenance'><details><summary>Provenance: store, budgets, seeds, package "
+        "versions, "
     )
     out.append("git commits and hosts</summary><ul>")
     out += [f"<li><b>{html_escape(k)}</b>: {html_escape(v)}</li>" for k, v in _meta_lines(meta)]
     out.append("</ul></details></section>")
-    out.append(f"<script>{_SCRIPT}</script></body></html>")
-    return "\n".join(x for x in out if x) + "\n"
+    return contents, out
 
 
 def json_doc(tables: list[Table], meta: Mapping[str, Any]) -> str:
@@ -265,8 +313,16 @@ def csv_doc(tables: list[Table], meta: Mapping[str, Any]) -> str:
     """One CSV of every table's records: a ``table`` column, then the union of the tables' fields. The
     provenance comes first as rows of table ``meta`` (``field``, ``value``), so the file names its store,
     budgets, seeds and versions and still parses with any CSV reader."""
+    return _csv_text(_csv_rows(tables, meta))
+
+
+def _csv_rows(tables: list[Table], meta: Mapping[str, Any]) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = [{"table": "meta", "field": k, "value": v} for k, v in _meta_lines(meta)]
-    rows += [{"table": t.key, **r} for t in tables for r in t.records]
+    return rows + [{"table": t.key, **r} for t in tables for r in t.records]
+
+
+def _csv_text(rows: list[dict[str, Any]]) -> str:
+    """`rows` under the union of their fields, in order of first appearance."""
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -286,4 +342,60 @@ def render(
         return json_doc(tables, meta)
     if fmt == "csv":
         return csv_doc(tables, meta)
+    raise ValueError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
+
+
+def _slug(suite: str) -> str:
+    """A suite's name as an HTML id part (letters, digits, `-` and `_`)."""
+    return re.sub(r"[^A-Za-z0-9_-]", "-", suite)
+
+
+def render_suites(
+    fmt: str, sections: Sequence[Section], skipped: Mapping[str, str], link_base: Path | None = None
+) -> str:
+    """Several suites' boards in one export, one section per suite in their order (see the module
+    docstring); `skipped` names each suite left out and why. One section is `render`'s export."""
+    names = [s.suite for s in sections]
+    if fmt == "markdown":
+        out = [f"# Leaderboard: suites {md_escape(', '.join(names))}", ""]
+        out += (
+            [f"- **{md_escape(k)}**: {md_escape(v)}" for k, v in _meta_lines({"skipped_suites": skipped})]
+            if skipped
+            else []
+        )
+        for s in sections:
+            out += [""] + _markdown_section(s.tables, s.meta, s.plots, link_base, f"Suite {s.suite}", 2)
+        return "\n".join(out).rstrip() + "\n"
+    if fmt == "html":
+        title = f"Leaderboard: suites {html_escape(', '.join(names))}"
+        head = [f"<header><h1>{title}</h1>"]
+        head += [f"<p>{html_escape(s.suite)}: {_summary(s.meta)}</p>" for s in sections]
+        head += [f"<p>skipped suite {html_escape(k)}: {html_escape(v)}</p>" for k, v in skipped.items()]
+        head.append("</header>")
+        nav, body = ["<nav aria-label='contents'><b>Contents</b><ul>"], []
+        for s in sections:
+            prefix = f"{_slug(s.suite)}-"
+            contents, part = _html_section(s.tables, s.meta, s.plots, prefix=prefix, level=3)
+            nav += [
+                f"<li><a href='#suite-{html_escape(_slug(s.suite))}'>Suite {html_escape(s.suite)}</a><ul>"
+            ]
+            nav += [*contents, "</ul></li>"]
+            body += [
+                f"<section id='suite-{html_escape(_slug(s.suite))}'><h2>Suite {html_escape(s.suite)}</h2>"
+            ]
+            body += [*part, "</section>"]
+        nav.append("</ul></nav>")
+        return _html_document(title, [*head, *nav, *body])
+    if fmt == "json":
+        doc = {
+            "suites": [{"suite": s.suite, **json.loads(json_doc(s.tables, s.meta))} for s in sections],
+            "skipped_suites": dict(skipped),
+        }
+        return json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n"
+    if fmt == "csv":
+        rows: list[dict[str, Any]] = []
+        for s in sections:
+            rows += [{"suite": s.suite, **r} for r in _csv_rows(s.tables, s.meta)]
+        rows += [{"suite": k, "table": "meta", "field": "skipped", "value": v} for k, v in skipped.items()]
+        return _csv_text(rows)
     raise ValueError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
