@@ -91,18 +91,17 @@ def test_a_real_run_logs_to_tensorboard_and_wandb_what_the_store_holds(tmp_path:
         returns = [(e["step"], sum(e["returns"]) / len(e["returns"])) for e in evals[run.seed]]
         # TensorBoard: a run folder named task/label/seed, scalars by env step equal to the store's.
         acc = _accumulator(tmp_path / "tensorboard" / "classic" / "Pendulum-v1" / "td3" / f"seed-{run.seed}")
-        assert _same(_scalars(acc, "eval/return"), returns)
-        assert _same(_scalars(acc, "eval/q_bias"), [(e["step"], e["q_bias"]) for e in evals[run.seed]])
-        assert [s for s, _ in _scalars(acc, "eval/updates")] == [150, 300]
-        assert [v for _, v in _scalars(acc, "eval/updates")] == [e["updates"] for e in evals[run.seed]]
-        assert _scalars(acc, "eval/wall_s")[-1][1] > 0
-        steps_per_s, (last_step, last) = _scalars(acc, "train/steps_per_s"), train[run.seed][-1]
-        assert [s for s, _ in steps_per_s] == [step for step, _ in train[run.seed]]
-        assert [v for _, v in steps_per_s] == pytest.approx([m["steps_per_s"] for _, m in train[run.seed]])
-        critic = [k for k in last if "critic" in k]
-        assert critic and _scalars(acc, f"train/{critic[0]}")[-1] == (
-            last_step,
-            pytest.approx(last[critic[0]]),
+        assert _same(_scalars(acc, "eval/mean_reward"), returns)
+        assert _same(_scalars(acc, "viac/eval/q_bias"), [(e["step"], e["q_bias"]) for e in evals[run.seed]])
+        assert [s for s, _ in _scalars(acc, "viac/eval/updates")] == [150, 300]
+        assert [v for _, v in _scalars(acc, "viac/eval/updates")] == [e["updates"] for e in evals[run.seed]]
+        assert _scalars(acc, "viac/eval/wall_s")[-1][1] > 0
+        # Every 100 updates (the default --track-every), each seed's own: updates 100 and 200.
+        assert _scalars(acc, "train/n_updates") == [(200, 100.0), (300, 200.0)]
+        (last_step, last) = train[run.seed][-1]
+        critic = _scalars(acc, "train/critic_loss")
+        assert last_step == 300 and sum(v for _, v in critic) / 2 == pytest.approx(
+            last["critic_loss"], rel=1e-5
         )
         # The resolved config as TensorBoard hyperparameters (the HParams dashboard's session).
         from tensorboard.plugins.hparams import plugin_data_pb2
@@ -128,7 +127,102 @@ def test_on_ray_the_driver_logs_what_the_workers_send(tmp_path: Path) -> None:
         evals = s.evaluations()
     returns = [(e["step"], sum(e["returns"]) / len(e["returns"])) for e in evals]
     acc = _accumulator(tmp_path / "tensorboard" / "classic" / "Pendulum-v1" / "td3" / "seed-0")
-    assert [step for step, _ in returns] == [150, 300] and _same(_scalars(acc, "eval/return"), returns)
+    assert [step for step, _ in returns] == [150, 300] and _same(_scalars(acc, "eval/mean_reward"), returns)
+    # the training metrics between evaluations come from the Ray workers too
+    assert [step for step, _ in _scalars(acc, "train/n_updates")] == [200, 300]
+
+
+#: The tags SB3's TD3 logs (its logger and EvalCallback) that a TD3 run here logs too.
+SB3_TAGS = {
+    "train/actor_loss",
+    "train/critic_loss",
+    "train/n_updates",
+    "rollout/ep_rew_mean",
+    "rollout/ep_len_mean",
+    "time/fps",
+    "time/episodes",
+    "time/time_elapsed",
+    "time/total_timesteps",
+    "eval/mean_reward",
+    "eval/mean_ep_length",
+}
+
+
+@pytest.mark.slow
+def test_training_metrics_reach_tensorboard_every_track_every_updates_under_sb3_tags(tmp_path: Path) -> None:
+    """300 env steps, updates from step 100 on: --track-every 50 gives points at updates 50, 100, 150, 200
+    (env steps 150 to 300) that the store never holds (it keeps one training record, at 300); their
+    critic losses average to the store's, over the same 200 updates."""
+    store = tmp_path / "r.db"
+    proc = cli(*TINY, "--store", str(store), "--track", "tensorboard", "--track-every", "50")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    with Store(store) as s:
+        (run,) = s.runs()
+        evals, train = s.evaluations(run.key), s.train_metrics(run.key)
+    acc = _accumulator(tmp_path / "tensorboard" / "classic" / "Pendulum-v1" / "td3" / "seed-0")
+    tags = set(acc.Tags()["scalars"])
+    assert tags >= SB3_TAGS and "viac/train/q_mean" in tags and "viac/eval/q_bias" in tags
+    assert all(t in SB3_TAGS or t.startswith("viac/") for t in tags), sorted(tags - SB3_TAGS)
+    every = [150, 200, 250, 300]
+    for tag in ("train/critic_loss", "train/actor_loss", "time/fps", "time/episodes", "time/total_timesteps"):
+        assert [step for step, _ in _scalars(acc, tag)] == every, tag
+    assert [v for _, v in _scalars(acc, "train/n_updates")] == [50, 100, 150, 200]
+    assert [v for _, v in _scalars(acc, "time/total_timesteps")] == every
+    assert [step for step, _ in train] == [300]  # the store's own pace (every 1000 env steps, and the end)
+    (_, stored) = train[0]
+    critic = [v for _, v in _scalars(acc, "train/critic_loss")]
+    assert sum(critic) / len(critic) == pytest.approx(stored["critic_loss"], rel=1e-5)
+    # Pendulum's episodes are 200 steps: the first ends at step 200, and it is the only one by step 300.
+    assert _scalars(acc, "rollout/ep_len_mean") == [(200, 200.0), (250, 200.0), (300, 200.0)]
+    assert _same(_scalars(acc, "rollout/ep_rew_mean")[-1:], [(300, stored["train_return"])])
+    returns = [(e["step"], sum(e["returns"]) / len(e["returns"])) for e in evals]
+    assert _same(_scalars(acc, "eval/mean_reward"), returns) and [s for s, _ in returns] == [150, 300]
+    assert [v for _, v in _scalars(acc, "eval/mean_ep_length")] == [200.0, 200.0]
+    # The resolved config through the HParams plugin: the experiment (its hyperparameters and metrics) and
+    # this run's session.
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    content = acc.PluginTagToContent("hparams")
+    experiment = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/experiment"]).experiment
+    assert {m.name.tag for m in experiment.metric_infos} == {"eval/mean_reward", "viac/eval/q_bias"}
+    assert "config.algorithm_config.policy_delay" in {h.name for h in experiment.hparam_infos}
+    session = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"])
+    hparams = session.session_start_info.hparams
+    assert hparams["key"].string_value == run.key and hparams["budget.eval_every"].number_value == 150
+    # --track-every is not part of a run's identity: another value plans the same, completed, run.
+    again = cli(*TINY, "--store", str(store), "--track", "tensorboard", "--track-every", "7", "--dry-run")
+    assert again.returncode == 0 and "1 already complete" in again.stdout, again.stdout + again.stderr
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("0", "--track-every must be > 0, got 0"),
+        ("-5", "--track-every must be > 0, got -5"),
+        ("x", "argument --track-every: invalid int value: 'x'"),
+    ],
+)
+def test_a_bad_track_every_is_one_line_exit_2_before_anything_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str, message: str
+) -> None:
+    store = tmp_path / "r.db"
+    argv = [*TINY, "--store", str(store), "--track", "tensorboard", f"--track-every={value}"]
+    try:
+        code = cli_module.main(argv)
+    except SystemExit as exc:  # argparse's own refusal of a non-integer
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert not store.exists()
+
+
+def test_an_experiment_file_sets_track_every(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The file key is the flag's, checked alike (the flag would have told the same)."""
+    config = tmp_path / "board.toml"
+    config.write_text('suite = "classic"\ntrack = ["tensorboard"]\ntrack-every = 0\n')
+    assert cli_module.main(["run", "--config", str(config), "--store", str(tmp_path / "r.db")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "track-every" in err and "must be > 0, got 0" in err, err
 
 
 def wandb_records(path: Path) -> list:
@@ -168,9 +262,10 @@ def check_wandb_offline_run(records: list, run, returns: list[tuple[int, float]]
         for r in records
         if r.WhichOneof("record_type") == "history"
     ]
-    logged = [(h["_step"], h["eval/return"]) for h in history if "eval/return" in h]
+    logged = [(h["_step"], h["eval/mean_reward"]) for h in history if "eval/mean_reward" in h]
     assert _same(logged, returns)
-    assert history[-1]["train/steps_per_s"] > 0 and history[-1]["train/updates"] == 200
+    assert [h["_step"] for h in history if "train/critic_loss" in h] == [200, 300]
+    assert history[-1]["time/fps"] > 0 and history[-1]["train/n_updates"] == 200
     (exit_,) = [r.exit for r in records if r.WhichOneof("record_type") == "exit"]
     assert exit_.exit_code == 0
 
@@ -195,7 +290,7 @@ def test_a_resumed_run_replaces_what_its_killed_attempt_logged_after_the_checkpo
     second.event(spec, Finished(spec.key, "completed"))
     second.close()
     acc = _accumulator(tmp_path / "tensorboard" / tracking.run_name(spec))
-    assert _scalars(acc, "eval/return") == [(150, -1000.0), (300, -500.0)]
+    assert _scalars(acc, "eval/mean_reward") == [(150, -1000.0), (300, -500.0)]
     assert all(w.startswith("tensorboard: event files in ") for w in warnings), warnings
 
 

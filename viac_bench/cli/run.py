@@ -141,6 +141,7 @@ def check_limits(args: argparse.Namespace) -> None:
     if args.eval_episodes is not None and args.eval_episodes > MAX_EVAL_EPISODES:
         raise UsageError(f"--eval-episodes must be at most {MAX_EVAL_EPISODES:,}, got {args.eval_episodes}")
     _positive("--checkpoint-every", args.checkpoint_every)
+    _positive("--track-every", args.track_every)
     if args.env_workers is not None and args.env_workers < 0:
         raise UsageError(f"--env-workers must be >= 0, got {args.env_workers}")
     if not (math.isfinite(args.log_every) and args.log_every > 0):
@@ -439,6 +440,7 @@ def _run(args: argparse.Namespace) -> int:
             vectorize_seeds=vectorize,
             device=device,
             env_workers=args.env_workers or 0,
+            track_every=args.track_every if trackers else None,  # nothing to send without a tracker
         )
         cluster = getattr(executor, "cluster", "")
         if cluster:
@@ -550,6 +552,7 @@ DEFAULTS: dict[str, Any] = {
     "no_probe": False,
     "keep_checkpoints": False,
     "track": [],
+    "track_every": 100,
     "task_budget": [],
 }
 
@@ -676,5 +679,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         choices=TRACKERS,
         help="also log every run's training metrics, evaluations and config to tensorboard (event files) "
-        "or wandb (offline unless WANDB_MODE says otherwise), under the store's folder; repeatable",
+        "or wandb (offline unless WANDB_MODE says otherwise), under the store's folder, with SB3's tags "
+        "(docs/tracking.md); repeatable",
+    )
+    p.add_argument(
+        "--track-every",
+        type=int,
+        metavar="N",
+        help="updates between the training metrics --track logs (default 100, as CleanRL's td3 logs its "
+        "losses); not part of a run's identity",
     )

@@ -27,6 +27,7 @@ from viac_bench.run.events import (
     Event,
     Finished,
     Started,
+    Tracked,
     Trained,
     evaluation_fields,
     train_fields,
@@ -96,7 +97,8 @@ def drive(
     Ctrl-C or SIGTERM asks the runs to checkpoint and stop (they end interrupted); a second one aborts
     (`Aborted`). A store that stops taking writes (a full disk, a lock held elsewhere: `FaultError`) stops
     the runs the same way and is raised once they have: what they did is in their checkpoints. Each event
-    stored is then shown to the reporter and the tracker."""
+    stored is then shown to the reporter and the tracker; a `Tracked` one (training metrics every
+    `options.track_every` updates) goes to the tracker alone, and nothing of it is stored."""
     summary = Summary()
     by_key = {s.key: s for s in specs}
     for s in specs:
@@ -150,6 +152,10 @@ def drive(
     )
     try:
         for event in executor.run(jobs, options):
+            if isinstance(event, Tracked):  # the trackers' alone: never stored, never shown as progress
+                if tracker is not None:
+                    tracker.event(by_key[event.key], event)
+                continue
             if fault is None:
                 try:
                     _record(store, by_key[event.key], event, summary)

@@ -61,7 +61,30 @@ class TrainRecord:
     wall_s: float
 
 
-Record = EvalRecord | TrainRecord
+@dataclass(frozen=True)
+class TrackRecord:
+    """Training progress for the trackers alone (`--track tensorboard|wandb`), every `--track-every`
+    updates: the store keeps `TrainRecord`s at its own pace and never sees these, nor does a checkpoint."""
+
+    step: int
+    updates: int
+    episodes: int
+    metrics: dict[str, float]
+    """Means of the update metrics over the updates since the previous TrackRecord."""
+    episode_return: float | None
+    """Mean return of the last `EPISODE_WINDOW` training episodes (None before the first one ended)."""
+    episode_length: float | None
+    """Mean length of those episodes."""
+    fps: float
+    """Env steps per wall-clock second since this attempt of the run started."""
+    wall_s: float
+    """Seconds since this attempt of the run started."""
+
+
+#: How many of the latest training episodes `TrackRecord.episode_return` averages (SB3's ep_info_buffer).
+EPISODE_WINDOW = 100
+
+Record = EvalRecord | TrainRecord | TrackRecord
 
 
 # --- events (worker -> driver) -------------------------------------------------------------------------
@@ -96,6 +119,16 @@ class Trained:
     key: str
     record: TrainRecord
     wall_s: float
+
+
+@dataclass(frozen=True)
+class Tracked:
+    """A `TrackRecord`, for the trackers: the driver stores nothing of it."""
+
+    key: str
+    record: TrackRecord
+    wall_s: float
+    """Training wall seconds of the run so far, across resumes."""
 
 
 def evaluation_fields(record: EvalRecord, wall_s: float) -> dict[str, Any]:
@@ -148,4 +181,4 @@ class Finished:
     error_step: int | None = None
 
 
-Event = Started | Evaluated | Trained | Checkpointed | Log | Finished
+Event = Started | Evaluated | Trained | Tracked | Checkpointed | Log | Finished

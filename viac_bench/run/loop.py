@@ -4,6 +4,7 @@ uses.
 
     for seed, record in train(task, "td3+expectile", seeds=[0], budget=Budget(20_000, 1_000, 10, 1)):
         ...  # EvalRecord every `eval_every` env steps and at the end; TrainRecord every `train_every`
+        ...  # with `track_every=N`, also a TrackRecord every N updates (for the trackers only)
 
 Seeds of a group train in lockstep: their envs step together and one agent holds their networks on a
 leading axis; each keeps its own env, buffer and random streams (`RunState`). The S envs of a group are one
@@ -49,6 +50,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from dataclasses import replace as dataclasses_replace
@@ -61,7 +63,7 @@ from viac_bench.api import Agent, Budget, TaskSpec
 from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
 from viac_bench.core import agentspec
 from viac_bench.run import allocator
-from viac_bench.run.events import EvalRecord, Record, TrainRecord
+from viac_bench.run.events import EPISODE_WINDOW, EvalRecord, Record, TrackRecord, TrainRecord
 from viac_bench.run.vector_envs import (
     EPISODE_ENDED,
     VectorEnvs,
@@ -109,6 +111,24 @@ class _TrainWindow:
         )
         self.sums, self.counts, self.finished = {}, {}, []
         return rec
+
+
+def _track_record(
+    st: RunState, k: int, window: _TrainWindow, latest: deque[tuple[float, int]], step_start: int, wall: float
+) -> TrackRecord:
+    """Seed k's TrackRecord now: the window's update metrics (then emptied) and its latest episodes."""
+    metrics = {name: window.sums[name] / window.counts[name] for name in window.sums}
+    window.sums, window.counts = {}, {}
+    return TrackRecord(
+        step=st.step,
+        updates=st.updates,
+        episodes=st.episodes[k],
+        metrics=metrics,
+        episode_return=float(np.mean([r for r, _ in latest])) if latest else None,
+        episode_length=float(np.mean([n for _, n in latest])) if latest else None,
+        fps=(st.step - step_start) / max(wall, 1e-9),
+        wall_s=wall,
+    )
 
 
 @dataclass
@@ -333,6 +353,7 @@ def train(
     her: str | None = None,
     device: str | None = None,
     env_workers: int = 0,
+    track_every: int | None = None,
 ) -> Iterator[tuple[int, Record]]:
     """Train `agent_spec` on `task` for `budget.steps` env steps with each of `seeds`, yielding (seed, record)
     pairs (see the module docstring). One seed is the ordinary run; several train in lockstep: S envs step
@@ -345,7 +366,11 @@ def train(
     a fresh one starts, with hindsight relabeling `her` (a spec such as `future:k=4`; None: off), on `device`
     (a resolved torch device, `viac_bench.run.devices.resolve`; None: the CPU). `env_workers` steps the envs
     in worker processes (`viac_bench.run.vector_envs.make_envs`; 0: in this process), with the same records.
+    `track_every` adds a `TrackRecord` per seed each time the run's update count reaches a multiple of it
+    (None: none); they change nothing else the run yields.
     """
+    if track_every is not None and track_every < 1:
+        raise ValueError(f"track_every must be >= 1 or None, got {track_every}")
     seeds = list(seeds)
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"a job needs distinct seeds, got {seeds}")
@@ -371,6 +396,10 @@ def train(
         t_start = time.perf_counter()
         t_last, step_last = t_start, st.step
         windows = [_TrainWindow() for _ in seeds]
+        # The trackers' own windows and latest episodes (not checkpointed: a resumed run starts them anew).
+        tracked = [_TrainWindow() for _ in seeds] if track_every else []
+        latest: list[deque[tuple[float, int]]] = [deque(maxlen=EPISODE_WINDOW) for _ in seeds]
+        tracked_updates, step_start = st.updates, st.step
 
         obs, _ = envs.reset(seed=[None if st.step == 0 else s + st.step for s in seeds])
         if st.step:
@@ -398,6 +427,7 @@ def train(
                         train_now = bool(end_episode(float(ep_return[k]))) or train_now
                     st.episodes[k] += 1
                     windows[k].finished.append(float(ep_return[k]))
+                    latest[k].append((float(ep_return[k]), t + 1 - ep_start[k]))
                     ep_return[k], ep_start[k] = 0.0, t + 1
             obs = next_obs  # where an episode ended, the next one's first observation
             st.step += 1
@@ -407,7 +437,14 @@ def train(
                     metrics = lockstep.update(st.sample(cfg.batch_size))
                     for window, seed_metrics in zip(windows, metrics, strict=True):
                         window.add(seed_metrics)
+                    for window, seed_metrics in zip(tracked, metrics, strict=False):  # none: no tracking
+                        window.add(seed_metrics)
                     st.updates += 1
+                if track_every and st.updates // track_every > tracked_updates // track_every:
+                    elapsed = time.perf_counter() - t_start
+                    for k, seed in enumerate(seeds):
+                        yield seed, _track_record(st, k, tracked[k], latest[k], step_start, elapsed)
+                    tracked_updates = st.updates
 
             if st.step % train_every == 0 or st.step == budget.steps:
                 now = time.perf_counter()

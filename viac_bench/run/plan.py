@@ -172,6 +172,9 @@ class RunOptions:
     torch_threads: int = 1
     train_every: int = 1_000
     """Env steps between training-metric records (and progress reports)."""
+    track_every: int | None = None
+    """Updates between the training metrics sent to the trackers alone (`--track-every`); None: none (no
+    tracker)."""
     keep_checkpoints: bool = False
     """Keep a completed run's last checkpoint (it holds the replay buffer: often large)."""
     device: str | None = None

@@ -1,16 +1,21 @@
 """Experiment tracking: `viac-bench run --track tensorboard|wandb` (repeatable).
 
 The driver, the one process that receives every record from the workers (local or Ray), hands each event
-to `Tracking` right after the store has it (`viac_bench.run.driver.drive`), so what is tracked is what is
-stored, whatever the executor. Each run is one tracked run:
+to `Tracking` (`viac_bench.run.driver.drive`): an evaluation right after the store has it, so the tracked
+evaluations are the stored ones whatever the executor, and the training metrics of every `--track-every`
+updates (`Tracked` events) as they come, which the store never keeps. Each run is one tracked run:
 
 - name `TASK/LABEL/seed-N` (`classic/Pendulum-v1/td3+expectile/seed-0`; LABEL is the agent spec with the
   leaderboard's HER suffix, `td3|her`), and in W&B the group `TASK/LABEL`, so seeds aggregate;
 - hyperparameters: the task, suite, seed, run key, budget and the agent's resolved config (every field of
-  `viac-bench agent SPEC`), plus, in W&B's config and TensorBoard's `config` text, the provenance;
-- scalars by env step: `eval/return`, `eval/success` (tasks with success), `eval/q_bias`, `eval/updates`,
-  `eval/length`, `eval/wall_s`; `train/<metric>` for each update metric, `train/return` (training
-  episodes), `train/steps_per_s`, `train/updates`, `train/episodes`, `train/wall_s`.
+  `viac-bench agent SPEC`), in TensorBoard through its HParams plugin (the HPARAMS dashboard) and in W&B's
+  config; the provenance too in W&B's config and TensorBoard's `config` text;
+- scalars by env step, under Stable-Baselines3's tags where SB3 logs the same quantity and under `viac/`
+  for the rest (the table: docs/tracking.md): at each evaluation `eval/mean_reward`, `eval/mean_ep_length`,
+  `eval/success_rate` (tasks with success), `viac/eval/q_bias`, ...; every `--track-every` updates (the
+  worker's `Tracked` events, which the store never sees) `train/actor_loss`, `train/critic_loss`,
+  `train/n_updates`, `rollout/ep_rew_mean` (the last 100 training episodes), `time/fps`, ... and
+  `viac/train/<metric>` for the agent's other update metrics.
 
 Files go under the store's folder: `tensorboard/<name>/` (one event file per attempt; a resumed run purges
 what its earlier attempt logged after the checkpoint it resumed from, as the store does) and `wandb/` (W&B's
@@ -32,7 +37,7 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 from viac_bench.errors import UsageError
-from viac_bench.run.events import Evaluated, Event, Finished, Started, Trained
+from viac_bench.run.events import Evaluated, Event, Finished, Started, Tracked
 from viac_bench.run.plan import RunSpec
 
 TRACKERS = ("tensorboard", "wandb")
@@ -111,32 +116,45 @@ def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def scalars(event: Trained | Evaluated) -> dict[str, float]:
-    """The scalars an event carries, by tag."""
+#: Update metrics under the tag Stable-Baselines3 logs them by (its TD3 and SAC); any other update metric
+#: goes under `viac/train/` (`docs/tracking.md` lists them).
+SB3_TRAIN = {
+    "actor_loss": "train/actor_loss",
+    "critic_loss": "train/critic_loss",
+    "alpha": "train/ent_coef",
+    "alpha_loss": "train/ent_coef_loss",
+}
+
+
+def scalars(event: Tracked | Evaluated) -> dict[str, float]:
+    """The scalars an event carries, by tag: SB3's where SB3 logs the same quantity, `viac/...` for the rest
+    (the mapping: `docs/tracking.md`)."""
     if isinstance(event, Evaluated):
         e = event.record
         out = {
-            "eval/return": e.mean_return,
-            "eval/q_bias": e.q_bias,
-            "eval/updates": float(e.updates),
-            "eval/length": sum(e.lengths) / len(e.lengths),
-            "eval/wall_s": event.wall_s,
+            "eval/mean_reward": e.mean_return,
+            "eval/mean_ep_length": sum(e.lengths) / len(e.lengths),
+            "viac/eval/q_bias": e.q_bias,
+            "viac/eval/updates": float(e.updates),
+            "viac/eval/wall_s": event.wall_s,
         }
         if e.success_rate is not None:
-            out["eval/success"] = e.success_rate
+            out["eval/success_rate"] = e.success_rate
         return out
     r = event.record
-    out = {f"train/{k}": float(v) for k, v in r.metrics.items()}
+    out = {SB3_TRAIN.get(k, f"viac/train/{k}"): float(v) for k, v in r.metrics.items()}
     out.update(
         {
-            "train/steps_per_s": r.steps_per_s,
-            "train/updates": float(r.updates),
-            "train/episodes": float(r.episodes),
-            "train/wall_s": event.wall_s,
+            "train/n_updates": float(r.updates),
+            "time/fps": r.fps,
+            "time/episodes": float(r.episodes),
+            "time/time_elapsed": event.wall_s,
+            "time/total_timesteps": float(r.step),
         }
     )
-    if r.recent_return is not None:
-        out["train/return"] = r.recent_return
+    if r.episode_return is not None and r.episode_length is not None:
+        out["rollout/ep_rew_mean"] = r.episode_return
+        out["rollout/ep_len_mean"] = r.episode_length
     return out
 
 
@@ -159,7 +177,8 @@ class TensorBoard:
         purge = started.resumed_from + 1 if started.resumed_from else 0
         writer = SummaryWriter(log_dir=str(self.folder / run_name(spec)), purge_step=purge)
         config = hyperparameters(spec)
-        metrics = ["eval/return", "eval/q_bias"] + (["eval/success"] if spec.task.success_key else [])
+        metrics = ["eval/mean_reward", "viac/eval/q_bias"]
+        metrics += ["eval/success_rate"] if spec.task.success_key else []
         # hparams() written into this run's own folder (SummaryWriter.add_hparams would open a second one).
         for summary in hparams(flatten(config), {m: 0.0 for m in metrics}):
             writer.file_writer.add_summary(summary)  # type: ignore[attr-defined]  # made by __init__
@@ -250,7 +269,7 @@ class Tracking:
             try:
                 if isinstance(event, Started):
                     backend.start(spec, event)
-                elif isinstance(event, Trained | Evaluated):
+                elif isinstance(event, Tracked | Evaluated):
                     backend.log(spec, event.record.step, scalars(event))
                 elif isinstance(event, Finished):
                     backend.finish(spec, event.status)

@@ -40,6 +40,8 @@ from viac_bench.run.events import (
     Finished,
     Log,
     Started,
+    Tracked,
+    TrackRecord,
     Trained,
     evaluation_fields,
     train_fields,
@@ -95,6 +97,7 @@ def execute_job(
             train_every=options.train_every,
             state=state,
             env_workers=options.env_workers,
+            track_every=options.track_every,
         )
 
     keys = {s.seed: s.key for s in specs}
@@ -173,6 +176,9 @@ def _execute(
         wall = wall0
         for seed, record in records(state):
             key = keys[seed]
+            if isinstance(record, TrackRecord):  # for the trackers only: not checkpointed, no stop point
+                emit(Tracked(key, record, wall0 + record.wall_s))
+                continue
             step = record.step
             wall = wall0 + record.wall_s
             is_eval = isinstance(record, EvalRecord)
