@@ -339,9 +339,9 @@ def test_the_leaderboard_readme_shows_each_experiment_file(board: str) -> None:
     assert f"```toml\n{text}```" in (REPO / "leaderboard" / "README.md").read_text()
 
 
-def test_the_readmes_experiment_file_plans_the_classic_boards_campaign(tmp_path: Path) -> None:
-    readme = (REPO / "README.md").read_text()
-    text = readme.split("### Experiment files", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
+def test_the_docs_experiment_file_plans_the_classic_boards_campaign(tmp_path: Path) -> None:
+    guide = (REPO / "docs" / "experiment-files.md").read_text()
+    text = guide.split("# Experiment files", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
     args = _args("--config", str(_write(tmp_path, text)))
     plan = make_plan(args)
     board = make_plan(_args("--config", str(REPO / "leaderboard" / "classic-quick" / "experiment.toml")))
