@@ -69,6 +69,7 @@ nav:
       - Tasks: tasks.md
       - Runs: runs.md
       - Experiment files: experiment-files.md
+      - Tracking: tracking.md
       - The leaderboard: leaderboard.md
       - Reference boards: boards.md
       - Agents: agents.md
