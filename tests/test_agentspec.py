@@ -112,16 +112,20 @@ def test_aliases_expand_and_the_paper_codes_variant_is_known():
 
 
 def test_cli_agent_names_the_alias(capsys):
+    """In the one canonical form that `list agents` and every table use (n=64 is bon's default)."""
     assert main(["agent", "vi-td3-bon"]) == 0
     text = capsys.readouterr().out
-    assert text.startswith("alias      vi-td3-bon = td3+bon:n=64,resample=true")
+    assert text.startswith("alias      vi-td3-bon = td3+bon:resample=true: ")
+    assert main(["list", "agents"]) == 0
+    listed = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("vi-td3-bon "))
+    assert "= td3+bon:resample=true:" in listed
     assert "spec       td3+bon:resample=true" in text
     assert main(["agent", "vi-td3-bon", "--format", "json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["spec"] == "td3+bon:resample=true" and out["operator_config"]["resample"] is True
     assert out["alias"] == {
         "name": "vi-td3-bon",
-        "means": "td3+bon:n=64,resample=true",
+        "means": "td3+bon:resample=true",
         "description": agentspec.ALIASES["vi-td3-bon"].description,
         "paper_code": True,
     }

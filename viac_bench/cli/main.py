@@ -241,12 +241,12 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     if args.format == "json":
         if alias is not None:  # not part of `resolved()`, which run keys hash
             name, a = alias
-            resolved["alias"] = {"name": name, "means": a.expansion, "description": a.description}
+            resolved["alias"] = {"name": name, "means": resolved["spec"], "description": a.description}
             resolved["alias"]["paper_code"] = a.paper_code
         print(json.dumps(resolved, indent=2))
         return 0
-    if alias is not None:
-        print(f"alias      {alias[0]} = {alias[1].expansion}: {alias[1].description}")
+    if alias is not None:  # in its canonical form, as `list agents` and every table name it
+        print(f"alias      {alias[0]} = {resolved['spec']}: {alias[1].description}")
     print(f"spec       {resolved['spec']}")
     print(f"algorithm  {resolved['algorithm']}")
     print(f"operator   {resolved['operator']}")
