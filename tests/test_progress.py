@@ -10,7 +10,7 @@ from conftest import cli
 
 from viac_bench.core import agentspec, registry
 from viac_bench.run import plan
-from viac_bench.run.progress import _timed, makespan, probe_eta
+from viac_bench.run.progress import _timed, makespan, probe_eta, progress_columns
 
 
 def test_makespan_places_the_longest_jobs_first_on_the_least_loaded_worker() -> None:
@@ -70,3 +70,24 @@ def test_a_fault_in_the_probe_is_the_etas_one_line_and_the_driver_lives_on(tmp_p
     eta = probe_eta(plan.group_seeds(specs, 1, tmp_path), 1, 1)
     assert eta.startswith("unknown: the timing probe failed: ") and "NoSuchEnv" in eta, eta
     assert "\n" not in eta
+
+
+@pytest.mark.parametrize("width", [80, 120])
+def test_the_progress_bars_fit_a_narrow_terminal_and_keep_the_step_count(width: int) -> None:
+    """At 80 columns a long run label and its evaluation shorten; the bar, the step count and the time left
+    stay on the line."""
+    import io
+
+    from rich.console import Console
+    from rich.progress import Progress
+
+    out = io.StringIO()
+    console = Console(file=out, width=width, force_terminal=True, color_system=None)
+    bars = Progress(*progress_columns(), console=console, auto_refresh=False, expand=True)
+    label = "dmc/cartpole-swingup-v1 sac+expectile:tau=0.9 seed 3"
+    run = bars.add_task(label, total=100_000, info="eval 156.6 at step 30000, 16 steps/s")
+    bars.update(run, completed=34_000)
+    console.print(bars.get_renderable())
+    [line] = out.getvalue().splitlines()
+    assert len(line) <= width and "34000/100000" in line and "━" in line and "-:--:--" in line, line
+    assert (label in line) == (width >= 120), line  # cut with an ellipsis only where it does not fit

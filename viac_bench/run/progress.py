@@ -152,6 +152,25 @@ class PlainReporter:
         pass
 
 
+def progress_columns() -> list[Any]:
+    """The columns of the live progress bars. On a narrow terminal (80 columns) the run's label and its
+    latest evaluation shorten with an ellipsis, while the bar, the step count and the time left keep their
+    width: rich's default layout dropped those three first."""
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
+    from rich.table import Column
+
+    def shrinking(ratio: int, least: int) -> Column:
+        return Column(ratio=ratio, no_wrap=True, overflow="ellipsis", min_width=least)
+
+    return [
+        TextColumn("{task.description}", table_column=shrinking(3, 10)),
+        BarColumn(bar_width=10),
+        MofNCompleteColumn(table_column=Column(no_wrap=True)),
+        TextColumn("{task.fields[info]}", table_column=shrinking(2, 8)),
+        TimeRemainingColumn(table_column=Column(no_wrap=True)),
+    ]
+
+
 class RichReporter:
     """Live rich progress bars on a terminal."""
 
@@ -159,18 +178,11 @@ class RichReporter:
         self, specs: Sequence[RunSpec], stream: TextIO, groups: Sequence[Sequence[str]] = ()
     ) -> None:
         from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+        from rich.progress import Progress
 
         self.specs = {s.key: s for s in specs}
         self.state = _State(specs, groups)
-        self.progress = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[info]}"),
-            TimeRemainingColumn(),
-            console=Console(file=stream),
-        )
+        self.progress = Progress(*progress_columns(), console=Console(file=stream), expand=True)
         self.overall = self.progress.add_task("all runs", total=self.state.total, info="")
         self.bars: dict[str, Any] = {}
         self.progress.start()
