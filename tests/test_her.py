@@ -35,9 +35,9 @@ def test_spec_parsing_canonical_strings_and_labels() -> None:
     assert her.canonical("future:k=4") == "future" and her.canonical("final:k=8") == "final:k=8"
     assert her.parse("episode:k=1").relabel_fraction == 0.5
     assert her.parse("future").relabeled(256) == 204  # int(256 * 4 / 5)
-    assert her.label_suffix("future:k=4") == "|her"
-    assert her.label_suffix("future:k=8") == "|her:future:k=8"
-    assert her.label_suffix("final") == "|her:final" and her.label_suffix(None) == ""
+    assert her.label_suffix("future:k=4") == "/her"
+    assert her.label_suffix("future:k=8") == "/her:future:k=8"
+    assert her.label_suffix("final") == "/her:final" and her.label_suffix(None) == ""
 
 
 @pytest.mark.parametrize(
@@ -355,7 +355,7 @@ def test_run_keys_without_her_are_unchanged_and_her_makes_its_own_row() -> None:
     )
     on = plan.grid("sparse", [fetch], [agent], [0], lambda t: b, lambda t: "future")[0]
     assert on.key != "5f963ba4060ee2bc" and on.her == "future" and on.config["her"] == "future"
-    assert on.label == "robotics/FetchReach-v1 td3+expectile|her seed 0"
+    assert on.label == "robotics/FetchReach-v1 td3+expectile/her seed 0"
     other = plan.grid("sparse", [fetch], [agent], [0], lambda t: b, lambda t: "final")[0]
     assert other.key not in (on.key, "5f963ba4060ee2bc")
 
@@ -416,7 +416,7 @@ def test_results_and_status_tell_her_runs_apart(tmp_path: object) -> None:
             )
         assert [(e["run_key"], e["her"]) for e in store.evaluations()] == [("a", None), ("b", "future")]
     status = cli("status", "--store", path).stdout
-    assert " td3|her " in status and " td3 " in status
+    assert " td3/her " in status and " td3 " in status
 
 
 @pytest.mark.slow

@@ -364,6 +364,18 @@ def test_escaping_in_markdown_and_html() -> None:
     assert page.count("<script>") == 1 and page.index("<script>") > page.index("&lt;script&gt;")  # ours, last
 
 
+def test_every_table_lists_the_agents_in_table_1s_order(classic_store: Path) -> None:
+    """One order across tables: best normalized score first (table 1's ranking)."""
+    board = load(classic_store)
+    tables = build_tables(board)
+    scores = {r["agent"]: r["mean"] for r in table(tables, "normalized").records}
+    ranked = sorted(scores, key=lambda a: -scores[a])
+    assert board.agents == ranked and ranked[0] == "td3+bon:n=64"  # the hand-made board's best
+    for key in ("normalized", "final", "aggregates", "bias", "compute"):
+        rows = [r[0].text for r in table(tables, key).rows]
+        assert rows == [a for a in ranked if a in rows], key
+
+
 def test_exports_parse_back_and_name_their_provenance(classic_store: Path) -> None:
     board = load(classic_store)
     tables, meta = build_tables(board), metadata(board)
@@ -518,18 +530,18 @@ def test_her_rows_success_levels_and_success_curves(tmp_path: Path) -> None:
                     successes=[True] * wins + [False] * (10 - wins),
                 )
     board = load(tmp_path / "s.db")
-    assert board.agents == ["td3", "td3|her", "td3+expectile|her", "td3+expectile|her:final:k=2"]
-    assert board.baselines["td3+expectile|her"] == "td3|her"  # HER compares with HER
-    assert board.baselines["td3+expectile|her:final:k=2"] is None  # no td3|her:final:k=2 in the store
-    assert split_spec("td3+bon:n=16|her") == ("td3|her", ["bon:n=16"])
-    assert plain_agent("td3+expectile|her") == "td3|her" and plain_agent("td3|her") is None
+    assert sorted(board.agents) == ["td3", "td3+expectile/her", "td3+expectile/her:final:k=2", "td3/her"]
+    assert board.baselines["td3+expectile/her"] == "td3/her"  # HER compares with HER
+    assert board.baselines["td3+expectile/her:final:k=2"] is None  # no td3/her:final:k=2 in the store
+    assert split_spec("td3+bon:n=16/her") == ("td3/her", ["bon:n=16"])
+    assert plain_agent("td3+expectile/her") == "td3/her" and plain_agent("td3/her") is None
     tables = build_tables(board)
-    s = record(table(tables, "success"), agent="td3|her")
+    s = record(table(tables, "success"), agent="td3/her")
     # finals 0.9, 1.0, 0.4; 50%: 2000, 1000 and never: mean 1500; 90%: 3000, 2000, never: mean 2500
     assert s["final"] == pytest.approx(2.3 / 3)
     assert (s["steps_to_50"], s["steps_to_50_reached"], s["steps_to_50_runs"]) == (1500.0, 2, 3)
     assert (s["steps_to_90"], s["steps_to_90_reached"]) == (2500.0, 2)
-    row = next(r for r in table(tables, "success").rows if r[1].text == "td3|her")
+    row = next(r for r in table(tables, "success").rows if r[1].text == "td3/her")
     assert (
         row[4].text == "1,500 \u00b1 500; not reached in 1/3"
         and row[5].text == "2,500 \u00b1 500; not reached in 1/3"
@@ -537,12 +549,12 @@ def test_her_rows_success_levels_and_success_curves(tmp_path: Path) -> None:
     plain = next(r for r in table(tables, "success").rows if r[1].text == "td3")
     assert plain[4].text == "not reached (0/2)"
     curve = table(tables, "success_curve")
-    at = record(curve, agent="td3|her", step=2000)
+    at = record(curve, agent="td3/her", step=2000)
     assert at["mean"] == pytest.approx(0.6) and at["n"] == 3  # (0.6 + 0.9 + 0.3) / 3
-    shown = next(r for r in curve.rows if r[1].text == "td3+expectile|her")
+    shown = next(r for r in curve.rows if r[1].text == "td3+expectile/her")
     assert shown[3].text == "1,000: 0.90; 2,000: 1.00; 3,000: 1.00"
     md = render("markdown", tables, metadata(board), [])
-    assert "td3+expectile\\|her" in md  # the label's bar is escaped in Markdown cells
+    assert "| td3+expectile/her |" in md and "\\/" not in md  # the HER marker needs no escaping
 
 
 def test_two_different_runs_in_one_cell_are_refused_not_overwritten(tmp_path: Path) -> None:
@@ -651,7 +663,7 @@ def test_the_paper_codes_variant_is_marked_and_keeps_its_baseline(tmp_path: Path
     store_planned(tmp_path / "s.db", "dmc", "cheetah-run", finals)
     marked = "td3+bon:resample=true (paper code)"
     board = load(tmp_path / "s.db")
-    assert board.agents == ["td3", "td3+bon", marked]
+    assert sorted(board.agents) == ["td3", "td3+bon", marked]
     assert board.baselines == {"td3": None, "td3+bon": "td3", marked: "td3"}
     tables = build_tables(board)
     final = table(tables, "final")
@@ -671,7 +683,7 @@ def test_a_paper_code_row_on_a_team_task_carries_both_notes(tmp_path: Path) -> N
     store_planned(tmp_path / "s.db", "multiagent", "simple_spread", {"td3": [-30.0], "vi-td3-bon": [-20.0]})
     marked = "td3+bon:resample=true (paper code) (centralized)"
     board = load(tmp_path / "s.db")
-    assert board.agents == ["td3 (centralized)", marked]
+    assert sorted(board.agents) == ["td3 (centralized)", marked]
     notes = table(build_tables(board), "final").notes
     (paper,) = [n for n in notes if n.startswith("(paper code)")]
     assert "td3+bon:resample=true = vi-td3-bon" in paper
@@ -861,8 +873,8 @@ def test_a_declared_agent_without_completed_runs_is_a_row_not_an_error(classic_s
 
 
 def test_a_declared_spec_meets_its_her_rows_and_their_baseline(tmp_path: Path) -> None:
-    """On a goal-conditioned task `["td3+expectile", "td3"]` compares the rows `td3+expectile|her` and
-    `td3|her` (the label's variant pairs the sides), not a row without HER."""
+    """On a goal-conditioned task `["td3+expectile", "td3"]` compares the rows `td3+expectile/her` and
+    `td3/her` (the label's variant pairs the sides), not a row without HER."""
     task = "robotics/FetchReach-v1"
     with Store(tmp_path / "s.db") as store:
         for agent, her, rates in (
@@ -899,7 +911,7 @@ def test_a_declared_spec_meets_its_her_rows_and_their_baseline(tmp_path: Path) -
                     )
     t = with_declared(tmp_path / "s.db", declared(comparisons=(("td3+expectile", "td3"),)))[0][0]
     (rec,) = [r for r in t.records if r["row"] == "task"]
-    assert (rec["agent"], rec["baseline"]) == ("td3+expectile|her", "td3|her")
+    assert (rec["agent"], rec["baseline"]) == ("td3+expectile/her", "td3/her")
     assert rec["baseline_mean"] == pytest.approx(0.3) and rec["agent_mean"] == pytest.approx(0.9)
     # td3 without HER has no td3+expectile beside it: its own comparison, saying so
     (missing,) = [r for r in t.records if r["row"] == "missing"]

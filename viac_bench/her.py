@@ -125,14 +125,19 @@ def canonical(text: str | None) -> str | None:
     return None if spec is None else spec.canonical
 
 
+#: What separates a row label's agent spec from its variant (``td3+expectile/her``): a character no spec
+#: holds and Markdown, HTML and CSV take as it is (the former ``|`` read ``\|`` in every raw Markdown table).
+VARIANT_SEP = "/"
+
+
 def label_suffix(her: str | None) -> str:
-    """What a leaderboard row label gets appended for the run's HER spec: ``|her`` for the standard
-    setting (future, k=4), ``|her:<canonical>`` for any other (``|her:final``, ``|her:future:k=8``), nothing
+    """What a leaderboard row label gets appended for the run's HER spec: ``/her`` for the standard
+    setting (future, k=4), ``/her:<canonical>`` for any other (``/her:final``, ``/her:future:k=8``), nothing
     when off. The standard one is short because it is what nearly every goal-conditioned row uses."""
     spec = parse(her)
     if spec is None:
         return ""
-    return "|her" if spec == HerSpec() else f"|her:{spec.canonical}"
+    return f"{VARIANT_SEP}her" if spec == HerSpec() else f"{VARIANT_SEP}her:{spec.canonical}"
 
 
 def for_tasks(tasks: Sequence[TaskSpec], flag: str | None, tasks_named: bool) -> dict[str, str | None]:

@@ -15,7 +15,7 @@ step of an evaluation episode), normalized in [0, 1] by definition.
 
 Hindsight relabeling: every goal-conditioned task (Fetch, mazes, HandReach) runs with HER `future:k=4` by
 default (the paper's best strategy and ratio, Andrychowicz et al. 2017, arXiv 1707.01495), which
-`viac-bench run --her` overrides (`--her none`: off); the leaderboard labels those rows `AGENT|her`. Without
+`viac-bench run --her` overrides (`--her none`: off); the leaderboard labels those rows `AGENT/her`. Without
 relabeling, TD3 and SAC score zero on most of these tasks. The mazes carry the `terminates-on-success` tag,
 so a relabeled transition is terminal when it reaches its new goal (`viac_bench.her`).
 

@@ -9,6 +9,7 @@ import sys
 from collections import Counter
 from typing import Any
 
+from viac_bench.her import VARIANT_SEP
 from viac_bench.results.csvsafe import write_rows
 from viac_bench.results.store import DEFAULT_STORE, RESULT_COLUMNS, STATUSES, Store, writer_active
 
@@ -75,7 +76,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
                 "key": r.key,
                 "suite": r.suite,
                 "task": r.task_id,
-                # as the leaderboard's rows: today's canonical spec (td3+bon:rank=bf16 for old bon runs), |her
+                # as the leaderboard's rows: today's canonical spec (td3+bon:rank=bf16 for old bon runs), /her
                 "agent": relabel(r.agent, r.config) + label_suffix(r.config.get("her")),
                 "seed": r.seed,
                 "status": status,
@@ -92,7 +93,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
         for row in rows
         if (not args.status or row["status"] in args.status)
         and (args.task is None or args.task in (row["task"], _short_task(row["task"])))
-        and (args.agent is None or args.agent in (row["agent"], row["agent"].split("|")[0]))
+        and (args.agent is None or args.agent in (row["agent"], row["agent"].split(VARIANT_SEP)[0]))
     ]
     if (args.status or args.task or args.agent) and not shown:
         print(f"no run of the {len(rows)} in the store matches the filters", file=sys.stderr)

@@ -8,8 +8,8 @@ runs only (`Run.complete`), even under `--all-runs`: a declared final score is a
 
 A declared spec meets the board's rows by canonical spec (`viac_bench.core.agentspec.canonical`, so `vi-td3`
 is `td3+expectile`). A row label's note (`` (paper code)``, `` (centralized)``) is for readers and left out;
-its variant (``|her``, ``|her:final``) pairs an agent with the baseline of the same variant, so on a
-goal-conditioned suite ``["td3+expectile", "td3"]`` compares `td3+expectile|her` with `td3|her`.
+its variant (``/her``, ``/her:final``) pairs an agent with the baseline of the same variant, so on a
+goal-conditioned suite ``["td3+expectile", "td3"]`` compares `td3+expectile/her` with `td3/her`.
 
 The family the p-values are adjusted over is every comparison x task. A test that cannot be made (a side with
 fewer than two seeds on the task) is no member of it, as in table 2 (`stats.adjust_pvalues` leaves NaN out):
@@ -28,6 +28,7 @@ import numpy as np
 
 from viac_bench.core import agentspec
 from viac_bench.errors import UsageError, ViacError
+from viac_bench.her import VARIANT_SEP
 from viac_bench.report.data import Array, Board, Normalize, Run
 from viac_bench.report.tables import (
     CORRECTION_CAPTIONS,
@@ -85,9 +86,9 @@ def _spec_key(spec: str) -> str:
 
 
 def _row_key(label: str) -> tuple[str, str]:
-    """A row label's canonical spec and variant: ``'td3+bon:resample=true|her (paper code)'`` ->
-    ``('td3+bon:resample=true', '|her')``."""
-    spec, bar, variant = label.partition(" ")[0].partition("|")
+    """A row label's canonical spec and variant: ``'td3+bon:resample=true/her (paper code)'`` ->
+    ``('td3+bon:resample=true', '/her')``."""
+    spec, bar, variant = label.partition(" ")[0].partition(VARIANT_SEP)
     return _spec_key(spec), bar + variant
 
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from viac_bench.core import agentspec
 from viac_bench.errors import UsageError, ViacError
+from viac_bench.her import VARIANT_SEP
 from viac_bench.results import stats
 from viac_bench.results.store import Attempt, RunRow, Store
 
@@ -37,12 +38,12 @@ def split_spec(spec: str) -> tuple[str, list[str]]:
     """``'td3:lr=0.001+bon:n=16'`` -> ``('td3:lr=0.001', ['bon:n=16'])``: the algorithm, its operators
     (`viac_bench.core.agentspec.split`).
 
-    A row label's variant suffix (``|her``: see `label`) stays with the algorithm, so
-    ``'td3+expectile|her'`` -> ``('td3|her', ['expectile'])``: its baseline is ``td3|her``, not ``td3``.
+    A row label's variant suffix (``/her``: see `label`) stays with the algorithm, so
+    ``'td3+expectile/her'`` -> ``('td3/her', ['expectile'])``: its baseline is ``td3/her``, not ``td3``.
     A note after a space (``' (paper code)'``) is for readers only and left out.
     """
     spec = spec.partition(" ")[0]
-    spec, bar, variant = spec.partition("|")
+    spec, bar, variant = spec.partition(VARIANT_SEP)
     head, ops = agentspec.split(spec)
     return head + bar + variant, ops
 
@@ -57,9 +58,9 @@ def plain_agent(spec: str) -> str | None:
 def label(run: RunRow) -> str:
     """The row label of a run: its agent spec under today's defaults
     (`viac_bench.core.agentspec.relabel`: a run
-    stored when bon ranked in bf16 by default reads ``td3+bon:rank=bf16``), then ``|her`` when it used
-    hindsight relabeling with the standard setting (future, k=4) or ``|her:<spec>`` with another
-    (``td3+expectile|her:final``), so runs with and without HER are different rows
+    stored when bon ranked in bf16 by default reads ``td3+bon:rank=bf16``), then ``/her`` when it used
+    hindsight relabeling with the standard setting (future, k=4) or ``/her:<spec>`` with another
+    (``td3+expectile/her:final``), so runs with and without HER are different rows
     (`viac_bench.her.label_suffix`); last ``' (paper code)'`` when the agent is the variant of the paper's
     public code that an alias names (`viac_bench.core.agentspec.paper_code_alias`:
     ``td3+bon:resample=true``), or ``' (centralized)'`` for a single-agent algorithm on a multi-agent task:
@@ -236,6 +237,23 @@ class Board:
 
     def normalized_finals(self, agent: str) -> Array:
         return stats.normalize(self.finals(agent), self.maps)
+
+    def headline(self, agent: str) -> tuple[stats.MeanSem, int]:
+        """Table 1's score of `agent`: per seed, the mean of its normalized finals over the tasks it has
+        (`stats.task_averaged`), then mean +- SEM over seeds; and how many tasks it has."""
+        m = self.normalized_finals(agent)
+        have = [j for j in range(len(self.tasks)) if np.isfinite(m[:, j]).any()]
+        return stats.task_averaged(m[:, have]), len(have)
+
+    def rank_agents(self) -> None:
+        """Order `agents` by table 1's score, best first (no score last, then by name): every table and plot
+        lists agents in this one order."""
+
+        def key(agent: str) -> tuple[float, str]:
+            mean = self.headline(agent)[0].mean
+            return (-mean if np.isfinite(mean) else np.inf, agent)
+
+        self.agents = sorted(self.agents, key=key)
 
     def curves(self, agent: str, task: str, metric: str) -> tuple[Array, Array]:
         """The evaluation curves of `agent`'s runs on `task`, on one step axis: ``(steps, scores)``, the
@@ -470,6 +488,7 @@ def _board(
                 "unknown: install their plugin or use --normalize paper"
             )
         board.maps = [info[t].reference for t in tasks]  # type: ignore[misc]
+    board.rank_agents()
     return board
 
 

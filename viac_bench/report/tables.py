@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from viac_bench.core import agentspec
+from viac_bench.her import VARIANT_SEP
 from viac_bench.report.data import Array, Board, Curve, Run, split_spec
 from viac_bench.results import stats
 
@@ -124,8 +125,8 @@ def _paper_code_notes(board: Board) -> list[str]:
     marked = [a for a in board.agents if PAPER_CODE_NOTE in a]
     if not marked:
         return []
-    # the spec alone: a label's notes follow a space (as `split_spec` reads them), its |her the spec
-    specs = sorted({a.partition(" ")[0].partition("|")[0] for a in marked})
+    # the spec alone: a label's notes follow a space (as `split_spec` reads them), its /her the spec
+    specs = sorted({a.partition(" ")[0].partition(VARIANT_SEP)[0] for a in marked})
     names = ", ".join(f"{spec} = {paper_code_alias(spec)}" for spec in specs)
     return [
         f"{PAPER_CODE_NOTE.strip()}: the variant the paper's public code runs where it differs from the "
@@ -168,13 +169,10 @@ def normalized_score(board: Board) -> Table:
         ["agent", "normalized score", "seeds", "tasks", "flag"],
     )
     results = []
-    for a in board.agents:
-        m = board.normalized_finals(a)
-        have = [j for j in range(len(board.tasks)) if np.isfinite(m[:, j]).any()]
-        ms = stats.task_averaged(m[:, have])
-        left_out = int(np.isfinite(m).any(axis=1).sum()) - ms.n
-        results.append((a, ms, len(have), _aggregate_flag(board, a, left_out)))
-    results.sort(key=lambda x: -x[1].mean if math.isfinite(x[1].mean) else math.inf)
+    for a in board.agents:  # ranked by this table's score (`Board.rank_agents`), as every table lists them
+        ms, ntasks = board.headline(a)
+        left_out = int(np.isfinite(board.normalized_finals(a)).any(axis=1).sum()) - ms.n
+        results.append((a, ms, ntasks, _aggregate_flag(board, a, left_out)))
     t.notes += _paper_code_notes(board) + _centralized_notes(board)
     for a, ms, ntasks, flag in results:
         t.rows.append(

@@ -6,7 +6,7 @@ evaluations are the stored ones whatever the executor, and the training metrics 
 updates (`Tracked` events) as they come, which the store never keeps. Each run is one tracked run:
 
 - name `TASK/LABEL/seed-N` (`classic/Pendulum-v1/td3+expectile/seed-0`; LABEL is the agent spec with the
-  leaderboard's HER suffix, `td3|her`), and in W&B the group `TASK/LABEL`, so seeds aggregate;
+  leaderboard's HER suffix, `td3/her`), and in W&B the group `TASK/LABEL`, so seeds aggregate;
 - hyperparameters: the task, suite, seed, run key, budget and the agent's resolved config (every field of
   `viac-bench agent SPEC`), in TensorBoard through its HParams plugin (the HPARAMS dashboard) and in W&B's
   config; the provenance too in W&B's config and TensorBoard's `config` text;
@@ -70,7 +70,7 @@ def check(names: Iterable[str] | None) -> list[str]:
 
 
 def agent_label(spec: RunSpec) -> str:
-    """The agent as the leaderboard labels its rows: the spec, with `|her...` when the run relabels."""
+    """The agent as the leaderboard labels its rows: the spec, with `/her...` when the run relabels."""
     from viac_bench.her import label_suffix
 
     return spec.agent + label_suffix(spec.her)
