@@ -98,6 +98,11 @@ class Budget:
         if self.learning_starts is not None and self.learning_starts < 0:
             raise ValueError(f"Budget.learning_starts must be >= 0, got {self.learning_starts}")
 
+    def learning_starts_for(self, config: AgentConfig) -> int:
+        """The random-action steps of a run of an agent with `config`: the budget's where it sets them
+        (`--learning-starts`, a preset), else the agent's own."""
+        return config.learning_starts if self.learning_starts is None else self.learning_starts
+
 
 EnvBuilder = Callable[["TaskSpec", int], "gymnasium.Env | ParallelEnv"]
 """`builder(spec, seed)`: the upstream env, a gymnasium env or, for a multi-agent task, a PettingZoo

@@ -264,7 +264,7 @@ def check_learning_starts(plan: Plan) -> None:
         budget = plan.budget_for(task)
         for agent in plan.agents:
             own = budget.learning_starts is None
-            starts = agent.config.learning_starts if own else budget.learning_starts
+            starts = budget.learning_starts_for(agent.config)
             assert starts is not None
             if starts < budget.steps:
                 continue

@@ -387,7 +387,7 @@ def train(
         raise ValueError(f"{agent_spec}: an agent that defers updates to its episode ends cannot batch seeds")
     end_episode = getattr(agent, "end_episode", None) if n == 1 else None
     team = st.learns_team  # it steps the task's TeamEnv (make_env)
-    learning_starts = cfg.learning_starts if budget.learning_starts is None else budget.learning_starts
+    learning_starts = budget.learning_starts_for(cfg)
     eval_seeds = [eval_reset_seed(s, 0) for s in seeds]  # evaluation envs are seeded apart
     with (
         contextlib.closing(make_envs(task, seeds, env_workers, team=team)) as envs,

@@ -366,7 +366,7 @@ class Rates:
         upd, act = self.agent_s[s.agent, size]
         step = size * self.env_s[s.task.id] + act  # a group steps its S envs in turn, then acts once for all
         cfg = agentspec.parse(s.agent).config
-        starts = cfg.learning_starts if s.budget.learning_starts is None else s.budget.learning_starts
+        starts = s.budget.learning_starts_for(cfg)
         updates = max(0, s.budget.steps - starts) * cfg.replay_ratio
         evals = s.budget.steps // s.budget.eval_every + 1
         return s.budget.steps * step + updates * upd + evals * s.budget.eval_episodes * s.task.horizon * step
