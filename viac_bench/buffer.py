@@ -2,11 +2,11 @@
 
 All fields of a transition live in one packed float32 tensor [capacity, width] (obs | action | reward |
 next_obs | terminated | truncated | optional achieved/desired goals), so sampling a batch is one
-`index_select` and a few views (about 5x faster than gathering six arrays, as measured by
-benchmarks/buffer_sampling.py). `terminated` and `truncated` are stored apart: only `terminated` stops
-bootstrapping. Each row also records its episode index and step within the episode, which is what
-hindsight relabeling (`viac_bench.her`) needs to find future states of the same episode; the goals are
-stored only when the buffer is made with `goal_dim > 0` (`achieved_goal`: the goal achieved by `next_obs`).
+`index_select` and a few views, not six gathers (benchmarks/buffer_sampling.py compares the two). `terminated`
+and `truncated` are stored apart: only `terminated` stops bootstrapping. Each row also records its episode
+index and step within the episode, which is what hindsight relabeling (`viac_bench.her`) needs to find future
+states of the same episode; the goals are stored only when the buffer is made with `goal_dim > 0`
+(`achieved_goal`: the goal achieved by `next_obs`).
 
 `state_dict()` / `load_state_dict()` restore the contents, the write position and the sampling RNG exactly,
 so a resumed run draws the same batches as one that never stopped.

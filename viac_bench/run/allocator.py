@@ -7,8 +7,8 @@ with the defaults those tensors are fresh pages each time and every page is a ze
 project's 2-core machine the [2, 64 x 256, 256] activations of a best-of-64 target cost more in page faults
 than in matmuls. `tune()` raises the mmap threshold to glibc's maximum (32 MiB on 64-bit), keeps up to
 1 GiB of freed memory for reuse and grows the heap in 256 MiB steps (address space; pages count once
-touched). Measured (`benchmarks/throughput.py --only cost`, results in benchmarks/results/throughput.md):
-a td3+bon:n=64 update fell from about 22 ms to 11.5 ms, a plain td3 update by about 3%.
+touched). What it changes for each agent's update is measured by `benchmarks/throughput.py --only cost`
+(benchmarks/results/throughput.md): most for best-of-n targets, whose activations are the largest.
 
 Cost: a process keeps up to 1 GiB of freed heap instead of handing it back (the replay buffer is one large
 block above the threshold and is unaffected). Set `VIAC_BENCH_MALLOC=default` to leave glibc's defaults.
