@@ -82,18 +82,51 @@ def one_line(text: str, limit: int = 400) -> str:
     return first if len(first) <= limit else first[: limit - 3] + "..."
 
 
+def address_space_limit() -> int | None:
+    """This process's address space limit in KiB (`ulimit -v`, RLIMIT_AS), or None where there is none."""
+    try:
+        import resource
+    except ImportError:  # not on this platform
+        return None
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    return None if soft == resource.RLIM_INFINITY else soft // 1024
+
+
+def _out_of_memory(what: str) -> str:
+    """`what` ran out, said with the address space limit when one is set: under `ulimit -v` a process runs out
+    of address space long before the machine runs out of memory, and raising that limit is the fix."""
+    kib = address_space_limit()
+    if kib is None:
+        return what
+    return f"{what} under the process's address space limit (ulimit -v {kib}, RLIMIT_AS {kib:,} KiB)"
+
+
+#: What the dynamic loader says when the OS refuses to map a shared library (glibc's ld.so: `mmap` failed,
+#: ENOMEM, almost always an address space limit): the machine's limit, not a broken package.
+_MAP_REFUSED = re.compile(
+    r"([\w.+-]+\.so(?:\.[\w.]+)?): (?:failed to map segment from shared object|cannot allocate memory|"
+    r"cannot map zero-fill pages)",
+    re.I,
+)
+
+
 def machine_limit(exc: BaseException) -> str | None:
-    """What limit of the machine `exc` reports (a process, a thread, memory, file descriptors), or None when
-    it is something else."""
+    """What limit of the machine `exc` reports (a process, a thread, memory, file descriptors, the OS refusing
+    to map a shared library), or None when it is something else. Memory is named with the process's address
+    space limit where one is set."""
     if isinstance(exc, MemoryError):
-        return "out of memory"
+        return _out_of_memory("out of memory")
     if isinstance(exc, RuntimeError) and "can't start new thread" in str(exc):
         return "the OS refused a new thread"
+    if isinstance(exc, (ImportError, OSError)):
+        mapped = _MAP_REFUSED.search(str(exc))
+        if mapped:
+            return _out_of_memory(f"the OS refused to map the library {mapped.group(1)}")
     if isinstance(exc, OSError):
         if exc.errno == errno.EAGAIN:
             return "the OS refused a new process or thread (EAGAIN)"
         if exc.errno == errno.ENOMEM:
-            return "out of memory (ENOMEM)"
+            return _out_of_memory("out of memory (ENOMEM)")
         if exc.errno in (errno.EMFILE, errno.ENFILE):
             return "too many open files"
     return None
@@ -104,5 +137,5 @@ def machine_limit_error(exc: BaseException, doing: str) -> MachineLimitError:
     why = machine_limit(exc) or type(exc).__name__
     return MachineLimitError(
         f"the machine's limit, while {doing}: {why} ({type(exc).__name__}: {one_line(str(exc))}); raise the "
-        "limit (ulimit -u, ulimit -n, memory) or run fewer workers; nothing stored was lost"
+        "limit (ulimit -u, ulimit -n, ulimit -v, memory) or run fewer workers; nothing stored was lost"
     )
