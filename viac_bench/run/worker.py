@@ -10,6 +10,7 @@ only where the task's reset does not depend on the seed at that point; the worke
 
 from __future__ import annotations
 
+import gc
 import math
 import platform
 from collections.abc import Callable, Iterator, Sequence
@@ -48,6 +49,10 @@ from viac_bench.run.events import (
 )
 from viac_bench.run.plan import Job, RunGroup, RunOptions, checkpoint_path, default_checkpoint_every, members
 
+#: Bytes a worker holds back while it runs, given back to report a MemoryError (an address space limit can
+#: leave too little to build and send even that one line). Far above what the report needs.
+MEMORY_RESERVE = 4 << 20
+
 #: A |value| above this in a training metric (e.g. a critic loss) marks the run as diverged.
 DIVERGENCE_LIMIT = 1e10
 
@@ -78,17 +83,21 @@ def execute_job(
     checkpoints as one (under its group key); a failure of one seed (an env exception, a diverged value) fails
     every run of the group, since they share one process and one optimizer step. Never raises for a run's own
     failure: it becomes `Finished(failed)` with the error and the env step."""
-    from viac_bench.run import loop  # torch: only in the worker, never in the driver
-
     specs = members(job)
     first, seeds = specs[0], [s.seed for s in specs]
 
+    # The loop (torch) is imported inside the run's own error handling: an import that fails (the OS refusing
+    # to map libtorch under an address space limit) is that run's failure, said in its one line.
     def start(device: str) -> Any:
+        from viac_bench.run import loop  # torch: only in the worker, never in the driver
+
         if isinstance(job, RunGroup):
             return loop.new_seeds_state(first.task, first.agent, seeds, first.budget, first.her, device)
         return loop.new_state(first.task, first.agent, first.seed, first.budget, first.her, device)
 
     def records(state: Any) -> Iterator[tuple[int, Any]]:
+        from viac_bench.run import loop
+
         return loop.train(
             first.task,
             first.agent,
@@ -115,21 +124,24 @@ def _execute(
     records: Callable[[Any], Iterator[tuple[int, Any]]],
 ) -> None:
     """The worker side of one run or one group of seeds (`keys`: seed -> run key): checkpoint, resume,
-    relay records as events, stop on request, turn failures into `Finished(failed)` for every run."""
+    relay records as events, stop on request, turn failures into `Finished(failed)` for every run.
+
+    A KeyboardInterrupt raised in the run (by plugin code: an env step, an agent's update) ends it
+    interrupted, resumable from its last checkpoint; a MemoryError ends it failed after the run's state is
+    dropped, so that reporting it does not run out of memory too."""
     import warnings
 
-    import torch
-
     from viac_bench.core import registry
-    from viac_bench.run.provenance import provenance
 
     # A refused plugin entry is the driver's to report (once); workers rescan the registry.
     warnings.filterwarnings("ignore", category=registry.PluginClashWarning)
+    # Given back before a MemoryError is reported: room to build and send that report.
+    reserve = [bytearray(MEMORY_RESERVE)]
     path = checkpoint_path(options.checkpoint_dir, ckpt_key)
     every = options.checkpoint_every or default_checkpoint_every(budget)
     last_seed = list(keys)[-1]
     run_keys = list(keys.values())
-    state = None
+    state: Any = None
     step = 0
 
     def finish(status: str, error: str | None = None, at: int | None = None) -> None:
@@ -137,6 +149,10 @@ def _execute(
             emit(Finished(key, status, error, at))
 
     try:
+        import torch
+
+        from viac_bench.run.provenance import provenance
+
         torch.set_num_threads(max(1, options.torch_threads))
         allocator.tune()  # before provenance is taken: Started records what the run trained under
         device = devices.resolve(options.device)
@@ -207,9 +223,37 @@ def _execute(
         else:
             path.unlink(missing_ok=True)
         finish("completed")
+    except KeyboardInterrupt:
+        # Not a fault of the run, and not one to retry: the state may be mid-step, so no checkpoint is written
+        # and the next `viac-bench run` resumes from the last one.
+        at = state.step if state is not None else step
+        finish("interrupted", f"interrupted in its worker (KeyboardInterrupt at step {at})", at)
+    except MemoryError as exc:
+        at = state.step if state is not None else step
+        # What ran out is most likely held by the run's state (its buffer, its envs) or the frames of the
+        # traceback: let all of it go before building the report.
+        reserve.clear()
+        state = None
+        _drop_tracebacks(exc)
+        gc.collect()
+        try:
+            line = error_line(exc)
+        except MemoryError:
+            line = "the machine's limit: out of memory (MemoryError)"
+        finish("failed", line, at)
     except Exception as exc:  # noqa: BLE001 - one run's failure never takes the others down
         at = state.step if state is not None else step
         finish("failed", error_line(exc), at)
+
+
+def _drop_tracebacks(exc: BaseException) -> None:
+    """Let go of the frames `exc` and the exceptions it chains hold (and what their locals hold)."""
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        current.__traceback__ = None
+        current = current.__cause__ or current.__context__
 
 
 def _resume(
@@ -250,5 +294,6 @@ def _resume(
 def error_line(exc: BaseException) -> str:
     """A run's failure as the one line the store keeps; the machine's limits said as such."""
     limit = machine_limit(exc)
-    text = f"{type(exc).__name__}: {one_line(str(exc))}"
+    message = one_line(str(exc))
+    text = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
     return f"the machine's limit: {limit} ({text})" if limit else text

@@ -26,9 +26,16 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, TypeVar, cast
 
-from viac_bench.run.events import Event
-from viac_bench.run.executors.pool import DEFAULT_MAX_RETRIES, Attempt, PoolExecutor, WorkerDied
-from viac_bench.run.plan import Job, RunOptions
+from viac_bench.errors import FaultError, MachineLimitError, address_space_limit, machine_limit, one_line
+from viac_bench.run.events import Event, Finished
+from viac_bench.run.executors.pool import (
+    DEFAULT_MAX_RETRIES,
+    EXIT_UNREPORTED,
+    Attempt,
+    PoolExecutor,
+    WorkerDied,
+)
+from viac_bench.run.plan import Job, RunOptions, members
 from viac_bench.run.worker import error_line, execute_job
 
 
@@ -42,8 +49,9 @@ def _die_with_parent() -> None:
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
-#: What the forkserver imports once for all workers (see the module's docstring).
-PRELOAD = ["viac_bench.run.worker", "viac_bench.run.loop", "torch", "torch._dynamo"]
+#: What the forkserver imports once for all workers (see the module's docstring): one module that imports the
+#: worker's modules and torch, each under a guard (`preload`).
+PRELOAD = ["viac_bench.run.executors.preload"]
 
 
 def _context() -> Any:
@@ -100,8 +108,33 @@ def _worker(
 ) -> None:
     if not _started(driver, environ):
         return
-    execute_job(spec, options, events.send, stop.is_set)
+    finished: set[str] = set()
+
+    def send(event: Event) -> None:
+        events.send(event)
+        if isinstance(event, Finished):
+            finished.add(event.key)
+
+    try:
+        execute_job(spec, options, send, stop.is_set)
+    except BaseException as exc:  # noqa: BLE001 - sending a run's end failed; the run's frames are gone now
+        line = _unreported(exc)
+        try:
+            for key in [s.key for s in members(spec) if s.key not in finished]:
+                events.send(Finished(key, "failed", line))
+        except BaseException:  # noqa: BLE001 - not even that: one line on stderr, and an exit status to read
+            with contextlib.suppress(OSError):
+                os.write(2, f"viac-bench worker {spec.label}: {line}\n".encode())
+            os._exit(EXIT_UNREPORTED)
     events.close()
+
+
+def _unreported(exc: BaseException) -> str:
+    """The one line for a failure to report a run's end (the run itself failed, or was done)."""
+    try:
+        return f"{error_line(exc)}, while sending the run's result to the driver"
+    except BaseException:  # noqa: BLE001 - out of memory even for that
+        return "the machine's limit: out of memory, while sending the run's result to the driver"
 
 
 T = TypeVar("T")
@@ -145,6 +178,19 @@ def run_isolated(fn: Callable[..., T], *args: Any) -> T:
     if not ok:
         raise RuntimeError(value)
     return cast(T, value)
+
+
+def _forkserver_died(exc: BaseException, spec: Job) -> FaultError:
+    """The one line for a forkserver that died (under an address space limit, while importing torch or
+    forking): the machine's limit where one is set."""
+    why = f"the process that starts workers died ({type(exc).__name__}: {one_line(str(exc)) or 'no answer'})"
+    if address_space_limit() is not None:
+        limit = machine_limit(MemoryError())
+        return MachineLimitError(
+            f"the machine's limit, while starting a worker for {spec.label}: {limit}: {why}; raise the limit "
+            "or run fewer workers; nothing stored was lost"
+        )
+    return FaultError(f"while starting a worker for {spec.label}: {why}; nothing stored was lost")
 
 
 @dataclass
@@ -192,8 +238,13 @@ class LocalExecutor(PoolExecutor):
             args=(spec, options, writer, self._stop, os.getpid(), dict(os.environ)),
             name=f"viac-run-{spec.key}",
         )
-        with _held():
-            proc.start()
+        try:
+            with _held():
+                proc.start()
+        except (EOFError, ConnectionError) as exc:  # the forkserver is gone: no worker can start
+            writer.close()
+            reader.close()
+            raise _forkserver_died(exc, spec) from exc
         writer.close()  # the worker holds the only write end: its exit is the reader's end of file
         return _LocalWorker(proc, reader)
 
@@ -212,6 +263,12 @@ class LocalExecutor(PoolExecutor):
             worker = active[key].handle
             worker.proc.join()
             code = worker.proc.exitcode
+            if (
+                code == EXIT_UNREPORTED
+            ):  # it ran out of memory where it could not send a word (preload, _worker)
+                limit = machine_limit(MemoryError()) or "out of memory"
+                yield WorkerDied(key, f"the machine's limit: {limit}, before it could report", retry=False)
+                continue
             why = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
             yield WorkerDied(key, why)
 

@@ -18,6 +18,10 @@ from viac_bench.run.plan import Job, RunOptions, members
 #: checkpoint within one `viac-bench run` before it is marked failed.
 DEFAULT_MAX_RETRIES = 2
 
+#: The exit status of a local worker that ran out of memory where it could not send a word (starting up, or
+#: sending the end of its runs): a deterministic resource failure, so its runs fail instead of restarting.
+EXIT_UNREPORTED = 75
+
 
 @dataclass(frozen=True)
 class WorkerDied:
@@ -25,6 +29,8 @@ class WorkerDied:
 
     key: str
     why: str
+    retry: bool = True
+    """False for a failure that a restart would meet again (the machine's limit, met deterministically)."""
 
 
 @dataclass
@@ -146,7 +152,7 @@ class PoolExecutor(ABC):
     def _died(self, active: dict[str, Attempt], died: WorkerDied, options: RunOptions) -> Iterator[Event]:
         attempt = active[died.key]
         self._release(attempt.handle)
-        if attempt.number <= self.max_retries and not self.stopping:
+        if died.retry and attempt.number <= self.max_retries and not self.stopping:
             number = attempt.number + 1
             for key in sorted(attempt.unfinished):
                 yield Log(
@@ -159,5 +165,7 @@ class PoolExecutor(ABC):
         del active[died.key]
         tries = f", attempt {attempt.number} of {attempt.number}" if attempt.number > 1 else ""
         why = f"worker died ({died.why}{tries}); resumes from its last checkpoint"
+        if not died.retry:  # not restarted: it would meet the same limit again
+            why = f"its worker died: {died.why}; resumes from its last checkpoint"
         for key in sorted(attempt.unfinished):
             yield Finished(key, "failed", why)
