@@ -179,6 +179,8 @@ def _check_task(
         f"action space must be Box(-1, 1) of one axis, got {act_space}",
     )
 
+    out_of_bounds: list[str] = []  # where an observation first left its declared bounds
+
     def check_obs(obs: Any, where: str) -> None:
         ok = isinstance(obs, np.ndarray) and obs.dtype == np.float32 and obs.shape == obs_space.shape
         expect(
@@ -188,6 +190,19 @@ def _check_task(
         )
         if ok:
             expect(bool(np.all(np.isfinite(obs))), f"{where}: observation has non-finite values")
+            if isinstance(obs_space, gym.spaces.Box) and not out_of_bounds:  # the first one found is enough
+                outside = np.flatnonzero(
+                    (obs < obs_space.low) | (obs > obs_space.high)
+                )  # NaN: reported above
+                if outside.size:
+                    out_of_bounds.append(where)
+                    i = int(outside[0])
+                    expect(
+                        False,
+                        f"{where}: observation[{i}] = {float(obs[i])!r} lies outside its declared bounds "
+                        f"[{float(obs_space.low[i])!r}, {float(obs_space.high[i])!r}]"
+                        + (f" ({outside.size - 1} more entries outside)" if outside.size > 1 else ""),
+                    )
 
     def check_info(info: dict[str, Any], where: str) -> None:
         if spec.has_success:
