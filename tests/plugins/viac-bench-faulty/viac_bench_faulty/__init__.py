@@ -1,0 +1,1 @@
+"""Tasks and agents that break on purpose (see pyproject.toml): the faults a third-party plugin can bring."""
