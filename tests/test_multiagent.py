@@ -588,3 +588,74 @@ def test_isac_log_probability_and_entropy_target_are_each_agents_own() -> None:
     counted = agent._sum_actions(torch.ones(1, 2, 4, 5), torch.zeros(1, 2, 4, 11))
     assert counted.tolist() == [[[3.0] * 4, [5.0] * 4]]
     assert agent._sum_actions(torch.ones(1, 2, 7, 4, 5), torch.zeros(1, 2, 4, 11)).shape == (1, 2, 7, 4)
+
+
+# --- observation bounds: upstream's where upstream declares them --------------------------------------------
+
+
+class _Bounded(_IgnoresSeeds):
+    """simple_speaker_listener with finite observation bounds (its observations clipped into them): the
+    speaker's [0.5, 2] holds no 0, the listener's is [-3, 3]. MPE itself declares infinite bounds."""
+
+    BOUNDS = {"speaker_0": (0.5, 2.0), "listener_0": (-3.0, 3.0)}
+
+    def observation_space(self, agent: str) -> Any:
+        import gymnasium as gym
+
+        low, high = self.BOUNDS[agent]
+        return gym.spaces.Box(low, high, self.env.observation_space(agent).shape, np.float32)
+
+    def _clip(self, obs: dict[str, Any]) -> dict[str, Any]:
+        return {a: np.clip(o, *self.BOUNDS[a]).astype(np.float32) for a, o in obs.items()}
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        obs, infos = self.env.reset(seed=seed, options=options)
+        return self._clip(obs), infos
+
+    def step(self, actions: dict[str, Any]) -> Any:
+        obs, *rest = self.env.step(actions)
+        return self._clip(obs), *rest
+
+
+def _bounded_speaker_listener(spec: TaskSpec, seed: int) -> Any:
+    from mpe2 import simple_speaker_listener_v4
+
+    return _Bounded(simple_speaker_listener_v4.parallel_env(max_cycles=spec.horizon, continuous_actions=True))
+
+
+def test_upstream_observation_bounds_are_kept_in_every_form_and_no_checker_warns() -> None:
+    """Each agent's space keeps upstream's bounds; the centralized and the team observation hold them, widened
+    to 0 where an agent out of play contributes zeros, the team's padding [0, 0] and its mask [0, 1]; what
+    the envs return lies within; Gymnasium's and PettingZoo's checkers warn of no infinite bound."""
+    import warnings
+
+    from gymnasium.utils.env_checker import check_space_limit
+    from pettingzoo.test import parallel_api_test
+
+    spec = _task("simple_speaker_listener", builder=_bounded_speaker_listener)
+    ma = spec.make_multiagent(0)
+    for agent, (low, high) in _Bounded.BOUNDS.items():
+        space = ma.observation_space(agent)
+        assert np.all(space.low == np.float32(low)) and np.all(space.high == np.float32(high)), space
+    centralized, team = spec.make(0), spec.make_team(0)
+    speaker = slice(0, 3)  # the speaker's 3 entries come first in both forms
+    assert np.all(centralized.observation_space.low[speaker] == 0.0)  # [0.5, 2] widened to hold 0
+    assert np.all(centralized.observation_space.high[speaker] == 2.0)
+    assert np.all(centralized.observation_space.low[3:] == -3.0)
+    t_low, t_high = team.observation_space.low, team.observation_space.high
+    assert np.all(t_low[3:11] == 0.0) and np.all(t_high[3:11] == 0.0), "the speaker's padding"
+    assert np.all(t_low[22:] == 0.0) and np.all(t_high[22:] == 1.0), "the in-play mask"
+    for env in (centralized, team):
+        obs, _ = env.reset(seed=0)
+        for _ in range(30):
+            assert env.observation_space.contains(obs), obs
+            obs, *_ = env.step(env.action_space.sample())
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        for space in (*map(ma.observation_space, ma.possible_agents), centralized.observation_space):
+            check_space_limit(space, "observation")
+        check_space_limit(team.observation_space, "observation")
+        parallel_api_test(spec.make_multiagent(0), num_cycles=20)
+    assert not [w for w in seen if "infinity" in str(w.message) or "bound" in str(w.message)], [
+        str(w.message) for w in seen
+    ]

@@ -44,6 +44,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, TypeVar
 import gymnasium as gym
 import numpy as np
 
+from viac_bench.envs import _flat_box
+
 if TYPE_CHECKING:
     from viac_bench.api import TaskSpec, TeamReward
 
@@ -186,6 +188,13 @@ def _box(space: Any, what: str) -> gym.spaces.Box:
     return space
 
 
+def _holding_zero(space: gym.spaces.Box) -> tuple[np.ndarray, np.ndarray]:
+    """An agent's flat float32 observation bounds (upstream's, as `_flat_box` rounds them), widened where
+    needed to hold 0: what a joint observation holds for an agent out of play."""
+    flat = _flat_box([space])
+    return np.minimum(flat.low, 0.0), np.maximum(flat.high, 0.0)
+
+
 def _flat_obs(value: Any) -> np.ndarray:
     """One agent's observation as a fresh flat float32 array (upstream buffers are never handed out)."""
     return np.array(value, dtype=np.float32).reshape(-1)
@@ -220,8 +229,9 @@ class MultiAgentTaskEnv:
             act = _box(env.action_space(a), f"task {spec.id}, agent {a}'s action")
             if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
                 raise TypeError(f"task {spec.id}, agent {a}: action bounds must be finite, got {act}")
+            flat = _flat_box([obs])  # upstream's bounds
             self._obs_spaces[a] = gym.spaces.Box(
-                -np.inf, np.inf, (math.prod(obs.shape),), np.float32, seed=self._space_rng(i, 0)
+                flat.low, flat.high, dtype=np.float32, seed=self._space_rng(i, 0)
             )
             self._act_spaces[a] = gym.spaces.Box(
                 -1.0, 1.0, (math.prod(act.shape),), np.float32, seed=self._space_rng(i, 1)
@@ -259,6 +269,11 @@ class MultiAgentTaskEnv:
     @property
     def max_num_agents(self) -> int:
         return len(self.possible_agents)
+
+    @property
+    def unwrapped(self) -> MultiAgentTaskEnv:
+        """Itself, as PettingZoo's `ParallelEnv.unwrapped` is (its API test reads it)."""
+        return self
 
     def observation_space(self, agent: str) -> gym.spaces.Box:
         return self._obs_spaces[agent]
@@ -406,7 +421,12 @@ class CentralizedParallelEnv(gym.Env):
         self._act_sizes = [math.prod(s.shape) for s in act_spaces]
         self._act_shapes = [s.shape for s in act_spaces]
         self._act_dtypes = [s.dtype for s in act_spaces]
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (sum(self._obs_sizes),), np.float32)
+        bounds = [_holding_zero(s) for s in obs_spaces]  # an agent that is gone contributes zeros
+        self.observation_space = gym.spaces.Box(
+            np.concatenate([low for low, _ in bounds]),
+            np.concatenate([high for _, high in bounds]),
+            dtype=np.float32,
+        )
         self.action_space = gym.spaces.Box(
             np.concatenate([s.low.reshape(-1) for s in act_spaces]),
             np.concatenate([s.high.reshape(-1) for s in act_spaces]),
@@ -487,8 +507,19 @@ class TeamEnv(gym.Env):
         self.team = env.team
         self.task = env.task
         team, rng = self.team, (lambda which: None if seed is None else np.random.default_rng([seed, which]))
+        # Each agent's row holds its upstream bounds (and 0, for an agent out of play), its padding 0; the
+        # in-play mask is 0 or 1.
+        low = np.zeros((team.n_agents, team.obs_dim), np.float32)
+        high = np.zeros_like(low)
+        for i, agent in enumerate(team.agents):
+            width = team.obs_dims[i]
+            low[i, :width], high[i, :width] = _holding_zero(env.observation_space(agent))
+        mask_low, mask_high = np.zeros(team.n_agents, np.float32), np.ones(team.n_agents, np.float32)
         self.observation_space = gym.spaces.Box(
-            -np.inf, np.inf, (team_obs_dim(team),), np.float32, seed=rng(0)
+            np.concatenate([low.reshape(-1), mask_low]),
+            np.concatenate([high.reshape(-1), mask_high]),
+            dtype=np.float32,
+            seed=rng(0),
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (team_act_dim(team),), np.float32, seed=rng(1))
 
