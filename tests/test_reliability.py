@@ -748,6 +748,28 @@ def test_a_damaged_store_is_one_line_for_every_command(tmp_path: Path, completed
 
 
 @pytest.mark.slow
+def test_a_huge_budget_edited_into_the_store_is_named_as_its_row_not_the_machines_limit(
+    tmp_path: Path, completed_1000: Path
+) -> None:
+    """`steps=1e18` edited into a stored budget: `run` sets the run aside in one line naming its key, the
+    column and the value (it once built that schedule and reported the machine's limit: out of memory), and
+    `status` says the same line; the row stays as edited."""
+    store = _copy_of(completed_1000, tmp_path / "r.db")
+    ((key, budget),) = read_store(store, "SELECT key, budget FROM runs")
+    edited = {**json.loads(budget), "steps": "STEPS"}
+    db = sqlite3.connect(store)
+    db.execute("UPDATE runs SET budget = ?", (json.dumps(edited).replace('"STEPS"', "1e18"),))
+    db.commit()
+    db.close()
+    run, status = cli_batch([["run", *_args(1000), "--store", str(store)], ["status", "--store", str(store)]])
+    line = f"run {key!r}: budget has steps = 1e+18, not an integer >= 1"
+    assert run.returncode == 1 and f"set aside: the store {str(store)!r}: {line}" in run.stdout, run.stdout
+    assert "out of memory" not in run.stdout + run.stderr and "Traceback" not in run.stdout + run.stderr
+    _one_line_error(status, line, 1)
+    assert read_store(store, "SELECT budget FROM runs")[0][0] == json.dumps(edited).replace('"STEPS"', "1e18")
+
+
+@pytest.mark.slow
 def test_a_second_ctrl_c_aborts_in_one_line_and_the_runs_resume(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     p = _popen(store, 2000, *SMALL_LEARNER)  # learning keeps it busy between the two signals
@@ -835,6 +857,61 @@ def test_the_os_refusing_a_thread_is_the_machines_limit_not_a_plugins_failure(tm
         )
     _one_line_error(proc, "the machine's limit, while loading suite 'threaded'", 1)
     assert "failed to load" not in proc.stderr and "can't start new thread" in proc.stderr
+
+
+#: An address space limit (`ulimit -v`, in KiB) the torch-free driver lives under, but too small for the OS
+#: to map libtorch (hundreds of MB) into.
+NO_ROOM_FOR_TORCH = 300_000
+
+
+def _address_space_limit(kib: int) -> Callable[[], None]:
+    def enter() -> None:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_AS, (kib * 1024, resource.getrlimit(resource.RLIMIT_AS)[1]))
+
+    return enter
+
+
+@pytest.mark.slow
+def test_the_os_refusing_to_map_libtorch_is_the_machines_limit_not_a_faulty_agent(tmp_path: Path) -> None:
+    """Under `ulimit -v`, where libtorch cannot be mapped: loading a plugin that imports torch is the
+    machine's limit (it was "agent ... failed to load"), and a run fails in one line naming the limit and
+    the library, once (it was a traceback per attempt and two retries)."""
+    root = make_distribution(
+        tmp_path / "dist",
+        "vb-torchy",
+        "1.0",
+        "[viac_bench.agents]\ntorchy = vb_torchy:PLUGIN\n",
+        {"vb_torchy.py": "import torch\nPLUGIN = None\n"},
+    )
+    store = tmp_path / "r.db"
+    calls = [
+        (["list", "agents"], {"PYTHONPATH": str(root)}),
+        (["run", *_args(400), "--store", str(store)], {}),
+    ]
+    listing, run = (
+        subprocess.run(
+            [str(VIAC), *args],
+            capture_output=True,
+            text=True,
+            env={**os.environ, **ONE_THREAD, **extra},
+            preexec_fn=_address_space_limit(NO_ROOM_FOR_TORCH),
+            timeout=300,
+        )
+        for args, extra in calls
+    )
+    limit = f"under the process's address space limit (ulimit -v {NO_ROOM_FOR_TORCH}"
+    _one_line_error(listing, "the machine's limit, while loading agent '", 1)  # the first that imports torch
+    assert "the OS refused to map the library libtorch" in listing.stderr and limit in listing.stderr
+    assert "failed to load" not in listing.stderr
+    out = run.stdout + run.stderr
+    assert run.returncode == 1 and "Traceback" not in out and "worker died" not in out, out
+    (failed,) = [line for line in run.stdout.splitlines() if line.startswith("[") and "failed" in line]
+    assert "the machine's limit: the OS refused to map the library libtorch" in failed and limit in failed
+    with Store(store, read_only=True) as s:
+        (row,) = s.runs()
+        assert row.status == "failed" and "libtorch" in (row.error or "") and not s.evaluations()
 
 
 @pytest.mark.slow
