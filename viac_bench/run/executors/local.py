@@ -117,7 +117,7 @@ def _worker(
 
     try:
         execute_job(spec, options, send, stop.is_set)
-    except BaseException as exc:  # noqa: BLE001 - sending a run's end failed; the run's frames are gone now
+    except MemoryError as exc:  # sending a run's end ran out of memory; the run's frames are gone by now
         line = _unreported(exc)
         try:
             for key in [s.key for s in members(spec) if s.key not in finished]:
@@ -129,11 +129,12 @@ def _worker(
     events.close()
 
 
-def _unreported(exc: BaseException) -> str:
-    """The one line for a failure to report a run's end (the run itself failed, or was done)."""
+def _unreported(exc: MemoryError) -> str:
+    """The one line for running out of memory while sending a run's end (the run itself failed, or was
+    done)."""
     try:
         return f"{error_line(exc)}, while sending the run's result to the driver"
-    except BaseException:  # noqa: BLE001 - out of memory even for that
+    except MemoryError:  # even for that
         return "the machine's limit: out of memory, while sending the run's result to the driver"
 
 
@@ -263,9 +264,8 @@ class LocalExecutor(PoolExecutor):
             worker = active[key].handle
             worker.proc.join()
             code = worker.proc.exitcode
-            if (
-                code == EXIT_UNREPORTED
-            ):  # it ran out of memory where it could not send a word (preload, _worker)
+            # It ran out of memory where it could not send a word (`preload`, `_worker`): not restarted.
+            if code == EXIT_UNREPORTED:
                 limit = machine_limit(MemoryError()) or "out of memory"
                 yield WorkerDied(key, f"the machine's limit: {limit}, before it could report", retry=False)
                 continue
