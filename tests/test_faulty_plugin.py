@@ -17,6 +17,8 @@ import sqlite3
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -72,37 +74,124 @@ def _runs(store: Path) -> dict[str, tuple[str, str, str | None, int | None]]:
     }
 
 
-def _no_traceback(proc: subprocess.CompletedProcess[str]) -> None:
-    out = proc.stdout + proc.stderr
-    assert "Traceback" not in out and "worker died" not in out and "attempt 2" not in out, out
+def _status(store: Path) -> dict[str, tuple[str, bool]]:
+    """Task name -> the status of its run and whether it started, read without a journal."""
+    if not store.exists():
+        return {}
+    try:
+        db = sqlite3.connect(f"file:{store}?mode=ro", uri=True)
+        try:
+            rows = db.execute("SELECT task_id, status, started_at FROM runs").fetchall()
+        finally:
+            db.close()
+    except sqlite3.Error:  # not made yet
+        return {}
+    return {
+        task.split("/")[1].rsplit("-", 1)[0]: (status, started is not None) for task, status, started in rows
+    }
+
+
+ENDED = ("completed", "failed", "interrupted")
+
+
+def _popen(env: dict[str, str], store: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        # args override SHORT; each run has a checkpoint folder of its own, beside its store
+        [
+            str(VIAC),
+            "run",
+            "--suite",
+            "faulty",
+            *SHORT,
+            *args,
+            "--store",
+            str(store),
+            "--checkpoint-dir",
+            str(store.with_suffix(".checkpoints")),
+        ],
+        cwd=store.parent,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**env, "OMP_WAIT_POLICY": "PASSIVE"},
+    )
+
+
+def _wait(
+    proc: subprocess.Popen[str],
+    store: Path,
+    predicate: Callable[[dict[str, tuple[str, bool]]], bool],
+    what: str,
+) -> None:
+    """Until `predicate` holds for the store's runs (`_status`) while `proc` runs."""
+    deadline = time.monotonic() + 240
+    while not predicate(status := _status(store)):
+        assert proc.poll() is None, f"the run ended before {what}: {proc.communicate()}"
+        assert time.monotonic() < deadline, f"timed out waiting for {what}: {status}"
+        time.sleep(0.1)
+
+
+@dataclass
+class Ran:
+    """One `viac-bench run` of the fixture: its exit status and output, and its store's runs."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+    runs: dict[str, tuple[str, str, str | None, int | None]]
+
+    def no_traceback(self) -> None:
+        out = self.stdout + self.stderr
+        assert "Traceback" not in out and "worker died" not in out and "attempt 2" not in out, out
+        assert all(line.startswith("viac-bench: ") for line in self.stderr.splitlines() if line.strip())
 
 
 @pytest.fixture(scope="module")
-def env_faults(env: dict[str, str], tmp_path_factory: pytest.TempPathFactory):
-    """One `viac-bench run` of every env fault that ends a run, beside the healthy `Endless`."""
-    store = tmp_path_factory.mktemp("env-faults") / "r.db"
-    proc = cli(
-        "run",
-        "--suite",
-        "faulty",
-        "--tasks",
-        *ENDING,
-        "--agents",
-        SMALL_TD3,
-        *SHORT,
-        "--store",
-        str(store),
-        env=env,
-    )
-    return proc, {name.split()[0]: run for name, run in _runs(store).items()}
+def ran(env: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> dict[str, Ran]:
+    """Two `viac-bench run`s at once (their start-up costs overlap):
+    - "envs": every env fault beside the healthy `Endless`; `Hangs` holds its worker until a second Ctrl-C
+      to the driver, sent once every other run has ended, aborts the plan;
+    - "agents": the faulty agents and the clashing `viac-bench-faulty/td3` beside the built-in td3 on
+      `Endless`, learning from step 300."""
+    folder = tmp_path_factory.mktemp("runs")
+    stores = {"envs": folder / "envs.db", "agents": folder / "agents.db"}
+    names = ("nan-actions", "raising-update", "viac-bench-faulty/td3", "td3")
+    agents = [f"{a}:hidden=32x32,batch_size=32" for a in names]
+    procs = {
+        "envs": _popen(env, stores["envs"], "--tasks", "Hangs", *ENDING, "--agents", SMALL_TD3),
+        "agents": _popen(
+            env, stores["agents"], "--tasks", "Endless", "--agents", *agents, "--learning-starts", "300"
+        ),
+    }
+    try:
+        _wait(
+            procs["envs"],
+            stores["envs"],
+            lambda runs: all(runs.get(t, ("",))[0] in ENDED for t in ENDING),
+            "the runs to end",
+        )
+        _wait(procs["envs"], stores["envs"], lambda runs: runs["Hangs"][1], "Hangs to start")
+        time.sleep(1.5)  # its env is 50 steps of random actions from its hang
+        procs["envs"].send_signal(signal.SIGINT)  # asks the runs to stop: Hangs never hears it
+        time.sleep(0.5)
+        procs["envs"].send_signal(signal.SIGINT)  # aborts
+        out = {name: proc.communicate(timeout=120) for name, proc in procs.items()}
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return {name: Ran(procs[name].returncode, *out[name], _runs(stores[name])) for name in procs}
 
 
-def test_env_faults_each_fail_their_run_in_one_line_and_the_rest_of_the_plan_runs(env_faults) -> None:
-    proc, runs = env_faults
-    _no_traceback(proc)
-    assert proc.returncode == 1 and "summary: 1 completed, 6 failed, 1 interrupted" in proc.stdout, (
-        proc.stdout
-    )
+@pytest.fixture(scope="module")
+def envs(ran: dict[str, Ran]) -> Ran:
+    run = ran["envs"]
+    return Ran(run.returncode, run.stdout, run.stderr, {k.split()[0]: v for k, v in run.runs.items()})
+
+
+def test_env_faults_each_fail_their_run_in_one_line_and_the_rest_of_the_plan_runs(envs: Ran) -> None:
+    envs.no_traceback()
     expected = {
         "BuildFails": "RuntimeError: the simulator's license server is unreachable",
         "StepRaises": "RuntimeError: PhysicsError: simulation unstable at step 50",
@@ -111,76 +200,59 @@ def test_env_faults_each_fail_their_run_in_one_line_and_the_rest_of_the_plan_run
         "WrongShape": "wrong shape",
     }
     for task, needle in expected.items():
-        status, error, _ = runs[task]
-        assert status == "failed" and needle in (error or ""), (task, runs[task])
+        status, error, _ = envs.runs[task]
+        assert status == "failed" and needle in (error or ""), (task, envs.runs[task])
         assert len((error or "").splitlines()) == 1
-    assert runs["Endless"][0] == "completed", runs["Endless"]
+        assert f"failed faulty/{task}-v1" in envs.stdout
+    assert envs.runs["Endless"][0] == "completed", envs.runs["Endless"]  # the horizon ends its episodes
 
 
-def test_out_of_memory_under_an_address_space_limit_names_the_limit_and_is_not_retried(env_faults) -> None:
+def test_out_of_memory_under_an_address_space_limit_names_the_limit_and_is_not_retried(envs: Ran) -> None:
     """The env sets the worker's RLIMIT_AS just above its use and fills it: the error path itself once ran
     out of memory (a traceback, then two retries of a failure certain to repeat)."""
-    proc, runs = env_faults
-    status, error, step = runs["OutOfMemory"]
-    assert status == "failed" and step == 49, runs["OutOfMemory"]
+    status, error, step = envs.runs["OutOfMemory"]
+    assert status == "failed" and step == 49, envs.runs["OutOfMemory"]
     assert error is not None and error.startswith(
         "the machine's limit: out of memory under the process's address space limit (ulimit -v "
     ), error
     assert "MemoryError: the simulator could not allocate its contact buffer" in error
-    assert proc.stdout.count("OutOfMemory") == 2  # its one failed line, and the summary's
+    assert envs.stdout.count("OutOfMemory") == 1, envs.stdout  # its one line
 
 
-def test_a_keyboard_interrupt_in_an_env_step_interrupts_that_run_only(env_faults) -> None:
+def test_a_keyboard_interrupt_in_an_env_step_interrupts_that_run_only(envs: Ran) -> None:
     """Not a fault, not retried, no traceback: the run is kept interrupted, resumable from its checkpoint."""
-    proc, runs = env_faults
-    status, error, step = runs["Interrupts"]
-    assert (status, error, step) == (
+    assert envs.runs["Interrupts"] == (
         "interrupted",
         "interrupted in its worker (KeyboardInterrupt at step 49)",
         49,
     )
-    assert "interrupted faulty/Interrupts-v1" in proc.stdout
-
-
-def test_faulty_agents_fail_alone_and_a_clashing_name_keeps_the_builtin(
-    env: dict[str, str], tmp_path: Path
-) -> None:
-    store = tmp_path / "r.db"
-    agents = [
-        f"{a}:hidden=32x32,batch_size=32"
-        for a in ("nan-actions", "raising-update", "viac-bench-faulty/td3", "td3")
-    ]
-    proc = cli(
-        "run",
-        "--suite",
-        "faulty",
-        "--tasks",
-        "Endless",
-        "--agents",
-        *agents,
-        *SHORT,
-        "--learning-starts",
-        "300",
-        "--store",
-        str(store),
-        env=env,
-    )
-    _no_traceback(proc)
-    warnings = [line for line in proc.stderr.splitlines() if "warning" in line]
     assert (
-        len(warnings) == 1
-        and "'td3' of viac-bench-faulty 0.1.0" in warnings[0]
-        and "is refused" in warnings[0]
+        envs.stdout.count("faulty/Interrupts-v1") == 1 and "interrupted faulty/Interrupts-v1" in envs.stdout
     )
-    runs = {name.split()[1].split(":")[0]: run for name, run in _runs(store).items()}
+
+
+def test_a_hanging_env_is_left_by_a_second_ctrl_c_in_one_line(envs: Ran) -> None:
+    assert envs.returncode == 130, envs.stdout + envs.stderr
+    (line,) = [line for line in envs.stderr.splitlines() if line.startswith("viac-bench: error:")]
+    assert "aborted (asked twice to stop): 1 active job(s) ended at once" in line, line
+    assert envs.runs["Hangs"][0] == "interrupted"  # resumable
+
+
+def test_faulty_agents_fail_alone_and_a_clashing_name_keeps_the_builtin(ran: dict[str, Ran]) -> None:
+    agents = ran["agents"]
+    agents.no_traceback()
+    assert agents.returncode == 1 and "summary: 1 completed, 3 failed" in agents.stdout, agents.stdout
+    (warning,) = agents.stderr.splitlines()
+    assert "'td3' of viac-bench-faulty 0.1.0" in warning and "is refused" in warning
+    runs = {name.split()[1].split(":")[0]: run for name, run in agents.runs.items()}
     assert runs["td3"][0] == "completed", runs  # the built-in td3, not the clashing one (its actions are NaN)
     assert runs["nan-actions"][:2] == ("failed", "DivergedError: evaluation return is nan (step 200)")
     assert runs["viac-bench-faulty/td3"][:2] == runs["nan-actions"][:2]
-    assert runs["raising-update"][:2] == (
+    assert runs["raising-update"] == (
         "failed",
         "RuntimeError: CUBLAS_STATUS_EXECUTION_FAILED when calling cublasSgemm",
+        301,  # its first update
     )
-    assert runs["raising-update"][2] == 301  # its first update
 
 
 def test_a_suite_that_fails_to_import_is_named_with_its_package(env: dict[str, str], tmp_path: Path) -> None:
@@ -194,63 +266,6 @@ def test_a_suite_that_fails_to_import_is_named_with_its_package(env: dict[str, s
     run = cli("run", "--suite", "faulty-broken", "--store", str(tmp_path / "r.db"), env=env)
     assert run.returncode == 2 and run.stderr.strip().splitlines() == [f"viac-bench: error: {line}"]
     assert not (tmp_path / "r.db").exists()
-
-
-def test_a_hanging_env_is_left_by_a_second_ctrl_c_in_one_line(env: dict[str, str], tmp_path: Path) -> None:
-    store = tmp_path / "r.db"
-    proc = subprocess.Popen(
-        [
-            str(VIAC),
-            "run",
-            "--suite",
-            "faulty",
-            "--tasks",
-            "Hangs",
-            "--agents",
-            SMALL_TD3,
-            *SHORT,
-            "--store",
-            str(store),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**env, "OMP_WAIT_POLICY": "PASSIVE"},
-        start_new_session=True,
-    )
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not _started(store):
-            time.sleep(0.1)
-        time.sleep(2.0)  # its env is 50 steps of random actions from its hang
-        proc.send_signal(signal.SIGINT)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130 and "Traceback" not in out + err, out + err
-    assert [line for line in err.splitlines() if line.strip()] == [
-        line for line in err.splitlines() if line.startswith("viac-bench: ")
-    ]
-    assert "aborted (asked twice to stop)" in err
-    ((status, *_),) = _runs(store).values()
-    assert status == "interrupted"  # resumable
-
-
-def _started(store: Path) -> bool:
-    """Whether the store's run has started (its worker built the env and the agent)."""
-    if not store.exists():
-        return False
-    try:
-        db = sqlite3.connect(f"file:{store}?mode=ro", uri=True)
-        try:
-            return bool(db.execute("SELECT 1 FROM runs WHERE started_at IS NOT NULL").fetchall())
-        finally:
-            db.close()
-    except sqlite3.Error:
-        return False
 
 
 def test_check_task_names_an_observation_outside_its_declared_bounds(
