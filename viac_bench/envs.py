@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
+from viac_bench.spaces import flat_box
+
 if TYPE_CHECKING:
     from viac_bench.api import TaskSpec
 
@@ -43,18 +45,6 @@ def _flat_size(space: gym.Space[Any]) -> int:
     """How many numbers one sample of a Box space holds."""
     assert space.shape is not None, f"{space} has no shape"
     return math.prod(space.shape)
-
-
-def _flat_box(parts: list[Any], seed: int | None = None) -> gym.spaces.Box:
-    """The flat float32 Box of the parts' samples concatenated in order, each entry with its part's bounds.
-
-    The bounds are rounded to float32 as the observations are (rounding keeps order, so a value within its
-    part's bounds stays within them); a finite float64 bound beyond float32's range becomes infinite.
-    """
-    with np.errstate(over="ignore"):
-        low = np.concatenate([np.asarray(p.low).reshape(-1).astype(np.float32) for p in parts])
-        high = np.concatenate([np.asarray(p.high).reshape(-1).astype(np.float32) for p in parts])
-    return gym.spaces.Box(low, high, dtype=np.float32, seed=seed)
 
 
 class TaskEnv(gym.Env):
@@ -87,7 +77,7 @@ class TaskEnv(gym.Env):
             parts = [space]
         else:
             raise TypeError(f"task {spec.id}: unsupported observation space {space}")
-        self.observation_space = _flat_box(parts, seed=self._seed)
+        self.observation_space = flat_box(parts, seed=self._seed)
 
         act = env.action_space
         if not isinstance(act, gym.spaces.Box) or len(act.shape) != 1:
@@ -196,7 +186,7 @@ class GoalTaskEnv(TaskEnv):
             raise TypeError(f"task {spec.id} has no achieved/desired goals: it has no goal-conditioned form")
         up = env.observation_space
         assert isinstance(up, gym.spaces.Dict)
-        self.observation_space = gym.spaces.Dict({k: _flat_box([up[k]]) for k in _GOAL_KEYS}, seed=self._seed)
+        self.observation_space = gym.spaces.Dict({k: flat_box([up[k]]) for k in _GOAL_KEYS}, seed=self._seed)
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """The reward of reaching `achieved_goal` when `desired_goal` is asked (batched over leading axes)."""

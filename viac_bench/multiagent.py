@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, TypeVar
 import gymnasium as gym
 import numpy as np
 
-from viac_bench.envs import _flat_box
+from viac_bench.spaces import flat_box
 
 if TYPE_CHECKING:
     from viac_bench.api import TaskSpec, TeamReward
@@ -189,9 +189,9 @@ def _box(space: Any, what: str) -> gym.spaces.Box:
 
 
 def _holding_zero(space: gym.spaces.Box) -> tuple[np.ndarray, np.ndarray]:
-    """An agent's flat float32 observation bounds (upstream's, as `_flat_box` rounds them), widened where
+    """An agent's flat float32 observation bounds (upstream's, as `flat_box` rounds them), widened where
     needed to hold 0: what a joint observation holds for an agent out of play."""
-    flat = _flat_box([space])
+    flat = flat_box([space])
     return np.minimum(flat.low, 0.0), np.maximum(flat.high, 0.0)
 
 
@@ -229,7 +229,7 @@ class MultiAgentTaskEnv:
             act = _box(env.action_space(a), f"task {spec.id}, agent {a}'s action")
             if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
                 raise TypeError(f"task {spec.id}, agent {a}: action bounds must be finite, got {act}")
-            flat = _flat_box([obs])  # upstream's bounds
+            flat = flat_box([obs])  # upstream's bounds
             self._obs_spaces[a] = gym.spaces.Box(
                 flat.low, flat.high, dtype=np.float32, seed=self._space_rng(i, 0)
             )
