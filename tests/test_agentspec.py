@@ -36,6 +36,9 @@ from viac_bench.run import plan
         ("vi-td3-bon", "td3+bon:resample=true"),
         ("vi-td3-bon:n=16", "td3+bon:n=16,resample=true"),
         ("vi-td3-bon:lr=1e-3,resample=false", "td3:lr=0.001+bon"),
+        ("td3:normalize_obs=false+expectile", "td3+expectile"),
+        ("vi-td3:normalize_obs=true", "td3:normalize_obs=true+expectile"),
+        ("td7:normalize_obs=True", "td7:normalize_obs=true"),
     ],
 )
 def test_canonical(spec, canonical):
@@ -162,6 +165,52 @@ def test_a_field_added_later_keeps_old_run_keys_at_its_default():
     keys = [plan.grid("classic", [pendulum], [a], [3], lambda t: budget)[0].key for a in (plain, bf16)]
     assert keys[0] == "bf45e7343b2c2e15"  # the key tests/test_her.py pins from before HER and precision
     assert keys[1] != keys[0]
+    # so came `normalize_obs`, for every algorithm (td7's config has its own copy of the field)
+    for name in registry.agents.names():
+        off, on = (
+            agentspec.parse(f"{name}:normalize_obs=false"),
+            agentspec.parse(f"{name}:normalize_obs=true"),
+        )
+        assert "normalize_obs" not in off.identity()["algorithm_config"], name
+        assert on.identity()["algorithm_config"]["normalize_obs"] is True, name
+    on = agentspec.parse("td3:normalize_obs=true")
+    assert plan.grid("classic", [pendulum], [on], [3], lambda t: budget)[0].key != keys[0]
+
+
+@pytest.mark.parametrize("name", sorted(registry.agents.names()))
+def test_build_normalizes_the_observations_of_every_registered_algorithm(name):
+    """`normalize_obs=true` is one option of the framework's: the built agent of every algorithm, a third
+    party's (the example plugin's ddpg) included, is wrapped, acts, updates and checkpoints through it."""
+    import io
+
+    import numpy as np
+    import torch
+
+    from viac_bench.multiagent import team_act_dim, team_obs_dim
+    from viac_bench.normalization import NormalizedAgent
+    from viac_bench.testing import TEST_TEAM, random_batch
+
+    small = "" if name == "td7" else ",hidden=16x16"
+    spec = agentspec.parse(f"{name}:normalize_obs=true,batch_size=8{small}")
+    team = TEST_TEAM if spec.learns_team else None
+    obs_dim, act_dim = (team_obs_dim(team), team_act_dim(team)) if team else (4, 2)
+    agent = spec.build(obs_dim, act_dim, 0, team=team)
+    assert isinstance(agent, NormalizedAgent) and agent.config is agent.agent.config
+    assert not isinstance(agentspec.parse(name).build(obs_dim, act_dim, 0, team=team), NormalizedAgent)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(2):
+        metrics = agent.update(random_batch(obs_dim, act_dim, 8, gen, team))
+        assert all(np.isfinite(v) for v in metrics.values()), metrics
+    buf = io.BytesIO()
+    torch.save(agent.state_dict(), buf)
+    buf.seek(0)
+    restored = spec.build(obs_dim, act_dim, 1, team=team)
+    restored.load_state_dict(torch.load(buf, weights_only=True))
+    obs = (np.random.default_rng(0).standard_normal(obs_dim) * 9).astype(np.float32)
+    if team is not None:
+        obs[-team.n_agents :] = 1.0  # every agent in play
+    assert np.array_equal(agent.act(obs, explore=False), restored.act(obs, explore=False))
+    assert agent.obs_stats.count.tolist() == restored.obs_stats.count.tolist() == [16.0]
 
 
 def test_relabel_names_stored_values_that_differ_from_todays_defaults():

@@ -4,9 +4,15 @@ without importing the learning code (`viac_bench.offpolicy` re-exports it for pl
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from viac_bench.api import UsageError, check_range
+from viac_bench.api import KEY_OMITS_DEFAULT, UsageError, check_range
+
+
+def check_flag(owner: str, name: str, value: object) -> None:
+    """A one-line `UsageError` unless `value` is a bool (a spec string parses booleans; code may not)."""
+    if not isinstance(value, bool):
+        raise UsageError(f"{owner}: {name}={value!r} is not a boolean; valid: true, false")
 
 
 @dataclass(frozen=True)
@@ -30,6 +36,9 @@ class OffPolicyConfig:
     """Env steps of uniform random actions before the first update (the paper's 1e4; their code 5e3)."""
     replay_ratio: float = 1.0
     """Gradient updates per env step; fractional or > 1 (the paper's compute-matched baseline, Fig. 7)."""
+    normalize_obs: bool = field(default=False, metadata={KEY_OMITS_DEFAULT: True})  # added after runs
+    """Normalize observations (and goals) by running per-entry mean and std, clipped, as OpenAI baselines'
+    HER does (`viac_bench.normalization`; the sparse suite's presets turn it on)."""
 
     @property
     def owner(self) -> str:
@@ -45,5 +54,6 @@ class OffPolicyConfig:
         check_range(owner, "buffer_size", self.buffer_size, 1)
         check_range(owner, "learning_starts", self.learning_starts, 0)
         check_range(owner, "replay_ratio", self.replay_ratio, 0.0, low_open=True)
+        check_flag(owner, "normalize_obs", self.normalize_obs)
         if not self.hidden or min(self.hidden) < 1:
             raise UsageError(f"{owner}: hidden={self.hidden!r} needs at least one layer, each width >= 1")

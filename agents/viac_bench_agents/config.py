@@ -13,6 +13,7 @@ from typing import Literal
 
 from viac_bench.api import KEY_OMITS_DEFAULT, UsageError, check_range
 from viac_bench.hyperparameters import OffPolicyConfig as BaseConfig
+from viac_bench.hyperparameters import check_flag
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -140,6 +141,9 @@ class TD7Config:
     """Adam learning rate of the critics (TD7 `critic_lr`)."""
     actor_lr: float = 3e-4
     """Adam learning rate of the actor (TD7 `actor_lr`)."""
+    normalize_obs: bool = field(default=False, metadata={KEY_OMITS_DEFAULT: True})  # added after runs
+    """Normalize observations (and goals) by running per-entry mean and std, clipped (OffPolicyConfig's
+    option, which TD7's config does not inherit; `viac_bench.normalization`)."""
 
     def __post_init__(self) -> None:
         check_range("td7", "batch_size", self.batch_size, 1)
@@ -161,6 +165,7 @@ class TD7Config:
             check_range("td7", name, getattr(self, name), 1)
         for name in ("encoder_lr", "critic_lr", "actor_lr"):
             check_range("td7", name, getattr(self, name), 0.0, low_open=True)
+        check_flag("td7", "normalize_obs", self.normalize_obs)
         if self.checkpoints not in CHECKPOINT_MODES:
             raise UsageError(
                 f"td7: checkpoints={self.checkpoints!r} is not a mode; valid: {', '.join(CHECKPOINT_MODES)}"

@@ -159,7 +159,9 @@ class AgentSpec:
         """The agent (a `viac_bench.api.Agent`) for observations [obs_dim] and actions [act_dim]; a list of
         seeds builds one agent holding them all on a leading axis (if `supports_seed_axis`). `device` is a
         resolved torch device (`viac_bench.run.devices.resolve`); None or `cpu` builds on the CPU. `team`:
-        the multi-agent task's team, which an algorithm that `learns_team` needs (and no other takes)."""
+        the multi-agent task's team, which an algorithm that `learns_team` needs (and no other takes).
+        A config with ``normalize_obs`` true gets the agent wrapped in
+        `viac_bench.normalization.NormalizedAgent`, whatever the algorithm and operator."""
         algo = registry.agents.get(self.algorithm)
         op = registry.operators.get(self.operator)
         kwargs: dict[str, Any] = {}
@@ -174,7 +176,12 @@ class AgentSpec:
                 f"agent {self.algorithm!r} trains on the CPU only (it does not declare supports_device); "
                 f"device={device!r} is not available to it; valid: cpu"
             )
-        return algo.build(obs_dim, act_dim, self.config, op.build(self.operator_config), seed, **kwargs)
+        agent = algo.build(obs_dim, act_dim, self.config, op.build(self.operator_config), seed, **kwargs)
+        if getattr(self.config, "normalize_obs", False):  # the one place: every algorithm and operator
+            from viac_bench.normalization import NormalizedAgent  # torch: only where an agent is built
+
+            agent = NormalizedAgent(agent, obs_dim, seed, team if self.learns_team else None)
+        return agent
 
 
 def parse(spec: str) -> AgentSpec:
