@@ -1,7 +1,7 @@
 """Observation normalization (`normalize_obs`, viac_bench.normalization): the statistics against numpy's,
 batched seeds against each seed alone, exact resume, every algorithm and operator training on normalized
-tensors, relabeled goals normalized as acting normalizes a goal, the option in specs and the CLI, and its bad
-values."""
+tensors, relabeled goals normalized as acting normalizes a goal, the option in specs, the CLI and the sparse
+suite's comparison, and its bad values."""
 
 from __future__ import annotations
 
@@ -250,3 +250,20 @@ def test_a_bad_value_is_one_line_and_exit_2() -> None:
         registry.agents.get("td3").config(normalize_obs="yes")
     with pytest.raises(UsageError, match="offpolicy: normalize_obs=1 is not a boolean"):
         OffPolicyConfig(normalize_obs=1)  # type: ignore[arg-type]
+
+
+def test_the_sparse_suites_comparison_normalizes_and_named_agents_keep_their_own() -> None:
+    sparse = registry.get_suite("sparse")
+    for preset in sparse.presets:
+        specs = [agentspec.parse(a) for a in sparse.comparison(preset)]
+        assert specs and all(s.config.normalize_obs for s in specs), preset
+    assert [agentspec.parse(a).canonical for a in sparse.default_agents][:3] == [
+        "td3:normalize_obs=true",
+        "td3:normalize_obs=true+expectile",
+        "td3:normalize_obs=true+bon",
+    ]
+    for name in registry.suites.names():
+        if name != "sparse":
+            assert not any(
+                agentspec.parse(a).config.normalize_obs for a in registry.get_suite(name).default_agents
+            )

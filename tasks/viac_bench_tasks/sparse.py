@@ -19,6 +19,13 @@ default (the paper's best strategy and ratio, Andrychowicz et al. 2017, arXiv 17
 relabeling, TD3 and SAC score zero on most of these tasks. The mazes carry the `terminates-on-success` tag,
 so a relabeled transition is terminal when it reaches its new goal (`viac_bench.her`).
 
+Observation normalization: the suite's comparison (every preset's, when no agents are named) runs each
+default agent with `normalize_obs=true`, running mean and std per entry of observation and goal, clipped, as
+OpenAI baselines' HER does on Fetch and the hand (`viac_bench.normalization`; docs/fidelity.md). An agent
+spec is the campaign's, not a task's, so the mazes and Adroit of a campaign over the whole suite get it too.
+Named agents (`--agents`, an experiment file's `agents`) keep their own setting, so the published boards,
+which name theirs, plan what their stores hold.
+
 Budgets (`paper`): no standard single-worker budget exists for these tasks; chosen here at the scale where
 HER-based off-policy agents are reported to learn them (Plappert et al. 2018, arXiv 1802.09464): 1M env
 steps (FetchReach and HandReach: 50k and 500k), an evaluation every 10000 steps over 20 episodes, 10 seeds.
@@ -29,6 +36,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from viac_bench.api import (
+    DEFAULT_AGENTS,
     GOAL_CONDITIONED,
     SPARSE,
     SUCCESS_RATE,
@@ -43,6 +51,16 @@ _REQ = ("gymnasium_robotics",)
 _INSTALL = "pip install 'viac-bench-tasks[robotics]'"
 #: The hindsight relabeling of every goal-conditioned task of the suite, unless `--her` overrides it.
 HER_DEFAULT = "future:k=4"
+
+
+def _normalized(agent: str) -> str:
+    """`agent` (ALGORITHM[:OPTIONS][+OPERATOR...]) with `normalize_obs=true` among its algorithm's options."""
+    algo, plus, rest = agent.partition("+")
+    return f"{algo}{',' if ':' in algo else ':'}normalize_obs=true{plus}{rest}"
+
+
+#: The default comparison with observations normalized (the module docstring).
+COMPARISON = tuple(_normalized(a) for a in DEFAULT_AGENTS)
 
 
 def _task(
@@ -121,5 +139,6 @@ SUITE = Suite(
         "smoke": Budget(2_000, 1_000, 2, 2, learning_starts=500),
     },
     presets_source="chosen here (no standard exists); scale of Plappert et al. 2018 (arXiv 1802.09464)",
+    default_agents=COMPARISON,
     tags=frozenset({SPARSE}),
 )
