@@ -36,7 +36,7 @@ import torch
 
 from viac_bench.buffer import Batch
 from viac_bench.errors import UsageError
-from viac_bench.multiagent import split_team_obs, team_obs_dim
+from viac_bench.multiagent import team_obs_dim
 
 if TYPE_CHECKING:
     from viac_bench.multiagent import Team
@@ -137,9 +137,11 @@ class NormalizedAgent:
     def normalize_observations(self, obs: torch.Tensor) -> torch.Tensor:
         """Observations as the wrapped agent sees them (the seed axis as the agent was built)."""
         out = self.obs_stats.normalize(obs, self._batched)
-        if self._team is not None:
-            rows, in_play = split_team_obs(self._team, out)
-            rows.mul_((in_play > 0.5).to(rows.dtype).unsqueeze(-1))  # a view of `out`: absent rows stay 0
+        if self._team is not None:  # TeamEnv's layout: every agent's row, then the in-play mask
+            team = self._team
+            width = team.n_agents * team.obs_dim
+            in_play = (out[..., width:] > 0.5).to(out.dtype)
+            out[..., :width] *= in_play.repeat_interleave(team.obs_dim, dim=-1)  # absent rows stay zero
         return out
 
     def _normalize_array(self, obs: np.ndarray) -> np.ndarray:
