@@ -932,7 +932,7 @@ def test_the_os_refusing_a_worker_process_is_one_line_and_loses_nothing(tmp_path
     )
     assert "refused a new process or thread (EAGAIN)" in proc.stderr and "plugin" not in proc.stderr
     with Store(store, read_only=True) as s:
-        assert [r.status for r in s.runs()] == ["interrupted"]  # resumable; nothing else changed
+        assert [r.status for r in s.runs()] == ["pending"]  # it never started: still pending, nothing changed
     assert cli("run", *_args(400), "--store", str(store)).returncode == 0
     _complete(store, 400)
 
@@ -1008,7 +1008,9 @@ def test_sigterm_checkpoints_marks_interrupted_and_resumes(
     else:
         os.killpg(p.pid, signal.SIGTERM)
     out, _ = p.communicate(timeout=300)
-    assert p.returncode == 1 and "stopping (SIGTERM)" in out and "Traceback" not in out, out
+    assert p.returncode == 128 + signal.SIGTERM and "stopping (SIGTERM)" in out and "Traceback" not in out, (
+        out
+    )
     # Nothing it started outlives it (its workers; with Ray, the instance it started and its agents)
     # for longer than their own shutdown.
     _wait(lambda: not _group(p.pid), timeout=20, what="the driver's processes to end")

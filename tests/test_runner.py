@@ -112,28 +112,39 @@ def test_a_failing_run_is_marked_with_its_error_and_step_and_the_others_go_on(
 @pytest.mark.slow
 @pytest.mark.parametrize("executor", EXECUTORS)
 def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, executor: str) -> None:
+    """Ctrl-C: the active run checkpoints and ends interrupted, a run that never started stays pending, the
+    summary counts both, and the exit status is the shell's for SIGINT (130); the next run resumes both."""
     store = tmp_path / "r.db"
     # Training from step 1000 keeps the run busy for a while after its first checkpoint (step 200): with
     # random actions only, the run can end before the Ctrl-C reaches it (seen on a loaded machine). A small
-    # td3 is enough for that, and its updates are fast.
-    learning = ("--agents", "td3:hidden=32x32,batch_size=32", "--learning-starts", "1000")
+    # td3 is enough for that, and its updates are fast. Locally, two seeds apart on one worker: the second
+    # waits for the first (Ray would start both).
+    learning: tuple[str, ...] = ("--agents", "td3:hidden=32x32,batch_size=32", "--learning-starts", "1000")
+    seeds = 2 if executor == "local" else 1
+    learning += ("--seeds", str(seeds), "--vectorize-seeds", "1")
     p = popen_run(store, *learning, "--executor", executor)
     deadline = time.time() + 120
     while time.time() < deadline and not list((tmp_path / "checkpoints").glob("*.pt")):
-        time.sleep(0.05)  # wait until the run has checkpointed once, then Ctrl-C
+        time.sleep(0.05)  # wait until a run has checkpointed once, then Ctrl-C
     os.killpg(p.pid, signal.SIGINT)
     out, _ = p.communicate(timeout=120)
-    assert p.returncode == 1, out
+    assert p.returncode == 130, out
     assert "interrupted" in out and "resumes at the next" in out
     with Store(store) as s:
-        (run,) = s.runs()
-        assert run.status == "interrupted" and run.error == "stopped by the user", run  # not abandoned
-        done = [e["step"] for e in s.evaluations()]
+        runs = sorted(s.runs(), key=lambda r: r.seed)
+        done = [e["step"] for e in s.evaluations() if e["seed"] == 0]
+    assert runs[0].status == "interrupted" and runs[0].error == "stopped by the user", runs[
+        0
+    ]  # not abandoned
+    if executor == "local":  # one worker: the second seed never started, and says so
+        assert runs[1].status == "pending" and runs[1].attempts == 0, runs[1]
+        assert "1 not started" in out and "still pending" in out, out
     assert list((tmp_path / "checkpoints").glob("*.pt"))
     proc = cli("run", *RUN_ARGS, *learning, "--store", str(store))
     assert proc.returncode == 0, proc.stdout
     with Store(store) as s:
-        steps = [e["step"] for e in s.evaluations()]
+        assert [r.status for r in s.runs()] == ["completed"] * seeds
+        steps = [e["step"] for e in s.evaluations() if e["seed"] == 0]
     assert steps == list(range(200, 2001, 200)) and steps[: len(done)] == done
 
 

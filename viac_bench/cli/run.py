@@ -555,6 +555,8 @@ def _run(args: argparse.Namespace) -> int:
         _print_summary(summary, specs, time.time() - t0)
         if damaged:
             print(f"  set aside {len(damaged)} run(s) whose stored rows are damaged (listed before the plan)")
+        if summary.stopped_by is not None:  # a user's interrupt: the shell's convention, 128 + the signal
+            return 128 + int(summary.stopped_by)
         return 0 if summary.ok and not damaged else 1
 
 
@@ -570,17 +572,36 @@ def _declined(question: str) -> bool:
     return answer.strip().lower() not in ("y", "yes")
 
 
+#: Per-run lines of one status the summary prints at most; past it, it names the `status` command that
+#: lists them all, so a stopped campaign of hundreds of runs ends in a screenful.
+SUMMARY_RUNS = 10
+
+
 def _print_summary(summary: Any, specs: Sequence[Any], seconds: float) -> None:
     labels = {s.key: s.label for s in specs}
     print(
         f"summary: {len(summary.completed)} completed, {len(summary.failed)} failed, "
-        f"{len(summary.interrupted)} interrupted, {len(summary.skipped)} skipped (already complete) "
-        f"in {seconds:.0f} s"
+        f"{len(summary.interrupted)} interrupted, {len(summary.skipped)} skipped (already complete)"
+        + (f", {len(summary.not_started)} not started" if summary.not_started else "")
+        + f" in {seconds:.0f} s"
     )
-    for key, error in summary.failed.items():
-        print(f"  failed {key} ({labels[key]}): {error}")
-    for key in summary.interrupted:
-        print(f"  interrupted {key} ({labels[key]}): resumes at the next `viac-bench run`")
+    failed = [f"  failed {k} ({labels[k]}): {error}" for k, error in summary.failed.items()]
+    interrupted = [
+        f"  interrupted {k} ({labels[k]}): resumes at the next `viac-bench run`" for k in summary.interrupted
+    ]
+    for status, lines in (("failed", failed), ("interrupted", interrupted)):
+        for line in lines[:SUMMARY_RUNS]:
+            print(line)
+        if len(lines) > SUMMARY_RUNS:
+            print(
+                f"  ... and {len(lines) - SUMMARY_RUNS} more {status}: "
+                f"`viac-bench status --status {status}` lists them"
+            )
+    if summary.not_started:
+        print(
+            f"  not started: {len(summary.not_started)} run(s), still pending: the next `viac-bench run` "
+            "starts them (`viac-bench status --status pending` lists them)"
+        )
     by_node: dict[str, int] = {}
     for node in summary.nodes.values():
         by_node[node] = by_node.get(node, 0) + 1

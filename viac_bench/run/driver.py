@@ -58,13 +58,17 @@ class Summary:
     failed: dict[str, str] = field(default_factory=dict)
     interrupted: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    not_started: list[str] = field(default_factory=list)
+    """Runs of the plan that never started because the driver stopped first: they stay pending."""
     stop_requested: bool = False
+    stopped_by: int | None = None
+    """The signal that asked the runs to stop (SIGINT: Ctrl-C; SIGTERM), None if none did."""
     nodes: dict[str, str] = field(default_factory=dict)
     """Run key -> the node that ran it (its last attempt)."""
 
     @property
     def ok(self) -> bool:
-        return not self.failed and not self.interrupted
+        return not self.failed and not self.interrupted and not self.not_started
 
 
 class Reporter(Protocol):
@@ -140,6 +144,7 @@ def drive(
             executor.abort()
             return
         summary.stop_requested = True
+        summary.stopped_by = signum
         executor.cancel()
         if reporter is not None:
             what = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
@@ -173,7 +178,11 @@ def drive(
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        for key in pending:  # never started, or lost without a word: resumable next time
+        for key in pending:
+            if key not in summary.nodes:  # never started: it stays pending, as planned
+                summary.not_started.append(key)
+                continue
+            # started, then lost without a word: resumable next time
             with contextlib.suppress(FaultError):  # a store that takes no writes: status tells (no driver)
                 store.finish_run(key, "interrupted", error="the driver stopped before the run finished")
             summary.interrupted.append(key)
