@@ -563,21 +563,23 @@ class Store:
             rows = self._db.execute(sql + " ORDER BY suite, task_id, agent, seed", args).fetchall()
         return [_run_row(r, str(self.path)) for r in rows]
 
+    def _select(self, sql: str, column: str, keys: Sequence[str] | None) -> list[Any]:
+        """The rows of `sql` (a SELECT without WHERE), all of them or those whose `column` is one of `keys`,
+        in chunks: SQLite bounds the parameters of one statement."""
+        if keys is None:
+            return list(self._db.execute(sql).fetchall())
+        rows: list[Any] = []
+        for i in range(0, len(keys), 500):
+            chunk = list(keys[i : i + 500])
+            marks = ", ".join("?" * len(chunk))
+            rows += self._db.execute(f"{sql} WHERE {column} IN ({marks})", chunk).fetchall()
+        return rows
+
     def coverage(self, keys: Sequence[str] | None = None) -> dict[str, Coverage]:
         """Per run (of `keys`, default all): which evaluations of its budget's schedule are stored."""
         with self._guard():
-            if keys is None:
-                budgets = dict(self._db.execute("SELECT key, budget FROM runs").fetchall())
-                found = self._db.execute("SELECT run_key, step FROM evaluations").fetchall()
-            else:
-                budgets, found = {}, []
-                for i in range(0, len(keys), 500):  # SQLite bounds the parameters of one statement
-                    chunk = list(keys[i : i + 500])
-                    marks = ", ".join("?" * len(chunk))
-                    sql = f"SELECT key, budget FROM runs WHERE key IN ({marks})"
-                    budgets.update(self._db.execute(sql, chunk).fetchall())
-                    sql = f"SELECT run_key, step FROM evaluations WHERE run_key IN ({marks})"
-                    found += self._db.execute(sql, chunk).fetchall()
+            budgets = dict(self._select("SELECT key, budget FROM runs", "key", keys))
+            found = self._select("SELECT run_key, step FROM evaluations", "run_key", keys)
         where = str(self.path)
         stored: dict[str, set[int]] = {}
         for key, step in found:
@@ -592,15 +594,8 @@ class Store:
         """Each run's attempts (of `keys`, default all), in order; `diffs`: with their dirty diffs (text
         that can be long, so left out unless asked for)."""
         columns = "run_key, attempt, started_at, from_step, provenance" + (", dirty_diff" if diffs else "")
-        sql = f"SELECT {columns} FROM attempts"
-        rows: list[sqlite3.Row] = []
         with self._guard():
-            if keys is None:
-                rows = self._db.execute(sql).fetchall()
-            for i in range(0, len(keys or ()), 500):  # SQLite bounds the parameters of one statement
-                chunk = list(keys[i : i + 500])  # type: ignore[index]
-                marks = ", ".join("?" * len(chunk))
-                rows += self._db.execute(f"{sql} WHERE run_key IN ({marks})", chunk).fetchall()
+            rows = self._select(f"SELECT {columns} FROM attempts", "run_key", keys)
         out: dict[str, list[Attempt]] = {}
         for row in rows:
             d = check_attempt(str(self.path), dict(row))
