@@ -287,7 +287,7 @@ def _levers(plan: Plan, batched: bool, executor: str) -> str:
 
 
 def _alternatives(
-    plan: Plan, done: set[str], vectorize: int, checkpoint_dir: Path, batched: bool, executor: str
+    plan: Plan, done: set[str], vectorize: int, checkpoint_dir: Path, executor: str
 ) -> tuple[list[list[Alternative]], str]:
     """The plans one lever away from `plan`, by family, for a long plan's advice (`ranked_levers`): each
     shorter preset (unless --steps sets the budget), each agent left out, each task left out, and (seeds
@@ -342,7 +342,7 @@ def _alternatives(
             ]
         ),
     ]
-    return families, long_plan_levers([], batched, executor, budget=False)
+    return families, long_plan_levers([], vectorize > 1, executor, budget=False)
 
 
 def _shorter_presets(plan: Plan) -> list[str]:
@@ -516,7 +516,7 @@ def _run(args: argparse.Namespace) -> int:
                 workers,
                 threads,
                 levers,
-                lambda: _alternatives(plan, done, vectorize, checkpoint_dir, vectorize > 1, args.executor),
+                lambda: _alternatives(plan, done, vectorize, checkpoint_dir, args.executor),
             )
         print(
             f"plan: {len(specs) + len(damaged)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
