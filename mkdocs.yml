@@ -83,9 +83,9 @@ nav:
       - Developing: developing.md
   - API reference:
       - Overview: api/index.md
-      - Plugin contracts (viac_bench.api): api/contracts.md
+      - Plugin contracts (viac_bench.contracts): api/contracts.md
       - Conformance checks (viac_bench.testing): api/testing.md
-      - Critic targets (viac_bench.targets): api/targets.md
+      - Critic targets (viac_bench.learning.targets): api/targets.md
       - Registry (viac_bench.core.registry): api/registry.md
       - Store (viac_bench.results.store): api/store.md
       - Statistics (viac_bench.results.stats): api/stats.md

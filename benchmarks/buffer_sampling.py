@@ -1,5 +1,6 @@
-"""Replay sampling speed: viac_bench.buffer.ReplayBuffer against a numpy six-array buffer (SB3's layout), and
-the prioritized buffer's round trip (viac_bench.prioritized: td7's LAP).
+"""Replay sampling speed: viac_bench.learning.buffer.ReplayBuffer against a numpy six-array buffer (SB3's
+layout), and
+the prioritized buffer's round trip (viac_bench.learning.prioritized: td7's LAP).
 
     python benchmarks/buffer_sampling.py [--size 1000000] [--obs 17] [--act 6] [--batch 256] [--reps 2000]
 
@@ -20,8 +21,8 @@ import time
 import numpy as np
 import torch
 
-from viac_bench.buffer import ReplayBuffer
-from viac_bench.prioritized import PrioritizedReplayBuffer
+from viac_bench.learning.buffer import ReplayBuffer
+from viac_bench.learning.prioritized import PrioritizedReplayBuffer
 
 
 class NumpyBuffer:

@@ -37,6 +37,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from viac_bench.envs import make_env
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 TASKS: dict[str, int] = {"classic/Pendulum-v1": 15_000, "classic/InvertedPendulum-v1": 30_000}
@@ -57,7 +59,7 @@ def _run_ours(algo: str, task_id: str, steps: int, seed: int, eval_every: int) -
     `viac-bench run` executes, with its divergence checks), keeping every evaluation."""
     import tempfile
 
-    from viac_bench.api import Budget
+    from viac_bench.contracts import Budget
     from viac_bench.core import agentspec, registry
     from viac_bench.run.events import Evaluated, Finished
     from viac_bench.run.plan import RunOptions, grid
@@ -121,8 +123,8 @@ def _run_sb3(algo: str, task_id: str, steps: int, seed: int, eval_every: int) ->
     from viac_bench.run.loop import eval_reset_seed
 
     task = registry.get_task(task_id)
-    model = sb3_model(algo, task.make(seed), steps, seed)
-    eval_env = task.make(eval_reset_seed(seed, 0))
+    model = sb3_model(algo, make_env(task, seed), steps, seed)
+    eval_env = make_env(task, eval_reset_seed(seed, 0))
     curve = []
     while model.num_timesteps < steps:
         # learn() in chunks continues the same episode, buffer and counters (reset_num_timesteps=False);

@@ -4,7 +4,8 @@ reference swapped in, in one process.
     python benchmarks/kernels_ab.py [--blocks 16] [--reps 40] [SPEC ...]
 
 For each spec one agent is built and warmed; then, in alternating blocks of `reps` updates, the agent runs
-with every fast path (`fast`) and with one fast path replaced by its eager reference (`viac_bench.kernels`
+with every fast path (`fast`) and with one fast path replaced by its eager reference
+(`viac_bench.learning.kernels`
 and `viac_bench_agents.kernels` name them). Blocks run in order and then in reverse, so drifting background
 load hits every variant alike. Prints the median ms per update of `fast` and, per fast path, the median of
 the paired ratios eager / fast (above 1: the fast path pays). A swap a spec never calls (copy_ outside pg)
@@ -23,8 +24,8 @@ from typing import Any
 import torch
 from viac_bench_agents import kernels, sac, td3, td7
 
-from viac_bench import kernels as framework_kernels
 from viac_bench.core import agentspec
+from viac_bench.learning import kernels as framework_kernels
 from viac_bench.run import allocator
 from viac_bench.testing import random_batch
 

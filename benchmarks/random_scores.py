@@ -13,11 +13,12 @@ import math
 import numpy as np
 
 from viac_bench.core import registry
+from viac_bench.envs import make_env
 
 
 def random_return(task_id: str, episodes: int, seed: int = 0) -> tuple[float, float]:
     spec = registry.get_task(task_id)
-    env = spec.make(seed)
+    env = make_env(spec, seed)
     rng = np.random.default_rng(seed)
     returns = []
     for _ in range(episodes):

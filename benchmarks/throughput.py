@@ -47,6 +47,8 @@ from __future__ import annotations
 
 import os
 
+from viac_bench.envs import make_env
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse
@@ -91,7 +93,7 @@ def _window_rate(records: Iterable[Any], start: int, stop: int) -> float:
 
 
 def _budget(steps: int, learning_starts: int, seeds: int) -> Any:
-    from viac_bench.api import Budget
+    from viac_bench.contracts import Budget
 
     # One evaluation, at the very end: after the record that closes the window, so never timed.
     return Budget(steps, steps, 1, seeds, learning_starts=learning_starts)
@@ -154,7 +156,7 @@ def sb3_single(task_id: str, algo: str, steps: int, learning_starts: int, seed: 
                 self.t0 = time.perf_counter()
             return True
 
-    model = sb3_model(algo, registry.get_task(task_id).make(seed), steps, seed, learning_starts)
+    model = sb3_model(algo, make_env(registry.get_task(task_id), seed), steps, seed, learning_starts)
     clock = Clock()
     ready()
     model.learn(total_timesteps=steps, callback=clock)
@@ -208,7 +210,7 @@ def _field_bytes(obj: object) -> int:
 def buffer_memory(obs_dim: int, act_dim: int, capacity: int, ready: Ready) -> dict[str, int | None]:
     import numpy as np
 
-    from viac_bench.buffer import ReplayBuffer
+    from viac_bench.learning.buffer import ReplayBuffer
 
     ready()
     rss0 = _rss()
@@ -393,7 +395,7 @@ def measure_batched(args: argparse.Namespace, key: str) -> dict[str, float | str
 def measure_cost(args: argparse.Namespace) -> dict[str, float]:
     from viac_bench.core import registry
 
-    env = registry.get_task(args.tasks[0]).make(0)
+    env = make_env(registry.get_task(args.tasks[0]), 0)
     obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
     env.close()
     specs = ["td3", *COST_SPECS.values(), *COST_REFERENCE]
@@ -419,7 +421,7 @@ def measure_cost(args: argparse.Namespace) -> dict[str, float]:
 def measure_memory(args: argparse.Namespace) -> None:
     from viac_bench.core import registry
 
-    env = registry.get_task(MEMORY_TASK).make(0)
+    env = make_env(registry.get_task(MEMORY_TASK), 0)
     obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
     env.close()
     cap = args.capacity

@@ -31,6 +31,7 @@ from typing import Any
 from viac_bench.cli import main as cli
 from viac_bench.cli import run as cli_run
 from viac_bench.core import agentspec
+from viac_bench.envs import make_env
 from viac_bench.run.plan import grid, group_seeds
 from viac_bench.run.progress import fmt_duration, probe_seconds
 
@@ -66,7 +67,7 @@ def env_steps_per_second(tasks: list[Any], steps: int = 2000) -> dict[str, float
     torch.set_num_threads(1)
     rates = {}
     for task in tasks:
-        env = task.make(0)
+        env = make_env(task, 0)
         env.reset(seed=0)
         t = time.perf_counter()
         for _ in range(steps):

@@ -25,7 +25,7 @@ import hashlib
 import numpy as np
 import torch
 
-from viac_bench.buffer import Batch
+from viac_bench.contracts import Batch
 from viac_bench.core import agentspec
 from viac_bench.testing import random_batch
 

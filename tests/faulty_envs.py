@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 from viac_bench_tasks._builders import gym_env
 
-from viac_bench.api import Normalizer, TaskSpec
+from viac_bench.contracts import Normalizer, TaskSpec
 
 _FIXTURE = str(Path(__file__).resolve().parent / "plugins" / "viac-bench-faulty")
 if _FIXTURE not in sys.path:

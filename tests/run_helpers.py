@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from viac_bench.api import Budget
+from viac_bench.contracts import Budget
 from viac_bench.core import agentspec, registry
 from viac_bench.run.driver import drive
 from viac_bench.run.executors.local import LocalExecutor

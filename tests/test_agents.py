@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from viac_bench.api import Budget
+from viac_bench.contracts import Budget
 from viac_bench.core import agentspec, registry
 from viac_bench.run.events import EvalRecord, TrainRecord
 from viac_bench.run.loop import discounted_returns, run_one
@@ -137,7 +137,7 @@ def test_bf16_precision_keeps_the_contract_and_tracks_fp32(algo):
 
 
 def test_an_unknown_precision_names_the_valid_ones():
-    from viac_bench.api import UsageError
+    from viac_bench.contracts import UsageError
     from viac_bench.core import agentspec
 
     with pytest.raises(UsageError, match=r"precision='fp16'.*valid: fp32, bf16"):

@@ -5,8 +5,8 @@ import json
 import pytest
 
 from viac_bench.cli.main import main
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec, registry
-from viac_bench.errors import UsageError
 from viac_bench.run import plan
 
 
@@ -186,8 +186,8 @@ def test_build_normalizes_the_observations_of_every_registered_algorithm(name):
     import numpy as np
     import torch
 
-    from viac_bench.multiagent import team_act_dim, team_obs_dim
-    from viac_bench.normalization import NormalizedAgent
+    from viac_bench.envs.multiagent import team_act_dim, team_obs_dim
+    from viac_bench.learning.normalization import NormalizedAgent
     from viac_bench.testing import TEST_TEAM, random_batch
 
     small = "" if name == "td7" else ",hidden=16x16"

@@ -18,7 +18,7 @@ PROBE = """
 import resource, sys, torch
 from viac_bench.core import agentspec
 from viac_bench.run import allocator
-from viac_bench.buffer import Batch
+from viac_bench.contracts import Batch
 status = allocator.tune() if sys.argv[1] == "tune" else "untouched"
 torch.set_num_threads(1)
 agent = agentspec.parse("td3+bon:n=16").build(17, 6, 0)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from viac_bench.buffer import ReplayBuffer
+from viac_bench.learning.buffer import ReplayBuffer
 
 
 def _fill(buf: ReplayBuffer, n: int, start: int = 0) -> None:

@@ -9,8 +9,7 @@ import pytest
 import torch
 from conftest import cli
 
-from viac_bench.api import UsageError
-from viac_bench.buffer import Batch
+from viac_bench.contracts import Batch, UsageError
 from viac_bench.core import agentspec
 from viac_bench.run import devices
 from viac_bench.testing import random_batch

@@ -72,7 +72,7 @@ def test_the_minimal_operator_conforms_with_every_algorithm(
 ACME = """
     from dataclasses import dataclass
 
-    from viac_bench.api import OperatorPlugin
+    from viac_bench.contracts import OperatorPlugin
     from viac_bench_example.softmax import Softmax, SoftmaxConfig
 
     SOFTMAX = OperatorPlugin("softmax", SoftmaxConfig, Softmax, "acme's softmax")

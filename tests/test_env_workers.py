@@ -15,8 +15,9 @@ import torch
 from conftest import cli
 from run_helpers import PENDULUM, drive_into_store, specs
 
-from viac_bench.api import Budget
+from viac_bench.contracts import Budget
 from viac_bench.core import registry
+from viac_bench.envs import make_env
 from viac_bench.run.events import Record
 from viac_bench.run.loop import new_state, run_one, run_seeds
 from viac_bench.run.plan import RunOptions
@@ -66,7 +67,7 @@ def test_the_buffer_holds_the_transitions_of_the_plain_env_across_its_episode_en
     state = new_state(PENDULUM, "td3", 7, budget)
     list(run_one(PENDULUM, "td3", 7, budget, state=state))
     rows = state.buffer.batch(torch.arange(450))
-    env, rng = PENDULUM.make(7), np.random.default_rng(7)
+    env, rng = make_env(PENDULUM, 7), np.random.default_rng(7)
     obs, _ = env.reset()
     for t in range(450):
         action = rng.uniform(-1.0, 1.0, (1,)).astype(np.float32)

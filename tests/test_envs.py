@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import registry
-from viac_bench.errors import UsageError
+from viac_bench.envs import make_env
 
 
 def test_uneven_action_bounds_map_affinely_from_unit_box() -> None:
-    env = registry.get_task("dmc/quadruped-run-v1").make(0)
+    env = make_env(registry.get_task("dmc/quadruped-run-v1"), 0)
     env.reset()
     dm = env.env.unwrapped._env  # the dm_control env under shimmy
     low, high = dm.action_spec().minimum, dm.action_spec().maximum
@@ -21,7 +22,7 @@ def test_uneven_action_bounds_map_affinely_from_unit_box() -> None:
 
 
 def test_goal_conditioned_observation_layout_and_batched_reward() -> None:
-    env = registry.get_task("robotics/FetchReach-v1").make(3)
+    env = make_env(registry.get_task("robotics/FetchReach-v1"), 3)
     obs, info = env.reset()
     assert obs.shape == (13,) and env.goal_dim == 3 and env.goal_slice == slice(10, 13)
     np.testing.assert_array_equal(obs[env.goal_slice], info["desired_goal"])
@@ -31,7 +32,7 @@ def test_goal_conditioned_observation_layout_and_batched_reward() -> None:
 
 
 def test_maze_terminates_on_success() -> None:
-    env = registry.get_task("robotics/PointMaze_UMaze-v1").make(0)
+    env = make_env(registry.get_task("robotics/PointMaze_UMaze-v1"), 0)
     # Start in the goal cell: the first step reaches the goal.
     env.reset(options={"goal_cell": np.array([1, 1]), "reset_cell": np.array([1, 1])})
     _, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
@@ -39,7 +40,7 @@ def test_maze_terminates_on_success() -> None:
 
 
 def test_dmc_episode_is_truncated_never_terminated() -> None:
-    env = registry.get_task("dmc/cheetah-run-v1").make(0)
+    env = make_env(registry.get_task("dmc/cheetah-run-v1"), 0)
     env.reset()
     ends = []
     for t in range(1, 1001):
@@ -53,10 +54,10 @@ def test_dmc_episode_is_truncated_never_terminated() -> None:
 @pytest.mark.slow
 def test_metaworld_success_is_a_bool_and_the_seed_picks_the_goal() -> None:
     spec = registry.get_task("metaworld/reach-v2")
-    first = [spec.make(s).reset()[0] for s in (0, 0, 1)]
+    first = [make_env(spec, s).reset()[0] for s in (0, 0, 1)]
     np.testing.assert_array_equal(first[0], first[1])
     assert not np.array_equal(first[0], first[2])
-    env = spec.make(0)
+    env = make_env(spec, 0)
     _, info = env.reset()
     assert info["success"] is False
     _, _, _, _, info = env.step(np.zeros(4, np.float32))
@@ -65,7 +66,7 @@ def test_metaworld_success_is_a_bool_and_the_seed_picks_the_goal() -> None:
 
 def test_spaces_are_seeded_by_make() -> None:
     spec = registry.get_task("classic/Pendulum-v1")
-    a, b, c = spec.make(5), spec.make(5), spec.make(6)
+    a, b, c = make_env(spec, 5), make_env(spec, 5), make_env(spec, 6)
     assert np.array_equal(a.action_space.sample(), b.action_space.sample())
     assert not np.array_equal(a.action_space.sample(), c.action_space.sample())
 
@@ -77,13 +78,13 @@ def test_make_with_a_missing_requirement_says_what_to_install() -> None:
     with pytest.raises(
         UsageError, match=r"needs not_a_real_module_xyz.*pip install 'viac-bench-tasks\[dmc\]'"
     ):
-        spec.make(0)
+        make_env(spec, 0)
 
 
 def test_centralized_multiagent_env_concatenates_agents_in_order() -> None:
     from pettingzoo.sisl import multiwalker_v9
 
-    env = registry.get_task("pettingzoo/multiwalker-v1").make(0)
+    env = make_env(registry.get_task("pettingzoo/multiwalker-v1"), 0)
     raw = multiwalker_v9.parallel_env(max_cycles=500)
     obs, _ = env.reset()
     raw_obs, _ = raw.reset(seed=0)
@@ -100,7 +101,7 @@ def test_centralized_multiagent_env_concatenates_agents_in_order() -> None:
 
 def test_centralized_env_maps_unit_actions_onto_mpe_bounds() -> None:
     # MPE's continuous actions live in [0, 1]: the standard wrapper maps -1 -> 0 and +1 -> 1.
-    env = registry.get_task("pettingzoo/simple_spread-v1").make(0)
+    env = make_env(registry.get_task("pettingzoo/simple_spread-v1"), 0)
     inner = env.env
     assert np.all(inner.action_space.low == 0.0) and np.all(inner.action_space.high == 1.0)
     assert np.all(env.action_space.low == -1.0)
@@ -120,7 +121,7 @@ def test_the_declared_horizon_ends_an_episode_whose_env_never_does() -> None:
     spec = replace(
         registry.get_task("classic/Pendulum-v1"), builder=lambda spec, seed: PendulumEnv(), horizon=37
     )
-    env = spec.make(0)
+    env = make_env(spec, 0)
     for _ in range(2):
         env.reset()
         ends = []

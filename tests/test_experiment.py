@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 from conftest import REPO, cli
 
-from viac_bench.api import Budget
 from viac_bench.cli import main as cli_module
 from viac_bench.cli.run import make_plan, resolve_args
+from viac_bench.contracts import Budget
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec, registry
-from viac_bench.errors import UsageError
 from viac_bench.results.store import (
     FORMER_IDENTITIES,
     SCHEMA_VERSION,

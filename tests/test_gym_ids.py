@@ -1,4 +1,4 @@
-"""Every registered task is a Gymnasium id (viac_bench.gym_ids) that the field's own checkers accept.
+"""Every registered task is a Gymnasium id (viac_bench.core.gym_ids) that the field's own checkers accept.
 
 Parametrized over the registry, so a third party's installed suite is checked the same way. The checkers
 are Gymnasium's `check_env` (spaces, reset seeding and determinism, step determinism, data not reused) and
@@ -19,10 +19,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import viac_bench.gym_ids as gym_ids
-from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+import viac_bench.core.gym_ids as gym_ids
+from viac_bench.contracts import Budget, Normalizer, Suite, TaskSpec
 from viac_bench.core import registry
-from viac_bench.envs import GoalTaskEnv, TaskEnv
+from viac_bench.envs import GoalTaskEnv, TaskEnv, make_env
 
 SPECS, _ = registry.task_index()
 HEAVY_FAMILIES = {"metaworld"}  # about 4 s per make (MT1 builds 50 goal variations), several makes per check
@@ -104,7 +104,7 @@ def test_a_seed_given_to_reset_is_honoured(two_envs: tuple[str, gym.Env, gym.Env
 
 def test_the_id_gives_the_runners_env() -> None:
     spec = SPECS["classic/Pendulum-v1"]
-    mine, runners = gym.make(gym_ids.gym_id(spec), seed=3), spec.make(3)
+    mine, runners = gym.make(gym_ids.gym_id(spec), seed=3), make_env(spec, 3)
     np.testing.assert_array_equal(mine.reset()[0], runners.reset()[0])  # the first reset uses the make seed
     action = np.full(mine.action_space.shape, 0.5, np.float32)
     (obs_a, *rest_a), (obs_b, *rest_b) = mine.step(action), runners.step(action)
@@ -133,7 +133,7 @@ def test_goal_conditioned_tasks_have_a_dict_form_and_the_flat_one_no_compute_rew
 
 
 def test_a_task_without_goals_has_no_dict_form() -> None:
-    from viac_bench.errors import UsageError
+    from viac_bench.contracts.errors import UsageError
 
     with pytest.raises(UsageError, match="classic/Pendulum-v1 is not goal-conditioned"):
         gym.make("viac_bench/classic-Pendulum-v1", goal_env=True)
@@ -166,7 +166,7 @@ def test_a_suite_registered_at_run_time_gets_ids_on_the_next_register() -> None:
 )
 def test_an_installed_third_party_suite_has_ids_in_a_fresh_process() -> None:
     code = (
-        "import gymnasium as gym, viac_bench.gym_ids;"
+        "import gymnasium as gym, viac_bench.core.gym_ids;"
         "env = gym.make('viac_bench/delayed-Pendulum-v1', seed=0); env.reset(); print(type(env).__name__)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)

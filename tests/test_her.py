@@ -14,11 +14,12 @@ import pytest
 import torch
 from conftest import REPO, cli
 
-from viac_bench import her
-from viac_bench.api import GOAL_CONDITIONED, Budget, TaskSpec
-from viac_bench.buffer import ReplayBuffer
+from viac_bench.contracts import GOAL_CONDITIONED, Budget, TaskSpec
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec, registry
-from viac_bench.errors import UsageError
+from viac_bench.envs import make_env
+from viac_bench.learning import her
+from viac_bench.learning.buffer import ReplayBuffer
 from viac_bench.run import loop, plan
 
 FETCH = "robotics/FetchReach-v1"
@@ -246,7 +247,7 @@ def _collect(task_id: str, steps: int, her_spec: str = "future", seed: int = 0) 
     """A fresh HER run state after `steps` random env steps through the real loop's storage path."""
     task = registry.get_task(task_id)
     st = loop.new_state(task, "td3", seed, Budget(steps, steps, 1, 1), her_spec)
-    env = task.make(seed)
+    env = make_env(task, seed)
     rng = np.random.default_rng(seed)
     obs, _ = env.reset()
     for _ in range(steps):
@@ -269,7 +270,7 @@ def _collect(task_id: str, steps: int, her_spec: str = "future", seed: int = 0) 
 
 def test_fetch_relabeled_rewards_equal_the_envs_compute_reward() -> None:
     st = _collect(FETCH, 130)  # two 50-step episodes and 30 steps of a third, still open
-    env = registry.get_task(FETCH).make(0)
+    env = make_env(registry.get_task(FETCH), 0)
     sampler, buf = st.her, st.buffer
     assert sampler is not None and sampler.compute_terminated is None  # Fetch never terminates
     idx = buf.sample_indices(256)
@@ -292,7 +293,7 @@ def test_fetch_relabeled_rewards_equal_the_envs_compute_reward() -> None:
 
 
 def test_maze_compute_terminated_is_row_by_row_and_matches_success() -> None:
-    env = registry.get_task("robotics/PointMaze_UMaze-v1").make(0)
+    env = make_env(registry.get_task("robotics/PointMaze_UMaze-v1"), 0)
     a = np.array([[0.0, 0.0], [1.0, 1.0], [0.2, 0.1]])
     g = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
     assert env.goal_terminated(a, g).tolist() == [True, False, True]
@@ -307,8 +308,11 @@ def test_her_needs_a_goal_conditioned_task() -> None:
     base = registry.get_task("classic/Pendulum-v1")
     with pytest.raises(ValueError, match="needs the 'goal-conditioned' tag"):
         TaskSpec(**{**base._fields(), "her": "future"})
+    # A bad HER default is the plugin's error, raised when its suite loads (the spec itself parses nothing).
+    bad = TaskSpec(**{**base._fields(), "her": "fut", "tags": {GOAL_CONDITIONED}})
+    suite = dataclasses.replace(registry.get_suite("classic"), name="bad-her", tasks=(bad,))
     with pytest.raises(UsageError, match="unknown HER strategy"):
-        TaskSpec(**{**base._fields(), "her": "fut", "tags": {GOAL_CONDITIONED}})
+        registry._check_suite("bad-her", suite)
 
 
 @pytest.mark.slow

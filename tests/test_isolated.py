@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from viac_bench.api import Deferred, UsageError
+from viac_bench.contracts import Deferred, UsageError
 from viac_bench.run.executors.local import run_isolated
 
 

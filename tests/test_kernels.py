@@ -1,4 +1,5 @@
-"""Every fast path of viac_bench.kernels and viac_bench_agents.kernels against its eager reference: bitwise
+"""Every fast path of viac_bench.learning.kernels and viac_bench_agents.kernels against its eager reference:
+bitwise
 where the fast path is meant to be exact, else to the tolerance each test states."""
 
 import copy
@@ -11,7 +12,7 @@ from viac_bench_agents.kernels import adam_step, adam_step_eager, clear_grads, c
 from viac_bench_agents.nets import EnsembleMLP
 from viac_bench_agents.training import adam
 
-from viac_bench import kernels as framework_kernels
+from viac_bench.learning import kernels as framework_kernels
 
 
 def _tensors(

@@ -80,10 +80,11 @@ def test_the_plugin_guide_names_the_ground_floor_of_the_contract():
     """docs/plugins.md lists, for plugin authors, exactly the modules the `ground-floor` contract allows."""
     config = tomllib.loads(CONFIG.read_text())["tool"]["importlinter"]
     (contract,) = [c for c in config["contracts"] if c["id"] == "ground-floor"]
-    allowed = {expr.split("->")[1].strip() for expr in contract["allowed_imports"]}
+    allowed = {expr.split("->")[1].strip().removesuffix(".**") for expr in contract["allowed_imports"]}
     guide = (ROOT / "docs" / "plugins.md").read_text()
     section = guide.split("## What a plugin may import", 1)[1].split("\n## ", 1)[0]
-    assert set(re.findall(r"`(viac_bench\.[a-z_]+)`", section)) == allowed
+    named = set(re.findall(r"`(viac_bench(?:\.[a-z_]+)+)`", section))
+    assert {m for m in named if m in allowed or m.rpartition(".")[0] not in allowed} == allowed
 
 
 # Strongly connected components of the import graph of `package` (Tarjan), every import statement counted

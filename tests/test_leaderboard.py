@@ -25,8 +25,8 @@ import pytest
 import scipy.stats
 from conftest import cli
 
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import registry
-from viac_bench.errors import UsageError
 from viac_bench.report import build_tables, load, metadata, render
 from viac_bench.report.confirmatory import with_analysis
 from viac_bench.report.data import plain_agent, split_spec

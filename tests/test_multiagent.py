@@ -1,4 +1,4 @@
-"""The multi-agent task interface (viac_bench.multiagent) on the real PettingZoo envs: per-agent
+"""The multi-agent task interface (viac_bench.envs.multiagent) on the real PettingZoo envs: per-agent
 observations and actions as upstream has them, seeding, the masks and slots of agents that leave, the
 team reward as the declared reduction, terminated apart from truncated; and its conformance check. Then
 the team learner's view of it (TeamEnv) and matd3 on it: decentralized actors, centralized critics that
@@ -16,10 +16,11 @@ import pytest
 import torch
 from conftest import cli
 
-from viac_bench.api import MULTIAGENT, TaskSpec
+from viac_bench.contracts import MULTIAGENT, TaskSpec
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec, registry
-from viac_bench.errors import UsageError
-from viac_bench.multiagent import Team, split_team_obs, team_obs_dim
+from viac_bench.envs import make_env, make_multiagent_env, make_team_env
+from viac_bench.envs.multiagent import Team, split_team_obs, team_obs_dim
 from viac_bench.testing import ConformanceError, check_multiagent_task, check_suite
 
 SPECS, _ = registry.task_index()
@@ -68,7 +69,7 @@ def test_observations_and_actions_are_upstreams_per_agent_padded_for_the_learner
     from mpe2 import simple_speaker_listener_v4
 
     spec = _task("simple_speaker_listener")
-    env = spec.make_multiagent(3)
+    env = make_multiagent_env(spec, 3)
     raw = simple_speaker_listener_v4.parallel_env(max_cycles=25, continuous_actions=True)
     team = env.team
     assert team.agents == ("speaker_0", "listener_0") and not team.homogeneous
@@ -81,7 +82,7 @@ def test_observations_and_actions_are_upstreams_per_agent_padded_for_the_learner
     assert not first.obs[0, 3:].any(), "padding past the speaker's 3 observations is zero"
     joint = np.concatenate([raw_obs["speaker_0"], raw_obs["listener_0"]])
     np.testing.assert_array_equal(first.joint_obs, joint)
-    centralized, _ = spec.make(3).reset()
+    centralized, _ = make_env(spec, 3).reset()
     np.testing.assert_array_equal(centralized, joint)
 
     rng = np.random.default_rng(0)
@@ -126,7 +127,7 @@ def test_seeding_reproduces_episodes_and_seeds_every_agents_spaces() -> None:
             out.append(env.step_arrays(rng.uniform(-1, 1, (3, 5))).obs)
         return out
 
-    a, b, c = spec.make_multiagent(0), spec.make_multiagent(0), spec.make_multiagent(1)
+    a, b, c = make_multiagent_env(spec, 0), make_multiagent_env(spec, 0), make_multiagent_env(spec, 1)
     first = episode(a)
     assert all(np.array_equal(x, y) for x, y in zip(first, episode(b), strict=True))
     assert all(np.array_equal(x, y) for x, y in zip(first, episode(a, seed=0), strict=True))
@@ -141,9 +142,9 @@ def test_team_reward_is_the_declared_reduction_and_returns_are_kept_per_agent() 
     """simple_reference pays each agent its own reward; the team reward is their mean (the task's
     declaration) or their sum (declared so), the centralized controller is paid the same, and the
     episode's team and per-agent returns add up its steps."""
-    mean_env = _task("simple_reference").make_multiagent(0)
-    sum_env = _task("simple_reference", team_reward="sum").make_multiagent(0)
-    centralized = _task("simple_reference").make(0)
+    mean_env = make_multiagent_env(_task("simple_reference"), 0)
+    sum_env = make_multiagent_env(_task("simple_reference", team_reward="sum"), 0)
+    centralized = make_env(_task("simple_reference"), 0)
     for env in (mean_env, sum_env):
         env.reset_arrays()
     centralized.reset()
@@ -169,7 +170,7 @@ def test_team_reward_is_the_declared_reduction_and_returns_are_kept_per_agent() 
 
 def test_mpe_episodes_end_truncated_at_the_horizon() -> None:
     spec = _task("simple_spread")
-    env = spec.make_multiagent(0)
+    env = make_multiagent_env(spec, 0)
     env.reset_arrays()
     for t in range(1, spec.horizon + 1):
         step = env.step_arrays(np.zeros((3, 5), np.float32))
@@ -182,7 +183,7 @@ def test_mpe_episodes_end_truncated_at_the_horizon() -> None:
 
 def test_a_falling_walker_terminates_the_whole_team() -> None:
     """multiwalker as declared: when one walker falls, every walker is done (terminated, not truncated)."""
-    env = _task("multiwalker").make_multiagent(0)
+    env = make_multiagent_env(_task("multiwalker"), 0)
     env.reset_arrays()
     rng = np.random.default_rng(0)
     for _ in range(500):
@@ -200,7 +201,7 @@ def test_a_walker_that_leaves_is_masked_and_its_slot_holds_zeros() -> None:
     afterwards it is out of both masks, its row, reward and flags are zeros, the garbage in its action row
     is never used, and the team reward is the mean over the walkers still acting."""
     spec = _task("multiwalker", kwargs={"terminate_on_fall": False, "remove_on_fall": True})
-    env = spec.make_multiagent(0)
+    env = make_multiagent_env(spec, 0)
     env.reset_arrays()
     rng = np.random.default_rng(0)
     fell = None
@@ -248,7 +249,7 @@ def test_a_spec_declares_its_team_reward() -> None:
     single = registry.get_task("classic/Pendulum-v1")
     assert not single.multiagent and single.team_reward is None
     with pytest.raises(UsageError, match="is not multi-agent"):
-        single.make_multiagent(0)
+        make_multiagent_env(single, 0)
 
 
 # --- the check can fail: broken multi-agent tasks are caught -------------------------------------------
@@ -303,7 +304,7 @@ def test_team_env_lays_out_every_agents_row_the_in_play_mask_and_the_team_reward
     the interface's padded rows then the in-play mask, an action row reaches its agent (padding ignored),
     the reward is the team's and each agent's is in the info; `make_team(seed)` fixes the episode."""
     spec = _task("simple_speaker_listener")
-    env, ref = spec.make_team(4), spec.make_multiagent(4)
+    env, ref = make_team_env(spec, 4), make_multiagent_env(spec, 4)
     team = env.team
     assert env.observation_space.shape == (team_obs_dim(team),) == (2 * 11 + 2,)
     assert env.action_space.shape == (2 * 5,)
@@ -324,13 +325,13 @@ def test_team_env_lays_out_every_agents_row_the_in_play_mask_and_the_team_reward
         if terminated or truncated:
             break
     assert truncated and not terminated
-    assert np.array_equal(spec.make_team(4).reset()[0], env.reset(seed=4)[0])
+    assert np.array_equal(make_team_env(spec, 4).reset()[0], env.reset(seed=4)[0])
 
 
 def test_team_env_takes_a_terminated_agent_out_of_play() -> None:
     """multiwalker: when a walker falls the team is terminated and the walkers that terminated leave play
     (nothing to bootstrap from), while a time-limit truncation keeps every agent in play."""
-    env = _task("multiwalker").make_team(0)
+    env = make_team_env(_task("multiwalker"), 0)
     env.reset()
     rng = np.random.default_rng(0)
     for _ in range(500):
@@ -339,7 +340,7 @@ def test_team_env_takes_a_terminated_agent_out_of_play() -> None:
             break
     assert terminated
     assert not split_team_obs(env.team, obs)[1].any()
-    spread = _task("simple_spread").make_team(0)
+    spread = make_team_env(_task("simple_spread"), 0)
     spread.reset()
     for _ in range(25):
         obs, _, terminated, truncated, _ = spread.step(np.zeros(15, np.float32))
@@ -387,7 +388,7 @@ def test_matd3_critics_see_the_team_and_never_an_agent_out_of_play() -> None:
 
 
 def test_matd3_refuses_sharing_across_agents_of_different_sizes() -> None:
-    team = _task("simple_speaker_listener").make_team(0).team
+    team = make_team_env(_task("simple_speaker_listener"), 0).team
     assert not agentspec.parse("matd3").build(team_obs_dim(team), 10, 0, team=team).share
     with pytest.raises(UsageError, match=r"share=true needs agents of equal .* use share=false"):
         agentspec.parse("matd3:share=true").build(team_obs_dim(team), 10, 0, team=team)
@@ -530,7 +531,7 @@ def test_each_agents_bootstrap_is_from_its_own_next_observation(op: str) -> None
 
 def _team_batch(in_play: list[float], next_in_play: list[float], size: int = 32) -> Any:
     """A batch of TeamEnv observations of HOMOGENEOUS with the given masks at s and s'."""
-    from viac_bench.buffer import Batch
+    from viac_bench.contracts import Batch
 
     g = torch.Generator().manual_seed(3)
 
@@ -633,11 +634,11 @@ def test_upstream_observation_bounds_are_kept_in_every_form_and_no_checker_warns
     from pettingzoo.test import parallel_api_test
 
     spec = _task("simple_speaker_listener", builder=_bounded_speaker_listener)
-    ma = spec.make_multiagent(0)
+    ma = make_multiagent_env(spec, 0)
     for agent, (low, high) in _Bounded.BOUNDS.items():
         space = ma.observation_space(agent)
         assert np.all(space.low == np.float32(low)) and np.all(space.high == np.float32(high)), space
-    centralized, team = spec.make(0), spec.make_team(0)
+    centralized, team = make_env(spec, 0), make_team_env(spec, 0)
     speaker = slice(0, 3)  # the speaker's 3 entries come first in both forms
     assert np.all(centralized.observation_space.low[speaker] == 0.0)  # [0.5, 2] widened to hold 0
     assert np.all(centralized.observation_space.high[speaker] == 2.0)
@@ -655,7 +656,7 @@ def test_upstream_observation_bounds_are_kept_in_every_form_and_no_checker_warns
         for space in (*map(ma.observation_space, ma.possible_agents), centralized.observation_space):
             check_space_limit(space, "observation")
         check_space_limit(team.observation_space, "observation")
-        parallel_api_test(spec.make_multiagent(0), num_cycles=20)
+        parallel_api_test(make_multiagent_env(spec, 0), num_cycles=20)
     assert not [w for w in seen if "infinity" in str(w.message) or "bound" in str(w.message)], [
         str(w.message) for w in seen
     ]

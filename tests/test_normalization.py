@@ -1,4 +1,5 @@
-"""Observation normalization (`normalize_obs`, viac_bench.normalization): the statistics against numpy's,
+"""Observation normalization (`normalize_obs`, viac_bench.learning.normalization): the statistics against
+numpy's,
 batched seeds against each seed alone, exact resume, every algorithm and operator training on normalized
 tensors, relabeled goals normalized as acting normalizes a goal, the option in specs, the CLI and the sparse
 suite's comparison, and its bad values."""
@@ -14,13 +15,13 @@ import pytest
 import torch
 from conftest import cli
 
-from viac_bench.api import Budget, Normalizer, TaskSpec
-from viac_bench.buffer import Batch, stack_batches
+from viac_bench.contracts import Batch, Budget, Normalizer, TaskSpec
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec, registry
-from viac_bench.errors import UsageError
-from viac_bench.hyperparameters import OffPolicyConfig
-from viac_bench.multiagent import team_act_dim, team_obs_dim
-from viac_bench.normalization import CLIP, CLIP_OBS, EPS, NormalizedAgent
+from viac_bench.envs.multiagent import team_act_dim, team_obs_dim
+from viac_bench.learning.buffer import stack_batches
+from viac_bench.learning.hyperparameters import OffPolicyConfig
+from viac_bench.learning.normalization import CLIP, CLIP_OBS, EPS, NormalizedAgent
 from viac_bench.run import loop
 from viac_bench.testing import TEST_TEAM, random_batch
 

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from viac_bench.core import agentspec, registry
-from viac_bench.multiagent import team_act_dim, team_obs_dim
-from viac_bench.targets import td_target
+from viac_bench.envs.multiagent import team_act_dim, team_obs_dim
+from viac_bench.learning.targets import td_target
 from viac_bench.testing import TEST_TEAM, random_batch
 
 OBS, ACT, B = 4, 2, 16
@@ -107,7 +107,8 @@ def test_none_equals_a_directly_written_sac_target():
     assert torch.allclose(ours, direct, rtol=0.0, atol=1e-5)  # the 1e-6 form misses it by 7e-5 here
 
 
-# --- over every registered algorithm: the documented contract only (viac_bench.api.ValueModel, Agent) ------
+# --- over every registered algorithm: the documented contract only (viac_bench.contracts.ValueModel, Agent)
+# ------
 #
 # These run over third parties' algorithms too, so they use nothing an algorithm does not promise: no
 # attribute of the built-ins (their generators, networks, seed axis), no config field beyond the five the

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from viac_bench.api import AgentPlugin, Budget, OperatorPlugin, check_range
+from viac_bench.contracts import AgentPlugin, Budget, OperatorPlugin, check_range
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec, registry
-from viac_bench.errors import UsageError
 from viac_bench.run.events import EvalRecord
 from viac_bench.run.loop import new_state, run_one
 from viac_bench.testing import ConformanceError, check_agent, check_operator

@@ -1,4 +1,5 @@
-"""The prioritized replay buffer (viac_bench.prioritized): probabilities, priority updates, LAP's pairing with
+"""The prioritized replay buffer (viac_bench.learning.prioritized): probabilities, priority updates, LAP's
+pairing with
 its Huber loss, and an exact checkpoint round trip."""
 
 from __future__ import annotations
@@ -9,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from viac_bench.buffer import ReplayBuffer
-from viac_bench.her import HerSpec, HindsightSampler
-from viac_bench.prioritized import IndexedBatch, PrioritizedReplayBuffer
+from viac_bench.learning.buffer import ReplayBuffer
+from viac_bench.learning.her import HerSpec, HindsightSampler
+from viac_bench.learning.prioritized import IndexedBatch, PrioritizedReplayBuffer
 
 
 def _filled(n: int, capacity: int | None = None, seed: int = 0) -> PrioritizedReplayBuffer:

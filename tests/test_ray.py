@@ -35,7 +35,7 @@ from run_helpers import (
     specs,
 )
 
-from viac_bench.api import Budget
+from viac_bench.contracts import Budget
 from viac_bench.core import registry
 from viac_bench.results.store import Store, contents_without_timings
 from viac_bench.run.events import Checkpointed, Log

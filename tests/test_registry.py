@@ -13,8 +13,8 @@ import sys
 import pytest
 from conftest import cli, make_distribution
 
+from viac_bench.contracts.errors import DuplicateNameError, PluginLoadError, UnknownNameError, UsageError
 from viac_bench.core import registry
-from viac_bench.errors import DuplicateNameError, PluginLoadError, UnknownNameError, UsageError
 
 HEAVY = (
     "torch",
@@ -40,7 +40,7 @@ import json; print(json.dumps({{m: m in sys.modules for m in mods}}))
 
 
 def test_import_viac_bench_imports_nothing_heavy() -> None:
-    seen = _imported_after("import viac_bench, viac_bench.core.registry, viac_bench.api, viac_bench.errors")
+    seen = _imported_after("import viac_bench, viac_bench.core.registry, viac_bench.contracts")
     assert not any(seen.values()), seen
 
 
@@ -69,7 +69,8 @@ def test_loading_a_suite_imports_no_env_family() -> None:
 
 def test_making_a_classic_env_imports_only_gymnasium() -> None:
     seen = _imported_after(
-        "from viac_bench.core import registry; registry.get_task('classic/Pendulum-v1').make(0)"
+        "from viac_bench.core import registry; from viac_bench.envs import make_env; "
+        "make_env(registry.get_task('classic/Pendulum-v1'), 0)"
     )
     assert seen["gymnasium"] and seen["numpy"]
     for family in ("torch", "dm_control", "shimmy", "gymnasium_robotics", "metaworld", "pettingzoo"):
@@ -128,7 +129,7 @@ def restore_suites():
 
 
 SUITE_MODULE = """
-    from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+    from viac_bench.contracts import Budget, Normalizer, Suite, TaskSpec
     from viac_bench_tasks._builders import gym_env
 
     def _suite(name, horizon=200):
@@ -183,7 +184,7 @@ def test_conflicting_task_id_across_suites_names_both(tmp_path, monkeypatch, res
     ("value", "needle"),
     [
         ("acme_broken:SUITE", "ZeroDivisionError: division by zero"),
-        ("acme_suites:NOT_A_SUITE", "must give a viac_bench.api.Suite, got int"),
+        ("acme_suites:NOT_A_SUITE", "must give a viac_bench.contracts.Suite, got int"),
         ("acme_suites:MISNAMED", "gives a suite named 'something-else'"),
         ("acme_missing:SUITE", "ModuleNotFoundError"),
     ],

@@ -35,7 +35,7 @@ from run_helpers import (
 )
 from run_helpers import specs as _specs
 
-from viac_bench.api import Budget
+from viac_bench.contracts import Budget
 from viac_bench.results.store import SCHEMA_VERSION, Store
 from viac_bench.run.driver import drive
 from viac_bench.run.events import Evaluated
@@ -1138,7 +1138,7 @@ training episode a resumed run starts is then the episode an uninterrupted run s
 (episode-aligned) step, so resumed values must equal uninterrupted ones exactly."""
 import gymnasium as gym
 
-from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+from viac_bench.contracts import Budget, Normalizer, Suite, TaskSpec
 
 
 class FixedStart(gym.Wrapper):

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from run_helpers import refused_in_one_batch
 
-from viac_bench.api import Budget
+from viac_bench.contracts import Budget
 from viac_bench.core import agentspec, registry
 from viac_bench.run.events import EvalRecord, Evaluated, Finished, Started, Trained, TrainRecord
 from viac_bench.run.plan import RunGroup, grid

@@ -29,7 +29,7 @@ from run_helpers import (
 from run_helpers import drive_into_store as _drive
 from run_helpers import specs as _specs
 
-from viac_bench.api import Budget
+from viac_bench.contracts import Budget
 from viac_bench.core import agentspec, registry
 from viac_bench.results.store import SCHEMA_VERSION, Store
 from viac_bench.run.plan import run_key

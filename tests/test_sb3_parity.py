@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from viac_bench.envs import make_env
+
 sb3 = pytest.importorskip("stable_baselines3")
 
 from stable_baselines3.common.logger import configure  # noqa: E402
@@ -39,7 +41,7 @@ def _close(ours_mlp, member: int, linears: list[torch.nn.Linear]) -> bool:
 
 def test_td3_update_matches_sb3():
     task = registry.get_task("classic/Pendulum-v1")
-    env = task.make(0)
+    env = make_env(task, 0)
     model = sb3.TD3(
         "MlpPolicy", env, learning_rate=3e-4, batch_size=32, tau=0.005, gamma=0.99, policy_delay=2,
         target_policy_noise=0.0, target_noise_clip=0.5, policy_kwargs=dict(net_arch=[64, 64]), seed=0,
@@ -77,7 +79,8 @@ def test_td3_update_matches_sb3():
 def test_sac_update_matches_sb3(monkeypatch):
     task = registry.get_task("classic/Pendulum-v1")
     model = sb3.SAC(
-        "MlpPolicy", task.make(0), learning_rate=3e-4, batch_size=32, tau=0.005, gamma=0.99, ent_coef="auto",
+        "MlpPolicy", make_env(task, 0), learning_rate=3e-4, batch_size=32, tau=0.005, gamma=0.99,
+        ent_coef="auto",
         target_entropy="auto", policy_kwargs=dict(net_arch=[64, 64]), seed=0, device="cpu",
     )  # fmt: skip
     model.set_logger(configure(None, []))

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from run_helpers import declare_run
 
-from viac_bench.errors import UsageError
+from viac_bench.contracts.errors import UsageError
 from viac_bench.results.store import DIRTY_DIFF, MIGRATIONS, SCHEMA_VERSION, Store
 from viac_bench.run.events import EvalRecord, evaluation_fields
 from viac_bench.run.provenance import diff_hash

@@ -15,7 +15,7 @@ import pytest
 from conftest import cli
 from run_helpers import cli_batch, declare_run
 
-from viac_bench.errors import UsageError
+from viac_bench.contracts.errors import UsageError
 from viac_bench.results.store import Store, file_uri
 from viac_bench.run import checkpoint_folder
 

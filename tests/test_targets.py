@@ -2,7 +2,7 @@
 
 import torch
 
-from viac_bench.targets import expectile_loss, polyak_update, td_target
+from viac_bench.learning.targets import expectile_loss, polyak_update, td_target
 
 
 def test_td_target_bootstraps_unless_terminated():

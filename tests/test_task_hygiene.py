@@ -16,6 +16,7 @@ import pytest
 from viac_bench_tasks._builders import robotics_env
 
 from viac_bench.core import registry
+from viac_bench.envs import make_env
 
 SPECS, _ = registry.task_index()
 HEAVY_FAMILIES = {"metaworld"}  # about 4 s per make (MT1 builds 50 goal variations)
@@ -41,7 +42,7 @@ def test_the_registry_has_both_maze_families() -> None:
 @pytest.mark.parametrize("task_id", ROBOTICS)
 def test_a_robotics_env_leaves_nothing_in_the_temp_folder(task_id: str, temp_folder: Path) -> None:
     spec = SPECS[task_id]
-    env = spec.make(0)
+    env = make_env(spec, 0)
     assert list(temp_folder.iterdir()) == []
     assert tempfile.tempdir == str(temp_folder), "the build must restore the temp folder it changed"
     first, _ = env.reset(seed=1)  # the env works without the files its build wrote
@@ -65,7 +66,7 @@ def test_upstream_leaves_the_maze_file_that_the_builder_removes(task_id: str, te
     assert len(left) == 1 and left[0].endswith(".xml"), (
         f"upstream left {left}: if it no longer leaves its maze file, _builders._private_tempdir can go"
     )
-    spec.make(0).close()
+    make_env(spec, 0).close()
     assert sorted(p.name for p in temp_folder.iterdir()) == left
 
 
@@ -74,7 +75,7 @@ def test_a_failed_maze_build_leaves_nothing_and_restores_the_temp_folder(temp_fo
     # The maze file is written before the ant is built, which rejects the unknown argument.
     broken = dataclasses.replace(spec, kwargs={**spec.kwargs, "not_an_ant_argument": 1})
     with pytest.raises(TypeError, match="not_an_ant_argument"):
-        broken.make(0)
+        make_env(broken, 0)
     assert list(temp_folder.iterdir()) == []
     assert tempfile.tempdir == str(temp_folder)
 
@@ -112,7 +113,7 @@ def test_observation_bounds_are_upstreams(task_id: str, temp_folder: Path) -> No
     within them. The envs made here leave nothing in the temp folder, whatever their family."""
     spec = SPECS[task_id]
     low, high = _flat_bounds(_upstream_parts(spec))
-    env = spec.make(0)
+    env = make_env(spec, 0)
     space = env.observation_space
     np.testing.assert_array_equal(space.low, low)
     np.testing.assert_array_equal(space.high, high)
@@ -127,7 +128,7 @@ def test_observation_bounds_are_upstreams(task_id: str, temp_folder: Path) -> No
         np.testing.assert_array_equal(space.low, live.low.astype(np.float32))
         np.testing.assert_array_equal(space.high, live.high.astype(np.float32))
     if spec.goal_conditioned:
-        upstream, goal_env = spec.builder(spec, 0), spec.make(0, goal_env=True)
+        upstream, goal_env = spec.builder(spec, 0), make_env(spec, 0, goal_env=True)
         up, goal = upstream.observation_space, goal_env.observation_space
         for key in ("observation", "achieved_goal", "desired_goal"):
             np.testing.assert_array_equal(goal[key].low, np.ravel(up[key].low).astype(np.float32))
@@ -139,6 +140,6 @@ def test_observation_bounds_are_upstreams(task_id: str, temp_folder: Path) -> No
 
 def test_pendulum_keeps_its_finite_bounds() -> None:
     """The case users saw: Pendulum's upstream bounds are finite (cos, sin in [-1, 1], speed in [-8, 8])."""
-    space = SPECS["classic/Pendulum-v1"].make(0).observation_space
+    space = make_env(SPECS["classic/Pendulum-v1"], 0).observation_space
     np.testing.assert_array_equal(space.low, [-1.0, -1.0, -8.0])
     np.testing.assert_array_equal(space.high, [1.0, 1.0, 8.0])

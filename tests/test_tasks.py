@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from viac_bench_tasks._builders import gym_env
 
-from viac_bench.api import Normalizer, TaskSpec
+from viac_bench.contracts import Normalizer, TaskSpec
 from viac_bench.core import registry
 from viac_bench.testing import ConformanceError, check_suite, check_task
 
@@ -53,9 +53,9 @@ def test_dmc_paper_compares_the_agents_of_the_papers_table_and_the_rest_the_defa
     """`dmc`'s `paper` preset runs what produced the paper's table: the public code's best-of-64 (re-noised,
     `vi-td3-bon`) where the default comparison has the definition; `--agents` still replaces it, and every
     other suite and preset compares its `default_agents`."""
-    from viac_bench.api import DEFAULT_AGENTS
     from viac_bench.cli import run as cli_run
     from viac_bench.cli.main import build_parser
+    from viac_bench.contracts import DEFAULT_AGENTS
     from viac_bench.core import agentspec
 
     def planned(*argv: str) -> list[str]:
@@ -202,12 +202,12 @@ def test_the_dense_adroit_notice_shows_only_for_a_task_it_concerns() -> None:
     """gymnasium-robotics 1.4.2 prints, on import, that the Dense Adroit envs' rewards changed without a
     version bump; the sparse suite (FetchReach, the Sparse Adroit variants) is not concerned."""
     notice = "AdroitHandDoorDense-v1 environment's reward functions were updated"
-    made = "from viac_bench.core import registry; registry.get_task({!r}).make(0)"
+    made = "from viac_bench.core import registry; make_env(registry.get_task({!r}), 0)"
     assert notice not in _stderr_of(made.format("robotics/FetchReach-v1"))
     assert notice not in _stderr_of(made.format("robotics/AdroitHandDoor-v1"))
     dense = (
         "import dataclasses; from viac_bench.core import registry;"
         "t = registry.get_task('robotics/AdroitHandDoor-v1');"
-        "dataclasses.replace(t, upstream_id='AdroitHandDoor-v1').make(0)"
+        "make_env(dataclasses.replace(t, upstream_id='AdroitHandDoor-v1'), 0)"
     )
     assert _stderr_of(dense).count(notice) == 1  # AdroitHandDoor-v1 is the dense variant

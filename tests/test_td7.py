@@ -24,9 +24,9 @@ from viac_bench_agents.td7 import (
     sale_loss,
 )
 
-from viac_bench.api import Budget, UsageError
+from viac_bench.contracts import Budget, UsageError
 from viac_bench.core import agentspec, registry
-from viac_bench.prioritized import PrioritizedReplayBuffer
+from viac_bench.learning.prioritized import PrioritizedReplayBuffer
 from viac_bench.run.events import EvalRecord
 from viac_bench.run.loop import new_state, run_one
 from viac_bench.testing import random_batch

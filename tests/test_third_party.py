@@ -21,10 +21,10 @@ from pathlib import Path
 import pytest
 from conftest import REPO, cli, make_distribution
 
-from viac_bench.api import AgentPlugin, OperatorPlugin
+from viac_bench.contracts import AgentPlugin, OperatorPlugin
+from viac_bench.contracts.errors import DuplicateNameError, UnknownNameError
 from viac_bench.core import agentspec, registry
 from viac_bench.core.registry import PluginClashWarning
-from viac_bench.errors import DuplicateNameError, UnknownNameError
 from viac_bench.testing import ConformanceError, check_agent, names, registered
 
 DOC = (REPO / "docs" / "plugins.md").read_text()

@@ -9,7 +9,7 @@ import pytest
 from conftest import cli
 from run_helpers import PENDULUM, specs
 
-from viac_bench.api import Budget
+from viac_bench.contracts import Budget
 from viac_bench.core import registry
 from viac_bench.results.store import Store
 from viac_bench.run.driver import drive

@@ -1,5 +1,5 @@
 """Conformance checks a plugin author runs on their own tasks, agents and operators, and the helpers their
-tests need (so a plugin's tests import nothing of viac-bench beyond this module and `viac_bench.api`).
+tests need (so a plugin's tests import nothing of viac-bench beyond this module and `viac_bench.contracts`).
 
     from viac_bench.testing import check_task, check_agent, check_operator, names, registered
     from viac_bench.testing import check_multiagent_task
@@ -23,8 +23,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from viac_bench.api import AgentPlugin, OperatorPlugin, Suite, TaskSpec
-from viac_bench.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
+from viac_bench.contracts import AgentPlugin, OperatorPlugin, Suite, TaskSpec
+from viac_bench.envs import make_env, make_multiagent_env
+from viac_bench.envs.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
 
 Kind = Literal["suites", "agents", "operators"]
 
@@ -43,7 +44,8 @@ def registered(plugin: AgentPlugin | OperatorPlugin | Suite, package: str = "tes
             check_agent(f"{name}+expectile")
 
     `package` is the provider `viac-bench list` would show. A name already registered is an error
-    (`viac_bench.errors.DuplicateNameError`), as is what the entry point of its kind could not give."""
+    (`viac_bench.contracts.errors.DuplicateNameError`), as is what the entry point of its kind could not
+    give."""
     kind: Kind = (
         "suites"
         if isinstance(plugin, Suite)
@@ -61,7 +63,8 @@ def registered(plugin: AgentPlugin | OperatorPlugin | Suite, package: str = "tes
 
 def build_agent(spec: str, obs_dim: int, act_dim: int, seed: int = 0, team: Team | None = None) -> Any:
     """The agent of spec string `spec` (`td3+bon:n=4`) for [obs_dim] observations and [act_dim] actions, built
-    as `viac-bench run` builds it (a `viac_bench.api.Agent`). An algorithm that learns a team (matd3) is built
+    as `viac-bench run` builds it (a `viac_bench.contracts.Agent`). An algorithm that learns a team (matd3) is
+    built
     on `team`, by default a team of one agent whose `TeamEnv` arrays have these sizes (an observation of
     obs_dim - 1 entries and the in-play flag, an action of act_dim), so a check written for single-agent
     agents runs on it unchanged."""
@@ -121,7 +124,7 @@ def _expecter(problems: list[str]) -> Callable[[bool, str], None]:
 
 def _rollout(spec: TaskSpec, seed: int, steps: int) -> tuple[list[np.ndarray], Any]:
     """`steps` observations under a fixed action sequence (resetting at episode ends), and the env."""
-    env = spec.make(seed)
+    env = make_env(spec, seed)
     rng = np.random.default_rng(12345)  # the same actions for every seed: only the env's seed differs
     obs, _ = env.reset()
     out = [obs]
@@ -141,7 +144,7 @@ def _same(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
 def check_task(
     spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20, horizon: bool = True
 ) -> None:
-    """Check that `spec.make(seed)` keeps every promise of the task interface (viac_bench.envs).
+    """Check that `make_env(spec, seed)` keeps every promise of the task interface (viac_bench.envs).
 
     Makes the env, resets it, takes `steps` random steps (including the action bounds -1 and +1), checks
     spaces, dtypes, finiteness, success and goal information; then checks reproducibility (the same seed gives
@@ -165,7 +168,7 @@ def _check_task(
 
     expect = _expecter(problems)
 
-    env = spec.make(seed)
+    env = make_env(spec, seed)
     obs_space, act_space = env.observation_space, env.action_space
     expect(
         isinstance(obs_space, gym.spaces.Box) and obs_space.dtype == np.float32 and len(obs_space.shape) == 1,
@@ -305,8 +308,8 @@ def _multiagent_rollout(env: Any, steps: int, seed: int | None = None) -> list[n
 def check_multiagent_task(
     spec: TaskSpec, seed: int = 0, steps: int = 50, compare: int = 20, horizon: bool = True
 ) -> None:
-    """Check that `spec.make_multiagent(seed)` keeps every promise of the multi-agent task interface
-    (viac_bench.multiagent).
+    """Check that `make_multiagent_env(spec, seed)` keeps every promise of the multi-agent task interface
+    (viac_bench.envs.multiagent).
 
     Makes the env, resets it, takes `steps` steps through the learner's arrays (including the action bounds
     -1 and +1, and NaN in the rows of agents that have left, which must be ignored), checks the agent list,
@@ -339,7 +342,7 @@ def _check_multiagent_task(
 
     expect = _expecter(problems)
 
-    env = spec.make_multiagent(seed)
+    env = make_multiagent_env(spec, seed)
     team = env.team
     agents = tuple(env.possible_agents)
     expect(len(agents) >= 1 and len(set(agents)) == len(agents), f"agent list must be unique, got {agents}")
@@ -474,7 +477,7 @@ def _check_multiagent_task(
     expect(flags_ok, "dict step: flags must be bools")
     env.close()
 
-    env_a, env_b, env_c = (spec.make_multiagent(s) for s in (seed, seed, seed + 1))
+    env_a, env_b, env_c = (make_multiagent_env(spec, s) for s in (seed, seed, seed + 1))
     fresh, twice, other = (_multiagent_rollout(e, compare) for e in (env_a, env_b, env_c))
     reseeded = _multiagent_rollout(env_a, compare, seed=seed)
     for e in (env_a, env_b, env_c):
@@ -491,7 +494,7 @@ def _check_multiagent_task(
     )
 
     if horizon:
-        env = spec.make_multiagent(seed)
+        env = make_multiagent_env(spec, seed)
         env.reset_arrays()
         t, end = 0, None
         zero = np.zeros((n, act_dim), np.float32)
@@ -548,12 +551,13 @@ REQUIRED_METRICS = ("critic_loss", "target_mean", "bootstrap_mean")
 def random_batch(
     obs_dim: int, act_dim: int, size: int, generator: Any, team: Team | None = None, out_of_play: float = 0.1
 ) -> Any:
-    """A `viac_bench.buffer.Batch` of random transitions (about 10% terminated, 10% truncated). With `team`,
+    """A `viac_bench.learning.buffer.Batch` of random transitions (about 10% terminated, 10% truncated). With
+    `team`,
     observations are `TeamEnv`'s: each agent's row (zeros past its own size) and the in-play mask, an agent
     out of play (its row zeros, mask 0.0) with probability `out_of_play` at each state."""
     import torch
 
-    from viac_bench.buffer import Batch
+    from viac_bench.contracts import Batch
 
     g = generator
     batch = Batch(
@@ -640,7 +644,7 @@ def check_agent(
     updates: int = 10,
     team: Team | None = None,
 ) -> None:
-    """Check that the agent of `spec` keeps the contract of `viac_bench.api.Agent`.
+    """Check that the agent of `spec` keeps the contract of `viac_bench.contracts.Agent`.
 
     Builds it for small random observations, then checks: it calls `operator.setup(agent)` once when built,
     and `operator.next_value` and `operator.critic_loss` once per update (the operator hook is really used),
@@ -657,12 +661,13 @@ def check_agent(
     An algorithm that declares `supports_seed_axis` is also built with two seeds at once: each seed's
     metrics over `updates` updates, actions and values must equal those of the agent built with that seed
     alone (float tolerance), which is what `viac-bench run --vectorize-seeds` relies on. The optional members
-    (viac_bench.api.Agent), where the agent has them: `make_replay_buffer` gives a `ReplayBuffer` whose
+    (viac_bench.contracts.Agent), where the agent has them: `make_replay_buffer` gives a `ReplayBuffer` whose
     batches the agent updates on with finite metrics; an agent that `defers_updates` has an `end_episode`
     that returns a bool; `evaluation_policy()` is a JSON object.
 
     An algorithm that learns a team (`learns_team`, such as matd3) is checked on `team` (default: two
-    agents, `TEST_TEAM`) in the layout of `viac_bench.multiagent.TeamEnv`; `obs_dim` and `act_dim` are then
+    agents, `TEST_TEAM`) in the layout of `viac_bench.envs.multiagent.TeamEnv`; `obs_dim` and `act_dim` are
+    then
     the team's.
 
     A bad spec raises `UsageError` as everywhere; anything the agent raises is reported as a problem.
@@ -696,7 +701,7 @@ def _check_seed_axis(
 ) -> None:
     import torch
 
-    from viac_bench.buffer import stack_batches
+    from viac_bench.learning.buffer import stack_batches
 
     seeds = [seed, seed + 1]
     batched = parsed.build(obs_dim, act_dim, seeds, team=team)
@@ -742,7 +747,7 @@ def _check_agent(
 
     import torch
 
-    from viac_bench.api import Agent
+    from viac_bench.contracts import Agent
     from viac_bench.core import registry
 
     expect = _expecter(problems)
@@ -750,7 +755,7 @@ def _check_agent(
     algo, op = registry.agents.get(parsed.algorithm), registry.operators.get(parsed.operator)
     spy = _SpyOperator(op.build(parsed.operator_config))
     agent = algo.build(obs_dim, act_dim, parsed.config, spy, seed, **_team_kwargs(team))
-    expect(isinstance(agent, Agent), f"{type(agent).__name__} does not implement viac_bench.api.Agent")
+    expect(isinstance(agent, Agent), f"{type(agent).__name__} does not implement viac_bench.contracts.Agent")
     expect(
         spy.calls["setup"] == 1 and spy.model is agent,
         f"building the agent must call operator.setup(agent) once; it was called {spy.calls['setup']} time(s)"
@@ -870,12 +875,12 @@ def _check_optional_members(
     expect: Any,
     team: Team | None,
 ) -> None:
-    """The agent's optional members (viac_bench.api.Agent), where it has them: its own buffer is a
+    """The agent's optional members (viac_bench.contracts.Agent), where it has them: its own buffer is a
     `ReplayBuffer` it trains from; an agent that defers updates has `end_episode` returning a bool; and
     `evaluation_policy()` is a JSON object (the store keeps it)."""
     import json
 
-    from viac_bench.buffer import ReplayBuffer
+    from viac_bench.learning.buffer import ReplayBuffer
 
     agent = parsed.build(obs_dim, act_dim, seed, team=team)
     make = getattr(agent, "make_replay_buffer", None)
@@ -948,8 +953,8 @@ def check_operator(name: str, **kwargs: Any) -> None:
     critics) into a finite scalar that a gradient flows back through; then `check_agent` (with `kwargs`) of
     the algorithm with this operator. Raises one `ConformanceError` listing the problems of every algorithm.
     """
+    from viac_bench.contracts.errors import DuplicateNameError, PluginLoadError, ViacError
     from viac_bench.core import registry
-    from viac_bench.errors import DuplicateNameError, PluginLoadError, ViacError
 
     problems: list[str] = []
     for algo in registry.agents.names():
@@ -985,8 +990,8 @@ def _check_operator_on(
 ) -> None:
     import torch
 
-    from viac_bench.buffer import stack_batches
     from viac_bench.core import agentspec, registry
+    from viac_bench.learning.buffer import stack_batches
 
     parsed = agentspec.parse(spec)
     team, obs_dim, act_dim = _team_of(parsed, None, obs_dim, act_dim)

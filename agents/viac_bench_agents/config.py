@@ -11,9 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from viac_bench.api import KEY_OMITS_DEFAULT, UsageError, check_range
-from viac_bench.hyperparameters import OffPolicyConfig as BaseConfig
-from viac_bench.hyperparameters import check_flag
+from viac_bench.contracts import KEY_OMITS_DEFAULT, UsageError, check_range
+from viac_bench.learning.hyperparameters import OffPolicyConfig as BaseConfig
+from viac_bench.learning.hyperparameters import check_flag
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -78,7 +78,7 @@ class SACConfig(OffPolicyConfig):
 
 CHECKPOINT_MODES = ("on", "schedule", "off")
 
-#: Why td7 does not batch seeds (`viac_bench.api.Deferred.seed_axis_note`).
+#: Why td7 does not batch seeds (`viac_bench.contracts.Deferred.seed_axis_note`).
 TD7_SEED_AXIS_NOTE = (
     "each td7 seed trains at the ends of its own episodes, on its own checkpoint decisions and "
     "prioritized buffer, so seeds cannot share one update step"
@@ -143,7 +143,7 @@ class TD7Config:
     """Adam learning rate of the actor (TD7 `actor_lr`)."""
     normalize_obs: bool = field(default=False, metadata={KEY_OMITS_DEFAULT: True})  # added after runs
     """Normalize observations (and goals) by running per-entry mean and std, clipped (OffPolicyConfig's
-    option, which TD7's config does not inherit; `viac_bench.normalization`)."""
+    option, which TD7's config does not inherit; `viac_bench.learning.normalization`)."""
 
     def __post_init__(self) -> None:
         check_range("td7", "batch_size", self.batch_size, 1)

@@ -7,7 +7,7 @@ TD3's, line for line (td3.py), for each agent at once: target policy smoothing, 
 updates, the operator hook in the critic step; each agent's actor loss is -Q1_i(o_i, pi_i(o_i)), summed over
 the agents.
 
-The operators keep their meaning per agent, under the single-agent contract (viac_bench.api.ValueModel):
+The operators keep their meaning per agent, under the single-agent contract (viac_bench.contracts.ValueModel):
 the update lays its batch out agent-leading, so each agent is one more leading axis (team.py). `bon(n)`
 draws n target actions per agent and bootstraps each agent from the best by its own critics; `pg(k)`
 improves a copy of every agent's target actor against its own critic; `expectile` trains each agent's

@@ -18,10 +18,9 @@ from typing import Any, ClassVar, Generic, TypeVar, cast
 import numpy as np
 import torch
 
-from viac_bench.api import Operator, ValueModel
-from viac_bench.buffer import Batch
-from viac_bench.offpolicy import critic_target
-from viac_bench.targets import frozen_copy
+from viac_bench.contracts import Batch, Operator, ValueModel
+from viac_bench.learning.offpolicy import critic_target
+from viac_bench.learning.targets import frozen_copy
 from viac_bench_agents.config import OffPolicyConfig
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.nets import EnsembleMLP, TwinCritic
@@ -33,7 +32,8 @@ ConfigT = TypeVar("ConfigT", bound=OffPolicyConfig)
 
 class OffPolicyLearner(Generic[ConfigT]):
     """Twin critics and one actor on a seed axis (seeds.SeedAxis). A subclass builds what is its own after
-    `__init__`, then calls `operator.setup(self)`, and supplies the rest of `viac_bench.api.ValueModel`."""
+    `__init__`, then calls `operator.setup(self)`, and supplies the rest of
+    `viac_bench.contracts.ValueModel`."""
 
     _NETS: ClassVar[tuple[str, ...]]
     """Attribute names of the networks a checkpoint holds, in the order it holds them."""
@@ -77,7 +77,8 @@ class OffPolicyLearner(Generic[ConfigT]):
         o, a, lead = self.seed_axis.tensor(obs), self.seed_axis.tensor(action), self.seed_axis.lead
         return self.seed_axis.numpy(self.critic(lead(o), lead(a)).min(dim=0).values.reshape(o.shape[:-1]))
 
-    # --- what the operator builds the target from (viac_bench.api.ValueModel), where td3 and sac agree ---
+    # --- what the operator builds the target from (viac_bench.contracts.ValueModel), where td3 and sac agree
+    # ---
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.critic_target(obs, action)
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from viac_bench.multiagent import split_team_obs
+from viac_bench.envs.multiagent import split_team_obs
 from viac_bench_agents.sac import SAC
 from viac_bench_agents.team import TeamLearner
 

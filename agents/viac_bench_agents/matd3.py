@@ -8,7 +8,8 @@ policy gradient -Q1(s, pi_1(o_1), ..., pi_n(o_n)), every agent's action from its
 BenchMARL's MADDPG and FACMAC; the original MADDPG keeps the other agents' replayed actions).
 
 The operators keep their meaning because the agent offers them the team as one state and one joint
-action (viac_bench.api.ValueModel): `bon(n)` draws n joint target-policy actions at s' (each agent its own
+action (viac_bench.contracts.ValueModel): `bon(n)` draws n joint target-policy actions at s' (each agent its
+own
 action plus its own target noise) and ranks them with the centralized critics; `pg(k)` improves a copy of
 the joint policy (every agent's target actor); `expectile` trains the centralized critics with the
 expectile loss. What matd3 shares with masac (the team, its networks) is team.py.

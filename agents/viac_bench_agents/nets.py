@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import nn
 
-from viac_bench.multiagent import Team, split_team_obs, team_obs_dim
+from viac_bench.envs.multiagent import Team, split_team_obs, team_obs_dim
 from viac_bench_agents import kernels
 
 
@@ -140,7 +140,7 @@ class TwinCritic(nn.Module):
 
 class TeamActor(EnsembleMLP):
     """Every agent's actor on its own observation row, for each seed: [S, *lead, n_agents, out] from a
-    team observation [S, *lead, team_obs_dim] (`viac_bench.multiagent.TeamEnv`'s layout).
+    team observation [S, *lead, team_obs_dim] (`viac_bench.envs.multiagent.TeamEnv`'s layout).
 
     With `share` the agents share one MLP per seed (S members) whose input is the agent's row followed by
     its one-hot agent id; without, each agent has an MLP of its own (n_agents x S members, agent-major, seed

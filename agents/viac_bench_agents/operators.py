@@ -1,6 +1,7 @@
 """The value-improvement operators: how the critic target's next-state value and the critic loss are built.
 
-Each works with every algorithm through the `viac_bench.api.ValueModel` the agent offers (TD3, SAC and TD7
+Each works with every algorithm through the `viac_bench.contracts.ValueModel` the agent offers (TD3, SAC and
+TD7
 alike). Shapes are read from the right: the batch axis is last, candidates the one before it, and any
 leading axes (the seed axis of batched seeds) are carried through untouched.
 
@@ -21,14 +22,13 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import torch
 
-from viac_bench.api import UsageError, ValueModel
-from viac_bench.buffer import Batch
-from viac_bench.offpolicy import StatelessOperator, own_critic_loss
-from viac_bench.targets import expectile_loss, mse_loss
+from viac_bench.contracts import Batch, PolicyImprovementModel, UsageError, ValueModel
+from viac_bench.learning.offpolicy import StatelessOperator, own_critic_loss
+from viac_bench.learning.targets import expectile_loss, mse_loss
 from viac_bench_agents import kernels
 from viac_bench_agents.config import BonConfig, ExpectileConfig, NoneConfig, PgConfig
 
@@ -128,6 +128,10 @@ class BestOfN(StatelessOperator):
 # --- policy gradient ------------------------------------------------------------------------------
 
 
+#: What `pg` calls beyond `ValueModel`: `viac_bench.contracts.PolicyImprovementModel`.
+IMPROVEMENT_METHODS = ("improvement_params", "improvement_optimizer", "improvement_loss")
+
+
 class PolicyGradient:
     """Policy improvement inside the target: copy the policy the target is built from (TD3: the target actor;
     SAC: the actor) and the acting actor's Adam state, take k Adam steps of `model.improvement_loss` (TD3:
@@ -142,17 +146,24 @@ class PolicyGradient:
         self._loss: Callable[[torch.Tensor], torch.Tensor] = mse_loss
 
     def setup(self, model: ValueModel) -> None:
+        missing = [m for m in IMPROVEMENT_METHODS if not callable(getattr(model, m, None))]
+        if missing:
+            raise UsageError(
+                f"pg: the algorithm {type(model).__name__} does not offer policy improvement "
+                f"(missing {', '.join(missing)}); pg needs {', '.join(IMPROVEMENT_METHODS)}"
+            )
+        self._model = cast(PolicyImprovementModel, model)
         self._loss = own_critic_loss(model)
         # The acting optimizer's parameters must be listed in the order of `improvement_params()`: the i-th
         # state entry belongs to the i-th policy parameter.
-        src = model.improvement_params()
+        src = self._model.improvement_params()
         self._copy = [p.detach().clone().requires_grad_(True) for p in src]
-        group = model.improvement_optimizer().param_groups[0]
+        group = self._model.improvement_optimizer().param_groups[0]
         self._opt = torch.optim.Adam(
             self._copy, lr=group["lr"], betas=group["betas"], eps=group["eps"], fused=bool(group.get("fused"))
         )
         self._src = src
-        self._acting = model.improvement_optimizer()
+        self._acting = self._model.improvement_optimizer()
         acting = self._acting.param_groups[0]["params"]
         if [tuple(p.shape) for p in acting] != [tuple(p.shape) for p in src]:
             raise TypeError("pg: the actor optimizer's parameters do not line up with improvement_params()")
@@ -187,7 +198,7 @@ class PolicyGradient:
         self._reseed()
         with torch.enable_grad():
             for _ in range(self.config.k):
-                loss = model.improvement_loss(self._copy, batch.obs)
+                loss = self._model.improvement_loss(self._copy, batch.obs)
                 kernels.clear_grads(self._opt)
                 loss.backward()
                 kernels.adam_step(self._opt)

@@ -6,7 +6,7 @@ driver lists, parses, checks and plans agents without torch, and only the worker
 
 from __future__ import annotations
 
-from viac_bench.api import AgentPlugin, Deferred, OperatorPlugin
+from viac_bench.contracts import AgentPlugin, Deferred, OperatorPlugin
 from viac_bench_agents import config
 
 TD3 = AgentPlugin(

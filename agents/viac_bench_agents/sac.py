@@ -3,7 +3,8 @@
 Read top to bottom: config, networks, the squashed Gaussian policy, acting, the pieces the operator builds
 the target from, the update (in Stable-Baselines3's order: temperature, critics, actor, targets), and
 checkpointing. What sac shares with td3 (the critics, `q_value`, the critic step, checkpointing) is in
-learner.py; the critic target is the one marked `td_target` line of `viac_bench.offpolicy.critic_target`,
+learner.py; the critic target is the one marked `td_target` line of
+`viac_bench.learning.offpolicy.critic_target`,
 which the critic step calls, with the operator hook on the line above it. Its soft next-state value
 includes -alpha * log pi for every operator (for `bon`, the soft value of the selected action). With
 `expectile` this is the paper's VI-SAC; `bon` and `pg` on SAC are new here.
@@ -21,9 +22,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from viac_bench.api import Operator
-from viac_bench.buffer import Batch
-from viac_bench.targets import polyak_update
+from viac_bench.contracts import Batch, Operator
+from viac_bench.learning.targets import polyak_update
 from viac_bench_agents.config import SACConfig
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.learner import OffPolicyLearner
@@ -108,7 +108,7 @@ class SAC(OffPolicyLearner[SACConfig]):
         a = torch.tanh(u)
         return self.seed_axis.numpy(a.reshape(*x.shape[:-1], self.act_dim))
 
-    # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
+    # --- what the operator builds the target from (viac_bench.contracts.ValueModel) ---------------------
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:

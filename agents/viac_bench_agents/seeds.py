@@ -10,13 +10,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from viac_bench.buffer import Batch
+from viac_bench.contracts import Batch
 
 
 class SeedAxis:
     """The seed axis an agent carries: one generator per seed, the S-leading reshapes and per-seed noise.
 
-    An ordinary run is S = 1 and keeps the public shapes of `viac_bench.api.Agent` (act on [obs_dim],
+    An ordinary run is S = 1 and keeps the public shapes of `viac_bench.contracts.Agent` (act on [obs_dim],
     update on a [B] batch, float metrics); with S > 1 every public input and output gains a leading [S]
     axis and metrics are lists of S floats.
     """

@@ -2,8 +2,9 @@
 
 Read top to bottom: config, networks, acting, the pieces the operator builds the target from, and the
 update. What td3 shares with sac (the critics, `q_value`, the critic step, checkpointing) is in
-learner.py; the critic target is the one marked `td_target` line of `viac_bench.offpolicy.critic_target`,
-which the critic step calls, with the operator hook (viac_bench.api.Operator) on the line above it.
+learner.py; the critic target is the one marked `td_target` line of
+`viac_bench.learning.offpolicy.critic_target`,
+which the critic step calls, with the operator hook (viac_bench.contracts.Operator) on the line above it.
 With the `none` operator this is plain TD3; with `expectile` it is the paper's VI-TD3.
 
 Shapes carry a leading seed axis S (seeds.SeedAxis): S = 1 for an ordinary run, S > 1 when several seeds
@@ -18,9 +19,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from viac_bench.api import Operator
-from viac_bench.buffer import Batch
-from viac_bench.targets import frozen_copy, polyak_update
+from viac_bench.contracts import Batch, Operator
+from viac_bench.learning.targets import frozen_copy, polyak_update
 from viac_bench_agents.config import TD3Config
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.learner import OffPolicyLearner
@@ -64,7 +64,7 @@ class TD3(OffPolicyLearner[TD3Config]):
             a = a.add_(self.seed_axis.randn(a.shape).mul_(self.config.exploration_noise)).clamp_(-1.0, 1.0)
         return self.seed_axis.numpy(a.reshape(*x.shape[:-1], self.act_dim))
 
-    # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
+    # --- what the operator builds the target from (viac_bench.contracts.ValueModel) ---------------------
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, None]:

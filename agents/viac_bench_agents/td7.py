@@ -4,7 +4,8 @@ for Deep Reinforcement Learning", arXiv 2306.02451) with a pluggable value-impro
 Read top to bottom: config; TD7's pieces as small functions (AvgL1Norm, the SALE encoder loss, LAP's loss and
 priorities, value clipping, the checkpoint rule); the networks; acting; the pieces the operator builds the
 target from; the update; episode ends (policy checkpoints); checkpointing. The critic target is the one
-marked `td_target` line of `viac_bench.offpolicy.critic_target`, which `update` calls with TD7's value clip;
+marked `td_target` line of `viac_bench.learning.offpolicy.critic_target`, which `update` calls with TD7's
+value clip;
 the operator hook is the line above it. With the `none` operator this is TD7
 as its authors define it (the paper and sfujim/TD7); with `expectile` it is the VIAC paper's VI-TD7.
 
@@ -17,7 +18,8 @@ TD7 is TD3 (twin critics, a deterministic actor, target policy smoothing, delaye
   one copy older still (`fixed_encoder_target`), so the embeddings under a critic change only when its
   target does.
 - LAP: transitions are sampled in proportion to max(|delta_1|, |delta_2|, 1)^0.4 (the TD errors of the two
-  critics; `viac_bench.prioritized`), with a Huber loss (quadratic below |delta| = 1, linear above) in place
+  critics; `viac_bench.learning.prioritized`), with a Huber loss (quadratic below |delta| = 1, linear above)
+  in place
   of importance weights.
 - Value clipping: the next-state value is clipped to [min, max] of every TD target computed up to the
   previous target update ([0, 0] before the first).
@@ -32,7 +34,8 @@ TD7 is TD3 (twin critics, a deterministic actor, target policy smoothing, delaye
 Hyperparameters, their values and sources are the fields of `TD7Config`; sfujim/TD7 is the code of commit
 c1c280d (TD7.py's `Hyperparameters`, main.py's arguments).
 
-How the env loop meets the checkpoints (viac_bench.run.loop, the agent's optional members in viac_bench.api):
+How the env loop meets the checkpoints (viac_bench.run.loop, the agent's optional members in
+viac_bench.contracts):
 the agent `defers_updates`, and the loop calls `end_episode(return)` after every training episode that began
 at or after `learning_starts` (every action of it the agent's); when that returns True the loop runs all the
 updates owed so far (the replay ratio's count since learning started, so a run makes as many updates as
@@ -53,7 +56,7 @@ Where this differs from sfujim/TD7's main.py, and why:
   steps.
 - Random numbers come from the agent's own generator seeded by the run's seed (TD7: torch's global RNG);
   Adam is torch's fused kernel (the same update); the sentinels of the running minima and maxima are +-inf
-  (TD7: +-1e8); LAP's running sum is float64 (`viac_bench.prioritized`).
+  (TD7: +-1e8); LAP's running sum is float64 (`viac_bench.learning.prioritized`).
 - The updates owed for the last, unfinished episodes of a run are never made (as in TD7).
 
 The VIAC paper's code (YanivO1123/viac, vi_td7_continuous_action.py) runs a TD7 variant for both its TD7
@@ -97,11 +100,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from viac_bench.api import Operator, UsageError
-from viac_bench.buffer import Batch, ReplayBuffer
-from viac_bench.offpolicy import critic_target
-from viac_bench.prioritized import IndexedBatch, PrioritizedReplayBuffer
-from viac_bench.targets import frozen_copy
+from viac_bench.contracts import Batch, Operator, UsageError
+from viac_bench.learning.buffer import ReplayBuffer
+from viac_bench.learning.offpolicy import critic_target
+from viac_bench.learning.prioritized import IndexedBatch, PrioritizedReplayBuffer
+from viac_bench.learning.targets import frozen_copy
 from viac_bench_agents.config import TD7_SEED_AXIS_NOTE, TD7Config
 from viac_bench_agents.kernels import adam_step, clear_grads, linear_cat
 from viac_bench_agents.training import adam, learner_state, load_learner_state
@@ -356,7 +359,7 @@ class TD7:
         """(s', f'(s')) of the batch being updated: the embedding both target_actions and target_q need."""
         operator.setup(self)
 
-    # --- the replay buffer the loop fills and samples (viac_bench.api.Agent, optional) --------------
+    # --- the replay buffer the loop fills and samples (viac_bench.contracts.Agent, optional) --------------
     def make_replay_buffer(
         self, obs_dim: int, act_dim: int, capacity: int, seed: int, goal_dim: int
     ) -> ReplayBuffer:
@@ -409,7 +412,7 @@ class TD7:
             return {"policy": "checkpoint", **self.checkpoint_info}
         return {"policy": "current", "updates": self.updates}
 
-    # --- what the operator builds the target from (viac_bench.api.ValueModel) ---------------------
+    # --- what the operator builds the target from (viac_bench.contracts.ValueModel) ---------------------
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, None]:
@@ -533,7 +536,7 @@ class TD7:
             self.replay.reset_max_priority()
         self.value_clip.publish()
 
-    # --- episode ends: policy checkpoints (viac_bench.api.Agent, optional) ---------------------------
+    # --- episode ends: policy checkpoints (viac_bench.contracts.Agent, optional) ---------------------------
     @property
     def defers_updates(self) -> bool:
         """Whether the loop holds updates until `end_episode` asks for them (checkpoints on or schedule)."""

@@ -1,5 +1,6 @@
 """What the team learners share: learning a multi-agent task's team with decentralized actors, on
-`viac_bench.multiagent.TeamEnv`'s arrays, and critics that see the team (matd3, masac: centralized training,
+`viac_bench.envs.multiagent.TeamEnv`'s arrays, and critics that see the team (matd3, masac: centralized
+training,
 decentralized execution) or each agent alone (itd3, isac: independent learners).
 
 `TeamLearner` goes first among an agent's bases (`class MATD3(TeamLearner, TD3)`): it takes the team,
@@ -28,9 +29,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from viac_bench.api import Operator, UsageError
-from viac_bench.buffer import Batch
-from viac_bench.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
+from viac_bench.contracts import Batch, Operator, UsageError
+from viac_bench.envs.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
 from viac_bench_agents.nets import AgentCritic, JointCritic, TeamActor, TwinCritic, own_action_entries
 from viac_bench_agents.seeds import SeedAxis
 

@@ -15,8 +15,7 @@ if TYPE_CHECKING:
 
     import gymnasium
 
-    from viac_bench.api import TaskSpec
-    from viac_bench.multiagent import ParallelEnv
+    from viac_bench.contracts import ParallelEnv, TaskSpec
 
 # Headless rendering must be chosen before mujoco is first imported.
 os.environ.setdefault("MUJOCO_GL", "egl")

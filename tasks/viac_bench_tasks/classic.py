@@ -9,7 +9,7 @@ includes both tasks). `quick` is a tenth of that, except Pendulum-v1, whose 20k 
 
 from __future__ import annotations
 
-from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+from viac_bench.contracts import Budget, Normalizer, Suite, TaskSpec
 from viac_bench_tasks._builders import gym_env
 
 # low: mean return of the uniform random policy over 100 episodes, measured by

@@ -9,12 +9,12 @@ steps (the agents' default: the paper's and its README's commands; the code's sc
 
 The `paper` preset's comparison is the one that produced the paper's table, so its best-of-n is the public
 code's variant `vi-td3-bon` (= `td3+bon:n=64,resample=true`; the leaderboard marks it "paper code"); the other
-presets compare the definitions (`viac_bench.api.DEFAULT_AGENTS`). docs/fidelity.md has the differences.
+presets compare the definitions (`viac_bench.contracts.DEFAULT_AGENTS`). docs/fidelity.md has the differences.
 """
 
 from __future__ import annotations
 
-from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+from viac_bench.contracts import Budget, Normalizer, Suite, TaskSpec
 from viac_bench_tasks._builders import dmc_env
 
 _NORM = Normalizer(0.0, 1000.0, "DMC: per-step reward in [0, 1] over 1000 steps (Tassa et al. 2018)")

@@ -11,7 +11,7 @@ here (Meta-World's own paper trains MT10 jointly), at the scale of single-task r
 
 from __future__ import annotations
 
-from viac_bench.api import SUCCESS_RATE, Budget, Suite, TaskSpec
+from viac_bench.contracts import SUCCESS_RATE, Budget, Suite, TaskSpec
 from viac_bench_tasks._builders import metaworld_env
 
 MT10 = (

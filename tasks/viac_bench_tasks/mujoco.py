@@ -9,7 +9,7 @@ v5 keeps; Humanoid has no D4RL reference, so its low is the random policy measur
 
 from __future__ import annotations
 
-from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+from viac_bench.contracts import Budget, Normalizer, Suite, TaskSpec
 from viac_bench_tasks._builders import gym_env
 
 _D4RL = "D4RL REF_MIN_SCORE/REF_MAX_SCORE (Fu et al. 2020), measured on v2"

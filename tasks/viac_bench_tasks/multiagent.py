@@ -3,9 +3,10 @@
 Each task declares its team reward (`TaskSpec.team_reward`, here the mean over the agents that acted in a
 step: the reward every agent shares in multiwalker, and on the MPE tasks the scale of the normalizers
 below) and comes in two forms of the same upstream env: the multi-agent task interface
-(`TaskSpec.make_multiagent`, `viac_bench.multiagent.MultiAgentTaskEnv`: one observation and one action per
+(`TaskSpec.make_multiagent`, `viac_bench.envs.multiagent.MultiAgentTaskEnv`: one observation and one action
+per
 agent, masks for agents that leave), for decentralized actors and centralized critics; and one centralized
-controller (`TaskSpec.make`, `viac_bench.multiagent.CentralizedParallelEnv`: observations and actions
+controller (`TaskSpec.make`, `viac_bench.envs.multiagent.CentralizedParallelEnv`: observations and actions
 concatenated in agent order, the team reward, the episode ending when any agent's does), under which the
 single-agent algorithms run as the baseline.
 
@@ -28,7 +29,7 @@ would be a new spec version). Budgets (`paper`): chosen here, 1M env steps (the 
 
 from __future__ import annotations
 
-from viac_bench.api import MULTIAGENT, Budget, Normalizer, Suite, TaskSpec
+from viac_bench.contracts import MULTIAGENT, Budget, Normalizer, Suite, TaskSpec
 from viac_bench_tasks._builders import pettingzoo_env
 
 _SOURCE = (

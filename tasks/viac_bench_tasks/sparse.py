@@ -17,11 +17,12 @@ Hindsight relabeling: every goal-conditioned task (Fetch, mazes, HandReach) runs
 default (the paper's best strategy and ratio, Andrychowicz et al. 2017, arXiv 1707.01495), which
 `viac-bench run --her` overrides (`--her none`: off); the leaderboard labels those rows `AGENT/her`. Without
 relabeling, TD3 and SAC score zero on most of these tasks. The mazes carry the `terminates-on-success` tag,
-so a relabeled transition is terminal when it reaches its new goal (`viac_bench.her`).
+so a relabeled transition is terminal when it reaches its new goal (`viac_bench.learning.her`).
 
 Observation normalization: the suite's comparison (every preset's, when no agents are named) runs each
 default agent with `normalize_obs=true`, running mean and std per entry of observation and goal, clipped, as
-OpenAI baselines' HER does on Fetch and the hand (`viac_bench.normalization`; docs/fidelity.md). An agent
+OpenAI baselines' HER does on Fetch and the hand (`viac_bench.learning.normalization`; docs/fidelity.md). An
+agent
 spec is the campaign's, not a task's, so the mazes and Adroit of a campaign over the whole suite get it too.
 Named agents (`--agents`, an experiment file's `agents`) keep their own setting, so the published boards,
 which name theirs, plan what their stores hold.
@@ -35,7 +36,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from viac_bench.api import (
+from viac_bench.contracts import (
     DEFAULT_AGENTS,
     GOAL_CONDITIONED,
     SPARSE,

@@ -21,8 +21,8 @@ from viac_bench.cli import leaderboard as cli_leaderboard
 from viac_bench.cli import results as cli_results
 from viac_bench.cli import run as cli_run
 from viac_bench.cli.table import render_table
+from viac_bench.contracts.errors import FaultError, UsageError, ViacError, machine_limit, machine_limit_error
 from viac_bench.core import registry
-from viac_bench.errors import FaultError, UsageError, ViacError, machine_limit, machine_limit_error
 
 
 class _Parser(argparse.ArgumentParser):

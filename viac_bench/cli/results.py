@@ -9,7 +9,7 @@ import sys
 from collections import Counter
 from typing import Any
 
-from viac_bench.her import VARIANT_SEP
+from viac_bench.learning.her import VARIANT_SEP
 from viac_bench.results.csvsafe import write_rows
 from viac_bench.results.store import DEFAULT_STORE, RESULT_COLUMNS, STATUSES, Store, writer_active
 
@@ -53,7 +53,7 @@ SHOW_RUNS_UP_TO = 40
 def _cmd_status(args: argparse.Namespace) -> int:
     from viac_bench.cli.table import render_table
     from viac_bench.core.agentspec import relabel
-    from viac_bench.her import label_suffix
+    from viac_bench.learning.her import label_suffix
 
     with Store(args.store, read_only=True) as store:
         runs = store.runs(suite=args.suite)

@@ -19,10 +19,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from viac_bench import her as her_
-from viac_bench.api import PRESETS, Budget, Suite, TaskSpec
+from viac_bench.contracts import PRESETS, Budget, Suite, TaskSpec
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec, registry
-from viac_bench.errors import UsageError
+from viac_bench.learning import her as her_
 from viac_bench.results.store import DEFAULT_STORE, Store
 from viac_bench.run import allocator, checkpoint_folder, devices, experiment, tracking
 from viac_bench.run.driver import drive
@@ -169,7 +169,7 @@ class Plan:
     preset: str
     overrides: dict[str, int]
     her: dict[str, str | None] = dataclasses.field(default_factory=dict)
-    """Each task's canonical HER spec by task id (None: off); see `viac_bench.her.for_tasks`."""
+    """Each task's canonical HER spec by task id (None: off); see `viac_bench.learning.her.for_tasks`."""
     task_overrides: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
     """`--task-budget`'s fields by task id; they win over the plan-wide `overrides` on their task."""
 

@@ -31,12 +31,18 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from viac_bench.api import KEY_OMITS_DEFAULT
+from viac_bench.contracts import KEY_OMITS_DEFAULT
+from viac_bench.contracts.errors import (
+    UnknownNameError,
+    UsageError,
+    ViacError,
+    one_line,
+    unknown_name_message,
+)
 from viac_bench.core import registry
-from viac_bench.errors import UnknownNameError, UsageError, ViacError, one_line, unknown_name_message
 
 if TYPE_CHECKING:
-    from viac_bench.multiagent import Team
+    from viac_bench.envs.multiagent import Team
 
 
 @dataclass(frozen=True)
@@ -156,12 +162,13 @@ class AgentSpec:
         device: str | None = None,
         team: Team | None = None,
     ) -> Any:
-        """The agent (a `viac_bench.api.Agent`) for observations [obs_dim] and actions [act_dim]; a list of
+        """The agent (a `viac_bench.contracts.Agent`) for observations [obs_dim] and actions [act_dim]; a list
+        of
         seeds builds one agent holding them all on a leading axis (if `supports_seed_axis`). `device` is a
         resolved torch device (`viac_bench.run.devices.resolve`); None or `cpu` builds on the CPU. `team`:
         the multi-agent task's team, which an algorithm that `learns_team` needs (and no other takes).
         A config with ``normalize_obs`` true gets the agent wrapped in
-        `viac_bench.normalization.NormalizedAgent`, whatever the algorithm and operator."""
+        `viac_bench.learning.normalization.NormalizedAgent`, whatever the algorithm and operator."""
         algo = registry.agents.get(self.algorithm)
         op = registry.operators.get(self.operator)
         kwargs: dict[str, Any] = {}
@@ -178,7 +185,9 @@ class AgentSpec:
             )
         agent = algo.build(obs_dim, act_dim, self.config, op.build(self.operator_config), seed, **kwargs)
         if getattr(self.config, "normalize_obs", False):  # the one place: every algorithm and operator
-            from viac_bench.normalization import NormalizedAgent  # torch: only where an agent is built
+            from viac_bench.learning.normalization import (
+                NormalizedAgent,  # torch: only where an agent is built
+            )
 
             agent = NormalizedAgent(agent, obs_dim, seed, team if self.learns_team else None)
         return agent

@@ -19,14 +19,17 @@ through their entry points exactly like a third party's; `BUILTIN_PACKAGES` only
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata as md
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
-from viac_bench import errors
-from viac_bench.errors import DuplicateNameError, PluginLoadError, UnknownNameError, UsageError
+from viac_bench import contracts
+from viac_bench.contracts import Suite, errors
+from viac_bench.contracts.errors import DuplicateNameError, PluginLoadError, UnknownNameError, UsageError
+from viac_bench.learning import her
 
 T = TypeVar("T")
 
@@ -251,29 +254,28 @@ class Registry(Generic[T]):
 
 
 def _check_suite(name: str, obj: Any) -> Any:
-    from viac_bench.api import Suite
-
     if callable(obj) and not isinstance(obj, Suite):
         obj = obj()
     if not isinstance(obj, Suite):
-        raise TypeError(f"entry point must give a viac_bench.api.Suite, got {type(obj).__name__}")
+        raise TypeError(f"entry point must give a viac_bench.contracts.Suite, got {type(obj).__name__}")
     if obj.name != name:
         raise TypeError(f"entry point {name!r} gives a suite named {obj.name!r}; the two must match")
+    for task in obj.tasks:
+        her.parse(task.her)  # a bad HER default is the plugin's error, raised when its suite loads
     return obj
 
 
 def _check_plugin(kind: str, cls_name: str) -> Callable[[str, Any], Any]:
-    """A validator: the entry point gives a `viac_bench.api.<cls_name>` named like the entry point, whose
+    """A validator: the entry point gives a `viac_bench.contracts.<cls_name>` named like the entry point,
+    whose
     config is a frozen dataclass with a default for every field (so a bare name like `td3` is a full spec)."""
 
     def check(name: str, obj: Any) -> Any:
-        import dataclasses
-
-        from viac_bench import api
-
-        cls = getattr(api, cls_name)
+        cls = getattr(contracts, cls_name)
         if not isinstance(obj, cls):
-            raise TypeError(f"entry point must give a viac_bench.api.{cls_name}, got {type(obj).__name__}")
+            raise TypeError(
+                f"entry point must give a viac_bench.contracts.{cls_name}, got {type(obj).__name__}"
+            )
         if obj.name != name:
             raise TypeError(f"entry point {name!r} gives an {kind} named {obj.name!r}; the two must match")
         cfg = obj.config
@@ -300,7 +302,8 @@ operators: Registry[Any] = Registry(
 
 
 def get_suite(name: str) -> Any:
-    """The `viac_bench.api.Suite` registered as `name` (or as `PACKAGE/NAME`: a provider that does not keep
+    """The `viac_bench.contracts.Suite` registered as `name` (or as `PACKAGE/NAME`: a provider that does not
+    keep
     the bare name). A suite chosen by its qualified name must not redefine a task id of the suites that do
     keep their names: results stored under one id must mean one thing."""
     suite = suites.get(name)

@@ -26,9 +26,9 @@ from typing import Any, cast
 
 import numpy as np
 
+from viac_bench.contracts.errors import UsageError, ViacError
 from viac_bench.core import agentspec
-from viac_bench.errors import UsageError, ViacError
-from viac_bench.her import VARIANT_SEP
+from viac_bench.learning.her import VARIANT_SEP
 from viac_bench.report.data import Array, Board, Normalize, Run
 from viac_bench.report.tables import (
     CORRECTION_CAPTIONS,

@@ -21,9 +21,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from viac_bench.contracts.errors import UsageError, ViacError
 from viac_bench.core import agentspec
-from viac_bench.errors import UsageError, ViacError
-from viac_bench.her import VARIANT_SEP
+from viac_bench.learning.her import VARIANT_SEP
 from viac_bench.results import stats
 from viac_bench.results.store import Attempt, RunRow, Store
 
@@ -61,11 +61,12 @@ def label(run: RunRow) -> str:
     stored when bon ranked in bf16 by default reads ``td3+bon:rank=bf16``), then ``/her`` when it used
     hindsight relabeling with the standard setting (future, k=4) or ``/her:<spec>`` with another
     (``td3+expectile/her:final``), so runs with and without HER are different rows
-    (`viac_bench.her.label_suffix`); last ``' (paper code)'`` when the agent is the variant of the paper's
+    (`viac_bench.learning.her.label_suffix`); last ``' (paper code)'`` when the agent is the variant of the
+    paper's
     public code that an alias names (`viac_bench.core.agentspec.paper_code_alias`:
     ``td3+bon:resample=true``), or ``' (centralized)'`` for a single-agent algorithm on a multi-agent task:
     the centralized controller, one policy for the whole team, its own row beside the team learners."""
-    from viac_bench.her import label_suffix
+    from viac_bench.learning.her import label_suffix
 
     spec = agentspec.relabel(run.agent, run.config)
     note = agentspec.PAPER_CODE_NOTE if agentspec.paper_code_alias(spec) else ""

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from viac_bench.core import agentspec
-from viac_bench.her import VARIANT_SEP
+from viac_bench.learning.her import VARIANT_SEP
 from viac_bench.report.data import Array, Board, Curve, Run, split_spec
 from viac_bench.results import stats
 

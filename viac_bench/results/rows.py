@@ -13,7 +13,7 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
-from viac_bench.errors import FaultError
+from viac_bench.contracts.errors import FaultError
 
 #: Evaluations a budget may schedule; far above any real budget (the paper's 3M steps every 5000: 600), low
 #: enough that a schedule is never a list too large to build (a budget edited to steps=1e18 would be).

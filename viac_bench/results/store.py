@@ -30,7 +30,8 @@ Safety rules (each tested in tests/test_store.py and tests/test_reliability.py):
   schema version) is refused in one line, untouched.
 - A store is the main file *and* its `-wal`: a writer checkpoints the WAL into the main file when it closes,
   and `backup()` (`viac-bench backup`) copies a live store through SQLite's backup API.
-- Faults are one line (`viac_bench.errors.FaultError`, exit 1): a full disk, a write lock held elsewhere for
+- Faults are one line (`viac_bench.contracts.errors.FaultError`, exit 1): a full disk, a write lock held
+elsewhere for
   more than `lock_timeout` seconds (writes retry with backoff until then), a damaged file. A failed write
   is rolled back whole, so what was stored before stays.
 - A run's evaluations follow the budget's schedule (`evaluation_steps`): `coverage()` says which a run
@@ -61,7 +62,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from viac_bench.errors import FaultError, UsageError, one_line
+from viac_bench.contracts.errors import FaultError, UsageError, one_line
 from viac_bench.results.rows import (
     DamagedRow,
     check_attempt,

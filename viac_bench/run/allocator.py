@@ -75,7 +75,7 @@ def tune() -> str:
 def check() -> str:
     """The choice `VIAC_BENCH_MALLOC` makes (`tuned` when unset); a bad value is a one-line `UsageError`
     (`viac-bench run` checks it before anything starts)."""
-    from viac_bench.errors import UsageError
+    from viac_bench.contracts.errors import UsageError
 
     choice = os.environ.get(ENV_VAR, "tuned")
     if choice not in CHOICES:

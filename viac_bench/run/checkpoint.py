@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
-from viac_bench.api import Budget
-from viac_bench.errors import one_line
+from viac_bench.contracts import Budget
+from viac_bench.contracts.errors import one_line
 from viac_bench.results.store import evaluation_row, evaluation_steps, metrics_row
 
 #: 2: the checkpoint carries the run's records (`history`). 1 (read, never written): it did not.

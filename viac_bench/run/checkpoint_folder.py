@@ -17,7 +17,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
-from viac_bench.errors import UsageError
+from viac_bench.contracts.errors import UsageError
 from viac_bench.results.store import lock_holder
 
 LOCK_NAME = ".lock"

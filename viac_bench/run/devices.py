@@ -13,7 +13,7 @@ import os
 import re
 import sys
 
-from viac_bench.errors import UsageError
+from viac_bench.contracts.errors import UsageError
 
 CHOICES = ("auto", "cpu", "cuda", "cuda:N")
 _VALID = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")

@@ -21,7 +21,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from viac_bench.errors import FaultError
+from viac_bench.contracts.errors import FaultError
 from viac_bench.run.events import (
     Evaluated,
     Event,
@@ -47,7 +47,8 @@ class Executor(Protocol):
         ...
 
     def abort(self) -> None:
-        """Stop at once (a second Ctrl-C): `run` raises `viac_bench.errors.Aborted` at its next step, between
+        """Stop at once (a second Ctrl-C): `run` raises `viac_bench.contracts.errors.Aborted` at its next
+        step, between
         events, after ending the active runs. Called from a signal handler: only set a flag."""
         ...
 

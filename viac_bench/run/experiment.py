@@ -41,8 +41,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
+from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec
-from viac_bench.errors import UsageError
 
 #: Flags that take no value: `true` gives the flag, `false` leaves it out.
 SWITCHES = frozenset({"force", "no_probe", "keep_checkpoints"})

@@ -31,10 +31,11 @@ Protocol (the VIAC paper's public code and Fujimoto's TD3):
   return is cut off, which biases it towards overestimation near the end of an episode alike for all agents).
 
 Hindsight relabeling (`her="future:k=4"`, goal-conditioned tasks only): the buffer also stores each
-transition's achieved and desired goals, and batches come from `viac_bench.her.HindsightSampler`, which
+transition's achieved and desired goals, and batches come from `viac_bench.learning.her.HindsightSampler`,
+which
 relabels a share of them at sampling time; agents receive an ordinary `Batch` either way.
 
-An agent that learns a team (`learns_team`: matd3) steps a multi-agent task's `TeamEnv` (`make_env`), every
+An agent that learns a team (`learns_team`: matd3) steps a multi-agent task's `TeamEnv` (`run_env`), every
 agent's row of observations and actions and the team reward; a single-agent algorithm steps the same task
 under one centralized controller (`TaskSpec.make`).
 
@@ -58,18 +59,18 @@ from typing import Any, SupportsFloat
 
 import numpy as np
 
-from viac_bench import her as her_
-from viac_bench.api import Agent, Budget, TaskSpec
-from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
+from viac_bench.contracts import Agent, Batch, Budget, TaskSpec
 from viac_bench.core import agentspec
+from viac_bench.learning import her as her_
+from viac_bench.learning.buffer import ReplayBuffer, stack_batches
 from viac_bench.run import allocator
 from viac_bench.run.events import EPISODE_WINDOW, EvalRecord, Record, TrackRecord, TrainRecord
 from viac_bench.run.vector_envs import (
     EPISODE_ENDED,
     VectorEnvs,
     info_of,
-    make_env,
     make_envs,
+    run_env,
     team_of,
     transition_of,
 )
@@ -146,7 +147,7 @@ class RunState:
     """Relabel sampled batches (None: HER off, batches come straight from the buffer)."""
     batched: bool
     """The agent carries a seed axis (built with the seed list: it acts on [S, obs_dim]); else it is one
-    seed's agent with `viac_bench.api.Agent`'s plain shapes."""
+    seed's agent with `viac_bench.contracts.Agent`'s plain shapes."""
     learns_team: bool = False
     """The agent learns a multi-agent task's team (`AgentSpec.learns_team`): it steps the task's `TeamEnv`."""
     step: int = 0
@@ -258,7 +259,7 @@ def _new(
 ) -> RunState:
     her_spec = her_.check_task(task, her)
     parsed = agentspec.parse(agent_spec)
-    envs = [make_env(task, s, parsed.learns_team) for s in seeds]
+    envs = [run_env(task, s, parsed.learns_team) for s in seeds]
     team = team_of(envs[0])
     agent = parsed.build(*_dims(envs[0]), seeds if batched else seeds[0], device, team=team)
     replays = [_replay(task, env, s, agent, budget, her_spec) for env, s in zip(envs, seeds, strict=True)]
@@ -319,7 +320,7 @@ def _store(
 
 class _Lockstep:
     """The agent as the loop sees it: every input and output with a leading seed axis [S, ...]. A one-seed
-    agent (not batched) gets and gives the plain shapes of `viac_bench.api.Agent`."""
+    agent (not batched) gets and gives the plain shapes of `viac_bench.contracts.Agent`."""
 
     def __init__(self, agent: Agent, batched: bool, n: int) -> None:
         self.agent, self.batched, self.n = agent, batched, n
@@ -386,7 +387,7 @@ def train(
     if defers and n > 1:  # its seeds' episodes end apart: no shared update step
         raise ValueError(f"{agent_spec}: an agent that defers updates to its episode ends cannot batch seeds")
     end_episode = getattr(agent, "end_episode", None) if n == 1 else None
-    team = st.learns_team  # it steps the task's TeamEnv (make_env)
+    team = st.learns_team  # it steps the task's TeamEnv (run_env)
     learning_starts = budget.learning_starts_for(cfg)
     eval_seeds = [eval_reset_seed(s, 0) for s in seeds]  # evaluation envs are seeded apart
     with (

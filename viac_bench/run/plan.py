@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from viac_bench.api import Budget, TaskSpec
-from viac_bench.her import label_suffix
+from viac_bench.contracts import Budget, TaskSpec
+from viac_bench.learning.her import label_suffix
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, TextIO
 
+from viac_bench.contracts.errors import one_line
 from viac_bench.core import agentspec
-from viac_bench.errors import one_line
 from viac_bench.run.events import Evaluated, Finished, Log, Started, Trained
 from viac_bench.run.plan import RunGroup, RunSpec
 
@@ -415,13 +415,13 @@ def _measure(
     import numpy as np
     import torch
 
-    from viac_bench.buffer import ReplayBuffer
-    from viac_bench.run.vector_envs import make_env, team_of
+    from viac_bench.learning.buffer import ReplayBuffer
+    from viac_bench.run.vector_envs import run_env, team_of
 
     torch.set_num_threads(threads)
     env_s: dict[str, float] = {}
     for spec in tasks:
-        env = spec.task.make(0)
+        env = run_env(spec.task, 0)
         env.reset()
         t = time.perf_counter()
         for _ in range(200):
@@ -433,7 +433,7 @@ def _measure(
     agent_s: dict[tuple[str, int], tuple[float, float]] = {}
     for (name, size), spec in agents:
         parsed = agentspec.parse(name)
-        env = make_env(spec.task, 0, parsed.learns_team)
+        env = run_env(spec.task, 0, parsed.learns_team)
         obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
         assert obs_shape is not None and act_shape is not None  # flat Boxes (the task contract)
         obs_dim, act_dim = obs_shape[0], act_shape[0]
@@ -483,7 +483,7 @@ def _probe_update(agent: Any, bufs: Sequence[Any], batch_size: int) -> None:
 
 def _probe_batch(bufs: Sequence[Any], batch_size: int) -> Any:
     """One batch as the loop hands it to an agent: a buffer's own for one seed, stacked for S seeds."""
-    from viac_bench.buffer import stack_batches
+    from viac_bench.learning.buffer import stack_batches
 
     if len(bufs) == 1:
         return bufs[0].sample(batch_size)

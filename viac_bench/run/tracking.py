@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, Literal, cast
 
-from viac_bench.errors import UsageError
+from viac_bench.contracts.errors import UsageError
 from viac_bench.run.events import Evaluated, Event, Finished, Started, Tracked
 from viac_bench.run.plan import RunSpec
 
@@ -71,7 +71,7 @@ def check(names: Iterable[str] | None) -> list[str]:
 
 def agent_label(spec: RunSpec) -> str:
     """The agent as the leaderboard labels its rows: the spec, with `/her...` when the run relabels."""
-    from viac_bench.her import label_suffix
+    from viac_bench.learning.her import label_suffix
 
     return spec.agent + label_suffix(spec.her)
 

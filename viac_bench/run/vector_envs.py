@@ -19,8 +19,9 @@ import gymnasium
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from viac_bench.api import TaskSpec
-from viac_bench.multiagent import Team, TeamEnv
+from viac_bench.contracts import TaskSpec
+from viac_bench.envs import make_env, make_team_env
+from viac_bench.envs.multiagent import Team, TeamEnv
 
 #: A group's envs as one vector env: stepped in this process, or in worker processes.
 VectorEnvs = SyncVectorEnv | AsyncVectorEnv
@@ -28,10 +29,10 @@ VectorEnvs = SyncVectorEnv | AsyncVectorEnv
 EPISODE_ENDED = "episode_ended"
 
 
-def make_env(task: TaskSpec, seed: int, team: bool = False) -> gymnasium.Env:
-    """The env a run of `task` steps: `task.make(seed)`, or with `team` (an agent that learns a multi-agent
-    task's team, `AgentSpec.learns_team`) the task's `TeamEnv` (`task.make_team(seed)`)."""
-    return task.make_team(seed) if team else task.make(seed)
+def run_env(task: TaskSpec, seed: int, team: bool = False) -> gymnasium.Env:
+    """The env a run of `task` steps: `make_env(task, seed)`, or with `team` (an agent that learns a
+    multi-agent task's team, `AgentSpec.learns_team`) the task's `TeamEnv` (`make_team_env(task, seed)`)."""
+    return make_team_env(task, seed) if team else make_env(task, seed)
 
 
 def team_of(env: gymnasium.Env) -> Team | None:
@@ -43,7 +44,7 @@ def team_of(env: gymnasium.Env) -> Team | None:
 def make_envs(
     task: TaskSpec, seeds: list[int], env_workers: int = 0, evaluation: bool = False, team: bool = False
 ) -> VectorEnvs:
-    """One vector env of `make_env(task, seed, team)` for each of `seeds`: training envs, or with `evaluation`
+    """One vector env of `run_env(task, seed, team)` for each of `seeds`: training envs, or with `evaluation`
     envs that hold still once their episode ended. `env_workers` 0: they step one after the other in this
     process (SyncVectorEnv); N >= 1: each env steps in a worker process of its own (AsyncVectorEnv, started
     with `spawn`), at most N at once (N >= S: all at once)."""
@@ -60,7 +61,7 @@ def make_envs(
 
 
 def _make(task: TaskSpec, seed: int, evaluation: bool, team: bool) -> gymnasium.Env:
-    env = make_env(task, seed, team)
+    env = run_env(task, seed, team)
     return _HoldAtEpisodeEnd(env) if evaluation else env
 
 

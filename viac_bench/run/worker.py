@@ -17,8 +17,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from viac_bench.api import Budget
-from viac_bench.errors import machine_limit, one_line
+from viac_bench.contracts import Budget
+from viac_bench.contracts.errors import machine_limit, one_line
 from viac_bench.run import allocator, devices
 from viac_bench.run.checkpoint import (
     CHECKPOINT_FORMAT,

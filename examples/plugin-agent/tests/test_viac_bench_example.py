@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import os
 
+from viac_bench.envs import make_env
+
 # Set here, not in a conftest.py: viac-bench's own pytest collects this folder too, and a second top-level
 # `conftest` module would shadow tests/conftest.py. Headless MuJoCo must be chosen before mujoco's import.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -91,7 +93,7 @@ def test_rewards_are_paid_every_delay_steps_and_at_episode_end() -> None:
 def test_delayed_pendulum_returns_equal_the_undelayed_ones() -> None:
     spec = SUITE.task("Pendulum")
     assert spec.id == "delayed/Pendulum-v1" and spec.kwargs["delay"] == DELAY == 10
-    delayed, plain = spec.make(3), gym.make("Pendulum-v1", max_episode_steps=spec.horizon)
+    delayed, plain = make_env(spec, 3), gym.make("Pendulum-v1", max_episode_steps=spec.horizon)
     delayed.reset(), plain.reset(seed=3)
     rng = np.random.default_rng(0)
     got, want = [], []

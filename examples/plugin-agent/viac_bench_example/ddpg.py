@@ -1,7 +1,8 @@
 """DDPG (Lillicrap et al. 2016) with a pluggable value-improvement operator: a third party's algorithm.
 
 Read top to bottom: config, networks, acting, the pieces an operator builds the critic target from
-(`viac_bench.api.ValueModel`), the update, and checkpointing. The critic target is the marked `td_target`
+(`viac_bench.contracts.ValueModel`), the update, and checkpointing. The critic target is the marked
+`td_target`
 line in `update`; the operator hook is the line above it. With the `none` operator this is plain DDPG.
 
 DDPG is TD3 without TD3's three changes: one critic (no min over twins), the actor and the targets updated at
@@ -29,10 +30,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from viac_bench.api import AgentPlugin, Operator, check_range
-from viac_bench.buffer import Batch
-from viac_bench.offpolicy import OffPolicyConfig
-from viac_bench.targets import frozen_copy, polyak_update, td_target
+from viac_bench.contracts import AgentPlugin, Batch, Operator, check_range
+from viac_bench.learning.offpolicy import OffPolicyConfig
+from viac_bench.learning.targets import frozen_copy, polyak_update, td_target
 
 
 @dataclass(frozen=True)
@@ -121,7 +121,7 @@ class DDPG:
         o, a = (torch.as_tensor(x, dtype=torch.float32) for x in (obs, action))
         return self._q(list(self.critic.parameters()), o, a).numpy()
 
-    # --- what an operator builds the target from (viac_bench.api.ValueModel) -----------------------
+    # --- what an operator builds the target from (viac_bench.contracts.ValueModel) -----------------------
     def target_actions(
         self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, None]:

@@ -14,14 +14,14 @@ Versioning: the delay is part of what a task means, so it is in the task's kwarg
 builder, the other kwargs go upstream) and any change of it, of the wrapper or of the upstream env bumps
 the task's version (`delayed/Pendulum-v2`), so stored results never mix two meanings of one id.
 
-Only `viac_bench.api` is imported here; gymnasium and MuJoCo are imported when an env is made.
+Only `viac_bench.contracts` is imported here; gymnasium and MuJoCo are imported when an env is made.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+from viac_bench.contracts import Budget, Normalizer, Suite, TaskSpec
 
 if TYPE_CHECKING:
     import gymnasium

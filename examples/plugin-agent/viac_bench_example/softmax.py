@@ -21,7 +21,8 @@ operator, Song et al. 2019, applies the same weighting to discrete actions). bet
 differences that matter are those between candidate values of one state, so a task whose Q-values differ
 by about 1 between nearby actions is near the mean at beta = 0.1 and near bon at beta = 10.
 
-Only the target changes: the critic loss is the algorithm's own (`viac_bench.offpolicy.own_critic_loss`: the
+Only the target changes: the critic loss is the algorithm's own
+(`viac_bench.learning.offpolicy.own_critic_loss`: the
 agent's `own_critic_loss` where it offers one, td7's LAP Huber loss, else the mean squared TD error summed
 over critics: td3, sac, ddpg), as for `none` and `bon`.
 """
@@ -33,9 +34,8 @@ from dataclasses import dataclass
 
 import torch
 
-from viac_bench.api import OperatorPlugin, ValueModel, check_range
-from viac_bench.buffer import Batch
-from viac_bench.offpolicy import StatelessOperator
+from viac_bench.contracts import Batch, OperatorPlugin, ValueModel, check_range
+from viac_bench.learning.offpolicy import StatelessOperator
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,13 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, TypeVar, cast
 
-from viac_bench.errors import FaultError, MachineLimitError, address_space_limit, machine_limit, one_line
+from viac_bench.contracts.errors import (
+    FaultError,
+    MachineLimitError,
+    address_space_limit,
+    machine_limit,
+    one_line,
+)
 from viac_bench.run.events import Event, Finished
 from viac_bench.run.executors.pool import (
     DEFAULT_MAX_RETRIES,

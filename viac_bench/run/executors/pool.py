@@ -10,7 +10,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from viac_bench.errors import Aborted, machine_limit, machine_limit_error
+from viac_bench.contracts.errors import Aborted, machine_limit, machine_limit_error
 from viac_bench.run.events import Event, Finished, Log
 from viac_bench.run.plan import Job, RunOptions, members
 

@@ -40,7 +40,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, cast
 
-from viac_bench.errors import UsageError
+from viac_bench.contracts.errors import UsageError
 from viac_bench.run.events import Event, Finished, Log, Started
 from viac_bench.run.executors.pool import DEFAULT_MAX_RETRIES, Attempt, PoolExecutor, WorkerDied
 from viac_bench.run.plan import Job, RunOptions, members

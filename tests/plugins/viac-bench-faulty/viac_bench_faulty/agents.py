@@ -3,7 +3,7 @@ claims the built-in's name. Declarations only: torch is imported by the worker t
 
 from viac_bench_agents.config import TD3Config
 
-from viac_bench.api import AgentPlugin, Deferred
+from viac_bench.contracts import AgentPlugin, Deferred
 
 NAN_ACTIONS = AgentPlugin(
     "nan-actions",

@@ -1,12 +1,13 @@
 """`faulty`: Pendulum tasks whose envs misbehave, each in one way, from step `AT` of an env's life (the
-build itself for `BuildFails`). Only `viac_bench.api` is imported here; gymnasium when an env is made."""
+build itself for `BuildFails`). Only `viac_bench.contracts` is imported here; gymnasium when an env is
+made."""
 
 from __future__ import annotations
 
 import time
 from typing import Any
 
-from viac_bench.api import Budget, Normalizer, Suite, TaskSpec
+from viac_bench.contracts import Budget, Normalizer, Suite, TaskSpec
 
 #: The step of an env's life at which it starts to misbehave: before the first evaluation of a short run.
 AT = 50

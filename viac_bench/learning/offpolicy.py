@@ -1,4 +1,4 @@
-"""What off-policy actor-critic plugins share beyond the contracts of `viac_bench.api`.
+"""What off-policy actor-critic plugins share beyond the contracts of `viac_bench.contracts`.
 
 Ground floor for plugins: `OffPolicyConfig`, the hyperparameters every such algorithm has, with their range
 checks (an algorithm's config extends it), `critic_target`, the operator hook and the one marked TD target
@@ -13,12 +13,12 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from viac_bench.api import Operator, ValueModel
-from viac_bench.hyperparameters import OffPolicyConfig as OffPolicyConfig  # re-exported for plugins
-from viac_bench.targets import mse_loss, td_target
+from viac_bench.contracts import Operator, ValueModel
+from viac_bench.learning.hyperparameters import OffPolicyConfig as OffPolicyConfig  # re-exported for plugins
+from viac_bench.learning.targets import mse_loss, td_target
 
 if TYPE_CHECKING:
-    from viac_bench.buffer import Batch
+    from viac_bench.contracts import Batch
 
 
 def critic_target(
@@ -43,7 +43,8 @@ def own_critic_loss(model: ValueModel) -> Callable[[torch.Tensor], torch.Tensor]
 
 
 class StatelessOperator:
-    """The base of an operator that keeps nothing between updates (`viac_bench.api.Operator`): `setup` picks
+    """The base of an operator that keeps nothing between updates (`viac_bench.contracts.Operator`): `setup`
+    picks
     the algorithm's own critic loss, which `critic_loss` applies; nothing to save or load. A subclass
     defines `next_value` (and `critic_loss` where it replaces the loss)."""
 

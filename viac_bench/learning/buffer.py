@@ -4,7 +4,8 @@ All fields of a transition live in one packed float32 tensor [capacity, width] (
 next_obs | terminated | truncated | optional achieved/desired goals), so sampling a batch is one
 `index_select` and a few views, not six gathers (benchmarks/buffer_sampling.py compares the two). `terminated`
 and `truncated` are stored apart: only `terminated` stops bootstrapping. Each row also records its episode
-index and step within the episode, which is what hindsight relabeling (`viac_bench.her`) needs to find future
+index and step within the episode, which is what hindsight relabeling (`viac_bench.learning.her`) needs to
+find future
 states of the same episode; the goals are stored only when the buffer is made with `goal_dim > 0`
 (`achieved_goal`: the goal achieved by `next_obs`).
 
@@ -15,40 +16,12 @@ so a resumed run draws the same batches as one that never stopped.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from typing import Any, SupportsFloat
 
 import numpy as np
 import torch
 
-
-@dataclass(frozen=True)
-class Batch:
-    """A batch of transitions; every field is a float32 tensor with a leading batch axis B."""
-
-    obs: torch.Tensor
-    """[B, obs_dim]"""
-    action: torch.Tensor
-    """[B, act_dim], in [-1, 1]"""
-    reward: torch.Tensor
-    """[B]"""
-    next_obs: torch.Tensor
-    """[B, obs_dim]"""
-    terminated: torch.Tensor
-    """[B], 1.0 where the episode ended in a terminal state (no bootstrap)"""
-    truncated: torch.Tensor
-    """[B], 1.0 where a time limit cut the episode (bootstrap as usual); kept for diagnostics and HER"""
-
-    @property
-    def size(self) -> int:
-        return int(self.reward.shape[0])
-
-    def to(self, device: Any) -> Batch:
-        """This batch on `device` (itself when it is there already: the CPU case costs nothing)."""
-        if self.reward.device == torch.device(device):
-            return self
-        fields = dataclasses.fields(self)
-        return type(self)(**{f.name: getattr(self, f.name).to(device, non_blocking=True) for f in fields})
+from viac_bench.contracts import Batch
 
 
 def stack_batches(batches: list[Batch]) -> Batch:

@@ -1,7 +1,8 @@
 """The framework's fast paths, each beside its eager reference: the only module of viac_bench that calls a
 private torch API.
 
-Ground floor like `viac_bench.targets`, which uses it (imports torch, nothing else of viac-bench). Each fast
+Ground floor like `viac_bench.learning.targets`, which uses it (imports torch, nothing else of viac-bench).
+Each fast
 path computes what its reference computes in plain public torch, bitwise (tests/test_kernels.py), and says
 in one line what it buys.
 """

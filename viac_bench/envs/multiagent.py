@@ -1,7 +1,7 @@
 """The multi-agent task interface: a PettingZoo parallel env wrapped once, as `viac_bench.envs.TaskEnv`
 wraps a single-agent env; and the same env under one centralized controller, the single-agent baseline.
 
-`TaskSpec.make_multiagent(seed)` gives a `MultiAgentTaskEnv`, PettingZoo's parallel API as users know it:
+`make_multiagent_env(TaskSpec, seed)` gives a `MultiAgentTaskEnv`, PettingZoo's parallel API as users know it:
 
 - `possible_agents`, the fixed agent list (its order is the agent axis of every array below), and
   `agents`, those still in the episode; `observation_space(agent)` and `action_space(agent)`.
@@ -28,7 +28,7 @@ its row is padding, never an observation, and a learner must mask it out. `Team`
 (sizes, the joint observation and joint action a centralized critic sees: every agent's own entries
 concatenated in agent order, padding dropped).
 
-`CentralizedParallelEnv` is the centralized controller's view, one gymnasium env that `TaskSpec.make`
+`CentralizedParallelEnv` is the centralized controller's view, one gymnasium env that `make_env`
 wraps in a `TaskEnv`: observations and actions concatenated in agent order, the team reward, the episode
 ending when any agent's does.
 """
@@ -36,38 +36,20 @@ ending when any agent's does.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
 import gymnasium as gym
 import numpy as np
 
-from viac_bench.spaces import flat_box
+from viac_bench.envs.spaces import flat_box
 
 if TYPE_CHECKING:
-    from viac_bench.api import TaskSpec, TeamReward
+    from viac_bench.contracts import ParallelEnv, TaskSpec, TeamReward
 
 _Array = TypeVar("_Array")  # a numpy array or a torch tensor: anything with reshape and indexing
-
-
-class ParallelEnv(Protocol):
-    """What the interface uses of a PettingZoo parallel env (`pettingzoo.ParallelEnv`), without importing
-    PettingZoo: a multi-agent task's builder returns one."""
-
-    possible_agents: Sequence[str]
-    agents: Sequence[str]
-
-    def observation_space(self, agent: str) -> Any: ...
-
-    def action_space(self, agent: str) -> Any: ...
-
-    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, Any]: ...
-
-    def step(self, actions: dict[str, Any]) -> tuple[Any, Any, Any, Any, Any]: ...
-
-    def close(self) -> None: ...
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@
 `TaskEnv` is a `gymnasium.Env` of its own, not a wrapper: `env.unwrapped` is the task, so libraries that
 inspect the unwrapped env (Stable-Baselines3 takes any env whose unwrapped one has `compute_reward` for a
 GoalEnv and asserts a Dict space) see the flat interface; the upstream env is `env.env`. The flat form has
-no `compute_reward`. `GoalTaskEnv` (`TaskSpec.make(seed, goal_env=True)`) is the goal-conditioned form
+no `compute_reward`. `GoalTaskEnv` (`make_env(spec, seed, goal_env=True)`) is the goal-conditioned form
 other libraries expect (Stable-Baselines3's HER, Gymnasium-Robotics' GoalEnv): a Dict observation
 `observation` / `achieved_goal` / `desired_goal` and `compute_reward(achieved_goal, desired_goal, info)`,
 otherwise the same env.
@@ -33,10 +33,10 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
-from viac_bench.spaces import flat_box
+from viac_bench.envs.spaces import flat_box
 
 if TYPE_CHECKING:
-    from viac_bench.api import TaskSpec
+    from viac_bench.contracts import TaskSpec
 
 _GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
@@ -111,7 +111,8 @@ class TaskEnv(gym.Env):
         """The upstream `compute_terminated` of each row of a batch [N, goal_dim] -> [N] bool.
 
         Row by row: Gymnasium-Robotics' maze version reduces over the whole array, so a batched call would
-        be silently wrong. Only for tasks tagged `terminates-on-success` (`viac_bench.api`), whose upstream
+        be silently wrong. Only for tasks tagged `terminates-on-success` (`viac_bench.contracts`), whose
+        upstream
         method is a pure function of the goals (a continuing maze's would draw a new goal).
         """
         if not self.goal_dim:

@@ -30,7 +30,8 @@ A relabeled row gets the new goal in `obs` and `next_obs` (the layout is observa
 `goal_slice`) and the reward `goal_reward(achieved_goal, new_goal, None)` from the env itself (the upstream
 `compute_reward`), vectorized (Gymnasium-Robotics' Fetch, hand and maze rewards take batches and ignore
 `info`). `truncated` stays as stored (a time limit does not depend on the goal). `terminated`: on tasks tagged
-``terminates-on-success`` (`viac_bench.api.TERMINATES_ON_SUCCESS`: the mazes with `continuing_task=False`,
+``terminates-on-success`` (`viac_bench.contracts.TERMINATES_ON_SUCCESS`: the mazes with
+`continuing_task=False`,
 whose only termination is reaching the goal) it is recomputed as the env's `goal_terminated(achieved_goal,
 new_goal)` (the upstream `compute_terminated`) row by row: a relabeled transition that reaches the new goal is
 terminal, and the stored episode's final transition, terminal under its original goal, bootstraps under
@@ -44,14 +45,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from viac_bench.errors import UnknownNameError, UsageError
+from viac_bench.contracts.errors import UnknownNameError, UsageError
 
 if TYPE_CHECKING:  # numpy and torch are imported where used: loading a suite (TaskSpec.her) imports neither
     import numpy as np
     import torch
 
-    from viac_bench.api import TaskSpec
-    from viac_bench.buffer import Batch, ReplayBuffer
+    from viac_bench.contracts import Batch, TaskSpec
+    from viac_bench.learning.buffer import ReplayBuffer
 
 STRATEGIES: tuple[str, ...] = ("future", "final", "episode")
 DEFAULT_STRATEGY = "future"

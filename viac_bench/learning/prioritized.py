@@ -9,7 +9,8 @@ loss-adjusted prioritized replay (LAP, Fujimoto, Meger and Precup 2020, arXiv 20
 `reset_max_priority` at every target-network update. The priority formula and the loss are the learner's
 (viac_bench_agents/td7.py); this module only stores, samples and updates.
 
-An agent that wants it builds it in its optional `make_replay_buffer` (viac_bench.api.Agent): the env loop
+An agent that wants it builds it in its optional `make_replay_buffer` (viac_bench.contracts.Agent): the env
+loop
 then stores transitions in it, samples every batch from it (through hindsight relabeling too: the
 `HindsightSampler` draws rows with `sample_indices`, prioritized here, and reads them with `batch`) and
 checkpoints it with the run. Its batches are `IndexedBatch`es that carry the rows they came from, so the
@@ -31,7 +32,8 @@ from typing import Any
 
 import torch
 
-from viac_bench.buffer import Batch, ReplayBuffer
+from viac_bench.contracts import Batch
+from viac_bench.learning.buffer import ReplayBuffer
 
 
 @dataclass(frozen=True)

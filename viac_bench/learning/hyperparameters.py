@@ -1,12 +1,12 @@
 """`OffPolicyConfig`: the hyperparameters every off-policy actor-critic has, with their range checks (an
 algorithm's config extends it). Free of torch, like every config: the driver parses and checks agent specs
-without importing the learning code (`viac_bench.offpolicy` re-exports it for plugins)."""
+without importing the learning code (`viac_bench.learning.offpolicy` re-exports it for plugins)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from viac_bench.api import KEY_OMITS_DEFAULT, UsageError, check_range
+from viac_bench.contracts import KEY_OMITS_DEFAULT, UsageError, check_range
 
 
 def check_flag(owner: str, name: str, value: object) -> None:
@@ -38,7 +38,7 @@ class OffPolicyConfig:
     """Gradient updates per env step; fractional or > 1 (the paper's compute-matched baseline, Fig. 7)."""
     normalize_obs: bool = field(default=False, metadata={KEY_OMITS_DEFAULT: True})  # added after runs
     """Normalize observations (and goals) by running per-entry mean and std, clipped, as OpenAI baselines'
-    HER does (`viac_bench.normalization`; the sparse suite's presets turn it on)."""
+    HER does (`viac_bench.learning.normalization`; the sparse suite's presets turn it on)."""
 
     @property
     def owner(self) -> str:

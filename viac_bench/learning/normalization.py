@@ -10,12 +10,14 @@ normalized observations without code of its own. The numbers are OpenAI baseline
     normalized = clip((x - mean) / std, -5, 5)               # norm_clip
 
 per entry of the flat observation. A goal-conditioned task's observation is observation ++ desired goal
-(`viac_bench.her.goal_slice`), so the goal's entries have statistics of their own, as baselines' separate
+(`viac_bench.learning.her.goal_slice`), so the goal's entries have statistics of their own, as baselines'
+separate
 `o_stats` and `g_stats` do.
 
 What the statistics are updated from: the observations (`obs`, clipped) of every batch an update trains
 on, before that batch is normalized; `next_obs` and acting's observations are normalized with them but not
-counted. A relabeled batch (`viac_bench.her.HindsightSampler`) carries its substitute goals, so the goal
+counted. A relabeled batch (`viac_bench.learning.her.HindsightSampler`) carries its substitute goals, so the
+goal
 entries' statistics are those of the goals the critic trains on, as baselines' `g_stats` are (it updates them
 from HER-sampled transitions), and acting normalizes the env's desired goal with the same statistics. The
 stream is deterministic (it is the replay sample, drawn from checkpointed RNGs) and seeds batched on a
@@ -34,12 +36,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from viac_bench.buffer import Batch
-from viac_bench.errors import UsageError
-from viac_bench.multiagent import team_obs_dim
+from viac_bench.contracts import Batch
+from viac_bench.contracts.errors import UsageError
+from viac_bench.envs.multiagent import team_obs_dim
 
 if TYPE_CHECKING:
-    from viac_bench.multiagent import Team
+    from viac_bench.envs.multiagent import Team
 
 #: baselines/her/experiment/config.py DEFAULT_PARAMS: `norm_eps`, `norm_clip`, `clip_obs`.
 EPS = 0.01
@@ -107,13 +109,14 @@ class RunningStats:
 
 
 class NormalizedAgent:
-    """An agent (`viac_bench.api.Agent`) whose observations are normalized by `RunningStats`: in `act` and
+    """An agent (`viac_bench.contracts.Agent`) whose observations are normalized by `RunningStats`: in `act`
+    and
     `q_value`, and in `obs` and `next_obs` of every batch `update` trains on (after counting the batch), so
     the operator inside the update reads normalized tensors too. Every other attribute is the wrapped
     agent's (`config`, and the optional members the loop looks up: `make_replay_buffer`, `defers_updates`,
     `end_episode`, `evaluation_policy`).
 
-    On a team's layout (`team`: `viac_bench.multiagent.TeamEnv`'s observation) the in-play mask passes
+    On a team's layout (`team`: `viac_bench.envs.multiagent.TeamEnv`'s observation) the in-play mask passes
     through unnormalized and the rows of agents out of play stay zero, as the team learners expect."""
 
     def __init__(self, agent: Any, obs_dim: int, seed: int | list[int], team: Team | None = None) -> None:

@@ -1,5 +1,5 @@
 """The flat observation space of the task interface, shared by the single-agent (`viac_bench.envs`) and
-multi-agent (`viac_bench.multiagent`) adapters, which do not import each other."""
+multi-agent (`viac_bench.envs.multiagent`) adapters, which do not import each other."""
 
 from __future__ import annotations
 

@@ -1,7 +1,8 @@
 """The critic-target math every agent shares: one TD target, target networks (a frozen copy moved by one
 Polyak update), and the two critic losses (mean squared and expectile).
 
-Ground floor for plugins (imports torch and `viac_bench.kernels`, nothing else of viac-bench). Each function
+Ground floor for plugins (imports torch and `viac_bench.learning.kernels`, nothing else of viac-bench). Each
+function
 is small on purpose: the critic target of any agent can be read off one call of `td_target`.
 """
 
@@ -14,7 +15,7 @@ from typing import TypeVar
 import torch
 from torch import nn
 
-from viac_bench import kernels
+from viac_bench.learning import kernels
 
 
 def td_target(

@@ -1,7 +1,7 @@
 """Every registered task as a Gymnasium id, for code that does not use viac-bench's runner (SB3, CleanRL).
 
     import gymnasium as gym
-    import viac_bench.gym_ids  # registers every installed suite's tasks (as gym.register_envs would)
+    import viac_bench.core.gym_ids  # registers every installed suite's tasks (as gym.register_envs would)
 
     env = gym.make("viac_bench/dmc-cheetah-run-v1")
     obs, info = env.reset(seed=0)
@@ -22,16 +22,17 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from viac_bench.contracts.errors import DuplicateNameError
 from viac_bench.core import registry
-from viac_bench.errors import DuplicateNameError
+from viac_bench.envs import make_env
 
 if TYPE_CHECKING:
     import gymnasium
 
-    from viac_bench.api import TaskSpec
+    from viac_bench.contracts import TaskSpec
 
 NAMESPACE = "viac_bench"
-ENTRY_POINT = "viac_bench.gym_ids:make"
+ENTRY_POINT = "viac_bench.core.gym_ids:make"
 
 
 def gym_id(task: TaskSpec) -> str:
@@ -78,9 +79,9 @@ def register() -> list[str]:
 
 
 def make(task: str, seed: int | None = None, goal_env: bool = False) -> gymnasium.Env:
-    """The entry point of every id: `TaskSpec.make(seed, goal_env)` of the task with full id `task`."""
+    """The entry point of every id: `make_env(TaskSpec, seed, goal_env)` of the task with full id `task`."""
     spec: Any = registry.get_task(task)
-    return spec.make(seed, goal_env=goal_env)
+    return make_env(spec, seed, goal_env=goal_env)
 
 
 register()
