@@ -87,8 +87,7 @@ def test_every_preset_of_every_suite_lets_its_default_agents_learn(suite: str) -
         for task in s.tasks:
             budget = s.budget(preset, task)
             for spec in s.default_agents:
-                starts = budget.learning_starts
-                starts = agentspec.parse(spec).config.learning_starts if starts is None else starts
+                starts = budget.learning_starts_for(agentspec.parse(spec).config)
                 assert starts < budget.steps, (suite, preset, task.id, spec)
 
 

@@ -101,7 +101,14 @@ class Budget:
     def learning_starts_for(self, config: AgentConfig) -> int:
         """The random-action steps of a run of an agent with `config`: the budget's where it sets them
         (`--learning-starts`, a preset), else the agent's own."""
-        return config.learning_starts if self.learning_starts is None else self.learning_starts
+        return self.learning_starts_source(config)[0]
+
+    def learning_starts_source(self, config: AgentConfig) -> tuple[int, Literal["budget", "agent"]]:
+        """`learning_starts_for(config)` and which of the two gave it: the one statement of that rule, so
+        that a message naming where a run's value came from cannot disagree with the value."""
+        if self.learning_starts is None:
+            return config.learning_starts, "agent"
+        return self.learning_starts, "budget"
 
 
 EnvBuilder = Callable[["TaskSpec", int], "gymnasium.Env | ParallelEnv"]

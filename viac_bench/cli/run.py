@@ -263,14 +263,12 @@ def check_learning_starts(plan: Plan) -> None:
     for task in plan.tasks:
         budget = plan.budget_for(task)
         for agent in plan.agents:
-            own = budget.learning_starts is None
-            starts = budget.learning_starts_for(agent.config)
-            assert starts is not None
+            starts, source = budget.learning_starts_source(agent.config)
             if starts < budget.steps:
                 continue
             where = plan.sets("learning_starts", task)
             if where is None:
-                where = f"{agent.algorithm}'s default" if own else f"preset {plan.preset}"
+                where = f"{agent.algorithm}'s default" if source == "agent" else f"preset {plan.preset}"
             steps = plan.sets("steps", task) or f"preset {plan.preset}"
             raise UsageError(
                 f"{agent.canonical} on {task.id} would never update: learning_starts={starts} ({where}) is "
