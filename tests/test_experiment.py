@@ -4,6 +4,7 @@ run keys; stored runs moved to today's identity (`Store.rekey`) keep every numbe
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import re
@@ -17,7 +18,7 @@ from conftest import REPO, cli
 
 from viac_bench.api import Budget
 from viac_bench.cli import main as cli_module
-from viac_bench.cli.run import make_plan, resolve_args
+from viac_bench.cli.run import resolve_args
 from viac_bench.core import agentspec, registry
 from viac_bench.errors import UsageError
 from viac_bench.results.store import (
@@ -28,7 +29,8 @@ from viac_bench.results.store import (
     Store,
     contents_without_timings,
 )
-from viac_bench.run.plan import grid, run_key
+from viac_bench.run.plan import build_plan, grid, run_key
+from viac_bench.run.request import RunRequest
 
 TINY = """\
 suite = "classic"
@@ -51,10 +53,10 @@ def _write(tmp_path: Path, text: str) -> Path:
     return path
 
 
-def _args(*argv: str):
-    args = cli_module.build_parser().parse_args(["run", *argv])
-    resolve_args(args)
-    return args
+def _request(*argv: str) -> RunRequest:
+    """The request `viac-bench run ARGV` makes: its flags over its --config file's keys."""
+    request, _ = resolve_args(cli_module.build_parser().parse_args(["run", *argv]))
+    return request
 
 
 @pytest.mark.slow
@@ -79,28 +81,77 @@ def test_a_config_file_runs_end_to_end_with_the_command_line_overriding_it(tmp_p
 def test_the_file_gives_what_the_flags_give_and_the_command_line_wins(tmp_path: Path) -> None:
     extra = 'seed-list = [3, 5]\nforce = true\ntrack = "tensorboard"\n'
     config = _write(tmp_path, TINY.replace("seeds = 2\n", "") + extra)
-    from_file = _args("--config", str(config))
+    from_file = _request("--config", str(config))
     flags = (
         "--suite classic --tasks Pendulum --agents td3 --seed-list 3,5 --steps 300 --learning-starts 100 "
         "--eval-every 150 --eval-episodes 3 --workers 1 --torch-threads 1 --no-probe --force "
         "--track tensorboard"
     )
-    as_flags = _args(*flags.split())
-    assert vars(from_file) | {"config": None} == vars(as_flags)
-    plan = make_plan(from_file)
-    assert plan.seeds == [3, 5] and plan.budget_for(plan.tasks[0]).eval_episodes == 3
+    as_flags = _request(*flags.split())
+    assert from_file == as_flags  # one request, whichever way it was written
+    assert as_flags != _request(*flags.split(), "--steps", "301")
+    plan = build_plan(from_file)
+    assert plan.seeds == (3, 5) and plan.budget_for(plan.tasks[0]).eval_episodes == 3
 
-    over = _args("--config", str(config), "--seeds", "1", "--steps", "600", "--track", "wandb")
-    plan = make_plan(over)
-    assert plan.seeds == [0] and plan.budget_for(plan.tasks[0]).steps == 600 and over.track == ["wandb"]
+    over = _request("--config", str(config), "--seeds", "1", "--steps", "600", "--track", "wandb")
+    plan = build_plan(over)
+    assert plan.seeds == (0,) and plan.budget_for(plan.tasks[0]).steps == 600 and over.track == ("wandb",)
     assert (over.executor, over.store, over.max_retries) == ("local", "viac-results/results.db", 2)
 
     # Every switch the file turns on, the command line can turn off.
-    on = _write(tmp_path, TINY + "force = true\nkeep-checkpoints = true\n")
-    assert (_args("--config", str(on)).force, _args("--config", str(on)).keep_checkpoints) == (True, True)
-    assert _args("--config", str(on)).no_probe is True
-    off = _args("--config", str(on), "--no-force", "--no-keep-checkpoints", "--probe")
+    on = _request("--config", str(_write(tmp_path, TINY + "force = true\nkeep-checkpoints = true\n")))
+    assert (on.force, on.keep_checkpoints, on.no_probe) == (True, True, True)
+    off = _request(
+        "--config", str(tmp_path / "experiment.toml"), "--no-force", "--no-keep-checkpoints", "--probe"
+    )
     assert (off.force, off.keep_checkpoints, off.no_probe) == (False, False, False)
+
+
+def test_every_flag_and_key_is_a_field_of_the_request_and_every_field_one() -> None:
+    """A flag the request has no field for would be dropped between the parser and the plan; a field no flag
+    sets could never be asked for."""
+    from viac_bench.cli.run import add_arguments
+    from viac_bench.run.experiment import NOT_KEYS
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    dests = {d for d in vars(parser.parse_args([])) if d not in NOT_KEYS}
+    assert dests == {f.name for f in dataclasses.fields(RunRequest)}
+
+
+def test_the_command_line_is_laid_over_the_file_field_by_field() -> None:
+    """None is a flag not given; a command line that names seeds either way replaces both of the file's;
+    the fields the file set are returned (what an error message blames)."""
+    file = {"suite": "classic", "seed_list": "0,1", "steps": 5, "track": ["wandb"], "force": True}
+    request, from_file = RunRequest.layered({"suite": None, "seeds": 3, "steps": None, "config": "x"}, file)
+    assert (request.suite, request.seeds, request.seed_list, request.steps) == ("classic", 3, None, 5)
+    assert request.track == ("wandb",) and request.force is True and request.executor == "local"
+    assert from_file == {"suite", "steps", "track", "force"}
+    request, from_file = RunRequest.layered({"suite": "dmc", "steps": 7}, file)
+    assert (request.suite, request.seed_list, request.steps) == ("dmc", "0,1", 7)
+    assert from_file == {"seed_list", "track", "force"}
+    with pytest.raises(UsageError, match="--suite is required"):
+        RunRequest.layered({"steps": 7}, {"seeds": 2})
+
+
+def test_a_request_made_in_code_plans_what_the_same_flags_plan() -> None:
+    """The request is the plan's one input: a script that builds one gets the command line's plan."""
+    in_code = RunRequest(
+        "classic",
+        tasks=("Pendulum",),
+        agents=("td3", "vi-td3"),
+        seed_list="3,5",
+        steps=300,
+        learning_starts=100,
+    )
+    flags = "--suite classic --tasks Pendulum --agents td3 vi-td3 --seed-list 3,5 --steps 300"
+    flags += " --learning-starts 100"
+    planned = build_plan(in_code)
+    assert _request(*flags.split()) == in_code and planned == build_plan(_request(*flags.split()))
+    assert [a.canonical for a in planned.agents] == ["td3", "td3+expectile"] and planned.seeds == (3, 5)
+    assert {(s.agent, s.seed, s.budget.steps) for s in planned.grid()} == {
+        (a, seed, 300) for a in ("td3", "td3+expectile") for seed in (3, 5)
+    }
 
 
 @pytest.mark.slow
@@ -119,17 +170,17 @@ def test_a_task_budget_sets_its_task_over_the_plan_wide_flags_and_runs_so(tmp_pa
         TINY.replace('tasks = ["Pendulum"]', 'tasks = ["Pendulum", "InvertedPendulum"]')
         + "[task-budget]\nInvertedPendulum = { steps = 200, eval-every = 100, learning-starts = 50 }\n",
     )
-    as_table = _args("--config", str(config))
-    assert as_table.task_budget == ["InvertedPendulum:steps=200,eval-every=100,learning-starts=50"]
-    plan = make_plan(as_table)
+    as_table = _request("--config", str(config))
+    assert as_table.task_budget == ("InvertedPendulum:steps=200,eval-every=100,learning-starts=50",)
+    plan = build_plan(as_table)
     pendulum, inverted = plan.tasks
     assert (plan.budget_for(pendulum).steps, plan.budget_for(pendulum).eval_every) == (300, 150)
     assert plan.budget_for(inverted).steps == 200 and plan.budget_for(inverted).learning_starts == 50
     assert plan.budget_for(inverted).eval_episodes == 3  # the file's plan-wide value where the task sets none
-    over = make_plan(_args("--config", str(config), "--task-budget", "InvertedPendulum:steps=250"))
+    over = build_plan(_request("--config", str(config), "--task-budget", "InvertedPendulum:steps=250"))
     assert plan.budget_for(pendulum) == over.budget_for(pendulum)
     assert (over.budget_for(inverted).steps, over.budget_for(inverted).eval_every) == (250, 150)
-    part = make_plan(_args("--config", str(config), "--tasks", "Pendulum"))  # the file serves part of it
+    part = build_plan(_request("--config", str(config), "--tasks", "Pendulum"))  # the file serves part of it
     assert [t.id for t in part.tasks] == ["classic/Pendulum-v1"] and part.budget_for(pendulum).steps == 300
 
     proc = cli("run", *flags, *budget)
@@ -251,9 +302,7 @@ def _store_copy(board: str, tmp_path: Path) -> Path:
 def _planned(config: Path) -> dict[str, str]:
     """The run keys that `viac-bench run --config FILE` plans, with their labels: its flags resolution, plan
     and grid (`viac_bench.cli.run._run`); seed groups keep their members' keys, so grouping changes none."""
-    plan = make_plan(_args("--config", str(config)))
-    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
-    return {s.key: s.label for s in specs}
+    return {s.key: s.label for s in build_plan(_request("--config", str(config))).grid()}
 
 
 def todays_identity(row: RunRow) -> RunIdentity:
@@ -342,11 +391,11 @@ def test_the_leaderboard_readme_shows_each_experiment_file(board: str) -> None:
 def test_the_docs_experiment_file_plans_the_classic_boards_campaign(tmp_path: Path) -> None:
     guide = (REPO / "docs" / "experiment-files.md").read_text()
     text = guide.split("# Experiment files", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
-    args = _args("--config", str(_write(tmp_path, text)))
-    plan = make_plan(args)
-    board = make_plan(_args("--config", str(REPO / "leaderboard" / "classic-quick" / "experiment.toml")))
+    request = _request("--config", str(_write(tmp_path, text)))
+    plan = build_plan(request)
+    board = build_plan(_request("--config", str(REPO / "leaderboard" / "classic-quick" / "experiment.toml")))
     assert [a.canonical for a in plan.agents] == [a.canonical for a in board.agents]
-    assert plan.tasks == board.tasks and plan.seeds == board.seeds and args.track == ["tensorboard"]
+    assert plan.tasks == board.tasks and plan.seeds == board.seeds and request.track == ("tensorboard",)
     assert [plan.budget_for(t) for t in plan.tasks] == [board.budget_for(t) for t in board.tasks]
 
 
@@ -366,7 +415,7 @@ def test_an_analysis_table_is_read_checked_and_not_a_flag(tmp_path: Path) -> Non
     config = _write(
         tmp_path, TINY.replace('agents = ["td3"]', 'agents = ["td3", "td3+expectile"]') + ANALYSIS
     )
-    plan = make_plan(_args("--config", str(config)))
+    plan = build_plan(_request("--config", str(config)))
     assert [a.canonical for a in plan.agents] == ["td3", "td3+expectile"]
     assert read_analysis(config) == Analysis(comparisons=(("vi-td3", "td3"),), last_k=3)
     assert read_analysis(_write(tmp_path, TINY)) is None
@@ -409,7 +458,7 @@ def test_a_bad_analysis_table_is_one_line_exit_2_before_anything_runs(
 def test_an_in_progress_boards_experiment_file_plans_and_declares_its_analysis(path: Path) -> None:
     from viac_bench.run.experiment import read_analysis
 
-    plan = make_plan(_args("--config", str(path)))
+    plan = build_plan(_request("--config", str(path)))
     analysis = read_analysis(path)
     assert analysis is not None, f"{path}: a board declares its [analysis] before its runs start"
     planned = {a.canonical for a in plan.agents}

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 from run_helpers import refused_in_one_batch
@@ -16,7 +17,7 @@ from run_helpers import refused_in_one_batch
 from viac_bench.api import Budget
 from viac_bench.core import agentspec, registry
 from viac_bench.run.events import EvalRecord, Evaluated, Finished, Started, Trained, TrainRecord
-from viac_bench.run.plan import RunGroup, grid
+from viac_bench.run.plan import RunGroup, build_plan, grid
 from viac_bench.run.progress import (
     LONG_PLAN_LEVERS,
     PlainReporter,
@@ -26,6 +27,7 @@ from viac_bench.run.progress import (
     long_plan_levers,
     ranked_levers,
 )
+from viac_bench.run.request import RunRequest
 
 # --- learning_starts >= steps ----------------------------------------------------------------------------
 
@@ -89,6 +91,28 @@ def test_every_preset_of_every_suite_lets_its_default_agents_learn(suite: str) -
             for spec in s.default_agents:
                 starts = budget.learning_starts_for(agentspec.parse(spec).config)
                 assert starts < budget.steps, (suite, preset, task.id, spec)
+
+
+def test_the_refusal_names_what_set_the_learning_start() -> None:
+    """The precedence the loop applies (`Budget.learning_starts_for`: the budget's, else the agent's) and
+    the plan's own (a task's --task-budget over the plan-wide flag over the preset), as the refusal names
+    them."""
+
+    def starts(suite: str, agent: str, **fields: Any) -> tuple[int, str]:
+        plan = build_plan(RunRequest(suite, agents=(agent,), **fields))
+        (task, *_), (spec,) = plan.tasks, plan.agents
+        return plan.learning_starts(task, spec)
+
+    pendulum = {"tasks": ("Pendulum",)}
+    assert starts("classic", "td3", **pendulum) == (10_000, "preset paper")
+    assert starts("classic", "td3", **pendulum, preset="quick") == (1_000, "preset quick")
+    assert starts("classic", "td3", **pendulum, learning_starts=50) == (50, "--learning-starts")
+    budget = ("Pendulum:learning-starts=7",)
+    assert starts("classic", "td3", **pendulum, learning_starts=50, task_budget=budget) == (
+        7,
+        "--task-budget",
+    )
+    assert starts("mujoco", "sac") == (10_000, "sac's default")  # no budget of the suite sets it
 
 
 # --- the ETA ---------------------------------------------------------------------------------------------
@@ -258,18 +282,19 @@ def test_the_readmes_first_command_is_the_learning_job_it_describes() -> None:
     from conftest import REPO
 
     from viac_bench.cli.main import build_parser
-    from viac_bench.cli.run import auto_seed_batch, make_plan, resolve_args
-    from viac_bench.run.plan import grid
+    from viac_bench.cli.run import auto_seed_batch, resolve_args
 
     readme = (REPO / "README.md").read_text()
     block = readme.split("## Two commands for a newcomer", 1)[1].split("```sh\n", 1)[1].split("\n```", 1)[0]
     run = next(part for part in block.split(" && ") if " run " in part)
-    args = build_parser().parse_args(shlex.split(run)[1:])
-    resolve_args(args)
-    plan = make_plan(args)
-    assert [t.id for t in plan.tasks] == ["classic/Pendulum-v1"] and plan.seeds == [0, 1]
-    assert [a.canonical for a in plan.agents] == ["td3", "td3+expectile"] and args.vectorize_seeds == "auto"
-    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
+    request, _ = resolve_args(build_parser().parse_args(shlex.split(run)[1:]))
+    plan = build_plan(request)
+    assert [t.id for t in plan.tasks] == ["classic/Pendulum-v1"] and plan.seeds == (0, 1)
+    assert [a.canonical for a in plan.agents] == [
+        "td3",
+        "td3+expectile",
+    ] and request.vectorize_seeds == "auto"
+    specs = plan.grid()
     assert auto_seed_batch(specs, workers=2) == 2  # the "2 jobs of 2 seeds" the README promises
     budget = plan.budget_for(plan.tasks[0])
     assert (budget.steps, budget.learning_starts, budget.eval_every) == (10_000, 1_000, 1_000)

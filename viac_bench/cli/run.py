@@ -1,13 +1,14 @@
 """`viac-bench run`: a suite x agents x seeds, stored, resumable, on local workers (or another executor).
 
-Every flag is validated before any run starts or anything stored changes; a bad one is one line, exit 2.
+The flags (over an experiment file's keys: `--config`) make one `RunRequest`, from which
+`viac_bench.run.plan.build_plan` builds the plan. Every field is validated before any run starts or anything
+stored changes; a bad one is one line, exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import dataclasses
 import importlib
 import math
@@ -19,15 +20,23 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from viac_bench import her as her_
-from viac_bench.api import PRESETS, Budget, Suite, TaskSpec
-from viac_bench.core import agentspec, registry
+from viac_bench.api import PRESETS
 from viac_bench.errors import UsageError
 from viac_bench.results.store import DEFAULT_STORE, Store
 from viac_bench.run import allocator, checkpoint_folder, devices, experiment, tracking
 from viac_bench.run.driver import drive
 from viac_bench.run.executors import EXECUTORS
-from viac_bench.run.plan import Job, RunOptions, grid, group_seeds, members, seed_bucket
+from viac_bench.run.plan import (
+    MAX_INT,
+    Job,
+    Plan,
+    RunOptions,
+    build_plan,
+    check_learning_starts,
+    group_seeds,
+    members,
+    seed_bucket,
+)
 from viac_bench.run.progress import (
     LONG_PLAN_S,
     SHORT_PRESETS,
@@ -36,14 +45,9 @@ from viac_bench.run.progress import (
     make_reporter,
     probe_estimate,
 )
+from viac_bench.run.request import RunRequest
 from viac_bench.run.tracking import TRACKERS
 
-#: The largest count or seed a run takes: SQLite stores integers in 64 bits.
-MAX_INT = 2**63 - 1
-#: The most runs one `viac-bench run` plans (the grid is built in memory before anything starts).
-MAX_RUNS = 100_000
-#: The most episodes one evaluation runs (the paper's protocol uses 10).
-MAX_EVAL_EPISODES = 10_000
 #: `--torch-threads` at most this many times the cores (more only oversubscribes, and far more crashes).
 THREADS_PER_CORE = 4
 
@@ -55,226 +59,42 @@ def _positive(name: str, value: int | None) -> None:
         raise UsageError(f"{name} must be at most 2^63 - 1 (SQLite's integers), got {value}")
 
 
-#: The budget fields `--task-budget` sets, as its KEY=N items spell them.
-TASK_BUDGET_KEYS = {
-    "steps": "steps",
-    "eval-every": "eval_every",
-    "eval-episodes": "eval_episodes",
-    "learning-starts": "learning_starts",
-}
-
-
-def parse_task_budgets(
-    specs: list[str] | None, suite: Suite, tasks: list[TaskSpec]
-) -> dict[str, dict[str, int]]:
-    """`--task-budget TASK:KEY=N[,KEY=N...]` (repeatable): one task's budget fields, by task id. A campaign
-    whose tasks need different budgets (a sparse task that needs more steps) is then one plan and one file. A
-    task of the suite that the plan leaves out is no error (its budget goes unused), so that one campaign file
-    also serves `--tasks` runs of part of it."""
-    out: dict[str, dict[str, int]] = {}
-    for spec in specs or []:
-        name, sep, body = spec.partition(":")
-        if not sep or not name or not body:
-            raise UsageError(
-                f"--task-budget {spec!r}: expected TASK:KEY=N[,KEY=N...], e.g. "
-                f"{tasks[0].name}:steps=10000,eval-every=1000"
-            )
-        task = suite.task(name)
-        if task.id in out:
-            raise UsageError(f"--task-budget names {task.id} twice")
-        fields: dict[str, int] = {}
-        for item in body.split(","):
-            key, _, text = (part.strip() for part in item.partition("="))
-            if key not in TASK_BUDGET_KEYS:
-                raise UsageError(
-                    f"--task-budget {spec!r}: unknown key {key!r}; valid: {', '.join(TASK_BUDGET_KEYS)}"
-                )
-            field = TASK_BUDGET_KEYS[key]
-            if field in fields:
-                raise UsageError(f"--task-budget {spec!r}: {key} given twice")
-            try:
-                value = int(text)
-            except ValueError:
-                raise UsageError(f"--task-budget {spec!r}: {key} must be an integer, got {text!r}") from None
-            lowest = 0 if field == "learning_starts" else 1
-            if not lowest <= value <= MAX_INT:
-                raise UsageError(
-                    f"--task-budget {spec!r}: {key} must be {'>= 0' if lowest == 0 else '> 0'} and at most "
-                    f"2^63 - 1, got {value}"
-                )
-            fields[field] = value
-        out[task.id] = fields
-    return out
-
-
-def parse_seeds(seeds: int | None, seed_list: str | None, default: int) -> list[int]:
-    if seeds is not None and seed_list is not None:
-        raise UsageError("give --seeds N or --seed-list, not both")
-    if seeds is not None and seeds > MAX_RUNS:
-        raise UsageError(f"--seeds {seeds} plans more runs than one `viac-bench run` takes ({MAX_RUNS:,})")
-    if seed_list is not None:
-        try:
-            out = [int(s) for s in seed_list.split(",") if s.strip()]
-        except ValueError as exc:
-            raise UsageError(
-                f"--seed-list {seed_list!r} must be comma-separated integers, e.g. 0,1,2"
-            ) from exc
-        if not out:
-            raise UsageError("--seed-list is empty; e.g. --seed-list 0,1,2")
-        if len(set(out)) != len(out):
-            raise UsageError(f"--seed-list {seed_list!r} repeats a seed")
-    else:
-        n = default if seeds is None else seeds
-        if n <= 0:
-            raise UsageError(f"--seeds must be > 0, got {n}")
-        out = list(range(n))
-    bad = [s for s in out if s < 0]
-    if bad:
-        raise UsageError(f"seeds must be >= 0, got {bad[0]}")
-    big = [s for s in out if s > MAX_INT]
-    if big:
-        raise UsageError(f"seeds must be at most 2^63 - 1 (SQLite's integers), got {big[0]}")
-    return out
-
-
-def check_limits(args: argparse.Namespace) -> None:
-    """The flags of `viac-bench run` that `make_plan` does not read, in range (one line each, exit 2)."""
-    if args.eval_episodes is not None and args.eval_episodes > MAX_EVAL_EPISODES:
-        raise UsageError(f"--eval-episodes must be at most {MAX_EVAL_EPISODES:,}, got {args.eval_episodes}")
-    _positive("--checkpoint-every", args.checkpoint_every)
-    _positive("--track-every", args.track_every)
-    if args.env_workers is not None and args.env_workers < 0:
-        raise UsageError(f"--env-workers must be >= 0, got {args.env_workers}")
-    if not (math.isfinite(args.log_every) and args.log_every > 0):
-        raise UsageError(f"--log-every must be a number of seconds > 0, got {args.log_every}")
-    if args.torch_threads is not None:
+def check_limits(request: RunRequest) -> None:
+    """The fields of the request that the plan does not read, in range (one line each, exit 2)."""
+    _positive("--checkpoint-every", request.checkpoint_every)
+    _positive("--track-every", request.track_every)
+    if request.env_workers is not None and request.env_workers < 0:
+        raise UsageError(f"--env-workers must be >= 0, got {request.env_workers}")
+    if not (math.isfinite(request.log_every) and request.log_every > 0):
+        raise UsageError(f"--log-every must be a number of seconds > 0, got {request.log_every}")
+    if request.torch_threads is not None:
         cores = os.cpu_count() or 1
-        if args.executor == "ray" and args.cpus_per_run is not None:  # a run's node may have more cores
-            cores = max(cores, math.ceil(args.cpus_per_run))
+        if request.executor == "ray" and request.cpus_per_run is not None:  # a run's node may have more cores
+            cores = max(cores, math.ceil(request.cpus_per_run))
         most = THREADS_PER_CORE * cores
-        if not 1 <= args.torch_threads <= most:
+        if not 1 <= request.torch_threads <= most:
             raise UsageError(
                 f"--torch-threads must be between 1 and {most} ({THREADS_PER_CORE} x {cores} cores), got "
-                f"{args.torch_threads}"
+                f"{request.torch_threads}"
             )
     allocator.check()
 
 
-@dataclasses.dataclass
-class Plan:
-    suite: Suite
-    tasks: list[TaskSpec]
-    agents: list[Any]
-    seeds: list[int]
-    preset: str
-    overrides: dict[str, int]
-    her: dict[str, str | None] = dataclasses.field(default_factory=dict)
-    """Each task's canonical HER spec by task id (None: off); see `viac_bench.her.for_tasks`."""
-    task_overrides: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
-    """`--task-budget`'s fields by task id; they win over the plan-wide `overrides` on their task."""
-
-    def budget_for(self, task: TaskSpec) -> Budget:
-        fields = {**self.overrides, **self.task_overrides.get(task.id, {})}
-        return dataclasses.replace(self.suite.budget(self.preset, task), **fields)
-
-    def sets(self, field: str, task: TaskSpec) -> str | None:
-        """The flag that set `field` of `task`'s budget (None: the preset or the agent did)."""
-        if field in self.task_overrides.get(task.id, {}):
-            return "--task-budget"
-        return "--" + field.replace("_", "-") if field in self.overrides else None
-
-    def her_for(self, task: TaskSpec) -> str | None:
-        return self.her.get(task.id)
-
-    def her_text(self) -> str:
-        """The plan line's HER part: which spec runs on how many tasks (empty when HER is off)."""
-        on: dict[str, int] = {}
-        for spec in self.her.values():
-            if spec is not None:
-                on[spec] = on.get(spec, 0) + 1
-        return "".join(f"; HER {spec} on {n} task(s)" for spec, n in sorted(on.items()))
+def resolve_args(args: argparse.Namespace) -> tuple[RunRequest, dict[str, Any]]:
+    """The request `run`'s flags make: each field the command line's, else the --config file's, else
+    `RunRequest`'s default. Also returns the values the file gave (by destination, as the file spells them),
+    for error messages."""
+    values: dict[str, Any] = {}
+    raw: dict[str, Any] = {}
+    if args.config is not None:
+        values, raw = experiment.read(args.config, add_arguments)
+    request, from_file = RunRequest.layered(vars(args), values)
+    return request, {dest: raw[dest] for dest in from_file}
 
 
 def make_plan(args: argparse.Namespace) -> Plan:
-    """Validate every flag (nothing is run or stored yet) and resolve names."""
-    suite = registry.get_suite(args.suite)
-    preset = args.preset or suite.default_preset
-    if preset not in suite.presets:
-        raise UsageError(f"unknown preset {preset!r}; valid: {', '.join(suite.presets)}")
-    tasks = [suite.task(t) for t in args.tasks] if args.tasks else list(suite.tasks)
-    if len({t.id for t in tasks}) != len(tasks):
-        raise UsageError("--tasks names one task twice")
-    for t in tasks:
-        missing = t.missing_requirements()
-        if missing:
-            raise UsageError(
-                f"task {t.id} needs {', '.join(missing)}, which is not installed; install: {t.install}"
-            )
-    agents = [agentspec.parse(a) for a in (args.agents or suite.comparison(preset))]
-    canon = [a.canonical for a in agents]
-    dupes = sorted({c for c in canon if canon.count(c) > 1})
-    if dupes:
-        raise UsageError(f"--agents names {dupes[0]!r} twice (as canonical specs)")
-    for name in ("steps", "eval_every", "eval_episodes"):
-        _positive("--" + name.replace("_", "-"), getattr(args, name))
-    overrides = {k: getattr(args, k) for k in ("steps", "eval_every", "eval_episodes") if getattr(args, k)}
-    if args.learning_starts is not None:
-        if args.learning_starts < 0:
-            raise UsageError(f"--learning-starts must be >= 0, got {args.learning_starts}")
-        if args.learning_starts > MAX_INT:
-            raise UsageError(f"--learning-starts must be at most 2^63 - 1, got {args.learning_starts}")
-        overrides["learning_starts"] = args.learning_starts
-    check_limits(args)
-    default_seeds = suite.presets[preset].seeds
-    seeds = parse_seeds(args.seeds, args.seed_list, default_seeds)
-    runs = len(tasks) * len(agents) * len(seeds)
-    if runs > MAX_RUNS:
-        raise UsageError(
-            f"the plan has {runs:,} runs ({len(tasks)} tasks x {len(agents)} agents x {len(seeds)} seeds), "
-            f"more than one `viac-bench run` takes ({MAX_RUNS:,}); split it"
-        )
-    her = her_.for_tasks(tasks, getattr(args, "her", None), tasks_named=bool(args.tasks))
-    task_overrides = parse_task_budgets(args.task_budget, suite, tasks)
-    plan = Plan(suite, tasks, agents, seeds, preset, overrides, her, task_overrides)
-    check_agents_fit_tasks(plan)
-    check_learning_starts(plan)
-    return plan
-
-
-def check_agents_fit_tasks(plan: Plan) -> None:
-    """Refuse an agent that cannot run on a task of the plan: one that learns a team (matd3) on a
-    single-agent task. (A single-agent algorithm on a multi-agent task is the centralized controller.)"""
-    for agent in plan.agents:
-        if not agent.learns_team:
-            continue
-        for task in plan.tasks:
-            if not task.multiagent:
-                single = sorted(n for n in registry.agents.names() if not agentspec.parse(n).learns_team)
-                raise UsageError(
-                    f"{agent.canonical} cannot run on {task.id}: {agent.algorithm} learns a multi-agent team "
-                    f"and {task.id} is a single-agent task; there, run a single-agent algorithm "
-                    f"({', '.join(single)})"
-                )
-
-
-def check_learning_starts(plan: Plan) -> None:
-    """Refuse a run that would never update: random actions for every one of its env steps, then evaluations
-    of the untrained policy (no random-policy baseline either: evaluation acts with the policy)."""
-    for task in plan.tasks:
-        budget = plan.budget_for(task)
-        for agent in plan.agents:
-            starts, source = budget.learning_starts_source(agent.config)
-            if starts < budget.steps:
-                continue
-            where = plan.sets("learning_starts", task)
-            if where is None:
-                where = f"{agent.algorithm}'s default" if source == "agent" else f"preset {plan.preset}"
-            steps = plan.sets("steps", task) or f"preset {plan.preset}"
-            raise UsageError(
-                f"{agent.canonical} on {task.id} would never update: learning_starts={starts} ({where}) is "
-                f"not below steps={budget.steps} ({steps}); give --learning-starts N with N < {budget.steps} "
-                f"(e.g. --learning-starts {max(0, budget.steps // 10)}) or more --steps"
-            )
+    """The plan `run`'s flags (and their --config file) ask for, every campaign field checked."""
+    return build_plan(resolve_args(args)[0])
 
 
 def _levers(plan: Plan, batched: bool, executor: str) -> str:
@@ -294,10 +114,7 @@ def _alternatives(
 
     def jobs(other: Plan) -> list[Job]:
         check_learning_starts(other)
-        specs = grid(
-            other.suite.name, other.tasks, other.agents, other.seeds, other.budget_for, other.her_for
-        )
-        return group_seeds([s for s in specs if s.key not in done], vectorize, checkpoint_dir)
+        return group_seeds([s for s in other.grid() if s.key not in done], vectorize, checkpoint_dir)
 
     def family(options: list[tuple[str, Plan]]) -> list[Alternative]:
         out: list[Alternative] = []
@@ -316,7 +133,7 @@ def _alternatives(
             [
                 (
                     f"without {name} (--agents {' '.join(n for n in names if n != name)})",
-                    dataclasses.replace(plan, agents=[a for a in plan.agents if a.canonical != name]),
+                    dataclasses.replace(plan, agents=tuple(a for a in plan.agents if a.canonical != name)),
                 )
                 for name in names
                 if len(names) > 1
@@ -326,7 +143,7 @@ def _alternatives(
             [
                 (
                     f"without {t.name} (--tasks {' '.join(o.name for o in plan.tasks if o is not t)})",
-                    dataclasses.replace(plan, tasks=[o for o in plan.tasks if o is not t]),
+                    dataclasses.replace(plan, tasks=tuple(o for o in plan.tasks if o is not t)),
                 )
                 for t in plan.tasks
                 if len(plan.tasks) > 1
@@ -348,41 +165,41 @@ def _shorter_presets(plan: Plan) -> list[str]:
     return [p for p in SHORT_PRESETS[after:] if p in plan.suite.presets]
 
 
-def _executor_class(args: argparse.Namespace) -> Any:
+def _executor_class(request: RunRequest) -> Any:
     """The class `--executor` names, with its own flags checked (before anything is stored)."""
-    name = args.executor
+    name = request.executor
     if name not in EXECUTORS:
         raise UsageError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
-    if args.max_retries < 0:
-        raise UsageError(f"--max-retries must be >= 0, got {args.max_retries}")
+    if request.workers is not None and request.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {request.workers}")
+    if request.max_retries < 0:
+        raise UsageError(f"--max-retries must be >= 0, got {request.max_retries}")
     if name != "ray":
-        ray_flags = {"--ray-address": args.ray_address, "--cpus-per-run": args.cpus_per_run}
-        ray_flags["--gpus-per-run"] = args.gpus_per_run
+        ray_flags = {"--ray-address": request.ray_address, "--cpus-per-run": request.cpus_per_run}
+        ray_flags["--gpus-per-run"] = request.gpus_per_run
         given = [flag for flag, value in ray_flags.items() if value is not None]
         if given:
             raise UsageError(f"{given[0]} needs --executor ray")
     module, cls_name = EXECUTORS[name].split(":")
     cls = getattr(importlib.import_module(module), cls_name)
-    check = getattr(cls, "check_args", None)
-    if check is not None:
-        check(args)
+    check_args = getattr(cls, "check_args", None)
+    if check_args is not None:  # the executor reads the request's fields by the flags' names
+        check_args(request)
     return cls
 
 
-def _vectorize_seeds(args: argparse.Namespace, agents: Sequence[Any]) -> int | None:
+def _vectorize_seeds(request: RunRequest, agents: Sequence[Any]) -> int | None:
     """`--vectorize-seeds`, checked before anything is written: None for `auto` (resolved by
     `auto_seed_batch` once the runs to do are known), else an integer >= 1; a number > 1 needs every agent's
     algorithm able to hold a seed axis (with `auto`, the algorithms that cannot just run each seed alone)."""
-    raw = str(args.vectorize_seeds).strip().lower()
+    raw = str(request.vectorize_seeds).strip().lower()
     if raw == "auto":
         return None
     try:
         size = int(raw)
     except ValueError:
         raise UsageError(
-            f"--vectorize-seeds {args.vectorize_seeds!r} is not a number; valid: auto or an integer >= 1"
+            f"--vectorize-seeds {request.vectorize_seeds!r} is not a number; valid: auto or an integer >= 1"
         ) from None
     if size < 1:
         raise UsageError(f"--vectorize-seeds must be auto or an integer >= 1, got {size}")
@@ -413,11 +230,11 @@ def auto_seed_batch(todo: Sequence[Any], workers: int) -> int:
     return max(1, math.ceil(largest / splits))
 
 
-def _device(args: argparse.Namespace, agents: Sequence[Any]) -> str:
+def _device(request: RunRequest, agents: Sequence[Any]) -> str:
     """--device checked before anything runs: spelled validly; with the local executor also present on this
     machine (`auto` resolved here) and supported by every agent (Ray workers resolve `auto` themselves)."""
-    device = devices.check(args.device)
-    if args.executor == "local":
+    device = devices.check(request.device)
+    if request.executor == "local":
         device = devices.resolve(device)
     if device not in ("auto", "cpu"):
         unable = sorted({a.algorithm for a in agents if not a.supports_device})
@@ -428,45 +245,29 @@ def _device(args: argparse.Namespace, agents: Sequence[Any]) -> str:
     return device
 
 
-def resolve_args(args: argparse.Namespace) -> dict[str, Any]:
-    """Complete `run`'s flags in place: the command line's, else the --config file's, else `DEFAULTS`.
-    Returns the values the file gave (by destination, as the file spells them), for error messages."""
-    origin: dict[str, Any] = {}
-    if args.config is not None:
-        values, raw = experiment.read(args.config, add_arguments)
-        seeds_given = args.seeds is not None or args.seed_list is not None  # one seed flag replaces the other
-        for dest, value in values.items():
-            if getattr(args, dest) is None and not (dest in ("seeds", "seed_list") and seeds_given):
-                setattr(args, dest, value)
-                origin[dest] = raw[dest]
-    for dest, default in DEFAULTS.items():
-        if getattr(args, dest) is None:
-            setattr(args, dest, copy.copy(default))
-    if args.suite is None:
-        raise UsageError('--suite is required (or suite = "NAME" in the --config file)')
-    return origin
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
-    origin = resolve_args(args)
+    request, origin = resolve_args(args)
     try:
-        return _run(args)
+        return _run(request, dry_run=args.dry_run, yes=args.yes)
     except UsageError as exc:  # name the file's key when its value was the bad one
         raise UsageError(experiment.blame(str(exc), origin, args.config)) from None
 
 
-def _run(args: argparse.Namespace) -> int:
-    plan = make_plan(args)
-    executor_class = _executor_class(args)
-    trackers = tracking.check(args.track)
-    store_path = Path(args.store)
-    specs = grid(plan.suite.name, plan.tasks, plan.agents, plan.seeds, plan.budget_for, plan.her_for)
-    vectorize_flag = _vectorize_seeds(args, plan.agents)
-    device = _device(args, plan.agents)
-    checkpoint_dir = Path(args.checkpoint_dir) if args.checkpoint_dir else store_path.parent / "checkpoints"
-    checkpoint_folder.check(checkpoint_dir, given=args.checkpoint_dir is not None)
+def _run(request: RunRequest, *, dry_run: bool, yes: bool) -> int:
+    plan = build_plan(request)
+    check_limits(request)
+    executor_class = _executor_class(request)
+    trackers = tracking.check(request.track)
+    store_path = Path(request.store)
+    specs = plan.grid()
+    vectorize_flag = _vectorize_seeds(request, plan.agents)
+    device = _device(request, plan.agents)
+    checkpoint_dir = (
+        Path(request.checkpoint_dir) if request.checkpoint_dir else store_path.parent / "checkpoints"
+    )
+    checkpoint_folder.check(checkpoint_dir, given=request.checkpoint_dir is not None)
     with contextlib.ExitStack() as cleanup:
-        if args.dry_run:  # the plan only: the store is read if it exists, nothing is created or started
+        if dry_run:  # the plan only: the store is read if it exists, nothing is created or started
             store = cleanup.enter_context(Store(store_path, read_only=True)) if store_path.exists() else None
         else:
             # The store holds the one-writer lock from here on (every path and link to its file meets it),
@@ -479,73 +280,68 @@ def _run(args: argparse.Namespace) -> int:
             print(f"set aside: {why}", flush=True)
         specs = [s for s in specs if s.key not in damaged]
         done = store.completed([s.key for s in specs]) if store else set()
-        todo = [s for s in specs if args.force or s.key not in done]
+        todo = [s for s in specs if request.force or s.key not in done]
         vectorize = vectorize_flag
         if vectorize is None:  # auto; a cluster spreads runs over its CPUs, batching there is asked by number
-            workers_hint = args.workers or os.cpu_count() or 1
-            vectorize = auto_seed_batch(todo, workers_hint) if args.executor == "local" else 1
+            workers_hint = request.workers or os.cpu_count() or 1
+            vectorize = auto_seed_batch(todo, workers_hint) if request.executor == "local" else 1
         jobs = group_seeds(todo, vectorize, checkpoint_dir)
-        if args.dry_run and args.executor != "local":  # a cluster's size is known once it is joined
-            workers, threads = args.workers or 1, args.torch_threads or 1
+        if dry_run and request.executor != "local":  # a cluster's size is known once it is joined
+            workers, threads = request.workers or 1, request.torch_threads or 1
         else:
-            executor = executor_class.from_args(args, len(jobs))
+            executor = executor_class.from_args(request, len(jobs))
             if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
                 cleanup.callback(executor.close)
             workers, threads = executor.workers, executor.torch_threads
         options = RunOptions(
             checkpoint_dir=checkpoint_dir,
-            checkpoint_every=args.checkpoint_every,
+            checkpoint_every=request.checkpoint_every,
             torch_threads=threads,
-            keep_checkpoints=args.keep_checkpoints,
+            keep_checkpoints=request.keep_checkpoints,
             vectorize_seeds=vectorize,
             device=device,
-            env_workers=args.env_workers or 0,
-            track_every=args.track_every if trackers else None,  # nothing to send without a tracker
+            env_workers=request.env_workers or 0,
+            track_every=request.track_every if trackers else None,  # nothing to send without a tracker
         )
         cluster = getattr(executor, "cluster", "")
         if cluster:
             print(cluster, flush=True)
         total_steps = sum(s.budget.steps for s in specs)
         eta, eta_s = None, None
-        if jobs and not args.no_probe:
-            levers = _levers(plan, vectorize > 1, args.executor)
+        if jobs and not request.no_probe:
+            levers = _levers(plan, vectorize > 1, request.executor)
             eta, eta_s = probe_estimate(
                 jobs,
                 workers,
                 threads,
                 levers,
-                lambda: _alternatives(plan, done, vectorize, checkpoint_dir, args.executor),
+                lambda: _alternatives(plan, done, vectorize, checkpoint_dir, request.executor),
             )
         print(
             f"plan: {len(specs) + len(damaged)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
             f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "
             + (f"{len(damaged)} set aside (damaged rows, above), " if damaged else "")
-            + f"{len(done)} already complete{' (rerun: --force)' if args.force and done else ''}, "
+            + f"{len(done)} already complete{' (rerun: --force)' if request.force and done else ''}, "
             f"{len(todo)} to run"
             + (f" as {len(jobs)} job(s) of up to {vectorize} seeds" if vectorize > 1 else "")
-            + f" on {workers} {args.executor} worker(s) x {threads} torch thread(s), device {device}"
+            + f" on {workers} {request.executor} worker(s) x {threads} torch thread(s), device {device}"
             + plan.her_text()
             + (f"; ETA {eta}" if eta else ""),
             flush=True,
         )
-        if args.dry_run:
+        if dry_run:
             print("dry run: nothing was created or started (run it without --dry-run)")
             return 0
-        if (
-            eta_s is not None
-            and eta_s >= LONG_PLAN_S
-            and not args.yes
-            and _declined(f"Start this plan ({eta})?")
-        ):
+        if eta_s is not None and eta_s >= LONG_PLAN_S and not yes and _declined(f"Start this plan ({eta})?"):
             print("not started: nothing was run (--yes starts a long plan without asking)")
             return 1
         groups = [[s.key for s in members(job)] for job in jobs]
-        reporter = make_reporter(todo, interval=args.log_every, stream=sys.stdout, groups=groups)
+        reporter = make_reporter(todo, interval=request.log_every, stream=sys.stdout, groups=groups)
         tracker = tracking.Tracking(trackers, store_path.parent, reporter.message)
         t0 = time.time()
         try:
             summary = drive(
-                specs, store, executor, options, force=args.force, reporter=reporter, tracker=tracker
+                specs, store, executor, options, force=request.force, reporter=reporter, tracker=tracker
             )
         finally:
             tracker.close()
@@ -627,27 +423,11 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_run)
 
 
-#: The defaults of the flags whose parser default is None, so that a flag given on the command line can be
-#: told from one left out (and override an experiment file's value): filled in by `resolve_args`.
-DEFAULTS: dict[str, Any] = {
-    "executor": "local",
-    "vectorize_seeds": "auto",
-    "device": "auto",
-    "max_retries": 2,
-    "store": str(DEFAULT_STORE),
-    "log_every": 30.0,
-    "force": False,
-    "no_probe": False,
-    "keep_checkpoints": False,
-    "track": [],
-    "track_every": 100,
-    "task_budget": [],
-}
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """`run`'s flags (also an experiment file's keys: `viac_bench.run.experiment`). Every default is None;
-    what a flag left out means is `DEFAULTS` (or the help's words)."""
+    """`run`'s flags (also an experiment file's keys: `viac_bench.run.experiment`), one per field of
+    `RunRequest` (and `--dry-run` and `--yes`, which are this invocation's). Every default is None, so that a
+    flag left out can be told from one given: what it means then is `RunRequest`'s default (or the help's
+    words)."""
     p.add_argument("--suite", help="suite name (see `viac-bench list suites`); required, here or in --config")
     p.add_argument("--tasks", nargs="+", metavar="TASK", help="only these tasks (id or short name)")
     p.add_argument(

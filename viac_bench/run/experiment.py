@@ -9,8 +9,9 @@ flag's comma-separated string). `task-budget` takes the flag's strings or a tabl
     FetchReach = { steps = 10000, eval-every = 1000 }
 
 The file is turned into the flags' tokens and parsed by a parser with the very arguments of `run`, so a bad
-value gets the check (and the message) the flag would; the command line then overrides the file key by key
-(`viac_bench.cli.run.resolve_args`).
+value gets the check (and the message) the flag would. Its values, by the flags' destinations, make a
+`viac_bench.run.request.RunRequest` as the command line's do; the command line overrides the file key by
+key (`RunRequest.layered`).
 
 One table is not a flag: `[analysis]`, the board's analysis declared before its runs start (its confirmatory
 comparisons; every other test of the board is exploratory):
