@@ -12,6 +12,7 @@ import shutil
 import sqlite3
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import pytest
 from conftest import REPO, cli
@@ -152,6 +153,35 @@ def test_a_request_made_in_code_plans_what_the_same_flags_plan() -> None:
     assert {(s.agent, s.seed, s.budget.steps) for s in planned.grid()} == {
         (a, seed, 300) for a in ("td3", "td3+expectile") for seed in (3, 5)
     }
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "needle"),
+    [
+        ("checkpoint_every", 0, "--checkpoint-every must be > 0, got 0"),
+        ("env_workers", -1, "--env-workers must be >= 0, got -1"),
+        ("executor", "slurm", "unknown executor 'slurm'; valid: local, ray"),
+        (
+            "vectorize_seeds",
+            "many",
+            "--vectorize-seeds 'many' is not a number; valid: auto or an integer >= 1",
+        ),
+        ("cpus_per_run", 2.0, "--cpus-per-run needs --executor ray"),
+    ],
+)
+def test_the_plan_reads_no_execution_field_and_the_execution_check_refuses_a_bad_one(
+    field: str, value: Any, needle: str
+) -> None:
+    """How a campaign runs is checked where it is used (`run.campaign.check`), not by the plan, which is
+    the same whatever the executor, workers or checkpoints."""
+    from viac_bench.run import campaign
+
+    request = RunRequest("classic", tasks=("Pendulum",), agents=("td3",), steps=300, learning_starts=100)
+    bad = dataclasses.replace(request, **{field: value})
+    assert build_plan(bad) == build_plan(request)
+    campaign.check(request, build_plan(request))
+    with pytest.raises(UsageError, match=re.escape(needle)):
+        campaign.check(bad, build_plan(bad))
 
 
 @pytest.mark.slow
@@ -301,7 +331,8 @@ def _store_copy(board: str, tmp_path: Path) -> Path:
 
 def _planned(config: Path) -> dict[str, str]:
     """The run keys that `viac-bench run --config FILE` plans, with their labels: its flags resolution, plan
-    and grid (`viac_bench.cli.run._run`); seed groups keep their members' keys, so grouping changes none."""
+    and grid (`viac_bench.run.campaign.open_store`); seed groups keep their members' keys, so grouping
+    changes none."""
     return {s.key: s.label for s in build_plan(_request("--config", str(config))).grid()}
 
 

@@ -282,7 +282,8 @@ def test_the_readmes_first_command_is_the_learning_job_it_describes() -> None:
     from conftest import REPO
 
     from viac_bench.cli.main import build_parser
-    from viac_bench.cli.run import auto_seed_batch, resolve_args
+    from viac_bench.cli.run import resolve_args
+    from viac_bench.run.campaign import auto_seed_batch
 
     readme = (REPO / "README.md").read_text()
     block = readme.split("## Two commands for a newcomer", 1)[1].split("```sh\n", 1)[1].split("\n```", 1)[0]

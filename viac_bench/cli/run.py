@@ -1,83 +1,31 @@
 """`viac-bench run`: a suite x agents x seeds, stored, resumable, on local workers (or another executor).
 
-The flags (over an experiment file's keys: `--config`) make one `RunRequest`, from which
-`viac_bench.run.plan.build_plan` builds the plan. Every field is validated before any run starts or anything
-stored changes; a bad one is one line, exit 2.
+This module parses the flags into a `RunRequest` (over an experiment file's keys: `--config`), prints and
+asks: the plan line, the confirmation a plan of more than a day needs at a terminal (`--yes`), `--dry-run`'s
+stop, the summary. The plan is built in `viac_bench.run.plan.build_plan`, its execution prepared and driven
+in `viac_bench.run.campaign`; every field is checked there before any run starts or anything stored
+changes, and a bad one is one line, exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
-import importlib
 import math
-import os
 import sys
 import time
-from collections import Counter
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from viac_bench.api import PRESETS
 from viac_bench.errors import UsageError
-from viac_bench.results.store import DEFAULT_STORE, Store
-from viac_bench.run import allocator, checkpoint_folder, devices, experiment, tracking
-from viac_bench.run.driver import drive
-from viac_bench.run.executors import EXECUTORS
-from viac_bench.run.plan import (
-    MAX_INT,
-    Job,
-    Plan,
-    RunOptions,
-    build_plan,
-    check_learning_starts,
-    group_seeds,
-    members,
-    seed_bucket,
-)
-from viac_bench.run.progress import (
-    LONG_PLAN_S,
-    SHORT_PRESETS,
-    Alternative,
-    long_plan_levers,
-    make_reporter,
-    probe_estimate,
-)
+from viac_bench.results.store import DEFAULT_STORE
+from viac_bench.run import campaign, experiment
+from viac_bench.run.campaign import auto_seed_batch  # noqa: F401  (named here by scripts that plan as run does)
+from viac_bench.run.plan import Plan, build_plan, members
+from viac_bench.run.progress import LONG_PLAN_S, make_reporter
 from viac_bench.run.request import RunRequest
 from viac_bench.run.tracking import TRACKERS
-
-#: `--torch-threads` at most this many times the cores (more only oversubscribes, and far more crashes).
-THREADS_PER_CORE = 4
-
-
-def _positive(name: str, value: int | None) -> None:
-    if value is not None and value <= 0:
-        raise UsageError(f"{name} must be > 0, got {value}")
-    if value is not None and value > MAX_INT:
-        raise UsageError(f"{name} must be at most 2^63 - 1 (SQLite's integers), got {value}")
-
-
-def check_limits(request: RunRequest) -> None:
-    """The fields of the request that the plan does not read, in range (one line each, exit 2)."""
-    _positive("--checkpoint-every", request.checkpoint_every)
-    _positive("--track-every", request.track_every)
-    if request.env_workers is not None and request.env_workers < 0:
-        raise UsageError(f"--env-workers must be >= 0, got {request.env_workers}")
-    if not (math.isfinite(request.log_every) and request.log_every > 0):
-        raise UsageError(f"--log-every must be a number of seconds > 0, got {request.log_every}")
-    if request.torch_threads is not None:
-        cores = os.cpu_count() or 1
-        if request.executor == "ray" and request.cpus_per_run is not None:  # a run's node may have more cores
-            cores = max(cores, math.ceil(request.cpus_per_run))
-        most = THREADS_PER_CORE * cores
-        if not 1 <= request.torch_threads <= most:
-            raise UsageError(
-                f"--torch-threads must be between 1 and {most} ({THREADS_PER_CORE} x {cores} cores), got "
-                f"{request.torch_threads}"
-            )
-    allocator.check()
 
 
 def resolve_args(args: argparse.Namespace) -> tuple[RunRequest, dict[str, Any]]:
@@ -97,154 +45,6 @@ def make_plan(args: argparse.Namespace) -> Plan:
     return build_plan(resolve_args(args)[0])
 
 
-def _levers(plan: Plan, batched: bool, executor: str) -> str:
-    """What would shorten this plan (`long_plan_levers`): the suite's presets shorter than the one it runs
-    (none where --steps sets the budget), batching and Ray where not already in use."""
-    shorter = [] if any(plan.sets("steps", task) for task in plan.tasks) else _shorter_presets(plan)
-    return long_plan_levers(shorter, batched, executor)
-
-
-def _alternatives(
-    plan: Plan, done: set[str], vectorize: int, checkpoint_dir: Path, executor: str
-) -> tuple[list[list[Alternative]], str]:
-    """The plans one lever away from `plan`, by family, for a long plan's advice (`ranked_levers`): each
-    shorter preset (unless --steps sets the budget), each agent left out, each task left out, and (seeds
-    not batched) fewer seeds; and the levers no probe can time (batching, more machines). An alternative
-    that would not plan (a preset whose learning start is past its steps) is left out."""
-
-    def jobs(other: Plan) -> list[Job]:
-        check_learning_starts(other)
-        return group_seeds([s for s in other.grid() if s.key not in done], vectorize, checkpoint_dir)
-
-    def family(options: list[tuple[str, Plan]]) -> list[Alternative]:
-        out: list[Alternative] = []
-        for text, other in options:
-            try:
-                out.append((text, jobs(other)))
-            except UsageError:
-                continue
-        return out
-
-    presets = [] if any(plan.sets("steps", t) for t in plan.tasks) else _shorter_presets(plan)
-    names = [a.canonical for a in plan.agents]
-    families = [  # each shorter preset on its own: a smoke budget is not what a quick one is for
-        *(family([(f"--preset {p}", dataclasses.replace(plan, preset=p))]) for p in presets),
-        family(
-            [
-                (
-                    f"without {name} (--agents {' '.join(n for n in names if n != name)})",
-                    dataclasses.replace(plan, agents=tuple(a for a in plan.agents if a.canonical != name)),
-                )
-                for name in names
-                if len(names) > 1
-            ]
-        ),
-        family(
-            [
-                (
-                    f"without {t.name} (--tasks {' '.join(o.name for o in plan.tasks if o is not t)})",
-                    dataclasses.replace(plan, tasks=tuple(o for o in plan.tasks if o is not t)),
-                )
-                for t in plan.tasks
-                if len(plan.tasks) > 1
-            ]
-        ),
-        family(
-            [
-                (f"--seeds {n}", dataclasses.replace(plan, seeds=plan.seeds[:n]))
-                for n in (1, 3, 5)
-                if n < len(plan.seeds)
-            ]
-        ),
-    ]
-    return families, long_plan_levers([], vectorize > 1, executor, budget=False)
-
-
-def _shorter_presets(plan: Plan) -> list[str]:
-    after = SHORT_PRESETS.index(plan.preset) + 1 if plan.preset in SHORT_PRESETS else 0
-    return [p for p in SHORT_PRESETS[after:] if p in plan.suite.presets]
-
-
-def _executor_class(request: RunRequest) -> Any:
-    """The class `--executor` names, with its own flags checked (before anything is stored)."""
-    name = request.executor
-    if name not in EXECUTORS:
-        raise UsageError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
-    if request.workers is not None and request.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {request.workers}")
-    if request.max_retries < 0:
-        raise UsageError(f"--max-retries must be >= 0, got {request.max_retries}")
-    if name != "ray":
-        ray_flags = {"--ray-address": request.ray_address, "--cpus-per-run": request.cpus_per_run}
-        ray_flags["--gpus-per-run"] = request.gpus_per_run
-        given = [flag for flag, value in ray_flags.items() if value is not None]
-        if given:
-            raise UsageError(f"{given[0]} needs --executor ray")
-    module, cls_name = EXECUTORS[name].split(":")
-    cls = getattr(importlib.import_module(module), cls_name)
-    check_args = getattr(cls, "check_args", None)
-    if check_args is not None:  # the executor reads the request's fields by the flags' names
-        check_args(request)
-    return cls
-
-
-def _vectorize_seeds(request: RunRequest, agents: Sequence[Any]) -> int | None:
-    """`--vectorize-seeds`, checked before anything is written: None for `auto` (resolved by
-    `auto_seed_batch` once the runs to do are known), else an integer >= 1; a number > 1 needs every agent's
-    algorithm able to hold a seed axis (with `auto`, the algorithms that cannot just run each seed alone)."""
-    raw = str(request.vectorize_seeds).strip().lower()
-    if raw == "auto":
-        return None
-    try:
-        size = int(raw)
-    except ValueError:
-        raise UsageError(
-            f"--vectorize-seeds {request.vectorize_seeds!r} is not a number; valid: auto or an integer >= 1"
-        ) from None
-    if size < 1:
-        raise UsageError(f"--vectorize-seeds must be auto or an integer >= 1, got {size}")
-    if size > 1:
-        unable = {a.algorithm: a.seed_axis_note for a in agents if not a.supports_seed_axis}
-        if unable:
-            able = sorted({a.algorithm for a in agents if a.supports_seed_axis})
-            why = "; ".join(f"{name}: {note}" for name, note in sorted(unable.items()) if note)
-            why = why or "their class does not set supports_seed_axis"
-            raise UsageError(
-                f"--vectorize-seeds {size}: algorithm(s) {', '.join(sorted(unable))} cannot batch seeds "
-                f"({why}); able here: {', '.join(able) or 'none'}; use --vectorize-seeds 1 for them"
-            )
-    return size
-
-
-def auto_seed_batch(todo: Sequence[Any], workers: int) -> int:
-    """`--vectorize-seeds auto`: the group size S that batches the seeds of each (task, agent, config, budget)
-    of `todo` while leaving no worker idle. With at least `workers` such buckets, all of a bucket's seeds
-    train in one process (S = the largest bucket); with fewer, each bucket splits into enough groups to give
-    every worker one. A batched seed computes what it would alone up to float reassociation, and on CPUs a
-    group of S small networks costs far less than S processes (benchmarks/results/throughput.md)."""
-    buckets = Counter(seed_bucket(s) for s in todo)
-    if not buckets:
-        return 1
-    largest = max(buckets.values())
-    splits = math.ceil(workers / len(buckets))
-    return max(1, math.ceil(largest / splits))
-
-
-def _device(request: RunRequest, agents: Sequence[Any]) -> str:
-    """--device checked before anything runs: spelled validly; with the local executor also present on this
-    machine (`auto` resolved here) and supported by every agent (Ray workers resolve `auto` themselves)."""
-    device = devices.check(request.device)
-    if request.executor == "local":
-        device = devices.resolve(device)
-    if device not in ("auto", "cpu"):
-        unable = sorted({a.algorithm for a in agents if not a.supports_device})
-        if unable:
-            raise UsageError(
-                f"--device {device}: agent(s) {', '.join(unable)} train on the CPU only; valid for them: cpu"
-            )
-    return device
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     request, origin = resolve_args(args)
     try:
@@ -255,78 +55,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _run(request: RunRequest, *, dry_run: bool, yes: bool) -> int:
     plan = build_plan(request)
-    check_limits(request)
-    executor_class = _executor_class(request)
-    trackers = tracking.check(request.track)
-    store_path = Path(request.store)
-    specs = plan.grid()
-    vectorize_flag = _vectorize_seeds(request, plan.agents)
-    device = _device(request, plan.agents)
-    checkpoint_dir = (
-        Path(request.checkpoint_dir) if request.checkpoint_dir else store_path.parent / "checkpoints"
-    )
-    checkpoint_folder.check(checkpoint_dir, given=request.checkpoint_dir is not None)
+    if not (math.isfinite(request.log_every) and request.log_every > 0):
+        raise UsageError(f"--log-every must be a number of seconds > 0, got {request.log_every}")
+    execution = campaign.check(request, plan)
     with contextlib.ExitStack() as cleanup:
-        if dry_run:  # the plan only: the store is read if it exists, nothing is created or started
-            store = cleanup.enter_context(Store(store_path, read_only=True)) if store_path.exists() else None
-        else:
-            # The store holds the one-writer lock from here on (every path and link to its file meets it),
-            # and the checkpoint folder a lock of its own (two stores in one folder share its default).
-            store = cleanup.enter_context(Store(store_path))
-            cleanup.enter_context(checkpoint_folder.hold(checkpoint_dir, store_path))
+        # In a dry run, the store is read if it exists; nothing is created or started.
+        found = campaign.open_store(request, plan, execution, cleanup, dry_run=dry_run)
         # A run whose stored rows are damaged is set aside, untouched, and the rest of the plan runs.
-        damaged = store.damaged([s.key for s in specs]) if store else {}
-        for why in damaged.values():
+        for why in found.damaged.values():
             print(f"set aside: {why}", flush=True)
-        specs = [s for s in specs if s.key not in damaged]
-        done = store.completed([s.key for s in specs]) if store else set()
-        todo = [s for s in specs if request.force or s.key not in done]
-        vectorize = vectorize_flag
-        if vectorize is None:  # auto; a cluster spreads runs over its CPUs, batching there is asked by number
-            workers_hint = request.workers or os.cpu_count() or 1
-            vectorize = auto_seed_batch(todo, workers_hint) if request.executor == "local" else 1
-        jobs = group_seeds(todo, vectorize, checkpoint_dir)
-        if dry_run and request.executor != "local":  # a cluster's size is known once it is joined
-            workers, threads = request.workers or 1, request.torch_threads or 1
-        else:
-            executor = executor_class.from_args(request, len(jobs))
-            if hasattr(executor, "close"):  # e.g. the Ray instance a RayExecutor started
-                cleanup.callback(executor.close)
-            workers, threads = executor.workers, executor.torch_threads
-        options = RunOptions(
-            checkpoint_dir=checkpoint_dir,
-            checkpoint_every=request.checkpoint_every,
-            torch_threads=threads,
-            keep_checkpoints=request.keep_checkpoints,
-            vectorize_seeds=vectorize,
-            device=device,
-            env_workers=request.env_workers or 0,
-            track_every=request.track_every if trackers else None,  # nothing to send without a tracker
-        )
-        cluster = getattr(executor, "cluster", "")
+        ready = campaign.schedule(request, execution, found, cleanup, dry_run=dry_run)
+        cluster = getattr(ready.executor, "cluster", "")
         if cluster:
             print(cluster, flush=True)
-        total_steps = sum(s.budget.steps for s in specs)
-        eta, eta_s = None, None
-        if jobs and not request.no_probe:
-            levers = _levers(plan, vectorize > 1, request.executor)
-            eta, eta_s = probe_estimate(
-                jobs,
-                workers,
-                threads,
-                levers,
-                lambda: _alternatives(plan, done, vectorize, checkpoint_dir, request.executor),
-            )
+        total_steps = sum(s.budget.steps for s in found.specs)
+        eta, eta_s = campaign.estimate(request, plan, execution, found, ready)
+        specs, damaged, done, vectorize = found.specs, found.damaged, found.done, ready.vectorize
         print(
             f"plan: {len(specs) + len(damaged)} runs ({len(plan.tasks)} tasks x {len(plan.agents)} agents x "
             f"{len(plan.seeds)} seeds, preset {plan.preset}), {total_steps:,} env steps; "
             + (f"{len(damaged)} set aside (damaged rows, above), " if damaged else "")
             + f"{len(done)} already complete{' (rerun: --force)' if request.force and done else ''}, "
-            f"{len(todo)} to run"
-            + (f" as {len(jobs)} job(s) of up to {vectorize} seeds" if vectorize > 1 else "")
-            + f" on {workers} {request.executor} worker(s) x {threads} torch thread(s), device {device}"
-            + plan.her_text()
-            + (f"; ETA {eta}" if eta else ""),
+            f"{len(found.todo)} to run"
+            + (f" as {len(ready.jobs)} job(s) of up to {vectorize} seeds" if vectorize > 1 else "")
+            + f" on {ready.workers} {request.executor} worker(s) x {ready.threads} torch thread(s), device "
+            f"{execution.device}" + plan.her_text() + (f"; ETA {eta}" if eta else ""),
             flush=True,
         )
         if dry_run:
@@ -335,18 +88,14 @@ def _run(request: RunRequest, *, dry_run: bool, yes: bool) -> int:
         if eta_s is not None and eta_s >= LONG_PLAN_S and not yes and _declined(f"Start this plan ({eta})?"):
             print("not started: nothing was run (--yes starts a long plan without asking)")
             return 1
-        groups = [[s.key for s in members(job)] for job in jobs]
-        reporter = make_reporter(todo, interval=request.log_every, stream=sys.stdout, groups=groups)
-        tracker = tracking.Tracking(trackers, store_path.parent, reporter.message)
+        groups = [[s.key for s in members(job)] for job in ready.jobs]
+        reporter = make_reporter(found.todo, interval=request.log_every, stream=sys.stdout, groups=groups)
         t0 = time.time()
         try:
-            summary = drive(
-                specs, store, executor, options, force=request.force, reporter=reporter, tracker=tracker
-            )
+            summary = campaign.execute(request, execution, found, ready, reporter)
         finally:
-            tracker.close()
             reporter.close()
-        _print_summary(summary, specs, time.time() - t0)
+        _print_summary(summary, found.specs, time.time() - t0)
         if damaged:
             print(f"  set aside {len(damaged)} run(s) whose stored rows are damaged (listed before the plan)")
         if summary.stopped_by is not None:  # a user's interrupt: the shell's convention, 128 + the signal
