@@ -17,7 +17,7 @@ both alike:
   one gradient update per env step, batch 256, 256-256 MLPs), td3 and sac on each of --tasks, `--threads`
   torch threads. Ours runs through the product's loop, `viac_bench.run.loop.run_one`, timed between its
   TrainRecords at steps `learning_starts` and `--steps` (train_every = learning_starts; no evaluation falls in
-  the window). SB3 runs `model.learn` on the same wrapped env (`TaskSpec.make`) with the configuration of
+  the window). SB3 runs `model.learn` on the same wrapped env (`make_env`) with the configuration of
   benchmarks/fidelity.py (`sb3_model`: the same hyperparameters, buffer = --steps), timed by a callback at
   step `learning_starts` to the end of `learn`. Both windows hold the same env steps and the same updates.
   Ratio: ours / SB3 per round, median over rounds, per task. SUMMARY's single_td3 / single_sac is the

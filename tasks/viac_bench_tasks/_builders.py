@@ -159,8 +159,8 @@ def metaworld_env(spec: TaskSpec, seed: int) -> gymnasium.Env:
 
 
 def pettingzoo_env(spec: TaskSpec, seed: int) -> ParallelEnv:
-    """A PettingZoo parallel env; `TaskSpec.make_multiagent` wraps it into the multi-agent task interface
-    and `TaskSpec.make` puts it under one centralized controller.
+    """A PettingZoo parallel env; `make_multiagent_env` wraps it into the multi-agent task interface
+    and `make_env` puts it under one centralized controller.
 
     `upstream_id` is the env's module (e.g. `pettingzoo.sisl.multiwalker_v9`); the env applies its own
     `max_cycles` time limit, set from the spec's horizon.

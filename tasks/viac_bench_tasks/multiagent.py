@@ -3,10 +3,10 @@
 Each task declares its team reward (`TaskSpec.team_reward`, here the mean over the agents that acted in a
 step: the reward every agent shares in multiwalker, and on the MPE tasks the scale of the normalizers
 below) and comes in two forms of the same upstream env: the multi-agent task interface
-(`TaskSpec.make_multiagent`, `viac_bench.envs.multiagent.MultiAgentTaskEnv`: one observation and one action
+(`make_multiagent_env`, `viac_bench.envs.multiagent.MultiAgentTaskEnv`: one observation and one action
 per
 agent, masks for agents that leave), for decentralized actors and centralized critics; and one centralized
-controller (`TaskSpec.make`, `viac_bench.envs.multiagent.CentralizedParallelEnv`: observations and actions
+controller (`make_env`, `viac_bench.envs.multiagent.CentralizedParallelEnv`: observations and actions
 concatenated in agent order, the team reward, the episode ending when any agent's does), under which the
 single-agent algorithms run as the baseline.
 

@@ -150,8 +150,8 @@ class AgentSpec:
     @property
     def learns_team(self) -> bool:
         """Whether the algorithm learns a multi-agent task's team (decentralized actors, `matd3`): it runs on
-        the task's `TeamEnv` (`TaskSpec.make_team`) and is built with its `team=`; only on multi-agent tasks.
-        A single-agent algorithm on a multi-agent task is the centralized controller (`TaskSpec.make`)."""
+        the task's `TeamEnv` (`make_team_env`) and is built with its `team=`; only on multi-agent tasks.
+        A single-agent algorithm on a multi-agent task is the centralized controller (`make_env`)."""
         return bool(getattr(registry.agents.get(self.algorithm).build, "learns_team", False))
 
     def build(

@@ -8,7 +8,7 @@
     env = gym.make("viac_bench/robotics-FetchReach-v1", goal_env=True)  # Dict observation, compute_reward
 
 Task `family/name-vN` is `viac_bench/family-name-vN`. `gymnasium.make` of it gives the env the runner trains
-on (`TaskSpec.make`, `viac_bench.envs.TaskEnv`: flat float32 observations, actions in [-1, 1],
+on (`make_env`, `viac_bench.envs.TaskEnv`: flat float32 observations, actions in [-1, 1],
 `terminated`/`truncated` apart, `info["success"]`) itself, without Gymnasium's checker and order wrappers.
 Keywords: `seed` (the make seed: the first reset and the spaces; default None, unseeded), `goal_env=True`
 (goal-conditioned tasks in their Dict form, `viac_bench.envs.GoalTaskEnv`).

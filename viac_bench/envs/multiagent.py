@@ -382,7 +382,7 @@ class MultiAgentTaskEnv:
 
 
 class CentralizedParallelEnv(gym.Env):
-    """A PettingZoo parallel env as one gymnasium env under a centralized controller (`TaskSpec.make`).
+    """A PettingZoo parallel env as one gymnasium env under a centralized controller (`make_env`).
 
     The observation is every agent's observation concatenated in `possible_agents` order (an agent that is
     gone contributes zeros), the action is every agent's Box action concatenated in the same order (the
@@ -468,7 +468,7 @@ def split_team_obs(team: Team, obs: _Array) -> tuple[_Array, _Array]:
 
 
 class TeamEnv(gym.Env):
-    """A multi-agent task as one gymnasium env for a learner of the whole team (`TaskSpec.make_team`): what
+    """A multi-agent task as one gymnasium env for a learner of the whole team (`make_team_env`): what
     the run loop and its replay buffer store, with each agent's share of it laid out by the team (`Team`).
 
     - observation [team_obs_dim] float32: every agent's observation row (zero-padded to obs_dim, zeros for

@@ -37,7 +37,7 @@ relabels a share of them at sampling time; agents receive an ordinary `Batch` ei
 
 An agent that learns a team (`learns_team`: matd3) steps a multi-agent task's `TeamEnv` (`run_env`), every
 agent's row of observations and actions and the team reward; a single-agent algorithm steps the same task
-under one centralized controller (`TaskSpec.make`).
+under one centralized controller (`make_env`).
 
 The loop's state (`RunState`: agent, buffers, counters, the action RNGs, the HER samplers) is an explicit
 object, so a runner can snapshot it with `RunState.state_dict()` between records and continue from
