@@ -3,20 +3,32 @@ paired a step with an older evaluation (and batched seeds that lagged their batc
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import pytest
 from run_helpers import refused_in_one_batch
 
-from viac_bench.api import Budget
+from viac_bench.api import Budget, Normalizer, TaskSpec
 from viac_bench.core import agentspec, registry
-from viac_bench.run.events import EvalRecord, Evaluated, Finished, Started, Trained, TrainRecord
+from viac_bench.run.events import (
+    EvalRecord,
+    Evaluated,
+    Finished,
+    Note,
+    Started,
+    StopPoint,
+    Trained,
+    TrainRecord,
+)
 from viac_bench.run.plan import RunGroup, build_plan, grid
 from viac_bench.run.progress import (
     LONG_PLAN_LEVERS,
@@ -300,3 +312,166 @@ def test_the_readmes_first_command_is_the_learning_job_it_describes() -> None:
     budget = plan.budget_for(plan.tasks[0])
     assert (budget.steps, budget.learning_starts, budget.eval_every) == (10_000, 1_000, 1_000)
     assert "4 runs, 40,000 env steps, 2 jobs of 2 seeds" in readme
+
+
+# --- stopping between records ----------------------------------------------------------------------------
+
+
+class _FixedStart(gymnasium.Wrapper):
+    """Every episode starts from the same state, whatever the seed: a task whose reset does not depend on
+    it."""
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        return self.env.reset(seed=0)
+
+
+def _fixed_pendulum(spec: TaskSpec, seed: int) -> gymnasium.Env:
+    return _FixedStart(
+        gymnasium.make("Pendulum-v1", max_episode_steps=spec.horizon, disable_env_checker=True)
+    )
+
+
+FIXED_PENDULUM = TaskSpec(
+    family="test",
+    name="FixedPendulum",
+    version=1,
+    upstream_id="Pendulum-v1",
+    builder=_fixed_pendulum,
+    horizon=200,
+    normalizer=Normalizer(-1500.0, 0.0, "test"),
+)
+SMALL_TD3 = "td3:hidden=16x16,batch_size=16"
+#: Two evaluations, a training record every 100 steps, 200-step episodes: stops at 150 and 250 fall between
+#: records and inside the first and the second episode.
+STOP_BUDGET = Budget(400, 200, 1, 1, learning_starts=100)
+
+
+def _results(records: list) -> list[tuple]:
+    """What a run stores of its records (its numbers, not its timings)."""
+    out: list[tuple] = []
+    for _, r in records:
+        if isinstance(r, EvalRecord):
+            out.append(("eval", r.step, r.updates, r.returns, r.lengths, r.q_bias))
+        elif isinstance(r, TrainRecord):
+            out.append(("train", r.step, r.updates, r.episodes, r.metrics, r.recent_return))
+    return out
+
+
+@pytest.mark.parametrize(
+    ("task", "stop_at", "continued"),
+    [
+        (registry.get_task("classic/Pendulum-v1"), 150, True),  # the first episode: replayed from its reset
+        (FIXED_PENDULUM, 250, True),  # an autoreset episode of a task whose reset ignores the seed
+        (registry.get_task("classic/Pendulum-v1"), 250, False),  # ... of one whose reset does not
+    ],
+    ids=["first-episode", "seedless-reset", "seeded-reset"],
+)
+def test_a_run_stopped_between_records_resumes_as_if_it_had_gone_on(
+    monkeypatch: pytest.MonkeyPatch, task: TaskSpec, stop_at: int, continued: bool
+) -> None:
+    """Stopped mid-episode and between two training records, checkpointed through the safe loader and
+    resumed: where the episode in progress replays, every later record equals the uninterrupted run's
+    bitwise; where it cannot (an unseeded autoreset of a task whose reset draws from the seed), the run
+    says so and goes on from a fresh episode."""
+    import torch
+
+    from viac_bench.run import loop
+
+    monkeypatch.setattr(loop, "STOP_POLL_S", 0.0)  # ask at every step: a stop at exactly `stop_at`
+    whole = list(loop.train(task, SMALL_TD3, [0], STOP_BUDGET, train_every=100))
+    st = loop.new_state(task, SMALL_TD3, 0, STOP_BUDGET)
+    first = list(loop.train(task, SMALL_TD3, [0], STOP_BUDGET, train_every=100, state=st,
+                            should_stop=lambda: st.step >= stop_at))  # fmt: skip
+    assert isinstance(first[-1][1], StopPoint) and first[-1][1].step == stop_at == st.step
+    buf = io.BytesIO()
+    torch.save(st.state_dict(), buf)
+    buf.seek(0)
+    resumed = loop.new_state(task, SMALL_TD3, 0, STOP_BUDGET)
+    resumed.load_state_dict(torch.load(buf, weights_only=True))
+    rest = list(loop.train(task, SMALL_TD3, [0], STOP_BUDGET, train_every=100, state=resumed))
+    [note] = [r.message for _, r in rest if isinstance(r, Note)]
+    if continued:
+        assert (
+            note
+            == f"the training episode in progress goes on (its {stop_at % 200} steps replayed and matched)"
+        )
+        assert _results(first) + _results(rest) == _results(whole)
+    else:
+        assert note.startswith(f"the training env starts a fresh episode at step {stop_at} (a replay of")
+        assert _results(first) == [r for r in _results(whole) if r[1] <= stop_at]
+        assert _results(rest) != [r for r in _results(whole) if r[1] > stop_at]
+    assert resumed.step == STOP_BUDGET.steps and resumed.updates == whole[-1][1].updates
+
+
+def test_a_stop_request_waits_for_the_evaluation_of_its_step_and_never_ends_a_finished_run(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from viac_bench.run import loop
+
+    monkeypatch.setattr(loop, "STOP_POLL_S", 0.0)
+    task = registry.get_task("classic/Pendulum-v1")
+    st = loop.new_state(task, SMALL_TD3, 0, STOP_BUDGET)
+    records = list(
+        loop.train(task, SMALL_TD3, [0], STOP_BUDGET, state=st, should_stop=lambda: st.step >= 200)
+    )
+    assert [type(r).__name__ for _, r in records[-2:]] == ["EvalRecord", "StopPoint"]
+    assert records[-1][1].step == records[-2][1].step == 200
+    whole = list(loop.train(task, SMALL_TD3, [0], STOP_BUDGET, should_stop=lambda: False))
+    assert not any(isinstance(r, StopPoint) for _, r in whole)
+
+
+# --- progress between records ----------------------------------------------------------------------------
+
+
+class _Slow(gymnasium.Wrapper):
+    """A slow training env (an env step of a few milliseconds, as a physics simulator's); evaluation envs
+    (seeded from EVAL_SEED_OFFSET on) step at full speed."""
+
+    def __init__(self, env: gymnasium.Env, delay: float) -> None:
+        super().__init__(env)
+        self.delay = delay
+
+    def step(self, action: Any) -> Any:
+        time.sleep(self.delay)
+        return self.env.step(action)
+
+
+def _slow_pendulum(spec: TaskSpec, seed: int) -> gymnasium.Env:
+    from viac_bench_tasks._builders import gym_env
+
+    from viac_bench.run.loop import EVAL_SEED_OFFSET
+
+    env = gym_env(spec, seed)
+    return env if seed >= EVAL_SEED_OFFSET else _Slow(env, 0.004)
+
+
+SLOW_PENDULUM = dataclasses.replace(FIXED_PENDULUM, name="SlowPendulum", builder=_slow_pendulum)
+
+
+def test_progress_lines_move_between_evaluations_and_the_total_is_their_sum(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """A slow run whose records are 600 env steps apart (one evaluation, at the end; no training record
+    before it): its worker reports its step between them, the plain block shows it, and the overall
+    percentage is the lines' sum."""
+    from viac_bench.run import worker
+    from viac_bench.run.plan import RunOptions
+
+    monkeypatch.setattr(worker, "PROGRESS_EVERY_S", 0.3)
+    budget = Budget(600, 600, 1, 1, learning_starts=100)
+    [spec] = grid("test", [SLOW_PENDULUM], [agentspec.parse(SMALL_TD3)], [0], lambda t: budget)
+    out = io.StringIO()
+    reporter = PlainReporter([spec], interval=0.0, stream=out)
+    options = RunOptions(checkpoint_dir=tmp_path, torch_threads=1)
+    worker.execute_job(spec, options, lambda event: reporter.event(spec, event))
+    printed = out.getvalue().splitlines()
+    lines = [ln.split(f"  {spec.label}: ", 1)[1] for ln in printed if f"  {spec.label}: " in ln]
+    shown = [int(ln.split("/", 1)[0]) for ln in lines]
+    between = [s for s in shown if 0 < s < 600]
+    assert len(set(between)) >= 2 and between == sorted(between), printed  # several, each further on
+    assert all("no eval yet" in ln for ln, s in zip(lines, shown, strict=True) if s < 600), printed
+    totals = [float(ln.split("runs done, ", 1)[1].split("%", 1)[0]) for ln in printed if "runs done, " in ln]
+    # each block's total is its one run's line (the same share of the same budget), to the printed digit;
+    # the last block follows the run's end, and has no line
+    assert [f"{p:.1f}" for p in totals[:-1]] == [f"{100 * s / 600:.1f}" for s in shown], printed
+    assert totals[-1] == 100.0 and "completed " in printed[-2], printed

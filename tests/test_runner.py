@@ -148,6 +148,43 @@ def test_ctrl_c_checkpoints_marks_interrupted_and_resumes(tmp_path: Path, execut
     assert steps == list(range(200, 2001, 200)) and steps[: len(done)] == done
 
 
+@pytest.mark.slow
+def test_ctrl_c_stops_a_slow_run_within_seconds_between_its_records(tmp_path: Path) -> None:
+    """A run whose records are far apart in time (td3's 256-wide networks on a thread or two: some tens of
+    env steps a second, a training record every 1000 steps) gets a real SIGINT between two records: it
+    checkpoints at the step it reached and the driver exits in seconds (it waited for the next record, tens
+    of seconds, before), the run interrupted at that step and resumable from it."""
+    import re
+    import threading
+
+    store = tmp_path / "r.db"
+    slow = ("--steps", "4000", "--eval-every", "2000", "--log-every", "0.5")  # td3 at its own width
+    p = popen_run(store, *slow, "--learning-starts", "100")
+    lines: list[str] = []
+    assert p.stdout is not None
+    reader = threading.Thread(target=lambda: lines.extend(p.stdout or ()), daemon=True)
+    reader.start()
+    step = re.compile(r"seed 0: (\d+)/4000 steps")
+    deadline = time.time() + 120
+    shown = 0
+    while time.time() < deadline and shown <= 150:  # updating (from step 100), between two records
+        shown = max([int(m.group(1)) for m in map(step.search, list(lines)) if m], default=0)
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGINT)
+    sent = time.monotonic()
+    p.wait(timeout=120)
+    took = time.monotonic() - sent
+    reader.join(timeout=10)
+    out = "".join(lines)
+    assert p.returncode == 130, out
+    assert took < 10, f"{took:.1f} s from SIGINT to exit\n{out}"
+    with Store(store) as s:
+        [run] = s.runs()
+    assert run.status == "interrupted" and run.error == "stopped by the user", run
+    assert shown <= run.error_step < 1000, (shown, run)  # where it was, not at its next record
+    print(f"SIGINT to exit: {took:.2f} s (stopped at step {run.error_step})")
+
+
 BAD_FLAGS = [
     (["--suite", "clasic"], "unknown suite 'clasic'"),
     (["--suite", "classic", "--tasks", "Pendlum"], "did you mean: Pendulum"),

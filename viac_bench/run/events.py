@@ -81,10 +81,40 @@ class TrackRecord:
     """Seconds since this attempt of the run started."""
 
 
+@dataclass(frozen=True)
+class StepRecord:
+    """Where a run is between its records (every few seconds of training, `train(progress_every_s=...)`):
+    for progress lines only; the store and the trackers never see it."""
+
+    step: int
+    updates: int
+    steps_per_s: float
+    """Env steps per wall-clock second since the previous StepRecord or TrainRecord."""
+    wall_s: float
+
+
+@dataclass(frozen=True)
+class StopPoint:
+    """The loop stopped on request (`train(should_stop=...)`) after env step `step` and its updates: the
+    state is whole there, so a checkpoint of it resumes as if the run had never stopped. Yielded once per
+    job (for its last seed), never at the budget's end."""
+
+    step: int
+    wall_s: float
+    """Seconds since this call of the loop started."""
+
+
+@dataclass(frozen=True)
+class Note:
+    """Something the run's log should say (once per job, for its last seed): how a resumed run went on."""
+
+    message: str
+
+
 #: How many of the latest training episodes `TrackRecord.episode_return` averages (SB3's ep_info_buffer).
 EPISODE_WINDOW = 100
 
-Record = EvalRecord | TrainRecord | TrackRecord
+Record = EvalRecord | TrainRecord | TrackRecord | StepRecord | StopPoint | Note
 
 
 # --- events (worker -> driver) -------------------------------------------------------------------------
@@ -161,6 +191,16 @@ def train_fields(record: TrainRecord) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
+class Stepped:
+    """A `StepRecord`: progress between records, for the reporter alone (never stored, never tracked)."""
+
+    key: str
+    record: StepRecord
+    wall_s: float
+    """Training wall seconds of the run so far, across resumes."""
+
+
+@dataclass(frozen=True)
 class Checkpointed:
     key: str
     step: int
@@ -181,4 +221,4 @@ class Finished:
     error_step: int | None = None
 
 
-Event = Started | Evaluated | Trained | Tracked | Checkpointed | Log | Finished
+Event = Started | Evaluated | Trained | Tracked | Stepped | Checkpointed | Log | Finished

@@ -51,7 +51,7 @@ import contextlib
 import math
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from dataclasses import replace as dataclasses_replace
 from typing import Any, SupportsFloat
@@ -63,7 +63,16 @@ from viac_bench.api import Agent, Budget, TaskSpec
 from viac_bench.buffer import Batch, ReplayBuffer, stack_batches
 from viac_bench.core import agentspec
 from viac_bench.run import allocator
-from viac_bench.run.events import EPISODE_WINDOW, EvalRecord, Record, TrackRecord, TrainRecord
+from viac_bench.run.events import (
+    EPISODE_WINDOW,
+    EvalRecord,
+    Note,
+    Record,
+    StepRecord,
+    StopPoint,
+    TrackRecord,
+    TrainRecord,
+)
 from viac_bench.run.vector_envs import (
     EPISODE_ENDED,
     VectorEnvs,
@@ -76,6 +85,9 @@ from viac_bench.run.vector_envs import (
 
 #: Evaluation envs are seeded apart from training envs.
 EVAL_SEED_OFFSET = 1_000_000
+
+#: Seconds between two looks at `train`'s `should_stop` between records (it may be a remote call: Ray's).
+STOP_POLL_S = 0.2
 
 
 def eval_reset_seed(seed: int, episode: int) -> int:
@@ -111,6 +123,19 @@ class _TrainWindow:
         )
         self.sums, self.counts, self.finished = {}, {}, []
         return rec
+
+    def state_dict(self) -> dict[str, Any]:
+        """Plain Python numbers (a checkpoint is loaded with `weights_only=True`); float() of a numpy scalar
+        keeps its value exactly."""
+        return {
+            "sums": {name: float(v) for name, v in self.sums.items()},
+            "counts": {name: int(c) for name, c in self.counts.items()},
+            "finished": [float(r) for r in self.finished],
+        }
+
+    @classmethod
+    def of(cls, state: dict[str, Any]) -> _TrainWindow:
+        return cls(dict(state["sums"]), dict(state["counts"]), [float(r) for r in state["finished"]])
 
 
 def _track_record(
@@ -152,10 +177,15 @@ class RunState:
     step: int = 0
     updates: int = 0
     episodes: list[int] = field(default_factory=list)
+    windows: list[_TrainWindow] = field(default_factory=list)
+    """Per seed, what its next TrainRecord summarizes (checkpointed: a run stopped between two records
+    gives the next one the same numbers as a run that went on)."""
 
     def __post_init__(self) -> None:
         if not self.episodes:
             self.episodes = [0] * len(self.seeds)
+        if not self.windows:
+            self.windows = [_TrainWindow() for _ in self.seeds]
 
     # One seed's parts, for a run of one seed.
     @property
@@ -187,6 +217,7 @@ class RunState:
             "updates": self.updates,
             "episodes": list(self.episodes),
             "her": [None if h is None else h.state_dict() for h in self.samplers],
+            "windows": [w.state_dict() for w in self.windows],
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -213,6 +244,11 @@ class RunState:
             r.bit_generator.state = s
         self.step, self.updates = int(state["step"]), int(state["updates"])
         self.episodes = [int(e) for e in state["episodes"]]
+        # a checkpoint taken before windows were kept was taken at a record: its windows were empty
+        windows = state.get("windows")
+        self.windows = (
+            [_TrainWindow.of(w) for w in windows] if windows else [_TrainWindow() for _ in self.seeds]
+        )
         for h, s in zip(self.samplers, state["her"], strict=True):
             if h is not None:
                 h.load_state_dict(s)
@@ -354,6 +390,8 @@ def train(
     device: str | None = None,
     env_workers: int = 0,
     track_every: int | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    progress_every_s: float | None = None,
 ) -> Iterator[tuple[int, Record]]:
     """Train `agent_spec` on `task` for `budget.steps` env steps with each of `seeds`, yielding (seed, record)
     pairs (see the module docstring). One seed is the ordinary run; several train in lockstep: S envs step
@@ -368,6 +406,12 @@ def train(
     in worker processes (`viac_bench.run.vector_envs.make_envs`; 0: in this process), with the same records.
     `track_every` adds a `TrackRecord` per seed each time the run's update count reaches a multiple of it
     (None: none); they change nothing else the run yields.
+
+    `should_stop` is asked after an env step and its updates (right after a record, else every
+    `STOP_POLL_S`): once it says yes, the loop yields one `StopPoint` and ends, its state whole at that
+    step (`RunState.state_dict` then resumes as if the run had gone on: `continue_episodes`). Never at the
+    budget's end, and at an evaluation step only after the evaluation. `progress_every_s` adds a
+    `StepRecord` per seed when that many seconds passed since the last record (None: none).
     """
     if track_every is not None and track_every < 1:
         raise ValueError(f"track_every must be >= 1 or None, got {track_every}")
@@ -395,19 +439,20 @@ def train(
     ):
         t_start = time.perf_counter()
         t_last, step_last = t_start, st.step
-        windows = [_TrainWindow() for _ in seeds]
+        windows = st.windows
         # The trackers' own windows and latest episodes (not checkpointed: a resumed run starts them anew).
         tracked = [_TrainWindow() for _ in seeds] if track_every else []
         latest: list[deque[tuple[float, int]]] = [deque(maxlen=EPISODE_WINDOW) for _ in seeds]
         tracked_updates, step_start = st.updates, st.step
 
-        obs, _ = envs.reset(seed=[None if st.step == 0 else s + st.step for s in seeds])
-        if st.step:
-            for b in st.buffers:
-                b.end_episode()  # resumed: the envs restart, so the buffers' episodes end here too
-        ep_return = np.zeros(n)
-        ep_start = [st.step] * n
+        obs, ep_return, note = continue_episodes(envs, st)
+        if note is not None:
+            yield seeds[-1], Note(note)
+        ep_start = [st.step - b.episode_step for b in st.buffers]  # where each episode in progress began
+        t_polled = t_progress = t_start
+        step_progress = st.step
         while st.step < budget.steps:
+            recorded = False  # whether this step yielded a record: a stop request is looked at after one
             t = st.step
             if t < learning_starts:
                 shape = envs.single_action_space.shape
@@ -452,11 +497,91 @@ def train(
                 for k, seed in enumerate(seeds):
                     yield seed, windows[k].record(st.step, st.updates, st.episodes[k], rate, now - t_start)
                 t_last, step_last = now, st.step
+                t_progress, step_progress, recorded = now, st.step, True
             if st.step % budget.eval_every == 0 or st.step == budget.steps:
                 records = evaluate(task, lockstep, eval_envs, seeds, budget.eval_episodes, st)
                 wall = time.perf_counter() - t_start
                 for s, rec in zip(seeds, records, strict=True):
                     yield s, dataclasses_replace(rec, wall_s=wall)
+                recorded = True
+            if st.step == budget.steps:
+                break
+            now = time.perf_counter()
+            if progress_every_s is not None and now - t_progress >= progress_every_s:
+                rate = (st.step - step_progress) / max(now - t_progress, 1e-9)
+                for seed in seeds:
+                    yield seed, StepRecord(st.step, st.updates, rate, now - t_start)
+                t_progress, step_progress = now, st.step
+            if should_stop is not None and (recorded or now - t_polled >= STOP_POLL_S):
+                t_polled = now
+                if should_stop():
+                    yield seeds[-1], StopPoint(st.step, now - t_start)
+                    return
+
+
+def continue_episodes(envs: VectorEnvs, st: RunState) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """The training envs at the start of `train`: their observations, the returns of the episodes in
+    progress, and a note for the log where a resumed run was in the middle of an episode.
+
+    A fresh run resets them unseeded (each env was seeded when it was made). A run resumed at step C at an
+    episode boundary resets them with seed `seed + C`. A run resumed in the middle of an episode (a stop
+    between records) replays the episode's actions, from its buffer, on envs reset as that episode began
+    (unseeded for the run's first episode, `seed + start` for an episode a resume began, and likewise for
+    any other); where every observation and reward of the replay equals the stored one bitwise, the episode
+    goes on as if the run had never stopped. That holds for the run's first episode, for an episode that a
+    resume began, and for a task whose reset does not depend on the seed; otherwise (an episode that an
+    unseeded autoreset began on such a task: the env's own random state is not in the checkpoint), or where
+    the seeds' episodes began at different steps, the envs start fresh episodes with seed `seed + C` and the
+    buffers' episodes end there, cut short without a terminal flag, as by a time limit."""
+    n = len(st.seeds)
+    fresh: list[int | None] = [None if st.step == 0 else s + st.step for s in st.seeds]
+    lengths = {b.episode_step for b in st.buffers}
+    if st.step == 0 or lengths == {0}:
+        obs, _ = envs.reset(seed=fresh)
+        return obs, np.zeros(n), None
+    replayed = _replay_episodes(envs, st)
+    if replayed is not None:
+        length = lengths.pop()
+        note = f"the training episode in progress goes on (its {length} steps replayed and matched)"
+        return *replayed, note
+    obs, _ = envs.reset(seed=fresh)
+    for b in st.buffers:
+        b.end_episode()  # the envs restart: the buffers' episodes end here too
+    why = (
+        "the seeds' episodes began at different steps"
+        if len(lengths) > 1
+        else "a replay of the episode in progress did not reproduce it"
+    )
+    return obs, np.zeros(n), f"the training env starts a fresh episode at step {st.step} ({why})"
+
+
+def _replay_episodes(envs: VectorEnvs, st: RunState) -> tuple[np.ndarray, np.ndarray] | None:
+    """Replay the episode in progress of every seed (of one length m, begun at step `st.step - m`) on the
+    envs: the last observations and the episodes' returns, or None where a step differs from the buffer."""
+    import torch
+
+    (length,) = {b.episode_step for b in st.buffers}
+    if any(length > b.size for b in st.buffers):  # its first rows were overwritten
+        return None
+    start = st.step - length
+    rows = [b.batch(torch.as_tensor((b.ptr - length + np.arange(length)) % b.capacity)) for b in st.buffers]
+    stored_obs = np.stack([r.obs.numpy() for r in rows])  # [S, m, obs_dim], as the buffer holds them
+    stored_next = np.stack([r.next_obs.numpy() for r in rows])
+    stored_reward = np.stack([r.reward.numpy() for r in rows])
+    actions = np.stack([r.action.numpy() for r in rows])
+    obs, _ = envs.reset(seed=[None if start == 0 else s + start for s in st.seeds])
+    ep_return = np.zeros(len(st.seeds))
+    if not np.array_equal(obs.astype(np.float32), stored_obs[:, 0]):
+        return None
+    for i in range(length):
+        obs, reward, terminated, truncated, _ = envs.step(actions[:, i])
+        same = np.array_equal(obs.astype(np.float32), stored_next[:, i]) and np.array_equal(
+            np.asarray(reward, dtype=np.float32), stored_reward[:, i]
+        )
+        if not same or terminated.any() or truncated.any():  # the stored episode went on here
+            return None
+        ep_return += reward  # in the order the run added them: the same sums
+    return obs, ep_return
 
 
 def run_one(task: TaskSpec, agent_spec: str, seed: int, budget: Budget, **options: Any) -> Iterator[Record]:

@@ -3,9 +3,15 @@ relay the loop's records as events, checkpoint at evaluation steps, stop on requ
 into `Finished(failed)`. Executors (local process pool, Ray) differ only in where `execute_job` runs; it is
 the same function.
 
-The training env restarts a fresh episode on resume (env internals are not snapshotted): the resumed run's
-training env is reset with seed `seed + C`, so a resumed run's later values equal an uninterrupted run's
-only where the task's reset does not depend on the seed at that point; the worker logs that it did.
+A stop request is seen by the loop between env steps (`viac_bench.run.loop.train`'s `should_stop`): the
+job checkpoints at the step it stopped at, within a step and its updates of the request, not at its next
+record. Every `PROGRESS_EVERY_S` between records the job sends a `Stepped` event, the driver's progress.
+
+Env internals are not snapshotted: a run resumed at an episode boundary resets its training env with seed
+`seed + C`, and one resumed in the middle of an episode continues that episode where a replay of it
+reproduces the stored one (`viac_bench.run.loop.continue_episodes`). A resumed run's later values equal an
+uninterrupted run's where the task's reset does not depend on the seed (and, whatever the task, for a run
+stopped in its first episode); the worker logs how the training episode went on.
 """
 
 from __future__ import annotations
@@ -40,7 +46,11 @@ from viac_bench.run.events import (
     Event,
     Finished,
     Log,
+    Note,
     Started,
+    Stepped,
+    StepRecord,
+    StopPoint,
     Tracked,
     TrackRecord,
     Trained,
@@ -52,6 +62,9 @@ from viac_bench.run.plan import Job, RunGroup, RunOptions, checkpoint_path, defa
 #: Bytes a worker holds back while it runs, given back to report a MemoryError (an address space limit can
 #: leave too little to build and send even that one line). Far above what the report needs.
 MEMORY_RESERVE = 4 << 20
+
+#: Seconds of training between two `Stepped` events (progress between records; none is stored).
+PROGRESS_EVERY_S = 5.0
 
 #: A |value| above this in a training metric (e.g. a critic loss) marks the run as diverged.
 DIVERGENCE_LIMIT = 1e10
@@ -107,10 +120,12 @@ def execute_job(
             state=state,
             env_workers=options.env_workers,
             track_every=options.track_every,
+            should_stop=should_stop,
+            progress_every_s=PROGRESS_EVERY_S,
         )
 
     keys = {s.seed: s.key for s in specs}
-    _execute(job.key, keys, first.budget, options, emit, should_stop, start, records)
+    _execute(job.key, keys, first.budget, options, emit, start, records)
 
 
 def _execute(
@@ -119,12 +134,12 @@ def _execute(
     budget: Budget,
     options: RunOptions,
     emit: Callable[[Event], None],
-    should_stop: Callable[[], bool],
     start: Callable[[str], Any],
     records: Callable[[Any], Iterator[tuple[int, Any]]],
 ) -> None:
     """The worker side of one run or one group of seeds (`keys`: seed -> run key): checkpoint, resume,
-    relay records as events, stop on request, turn failures into `Finished(failed)` for every run.
+    relay records as events, stop where the records say (`StopPoint`), turn failures into
+    `Finished(failed)` for every run.
 
     A KeyboardInterrupt raised in the run (by plugin code: an env step, an agent's update) ends it
     interrupted, resumable from its last checkpoint; a MemoryError ends it failed after the run's state is
@@ -172,8 +187,9 @@ def _execute(
             for note in notes:
                 emit(Log(key, note))
             if ckpt is not None:
-                msg = f"resumed from the checkpoint at step {step}; the training env starts a fresh episode"
-                emit(Log(key, msg))
+                emit(Log(key, f"resumed from the checkpoint at step {step}"))
+
+        saved = [-1]  # the step of the checkpoint written last by this attempt
 
         def checkpoint(wall_s: float) -> None:
             payload = {
@@ -186,15 +202,29 @@ def _execute(
                 **history.payload(),
             }
             save_checkpoint(path, payload)
+            saved[0] = state.step
             for key in run_keys:
                 emit(Checkpointed(key, state.step))
 
         wall = wall0
         for seed, record in records(state):
             key = keys[seed]
-            if isinstance(record, TrackRecord):  # for the trackers only: not checkpointed, no stop point
+            if isinstance(record, TrackRecord):  # for the trackers only: not checkpointed
                 emit(Tracked(key, record, wall0 + record.wall_s))
                 continue
+            if isinstance(record, StepRecord):  # progress between records, for the reporter only
+                emit(Stepped(key, record, wall0 + record.wall_s))
+                continue
+            if isinstance(record, Note):
+                for k in run_keys:
+                    emit(Log(k, record.message))
+                continue
+            if isinstance(record, StopPoint):  # asked to stop: the state is whole at this step
+                step, wall = record.step, wall0 + record.wall_s
+                if saved[0] != step:  # not already at this step's evaluation
+                    checkpoint(wall)
+                finish("interrupted", "stopped by the user", step)
+                return
             step = record.step
             wall = wall0 + record.wall_s
             is_eval = isinstance(record, EvalRecord)
@@ -208,16 +238,9 @@ def _execute(
                 _check_finite(record.metrics, where)
                 history.train[key].append((step, train_fields(record)))
                 emit(Trained(key, record, wall))
-            if step >= budget.steps or seed != last_seed:  # a group decides once all its seeds reported
-                continue
-            # At an evaluation step the training record comes first: stopping waits for the evaluation,
-            # so a resumed run never skips it.
-            stop = should_stop() and (is_eval or step % budget.eval_every != 0)
-            if stop or (is_eval and step % every == 0):
+            # once every seed of a group has its evaluation (the last seed's comes last)
+            if is_eval and step < budget.steps and step % every == 0 and seed == last_seed:
                 checkpoint(wall)
-            if stop:
-                finish("interrupted", "stopped by the user", step)
-                return
         if options.keep_checkpoints:
             checkpoint(wall)
         else:

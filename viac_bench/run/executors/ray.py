@@ -16,7 +16,7 @@ from the last checkpoint, so the driver drops what it stored after C (`PoolExecu
 An exception raised by the task itself (`RayTaskError`: e.g. viac-bench missing on a node) fails the run at
 once, since a retry would raise it again.
 
-Cancel (Ctrl-C) sets a flag in a tiny actor that every run polls between records (`should_stop`); runs then
+Cancel (Ctrl-C) sets a flag in a tiny actor that every run polls between env steps (`should_stop`); runs then
 checkpoint and end with `Finished(interrupted)`. The flag is sent from the driver's loop, never from the
 signal handler itself (a Ray call interrupted half-way must not be re-entered).
 
