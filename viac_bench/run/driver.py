@@ -27,6 +27,7 @@ from viac_bench.run.events import (
     Event,
     Finished,
     Started,
+    Stepped,
     Tracked,
     Trained,
     evaluation_fields,
@@ -102,7 +103,8 @@ def drive(
     (`Aborted`). A store that stops taking writes (a full disk, a lock held elsewhere: `FaultError`) stops
     the runs the same way and is raised once they have: what they did is in their checkpoints. Each event
     stored is then shown to the reporter and the tracker; a `Tracked` one (training metrics every
-    `options.track_every` updates) goes to the tracker alone, and nothing of it is stored."""
+    `options.track_every` updates) goes to the tracker alone, and nothing of it is stored; a `Stepped` one
+    (a run's step between its records, every few seconds) to the reporter alone."""
     summary = Summary()
     by_key = {s.key: s for s in specs}
     for s in specs:
@@ -160,6 +162,10 @@ def drive(
             if isinstance(event, Tracked):  # the trackers' alone: never stored, never shown as progress
                 if tracker is not None:
                     tracker.event(by_key[event.key], event)
+                continue
+            if isinstance(event, Stepped):  # progress between records: shown, never stored or tracked
+                if reporter is not None:
+                    reporter.event(by_key[event.key], event)
                 continue
             if fault is None:
                 try:

@@ -8,7 +8,9 @@ A run's line shows its last consistent state: a training record at an evaluation
 that evaluation, and seeds trained together in one process (`--vectorize-seeds`) report one after the
 other, so the newest records alone would pair a step with the evaluation before it, and show some seeds of
 a batch a step behind the others. A run's (or a batch's) line moves on only once its evaluation of the step
-has arrived and every seed of the batch has reached that step.
+has arrived and every seed of the batch has reached that step. Between records, a worker reports its step
+every few seconds (`Stepped`), so a slow run's line moves between its evaluations; the overall count is the
+sum of what the lines show.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from typing import Any, TextIO
 
 from viac_bench.core import agentspec
 from viac_bench.errors import one_line
-from viac_bench.run.events import Evaluated, Finished, Log, Started, Trained
+from viac_bench.run.events import Evaluated, Finished, Log, Started, Stepped, Trained
 from viac_bench.run.plan import RunGroup, RunSpec
 
 
@@ -57,7 +59,7 @@ class _State:
             self.active.add(key)
             self.done_steps[key] = self.started_at[key] = event.resumed_from
             self.node[key] = event.node
-        elif isinstance(event, Trained):
+        elif isinstance(event, Trained | Stepped):
             self.done_steps[key] = event.record.step
             self.rate[key] = event.record.steps_per_s
         elif isinstance(event, Evaluated):
@@ -109,7 +111,12 @@ class _State:
 
     @property
     def steps(self) -> int:
-        return sum(self.done_steps.values())
+        """Env steps of every run as its line shows them (a run that completed: its budget), so the overall
+        percentage is the sum of the lines, never ahead of them."""
+        return sum(
+            self.specs[k].budget.steps if self.finished.get(k) == "completed" else self.shown_step(k)
+            for k in self.done_steps
+        )
 
 
 class PlainReporter:
