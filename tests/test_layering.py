@@ -3,6 +3,7 @@ viac_bench_agents and a third party's, examples/plugin-agent) import only the fr
 never reach the runner, store, CLI or leaderboard; the framework imports no plugin by name; plugins import
 each other not at all. Every import statement counts, function-level ones included."""
 
+import ast
 import json
 import os
 import re
@@ -156,3 +157,135 @@ def test_an_import_cycle_is_found(tmp_path):
     source = copy / "cli" / "results.py"
     source.write_text(source.read_text() + "\n\ndef _probe():\n    from viac_bench.cli import main\n")
     assert _cycles(tmp_path, "viac_bench") == [["viac_bench.cli.main", "viac_bench.cli.results"]]
+
+
+# --- function-level imports -----------------------------------------------------------------------------
+
+#: What a function may import lazily: packages whose import costs a command's start (or the driver's
+#: torch-free rule) that only some paths need.
+HEAVY = frozenset(
+    {"torch", "numpy", "scipy", "matplotlib", "ray", "rich", "gymnasium", "tensorboard", "wandb", "grimp"}
+)
+
+
+def _modules(package: Path) -> dict[str, Path]:
+    out = {}
+    for path in package.rglob("*.py"):
+        name = ".".join(path.relative_to(package.parent).with_suffix("").parts).removesuffix(".__init__")
+        out[name] = path
+    return out
+
+
+def _module_level_imports(path: Path) -> set[str]:
+    """What importing `path` imports at once: its top-level imports, outside `if TYPE_CHECKING:`."""
+    found: set[str] = set()
+
+    def visit(body: list[ast.stmt]) -> None:
+        for node in body:
+            if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                continue
+            if isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                found.add(node.module)
+                found.update(f"{node.module}.{a.name}" for a in node.names)
+            elif isinstance(node, (ast.If, ast.Try)):
+                visit(node.body)
+                visit(node.orelse)
+                for handler in getattr(node, "handlers", []):
+                    visit(handler.body)
+
+    visit(ast.parse(path.read_text()).body)
+    return found
+
+
+def _heavy_closure(modules: dict[str, Path]) -> dict[str, set[str]]:
+    """For each module, the heavy packages its import pulls in (transitively, module level only)."""
+    direct = {m: _module_level_imports(p) for m, p in modules.items()}
+    for m in modules:  # importing a.b.c imports a and a.b first
+        parts = m.split(".")
+        direct[m] |= {".".join(parts[:i]) for i in range(1, len(parts))}
+    out: dict[str, set[str]] = {}
+    for start in modules:
+        seen, todo, heavy = set(), [start], set()
+        while todo:
+            m = todo.pop()
+            if m in seen:
+                continue
+            seen.add(m)
+            for dep in direct.get(m, ()):
+                if dep in modules:
+                    todo.append(dep)
+                elif dep.split(".")[0] in HEAVY:
+                    heavy.add(dep.split(".")[0])
+        out[start] = heavy
+    return out
+
+
+def _function_level_imports(path: Path) -> list[tuple[int, str, str, bool]]:
+    """(line, imported module, the reason comment) of every import inside a function (`from a import b`:
+    `a.b`, which is a module or a name of `a`); the reason is a `# lazy: ...` comment on the import's line or
+    around the block of imports it belongs to; and whether it is an optional import (`except ImportError`)."""
+    lines = path.read_text().splitlines()
+    out = []
+    tree = ast.parse(path.read_text())
+    optional = {  # `try: import x / except ImportError:`, a package or platform module that may be missing
+        s.lineno
+        for t in ast.walk(tree)
+        if isinstance(t, ast.Try)
+        and any("ImportError" in ast.unparse(h.type) for h in t.handlers if h.type is not None)
+        for s in t.body
+        if isinstance(s, (ast.Import, ast.ImportFrom))
+    }
+    for node in ast.walk(tree):
+        if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for stmt in ast.walk(node):
+            if isinstance(stmt, (ast.Import, ast.ImportFrom)):
+                if isinstance(stmt, ast.Import):
+                    module = stmt.names[0].name
+                else:
+                    module = f"{stmt.module}.{stmt.names[0].name}"
+                first = stmt.lineno
+                while first > 1 and re.match(r"\s*(import |from \S+ import )", lines[first - 2]):
+                    first -= 1  # the block of imports this one belongs to
+                comments = [lines[stmt.lineno - 1], lines[first - 1], lines[first - 2] if first > 1 else ""]
+                reason = next((c.split("# lazy:", 1)[1].strip() for c in comments if "# lazy:" in c), "")
+                out.append((stmt.lineno, module, reason, stmt.lineno in optional))
+    return sorted(set(out))
+
+
+def test_every_function_level_import_keeps_a_heavy_package_off_a_start_and_says_so():
+    """A function-level import only where the module level would pull a heavy package (torch, numpy,
+    matplotlib, ray, ...) into a command or the torch-free driver that does not need it, or where the module
+    may be missing (`except ImportError`), each with a one-line `# lazy:` reason; anything else is imported at
+    module level, where the import graph (and the cycle check above) sees it."""
+    package = ROOT / "viac_bench"
+    modules = _modules(package)
+    heavy = _heavy_closure(modules)
+    wrong = []
+    for path in sorted(modules.values()):
+        at_top = _module_level_imports(path)
+        for line, module, reason, optional in _function_level_imports(path):
+            parent = module.rpartition(".")[0]
+            costly = module.split(".")[0] in HEAVY or bool(heavy.get(module) or heavy.get(parent))
+            where = f"{path.relative_to(ROOT)}:{line} imports {module}"
+            if module in at_top or (module not in modules and parent in at_top and parent in modules):
+                wrong.append(f"{where}: already imported at module level")
+            elif not costly and not optional:
+                wrong.append(f"{where}: nothing heavy, import it at module level")
+            elif not reason:
+                wrong.append(f"{where}: say why with a `# lazy: <reason>` comment")
+    assert wrong == [], "\n".join(wrong)
+
+
+def test_the_function_level_import_check_is_not_vacuous(tmp_path):
+    copy = tmp_path / "viac_bench"
+    shutil.copytree(ROOT / "viac_bench", copy, ignore=shutil.ignore_patterns("__pycache__"))
+    source = copy / "cli" / "table.py"
+    source.write_text(source.read_text() + "\n\ndef _probe():\n    import json\n    import torch\n")
+    found = _function_level_imports(source)
+    assert [(m, r) for _, m, r, _ in found] == [("json", ""), ("torch", "")]
+    assert _function_level_imports(copy / "run" / "worker.py")  # the worker imports the loop lazily
+    assert _heavy_closure(_modules(copy))["viac_bench.learning.targets"] == {"torch"}
+    assert _heavy_closure(_modules(copy))["viac_bench.contracts"] == set()

@@ -12,14 +12,17 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from viac_bench.cli.run import add_arguments
 from viac_bench.contracts.errors import UsageError
 from viac_bench.results.store import DEFAULT_STORE
+from viac_bench.run import experiment
 
 if TYPE_CHECKING:
     from viac_bench.run.experiment import Analysis
 
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
+    # lazy: the leaderboard pulls in numpy, scipy and matplotlib, which no other command needs
     from viac_bench.report import Section, build_tables, load_suites, metadata, render, render_suites
     from viac_bench.report.confirmatory import with_analysis
     from viac_bench.report.plots import make_plots
@@ -79,8 +82,6 @@ def read_config(path: str) -> tuple[Analysis, str | None, str | None]:
     """The experiment file's `[analysis]`, and its `store` and `suite` keys (None where it sets none), the
     file checked as `viac-bench run --config` checks it. A missing or bad file, or one that declares no
     analysis, is a one-line UsageError naming the file."""
-    from viac_bench.cli.run import add_arguments
-    from viac_bench.run import experiment
 
     values, _ = experiment.read(path, add_arguments)
     analysis = experiment.read_analysis(path)

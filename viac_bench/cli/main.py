@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.metadata as md
+import importlib.util
 import json
 import sys
 import warnings
@@ -22,7 +23,7 @@ from viac_bench.cli import results as cli_results
 from viac_bench.cli import run as cli_run
 from viac_bench.cli.table import render_table
 from viac_bench.contracts.errors import FaultError, UsageError, ViacError, machine_limit, machine_limit_error
-from viac_bench.core import registry
+from viac_bench.core import agentspec, registry
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,7 +66,6 @@ def _import_status(modules: Sequence[str], check: bool, install: str) -> str:
     """'ok', or what is missing and how to install it.
 
     With `check`, really import (slower, but catches an installed-but-broken package)."""
-    import importlib.util
 
     for m in modules:
         if importlib.util.find_spec(m.split(".")[0]) is None:
@@ -87,7 +87,6 @@ def _alias_rows() -> list[dict[str, Any]]:
     """`viac-bench list agents`' rows for the aliases (`viac_bench.core.agentspec.ALIASES`): what each
     stands for,
     its canonical spec, and whether its algorithm and operator are installed."""
-    from viac_bench.core import agentspec
 
     rows = []
     for name, alias in agentspec.ALIASES.items():
@@ -234,7 +233,6 @@ def _suite_status(suite: Any, check: bool) -> str:
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
-    from viac_bench.core import agentspec
 
     resolved = agentspec.parse(args.spec).resolved()
     alias = agentspec.alias_of(args.spec)

@@ -85,8 +85,9 @@ def one_line(text: str, limit: int = 400) -> str:
 def address_space_limit() -> int | None:
     """This process's address space limit in KiB (`ulimit -v`, RLIMIT_AS), or None where there is none."""
     try:
+        # lazy: resource is POSIX-only; elsewhere there is no limit to read
         import resource
-    except ImportError:  # not on this platform
+    except ImportError:
         return None
     soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     return None if soft == resource.RLIM_INFINITY else soft // 1024

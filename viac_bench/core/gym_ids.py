@@ -46,6 +46,7 @@ def register() -> list[str]:
     A suite that fails to load is left out (`viac-bench list suites` reports it). Two tasks that would get
     one id, or an id Gymnasium already holds for something else, raise `DuplicateNameError` naming both.
     """
+    # lazy: gymnasium, imported only when an env is made
     import gymnasium as gym
 
     specs, _ = registry.task_index()

@@ -192,6 +192,7 @@ def last_positions(
     ``[0, ptr)`` of a full ring, or ``[0, size)`` of one not yet full. The rows with an episode number <= e
     are then a prefix, so the last row of e is the count of such rows minus one.
     """
+    # lazy: numpy, which loading suites and the plan never need
     import numpy as np
 
     if size == capacity:
@@ -218,6 +219,7 @@ def goal_rows(
     buffer's bookkeeping arrays are passed in whole (`episode_of_row`, `step_of_row` [capacity]) with the
     ring's write position `ptr` and fill `size`. See the module docstring for the strategies' conventions.
     """
+    # lazy: numpy, which loading suites and the plan never need
     import numpy as np
 
     if strategy not in STRATEGIES:
@@ -261,6 +263,7 @@ class HindsightSampler:
         compute_terminated: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
         seed: int = 0,
     ) -> None:
+        # lazy: torch, which the driver and the commands that never train do not import
         import torch
 
         if not buffer.goal_dim:
@@ -279,6 +282,7 @@ class HindsightSampler:
 
     def relabel(self, idx: torch.Tensor, n: int) -> Batch:
         """The batch at rows `idx` with its first `n` rows relabeled."""
+        # lazy: torch, which the driver and the commands that never train do not import
         import numpy as np
         import torch
 

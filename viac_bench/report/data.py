@@ -13,6 +13,7 @@ the tasks), columns the board's tasks, NaN a missing run.
 from __future__ import annotations
 
 import functools
+import importlib.metadata as md
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -22,8 +23,8 @@ from typing import Any, Literal
 import numpy as np
 
 from viac_bench.contracts.errors import UsageError, ViacError
-from viac_bench.core import agentspec
-from viac_bench.learning.her import VARIANT_SEP
+from viac_bench.core import agentspec, registry
+from viac_bench.learning.her import VARIANT_SEP, label_suffix
 from viac_bench.results import stats
 from viac_bench.results.store import Attempt, RunRow, Store
 
@@ -66,7 +67,6 @@ def label(run: RunRow) -> str:
     public code that an alias names (`viac_bench.core.agentspec.paper_code_alias`:
     ``td3+bon:resample=true``), or ``' (centralized)'`` for a single-agent algorithm on a multi-agent task:
     the centralized controller, one policy for the whole team, its own row beside the team learners."""
-    from viac_bench.learning.her import label_suffix
 
     spec = agentspec.relabel(run.agent, run.config)
     note = agentspec.PAPER_CODE_NOTE if agentspec.paper_code_alias(spec) else ""
@@ -82,7 +82,6 @@ CENTRALIZED_NOTE = " (centralized)"
 def _centralized(spec: str, task_id: str) -> bool:
     """A single-agent algorithm on a multi-agent task (so it ran as the centralized controller); False where
     the task or the algorithm is not installed here."""
-    from viac_bench.core import registry
 
     try:
         return registry.get_task(task_id).multiagent and not agentspec.parse(spec).learns_team
@@ -104,7 +103,6 @@ class TaskInfo:
 
 
 def task_info(task_id: str, suite: str) -> TaskInfo:
-    from viac_bench.core import registry
 
     try:
         spec = registry.get_task(task_id, suite)
@@ -118,7 +116,6 @@ def task_info(task_id: str, suite: str) -> TaskInfo:
 
 
 def suite_task_order(suite: str) -> list[str]:
-    from viac_bench.core import registry
 
     try:
         return [t.id for t in registry.get_suite(suite).tasks]
@@ -583,7 +580,6 @@ _CORRECTION_NAMES = {
 
 
 def _version(dist: str) -> str:
-    import importlib.metadata as md
 
     try:
         return md.version(dist)

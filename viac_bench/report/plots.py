@@ -22,9 +22,11 @@ GRID = np.linspace(0.0, 1.0, 21)
 
 
 def _pyplot():  # imported here: `viac-bench` without `leaderboard` never pays for matplotlib
+    # lazy: matplotlib, imported only when plots are drawn
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: matplotlib, imported only when plots are drawn
     import matplotlib.pyplot as plt
 
     return plt
@@ -47,6 +49,7 @@ def steps_formatter():
     """Env-step ticks in engineering notation (2.5k, 20k, 3M): full numbers crowd one another on a task's x
     axis once they pass five digits. matplotlib's own formatter, imported with matplotlib."""
     _pyplot()
+    # lazy: matplotlib, imported only when plots are drawn
     from matplotlib.ticker import EngFormatter
 
     return EngFormatter(sep="")

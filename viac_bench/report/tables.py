@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 
 from viac_bench.core import agentspec
+from viac_bench.core.agentspec import PAPER_CODE_NOTE, paper_code_alias
 from viac_bench.learning.her import VARIANT_SEP
-from viac_bench.report.data import Array, Board, Curve, Run, split_spec
+from viac_bench.report.data import CENTRALIZED_NOTE, Array, Board, Curve, Run, split_spec
 from viac_bench.results import stats
 
 #: The default significance level of the per-cell test against the baseline (`Board.alpha` is the one used).
@@ -120,7 +121,6 @@ def _final_caption(board: Board) -> str:
 
 def _paper_code_notes(board: Board) -> list[str]:
     """A note naming the rows marked ``(paper code)`` (`viac_bench.report.data.label`), if any."""
-    from viac_bench.core.agentspec import PAPER_CODE_NOTE, paper_code_alias
 
     marked = [a for a in board.agents if PAPER_CODE_NOTE in a]
     if not marked:
@@ -136,7 +136,6 @@ def _paper_code_notes(board: Board) -> list[str]:
 
 def _centralized_notes(board: Board) -> list[str]:
     """A note naming the rows marked ``(centralized)`` (`viac_bench.report.data.label`), if any."""
-    from viac_bench.report.data import CENTRALIZED_NOTE
 
     if not any(CENTRALIZED_NOTE in a for a in board.agents):
         return []

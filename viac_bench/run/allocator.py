@@ -23,6 +23,8 @@ import os
 import sys
 from typing import Any
 
+from viac_bench.contracts.errors import UsageError
+
 # mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD = -1
 _M_TOP_PAD = -2
@@ -75,7 +77,6 @@ def tune() -> str:
 def check() -> str:
     """The choice `VIAC_BENCH_MALLOC` makes (`tuned` when unset); a bad value is a one-line `UsageError`
     (`viac-bench run` checks it before anything starts)."""
-    from viac_bench.contracts.errors import UsageError
 
     choice = os.environ.get(ENV_VAR, "tuned")
     if choice not in CHOICES:

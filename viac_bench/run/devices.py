@@ -44,6 +44,7 @@ def resolve(device: str | None) -> str:
     name = check(device)
     if name == "cpu" or (name == "auto" and not gpu_driver_present()):
         return "cpu"
+    # lazy: torch, which the driver and the commands that never train do not import
     import torch  # here only: the driver's commands otherwise never import torch
 
     has_cuda = torch.cuda.is_available()

@@ -35,12 +35,14 @@ class EvalRecord:
     # numpy imported where a mean is taken, not with the module: the CLI starts without it
     @property
     def mean_return(self) -> float:
+        # lazy: numpy, which loading suites and the plan never need
         import numpy as np
 
         return float(np.mean(self.returns))
 
     @property
     def success_rate(self) -> float | None:
+        # lazy: numpy, which loading suites and the plan never need
         import numpy as np
 
         return None if self.successes is None else float(np.mean(self.successes))

@@ -559,6 +559,7 @@ def continue_episodes(envs: VectorEnvs, st: RunState) -> tuple[np.ndarray, np.nd
 def _replay_episodes(envs: VectorEnvs, st: RunState) -> tuple[np.ndarray, np.ndarray] | None:
     """Replay the episode in progress of every seed (of one length m, begun at step `st.step - m`) on the
     envs: the last observations and the episodes' returns, or None where a step differs from the buffer."""
+    # lazy: torch, which the driver and the commands that never train do not import
     import torch
 
     (length,) = {b.episode_step for b in st.buffers}

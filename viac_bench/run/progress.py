@@ -25,6 +25,7 @@ from typing import Any, TextIO
 from viac_bench.contracts.errors import one_line
 from viac_bench.core import agentspec
 from viac_bench.run.events import Evaluated, Finished, Log, Started, Stepped, Trained
+from viac_bench.run.executors.local import run_isolated
 from viac_bench.run.plan import RunGroup, RunSpec
 
 
@@ -163,6 +164,7 @@ def progress_columns() -> list[Any]:
     """The columns of the live progress bars. On a narrow terminal (80 columns) the run's label and its
     latest evaluation shorten with an ellipsis, while the bar, the step count and the time left keep their
     width: rich's default layout dropped those three first."""
+    # lazy: rich, imported only for a terminal's progress display
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
     from rich.table import Column
 
@@ -184,6 +186,7 @@ class RichReporter:
     def __init__(
         self, specs: Sequence[RunSpec], stream: TextIO, groups: Sequence[Sequence[str]] = ()
     ) -> None:
+        # lazy: rich, imported only for a terminal's progress display
         from rich.console import Console
         from rich.progress import Progress
 
@@ -402,7 +405,6 @@ def probe_rates(jobs: Sequence[RunSpec | RunGroup], threads: int) -> Rates:
 
     The probe runs plugin code (envs, agents), so it runs in a worker process of its own, as a run does: a
     fault there is `ProbeFailed`, never the driver's, and the driver never imports torch."""
-    from viac_bench.run.executors.local import run_isolated
 
     groups = [_group(job) for job in jobs]
     tasks = list({g[0].task.id: g[0] for g in groups}.values())
@@ -419,9 +421,11 @@ def _measure(
 ) -> tuple[dict[str, float], dict[tuple[str, int], tuple[float, float]]]:
     """The probe's measurements (in its own process): seconds per env step of each task, and seconds per
     update and per action of each (agent spec, group size S)."""
+    # lazy: torch, which the driver and the commands that never train do not import
     import numpy as np
     import torch
 
+    # lazy: the probe (torch, gymnasium) runs in a process of its own, never in the driver
     from viac_bench.learning.buffer import ReplayBuffer
     from viac_bench.run.vector_envs import run_env, team_of
 
@@ -490,6 +494,7 @@ def _probe_update(agent: Any, bufs: Sequence[Any], batch_size: int) -> None:
 
 def _probe_batch(bufs: Sequence[Any], batch_size: int) -> Any:
     """One batch as the loop hands it to an agent: a buffer's own for one seed, stacked for S seeds."""
+    # lazy: replay (torch) only in the probe's process, never in the driver
     from viac_bench.learning.buffer import stack_batches
 
     if len(bufs) == 1:

@@ -14,6 +14,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from viac_bench.core.registry import GROUPS
 from viac_bench.results.store import DIRTY_DIFF
 from viac_bench.run import allocator
 
@@ -38,7 +39,6 @@ PACKAGES = (
 def plugin_distributions() -> list[str]:
     """Every installed distribution that registers a suite, an algorithm or an operator (third parties'
     included): a result depends on the plugin that provided its task or agent, so its version is recorded."""
-    from viac_bench.core.registry import GROUPS
 
     names = {ep.dist.name for g in GROUPS.values() for ep in md.entry_points(group=g) if ep.dist is not None}
     return sorted(names)

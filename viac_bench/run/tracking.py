@@ -37,6 +37,8 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 from viac_bench.contracts.errors import UsageError
+from viac_bench.core import agentspec
+from viac_bench.learning.her import label_suffix
 from viac_bench.run.events import Evaluated, Event, Finished, Started, Tracked
 from viac_bench.run.plan import RunSpec
 
@@ -71,7 +73,6 @@ def check(names: Iterable[str] | None) -> list[str]:
 
 def agent_label(spec: RunSpec) -> str:
     """The agent as the leaderboard labels its rows: the spec, with `/her...` when the run relabels."""
-    from viac_bench.learning.her import label_suffix
 
     return spec.agent + label_suffix(spec.her)
 
@@ -86,7 +87,6 @@ def group_name(spec: RunSpec) -> str:
 
 def hyperparameters(spec: RunSpec) -> dict[str, Any]:
     """What determines the run, nested: task, seed, budget and the agent's every resolved field."""
-    from viac_bench.core import agentspec
 
     return {
         "task": spec.task.id,
@@ -168,6 +168,7 @@ class TensorBoard:
         self.writers: dict[str, Any] = {}
 
     def start(self, spec: RunSpec, started: Started) -> None:
+        # lazy: torch, which the driver and the commands that never train do not import
         from torch.utils.tensorboard import SummaryWriter
         from torch.utils.tensorboard.summary import hparams
 
@@ -216,6 +217,7 @@ class WandB:
         self.mode = cast(WandbMode, os.environ.get("WANDB_MODE", "offline"))
 
     def start(self, spec: RunSpec, started: Started) -> None:
+        # lazy: wandb, an optional tracker's package
         import wandb
 
         self.finish(spec, "restarted")

@@ -19,12 +19,14 @@ from __future__ import annotations
 import gc
 import math
 import platform
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from viac_bench.contracts import Budget
 from viac_bench.contracts.errors import machine_limit, one_line
+from viac_bench.core import registry
 from viac_bench.run import allocator, devices
 from viac_bench.run.checkpoint import (
     CHECKPOINT_FORMAT,
@@ -58,6 +60,7 @@ from viac_bench.run.events import (
     train_fields,
 )
 from viac_bench.run.plan import Job, RunGroup, RunOptions, checkpoint_path, default_checkpoint_every, members
+from viac_bench.run.provenance import provenance
 
 #: Bytes a worker holds back while it runs, given back to report a MemoryError (an address space limit can
 #: leave too little to build and send even that one line). Far above what the report needs.
@@ -102,13 +105,15 @@ def execute_job(
     # The loop (torch) is imported inside the run's own error handling: an import that fails (the OS refusing
     # to map libtorch under an address space limit) is that run's failure, said in its one line.
     def start(device: str) -> Any:
-        from viac_bench.run import loop  # torch: only in the worker, never in the driver
+        # lazy: the loop (torch) only in the worker, never in the driver
+        from viac_bench.run import loop
 
         if isinstance(job, RunGroup):
             return loop.new_seeds_state(first.task, first.agent, seeds, first.budget, first.her, device)
         return loop.new_state(first.task, first.agent, first.seed, first.budget, first.her, device)
 
     def records(state: Any) -> Iterator[tuple[int, Any]]:
+        # lazy: the loop (torch) only in the worker, never in the driver
         from viac_bench.run import loop
 
         return loop.train(
@@ -144,9 +149,6 @@ def _execute(
     A KeyboardInterrupt raised in the run (by plugin code: an env step, an agent's update) ends it
     interrupted, resumable from its last checkpoint; a MemoryError ends it failed after the run's state is
     dropped, so that reporting it does not run out of memory too."""
-    import warnings
-
-    from viac_bench.core import registry
 
     # A refused plugin entry is the driver's to report (once); workers rescan the registry.
     warnings.filterwarnings("ignore", category=registry.PluginClashWarning)
@@ -164,9 +166,8 @@ def _execute(
             emit(Finished(key, status, error, at))
 
     try:
+        # lazy: torch, imported inside the run's error handling so that an import that fails is the run's
         import torch
-
-        from viac_bench.run.provenance import provenance
 
         torch.set_num_threads(max(1, options.torch_threads))
         allocator.tune()  # before provenance is taken: Started records what the run trained under

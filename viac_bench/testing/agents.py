@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import io
+import json
 from typing import Any
 
 import numpy as np
 
+from viac_bench.contracts import Agent
+from viac_bench.core import agentspec, registry
 from viac_bench.envs.multiagent import Team
 from viac_bench.testing._shared import Expect, conformance, expecter
 from viac_bench.testing.helpers import random_batch, team_kwargs, team_of
@@ -50,7 +54,6 @@ def check_agent(
 
     A bad spec raises `UsageError` as everywhere; anything the agent raises is reported as a problem.
     """
-    from viac_bench.core import agentspec
 
     parsed = agentspec.parse(spec)
     team, obs_dim, act_dim = team_of(parsed, team, obs_dim, act_dim)
@@ -99,8 +102,6 @@ class _AgentCheck:
     def build(self) -> tuple[Any, _SpyOperator]:
         """The agent, built on a spy of its operator: an `Agent`, calling `operator.setup(agent)` once, its
         config holding the values the env loop reads from it."""
-        from viac_bench.contracts import Agent
-        from viac_bench.core import registry
 
         parsed, expect = self.parsed, self.expect
         algo, op = registry.agents.get(parsed.algorithm), registry.operators.get(parsed.operator)
@@ -154,6 +155,7 @@ class _AgentCheck:
 
     def random_batches(self) -> list[Any]:
         """2 * `updates` random batches: those of the first updates, then those after a restore."""
+        # lazy: torch, which the driver and the commands that never train do not import
         import torch
 
         gen = torch.Generator().manual_seed(self.seed)
@@ -196,6 +198,7 @@ class _AgentCheck:
 
     def target(self) -> None:
         """`terminated` stops bootstrapping and `truncated` does not (the target is `td_target`'s)."""
+        # lazy: torch, which the driver and the commands that never train do not import
         import torch
 
         size, expect = self.batch_size, self.expect
@@ -226,8 +229,8 @@ class _AgentCheck:
         """The agent's optional members (viac_bench.contracts.Agent), where it has them: its own buffer is a
         `ReplayBuffer` it trains from; an agent that defers updates has `end_episode` returning a bool; and
         `evaluation_policy()` is a JSON object (the store keeps it)."""
-        import json
 
+        # lazy: replay (torch) only for the checks that train
         from viac_bench.learning.buffer import ReplayBuffer
 
         expect, obs_dim, act_dim, size = self.expect, self.obs_dim, self.act_dim, self.batch_size
@@ -271,8 +274,8 @@ class _AgentCheck:
         """The state_dict round trip is exact: `agent`, saved through `torch.save` and restored with
         `torch.load(weights_only=True)` into a differently seeded instance, and the restored one make the
         same updates on `batches`, then act on `obs` and value the same."""
-        import io
 
+        # lazy: torch, which the driver and the commands that never train do not import
         import torch
 
         expect, updates = self.expect, self.updates
@@ -306,8 +309,10 @@ class _AgentCheck:
     def seed_axis(self) -> None:
         """An agent built with two seeds at once updates, acts and values as the two agents built with each
         seed alone (float tolerance); the first difference found is reported, as one problem."""
+        # lazy: torch, which the driver and the commands that never train do not import
         import torch
 
+        # lazy: replay (torch) only for the checks that train
         from viac_bench.learning.buffer import stack_batches
 
         obs_dim, act_dim, batch_size, team = self.obs_dim, self.act_dim, self.batch_size, self.team

@@ -10,6 +10,7 @@ from contextlib import contextmanager
 from typing import Any, Literal
 
 from viac_bench.contracts import AgentPlugin, OperatorPlugin, Suite
+from viac_bench.core import agentspec, registry
 from viac_bench.envs.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
 
 Kind = Literal["suites", "agents", "operators"]
@@ -48,7 +49,6 @@ def registered(plugin: AgentPlugin | OperatorPlugin | Suite, package: str = "tes
 
 def registry_of(kind: Kind) -> Any:
     """The registry (`viac_bench.core.registry`) of `kind`."""
-    from viac_bench.core import registry
 
     regs = {"suites": registry.suites, "agents": registry.agents, "operators": registry.operators}
     if kind not in regs:
@@ -63,7 +63,6 @@ def build_agent(spec: str, obs_dim: int, act_dim: int, seed: int = 0, team: Team
     on `team`, by default a team of one agent whose `TeamEnv` arrays have these sizes (an observation of
     obs_dim - 1 entries and the in-play flag, an action of act_dim), so a check written for single-agent
     agents runs on it unchanged."""
-    from viac_bench.core import agentspec
 
     parsed = agentspec.parse(spec)
     if parsed.learns_team and team is None:
@@ -101,8 +100,10 @@ def random_batch(
     `team`,
     observations are `TeamEnv`'s: each agent's row (zeros past its own size) and the in-play mask, an agent
     out of play (its row zeros, mask 0.0) with probability `out_of_play` at each state."""
+    # lazy: torch, which the driver and the commands that never train do not import
     import torch
 
+    # lazy: replay (torch) only for the checks that train
     from viac_bench.learning.buffer import Batch
 
     g = generator
@@ -126,6 +127,7 @@ def random_batch(
 def _team_obs(team: Team, obs: Any, generator: Any, out_of_play: float) -> Any:
     """Random team observations [B, team_obs_dim] made valid: padding and rows out of play zeroed, the mask
     1.0 / 0.0."""
+    # lazy: torch, which the driver and the commands that never train do not import
     import torch
 
     rows, _ = split_team_obs(team, obs)

@@ -46,6 +46,7 @@ def check_multiagent_task(
 
 def _check_team(spec: TaskSpec, env: Any, expect: Expect) -> None:
     """The agent list, the team it describes (agents, declared team reward) and every agent's spaces."""
+    # lazy: gymnasium, imported only when an env is made
     import gymnasium as gym
 
     team = env.team

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from viac_bench.contracts.errors import DuplicateNameError, PluginLoadError, ViacError
+from viac_bench.core import agentspec, registry
 from viac_bench.testing._shared import ConformanceError, conformance, nested
 from viac_bench.testing.agents import check_agent
 from viac_bench.testing.helpers import random_batch, team_kwargs, team_of
@@ -17,8 +19,6 @@ def check_operator(name: str, **kwargs: Any) -> None:
     critics) into a finite scalar that a gradient flows back through; then `check_agent` (with `kwargs`) of
     the algorithm with this operator. Raises one `ConformanceError` listing the problems of every algorithm.
     """
-    from viac_bench.contracts.errors import DuplicateNameError, PluginLoadError, ViacError
-    from viac_bench.core import registry
 
     with conformance(f"operator {name}", "the operator contract", catch=False) as problems:
         for algo in registry.agents.names():
@@ -52,7 +52,6 @@ def _check_operator_on(
 ) -> None:
     """The operator of `spec` itself, on the agent of `spec` as its `ValueModel`: `next_value`, then
     `critic_loss`. Anything they raise is one more problem, noted among `problems`."""
-    from viac_bench.core import agentspec
 
     parsed = agentspec.parse(spec)
     team, obs_dim, act_dim = team_of(parsed, None, obs_dim, act_dim)
@@ -77,9 +76,10 @@ def _check_next_value(
     """`next_value` on a random batch, as the agent hands it over, gives a finite tensor of the reward's
     shape that carries no gradient; on an agent with a seed axis, each seed's the one a one-seed agent gets.
     Returns the operator built (the one `_check_critic_loss` checks next)."""
+    # lazy: torch, which the driver and the commands that never train do not import
     import torch
 
-    from viac_bench.core import registry
+    # lazy: replay (torch) only for the checks that train
     from viac_bench.learning.buffer import stack_batches
 
     # An agent with a seed axis hands operators [S, B, ...] tensors: S = 2 here, and each seed's
@@ -118,6 +118,7 @@ def _check_next_value(
 def _check_critic_loss(op: Any, seed: int, batch_size: int, where: str, problems: list[str]) -> None:
     """`critic_loss` turns TD errors [n_critics, B], for one and for two critics, into a finite scalar that a
     finite, non-zero gradient flows back through."""
+    # lazy: torch, which the driver and the commands that never train do not import
     import torch
 
     for critics in (1, 2):

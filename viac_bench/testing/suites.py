@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from viac_bench.contracts import Suite
+from viac_bench.core import agentspec
 from viac_bench.testing._shared import ConformanceError, conformance, nested
 from viac_bench.testing.multiagent import check_multiagent_task
 from viac_bench.testing.tasks import check_task
@@ -32,7 +33,6 @@ def check_suite(suite: Suite, **kwargs: Any) -> None:
 
 def _check_agents(suite: Suite, problems: list[str]) -> None:
     """The default agents and each preset's own comparison are valid specs of registered agents."""
-    from viac_bench.core import agentspec
 
     comparisons = {"default agent": suite.default_agents}
     comparisons.update({f"preset {p!r} agent": agents for p, agents in suite.preset_agents.items()})

@@ -36,6 +36,7 @@ def check_task(
 
 def _check_spaces(env: Any, expect: Expect) -> None:
     """A flat float32 Box of observations, a Box(-1, 1) of one axis of actions."""
+    # lazy: gymnasium, imported only when an env is made
     import gymnasium as gym
 
     obs_space, act_space = env.observation_space, env.action_space
@@ -61,6 +62,7 @@ class _StepChecker:
         self.out_of_bounds: list[str] = []  # where an observation first left its declared bounds
 
     def obs(self, obs: Any, where: str) -> None:
+        # lazy: gymnasium, imported only when an env is made
         import gymnasium as gym
 
         expect, space = self.expect, self.space

@@ -60,6 +60,7 @@ def ray_installed() -> bool:
 
 def node_label() -> str:
     """Which node this Ray worker is on: host name, node IP and (the start of) Ray's node id."""
+    # lazy: ray, imported only when the Ray executor is chosen
     import ray
 
     node_id = ray.get_runtime_context().get_node_id()
@@ -99,6 +100,7 @@ def run_attempt(spec: Job, options: RunOptions, flag: Any, number: int) -> Itera
 
     `execute_job` reports through a callback, so it runs in a thread and this generator relays its events.
     """
+    # lazy: ray, imported only when the Ray executor is chosen
     import ray
 
     where = node_label()
@@ -214,6 +216,7 @@ class RayExecutor(PoolExecutor):
             raise UsageError(INSTALL_HINT)
         if self.address is None and "ray" not in sys.modules:
             os.environ.setdefault(*_LOOPBACK_ONLY)
+        # lazy: ray, imported only when the Ray executor is chosen
         import ray
 
         if not ray.is_initialized():
@@ -252,6 +255,7 @@ class RayExecutor(PoolExecutor):
     def close(self) -> None:
         """Shut down the Ray instance this executor started (never one it only connected to)."""
         if self._owns_ray:
+            # lazy: ray, imported only when the Ray executor is chosen
             import ray
 
             ray.shutdown()
@@ -267,6 +271,7 @@ class RayExecutor(PoolExecutor):
         return self._stop_requested
 
     def run(self, specs: Sequence[Job], options: RunOptions) -> Iterator[Event]:
+        # lazy: ray, imported only when the Ray executor is chosen
         import ray
 
         if not self._connected:
@@ -287,6 +292,7 @@ class RayExecutor(PoolExecutor):
         return task.remote(spec, options, self._flag, number)
 
     def _collect(self, active: dict[str, Attempt], timeout: float) -> Iterator[Event | WorkerDied]:
+        # lazy: ray, imported only when the Ray executor is chosen
         import ray
 
         if self._stop_requested and not self._flag_sent:
@@ -316,6 +322,7 @@ class RayExecutor(PoolExecutor):
                 yield event
 
     def _abort(self, handles: list[Any]) -> None:
+        # lazy: ray, imported only when the Ray executor is chosen
         import ray
 
         for stream in handles:
