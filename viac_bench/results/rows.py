@@ -1,16 +1,23 @@
-"""What a reader checks of a stored row before it trusts it.
+"""Rows as stored: how a record is written into one (`evaluation_row`, `metrics_row`), what a reader
+checks of one before it trusts it (`check_run`, `check_evaluation`, ...), and the rows as read (`RunRow`,
+`Attempt`).
 
 SQLite keeps what it is given: a column declared INTEGER holds a text `'abc'`, a JSON column holds any text.
 The store writes only well-formed rows, but a store is a file, and a file gets edited by hand, damaged by a
 disk or written by another program. Every reader (`status`, `results`, `leaderboard`, and `run` planning)
-reads rows through these checks, so a damaged row is one `DamagedRow` line naming the store, the run key,
+reads rows through the checks, so a damaged row is one `DamagedRow` line naming the store, the run key,
 the column and what is wrong, never a traceback deep in the code that used the value.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+import math
+import numbers
+import reprlib
+import sqlite3
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from viac_bench.errors import FaultError
@@ -211,8 +218,8 @@ def check_metrics(store: str, key: object, step: object, raw: object) -> tuple[i
 
 def check_attempt(store: str, d: dict[str, Any]) -> dict[str, Any]:
     """An `attempts` row as a dict of checked values, its provenance decoded: an integer attempt >= 1, a
-    start time and a start step where known (NULL for an attempt recorded by the migration), a provenance
-    object, and the dirty diff as text or NULL."""
+    start time and a start step where known (NULL for an attempt recorded by the migration), a
+    provenance object, and the dirty diff as text or NULL."""
     check = _Checker(store, d.get("run_key"))
     check.integer(d, "attempt", least=1)
     check.number(d, "started_at", optional=True)
@@ -222,3 +229,149 @@ def check_attempt(store: str, d: dict[str, Any]) -> dict[str, Any]:
     out = dict(d)
     out["provenance"] = check_object(store, d["run_key"], "provenance", d["provenance"])
     return out
+
+
+# --- the rows as read ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunRow:
+    """A run as stored."""
+
+    key: str
+    suite: str
+    task_id: str
+    task_version: int
+    agent: str
+    config: dict[str, Any]
+    seed: int
+    budget: dict[str, Any]
+    steps: int
+    status: str
+    error: str | None
+    error_step: int | None
+    progress_step: int
+    attempts: int
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+    wall_s: float
+    node: str | None
+    provenance: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One attempt of a run as stored (`attempts`): a fresh start or a resume from a checkpoint."""
+
+    attempt: int
+    """1 for the run's first attempt, then one more for each start or resume."""
+    started_at: float | None
+    """Seconds since the epoch; None for an attempt a store migration recorded (not known)."""
+    from_step: int | None
+    """The env step it started from (0: from scratch); None where the migration recorded it."""
+    provenance: dict[str, Any]
+    """What `viac_bench.run.provenance.provenance` recorded for it (`"recorded": "migrated"` where a
+    migration kept it, the last attempt of a run stored before attempts had rows)."""
+    dirty_diff: str | None = None
+    """The checkout's local changes (`git diff HEAD`), where it had any and they were asked for."""
+
+
+def run_row(row: sqlite3.Row, where: str) -> RunRow:
+    return RunRow(**check_run(where, dict(row)))  # checked: a damaged row is one DamagedRow line
+
+
+# --- writing: a record as its row -------------------------------------------------------------------
+
+#: Columns of `viac-bench results`, one row per evaluation.
+RESULT_COLUMNS = (
+    "run_key",
+    "suite",
+    "task",
+    "agent",
+    "her",
+    "seed",
+    "step",
+    "return_mean",
+    "return_std",
+    "success_rate",
+    "q_bias",
+    "updates",
+    "wall_s",
+    "episodes",
+    "policy",
+    "agent_returns",
+)
+
+INSERT_EVALUATION = """INSERT OR REPLACE INTO evaluations
+    (run_key, step, updates, wall_s, returns, lengths, successes, return_mean, return_std, success_rate,
+     q_bias, policy, agent_returns) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"""
+INSERT_METRICS = "INSERT OR REPLACE INTO train_metrics (run_key, step, metrics) VALUES (?, ?, ?)"
+
+
+def evaluation_row(run_key: str, e: Mapping[str, Any]) -> tuple[Any, ...]:
+    """The `evaluations` row of one evaluation, `e` holding `add_evaluation`'s keywords (KeyError, TypeError
+    or ValueError when they are malformed: what a resumed checkpoint carries is checked with it)."""
+    returns, lengths, successes = e["returns"], e["lengths"], e.get("successes")
+    if not returns or len(returns) != len(lengths):
+        raise ValueError("an evaluation needs one length per episode return, and at least one episode")
+    n = len(returns)
+    mean = sum(returns) / n
+    std = math.sqrt(sum((r - mean) ** 2 for r in returns) / n)
+    rate = None if successes is None else sum(bool(s) for s in successes) / len(successes)
+    policy = e.get("policy")
+    return (
+        run_key,
+        e["step"],
+        e["updates"],
+        e["wall_s"],
+        json.dumps([float(r) for r in returns]),
+        json.dumps([int(x) for x in lengths]),
+        None if successes is None else json.dumps([bool(s) for s in successes]),
+        mean,
+        std,
+        rate,
+        _finite_or_none(e.get("q_bias")),
+        None if policy is None else json.dumps(dict(policy), sort_keys=True),
+        _agent_returns_json(e.get("agent_returns"), n),
+    )
+
+
+def _agent_returns_json(agent_returns: Any, episodes: int) -> str | None:
+    """The `agent_returns` column of an evaluation of `episodes` episodes (None stays NULL); a one-line
+    ValueError naming the bad value unless it holds one list of finite returns per episode, all as long."""
+    if agent_returns is None:
+        return None
+    if not _is_list(agent_returns) or len(agent_returns) != episodes:
+        raise ValueError(
+            f"agent_returns must hold one list of agent returns per episode ({episodes}), got "
+            f"{reprlib.repr(agent_returns)}"
+        )
+    for i, episode in enumerate(agent_returns):
+        if not _is_list(episode) or not episode:
+            raise ValueError(
+                f"agent_returns[{i}] must be a list of one return per agent, got {reprlib.repr(episode)}"
+            )
+        if len(episode) != len(agent_returns[0]):
+            raise ValueError(
+                f"agent_returns[{i}] holds the returns of {len(episode)} agent(s), agent_returns[0] of "
+                f"{len(agent_returns[0])}: {reprlib.repr(episode)}"
+            )
+        for j, r in enumerate(episode):
+            if isinstance(r, bool) or not isinstance(r, numbers.Real) or not math.isfinite(r):
+                raise ValueError(f"agent_returns[{i}][{j}] must be a finite number, got {reprlib.repr(r)}")
+    return json.dumps([[float(r) for r in episode] for episode in agent_returns])
+
+
+def _is_list(x: Any) -> bool:
+    return isinstance(x, Sequence) and not isinstance(x, (str, bytes))
+
+
+def metrics_row(run_key: str, step: int, metrics: Mapping[str, float]) -> tuple[Any, ...]:
+    """The `train_metrics` row of one training record (TypeError or ValueError when malformed)."""
+    clean = {k: _finite_or_none(float(v)) for k, v in metrics.items()}
+    return (run_key, step, json.dumps(clean, sort_keys=True))
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)

@@ -30,7 +30,8 @@ from typing import Any, cast
 
 from viac_bench.api import Budget
 from viac_bench.errors import one_line
-from viac_bench.results.store import evaluation_row, evaluation_steps, metrics_row
+from viac_bench.results.coverage import evaluation_steps
+from viac_bench.results.rows import evaluation_row, metrics_row
 
 #: 2: the checkpoint carries the run's records (`history`). 1 (read, never written): it did not.
 CHECKPOINT_FORMAT = 2

@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from viac_bench.errors import UsageError
-from viac_bench.results.store import lock_holder
+from viac_bench.results.files import lock_holder
 
 LOCK_NAME = ".lock"
 
