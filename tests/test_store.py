@@ -1,9 +1,9 @@
-"""The SQLite store: schema versions and migrations, idempotent evaluations, refusal of bad paths."""
+"""The SQLite store: its schema version (a store of any other refused, untouched), idempotent evaluations,
+refusal of bad paths."""
 
 from __future__ import annotations
 
 import hashlib
-import json
 import sqlite3
 from pathlib import Path
 
@@ -11,7 +11,7 @@ import pytest
 from run_helpers import declare_run
 
 from viac_bench.errors import UsageError
-from viac_bench.results.store import DIRTY_DIFF, MIGRATIONS, SCHEMA_VERSION, Store
+from viac_bench.results.store import DIRTY_DIFF, SCHEMA_VERSION, Store
 from viac_bench.run.events import EvalRecord, evaluation_fields
 from viac_bench.run.provenance import diff_hash
 
@@ -20,11 +20,15 @@ def _evaluate(store: Store, key: str, step: int, ret: float) -> None:
     store.add_evaluation(key, step=step, updates=step, wall_s=1.0, returns=[ret, ret + 2], lengths=[200, 200])
 
 
-# A current store taken back to schema 1: without the columns schemas 2 and 3 added.
-_TO_SCHEMA_1 = (
-    "DROP TABLE attempts; ALTER TABLE evaluations DROP COLUMN agent_returns; "
-    "ALTER TABLE evaluations DROP COLUMN policy; PRAGMA user_version=1;"
-)
+# A current store taken back to each older schema: without the tables and columns the later ones added.
+_BACK_TO = {
+    3: "DROP TABLE attempts; PRAGMA user_version=3;",
+    2: "DROP TABLE attempts; ALTER TABLE evaluations DROP COLUMN agent_returns; PRAGMA user_version=2;",
+    1: (
+        "DROP TABLE attempts; ALTER TABLE evaluations DROP COLUMN agent_returns; "
+        "ALTER TABLE evaluations DROP COLUMN policy; PRAGMA user_version=1;"
+    ),
+}
 
 
 def test_new_store_is_wal_sqlite_at_the_current_schema(tmp_path: Path) -> None:
@@ -98,31 +102,46 @@ def test_a_newer_schema_is_refused_and_left_untouched(tmp_path: Path) -> None:
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before
 
 
-def test_an_older_schema_is_migrated(tmp_path: Path) -> None:
+def test_an_empty_file_becomes_a_store_at_the_current_schema(tmp_path: Path) -> None:
     path = tmp_path / "r.db"
-    sqlite3.connect(path).execute("PRAGMA user_version=0").connection.close()  # an empty, version-0 store
+    sqlite3.connect(path).execute("PRAGMA user_version=0").connection.close()  # an empty, version-0 file
     with Store(path) as store:
         assert store.schema_version == SCHEMA_VERSION
         declare_run(store, "k1")
+        _evaluate(store, "k1", 1000, 1.0)
+        assert [r["step"] for r in store.evaluations("k1")] == [1000]
 
 
-def test_a_schema_1_store_gains_the_policy_column_and_keeps_its_evaluations(tmp_path: Path) -> None:
-    """Schema 2 added `evaluations.policy` (which policy ran: td7's checkpoint). A store made before it keeps
-    every evaluation, each read with policy None, and takes new evaluations with a policy."""
+@pytest.mark.parametrize("version", sorted(_BACK_TO))
+def test_a_store_of_an_older_schema_is_refused_in_one_line_and_left_untouched(
+    tmp_path: Path, version: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Stores older than the current schema are not migrated any more (every store of this repository is at
+    it): a writer, a reader and `viac-bench status` each refuse one in one line naming its version, and the
+    file stays as it was, its evaluations and its schema version included."""
+    from viac_bench.cli import main as cli_module
+
     path = tmp_path / "r.db"
     with Store(path) as store:
         declare_run(store, "k1")
         _evaluate(store, "k1", 1000, 1.0)
-    db = sqlite3.connect(path)  # back to schema 1: the same tables without the later columns
-    db.executescript(_TO_SCHEMA_1)
+    db = sqlite3.connect(path)
+    db.executescript(_BACK_TO[version])
     db.close()
-    with Store(path) as store:
-        assert store.schema_version == SCHEMA_VERSION
-        policy = {"policy": "checkpoint", "updates": 750, "episodes": 1, "min_return": -3.5}
-        store.add_evaluation(
-            "k1", step=2000, updates=1000, wall_s=1.0, returns=[2.0], lengths=[200], policy=policy
-        )
-        assert [r["policy"] for r in store.evaluations("k1")] == [None, policy]
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    needle = f"has schema version {version}, older than the {SCHEMA_VERSION} this viac-bench reads"
+    for read_only in (False, True):
+        with pytest.raises(UsageError, match=needle) as err:
+            Store(path, read_only=read_only)
+        assert "\n" not in str(err.value) and "nothing was changed" in str(err.value)
+    assert cli_module.main(["status", "--store", str(path)]) == 2
+    out = capsys.readouterr()
+    assert needle in out.err and len(out.err.strip().splitlines()) == 1 and not out.out, out
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    assert db.execute("PRAGMA user_version").fetchone()[0] == version
+    assert db.execute("SELECT step FROM evaluations").fetchall() == [(1000,)]
+    db.close()
 
 
 def test_a_file_that_is_not_sqlite_is_refused_and_left_untouched(tmp_path: Path) -> None:
@@ -197,91 +216,6 @@ def test_results_on_a_missing_store_is_one_line(tmp_path: Path) -> None:
     proc = cli("results", "--store", str(tmp_path / "nope.db"))
     assert proc.returncode == 2 and "no store at" in proc.stderr and len(proc.stderr.splitlines()) == 1
     assert not (tmp_path / "nope.db").exists()
-
-
-def test_a_reader_of_a_schema_1_store_sees_the_current_schema_and_leaves_the_file_as_it_was(
-    tmp_path: Path,
-) -> None:
-    """Read commands never write, so a store of an older schema is read through a migrated in-memory copy:
-    every evaluation reads (policy None), the file and its schema version stay as they were."""
-    path = tmp_path / "r.db"
-    with Store(path) as store:
-        declare_run(store, "k1")
-        _evaluate(store, "k1", 1000, 1.0)
-        _evaluate(store, "k1", 2000, 3.0)
-    db = sqlite3.connect(path)
-    db.executescript(_TO_SCHEMA_1)
-    db.close()
-    before = hashlib.sha256(path.read_bytes()).hexdigest()
-    with Store(path, read_only=True) as store:
-        assert store.schema_version == SCHEMA_VERSION
-        rows = store.evaluations("k1")
-        assert [r["step"] for r in rows] == [1000, 2000]
-        assert [r["policy"] for r in rows] == [None, None]
-        with pytest.raises(RuntimeError, match="read-only"):
-            store.add_evaluation("k1", step=3000, updates=1, wall_s=1.0, returns=[1.0], lengths=[1])
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
-    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 1
-
-
-def _schema_2_store(path: Path) -> None:
-    """A store as schema 2 made it (the released migrations, before `agent_returns`), with one evaluation."""
-    db = sqlite3.connect(path)
-    for script in MIGRATIONS[:2]:
-        db.executescript(script)
-    db.execute("PRAGMA user_version=2")
-    db.execute(
-        """INSERT INTO runs (key, suite, task_id, task_version, agent, config, seed, budget, steps, status,
-                             created_at) VALUES ('k1', 'classic', 'classic/Pendulum-v1', 1, 'td7', '{}', 0,
-                             '{"steps": 2000, "eval_every": 1000}', 2000, 'running', 0)"""
-    )
-    db.execute(
-        """INSERT INTO evaluations (run_key, step, updates, wall_s, returns, lengths, successes, return_mean,
-                                    return_std, success_rate, q_bias, policy)
-           VALUES ('k1', 1000, 750, 2.5, '[-3.0, -5.0]', '[200, 200]', NULL, -4.0, 1.0, NULL, 0.25,
-                   '{"policy": "checkpoint"}')"""
-    )
-    db.commit()
-    db.close()
-
-
-def _old_row_intact(row: dict) -> None:
-    assert (row["step"], row["updates"], row["returns"], row["lengths"]) == (
-        1000,
-        750,
-        [-3.0, -5.0],
-        [200, 200],
-    )
-    assert (row["return_mean"], row["q_bias"], row["policy"]) == (-4.0, 0.25, {"policy": "checkpoint"})
-    assert row["agent_returns"] is None
-
-
-def test_a_schema_2_store_reads_and_migrates_to_per_agent_returns(tmp_path: Path) -> None:
-    """Schema 3 added `evaluations.agent_returns`. A schema-2 store reads as it is (a reader leaves the file
-    alone), and a writer migrates it in place, keeping its evaluations (agent_returns None)."""
-    path = tmp_path / "r.db"
-    _schema_2_store(path)
-    before = hashlib.sha256(path.read_bytes()).hexdigest()
-    with Store(path, read_only=True) as store:
-        [row] = store.evaluations("k1")
-        _old_row_intact(row)
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
-    with Store(path) as store:
-        assert store.schema_version == SCHEMA_VERSION
-        store.add_evaluation(
-            "k1",
-            step=2000,
-            updates=1500,
-            wall_s=5.0,
-            returns=[1.0],
-            lengths=[200],
-            agent_returns=[[0.5, 0.5]],
-        )
-    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
-    with Store(path, read_only=True) as store:
-        old, new = store.evaluations("k1")
-    _old_row_intact(old)
-    assert new["agent_returns"] == [[0.5, 0.5]]
 
 
 def test_per_agent_returns_round_trip_beside_the_team_return(tmp_path: Path) -> None:
@@ -404,60 +338,3 @@ def test_each_attempt_of_a_run_keeps_its_commit_host_and_dirty_diff(tmp_path: Pa
         assert row is not None and row.attempts == 2 and DIRTY_DIFF not in row.provenance
         assert row.provenance == second.provenance
         assert "k2" not in store.attempts()  # never started: no attempt
-
-
-def _schema_3_store(path: Path) -> dict:
-    """A store as schema 3 made it (before `attempts`): a run resumed twice, one moved to a new key, two
-    never started (one of them moved). Returns the runs' rows as stored."""
-    db = sqlite3.connect(path)
-    for script in MIGRATIONS[:3]:
-        db.executescript(script)
-    db.execute("PRAGMA user_version=3")
-    last = {"git_commit": "c3", "host": "vm", "cpu": "CPU A"}
-    moved = {**last, "former_identities": [{"key": "old", "agent": "td3+bon", "config": {}, "why": "x"}]}
-    for key, attempts, status, prov in [
-        ("k1", 3, "completed", last),
-        ("k2", 1, "interrupted", moved),
-        ("k3", 0, "pending", {}),
-        ("k4", 0, "pending", {"former_identities": moved["former_identities"]}),  # moved, never started
-    ]:
-        db.execute(
-            """INSERT INTO runs (key, suite, task_id, task_version, agent, config, seed, budget, steps,
-                                 status, attempts, created_at, started_at, provenance)
-               VALUES (?, 'classic', 'classic/Pendulum-v1', 1, 'td3', '{}', 0,
-                       '{"steps": 2000, "eval_every": 1000}', 2000, ?, ?, 0, 1.0, ?)""",
-            (key, status, attempts, json.dumps(prov)),
-        )
-    db.commit()
-    rows = {r[0]: r for r in db.execute("SELECT * FROM runs")}
-    db.close()
-    return rows
-
-
-def test_a_schema_3_store_migrates_to_attempts_and_loses_nothing(tmp_path: Path) -> None:
-    """Schema 4 added `attempts`. A store made before it kept only each run's last attempt's provenance: that
-    becomes the run's one known attempt, numbered as the run's attempts count says, marked migrated, without
-    the run's former identities (which stay on the run). Every runs row stays byte for byte; a reader sees the
-    migrated view and leaves the file as it was; a writer migrates it in place and adds the next attempt."""
-    path = tmp_path / "r.db"
-    rows = _schema_3_store(path)
-    before = hashlib.sha256(path.read_bytes()).hexdigest()
-    for read_only in (True, False):
-        with Store(path, read_only=read_only) as store:
-            found = store.attempts()
-            assert sorted(found) == ["k1", "k2"]
-            [a1], [a2] = found["k1"], found["k2"]
-            assert a1.attempt == 3 and a1.started_at is None and a1.from_step is None
-            assert a1.provenance == {"git_commit": "c3", "host": "vm", "cpu": "CPU A", "recorded": "migrated"}
-            assert a2.attempt == 1 and "former_identities" not in a2.provenance
-            if read_only:
-                assert hashlib.sha256(path.read_bytes()).hexdigest() == before
-    db = sqlite3.connect(path)
-    assert {r[0]: r for r in db.execute("SELECT * FROM runs")} == rows
-    assert db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
-    db.close()
-    with Store(path) as store:
-        store.resume_run("k1", 1000, provenance={"git_commit": "c4"})
-        assert [a.attempt for a in store.attempts(["k1"])["k1"]] == [3, 4]
-        row = store.run("k2")
-        assert row is not None and row.provenance["former_identities"][0]["key"] == "old"

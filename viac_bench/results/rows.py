@@ -218,7 +218,7 @@ def check_metrics(store: str, key: object, step: object, raw: object) -> tuple[i
 
 def check_attempt(store: str, d: dict[str, Any]) -> dict[str, Any]:
     """An `attempts` row as a dict of checked values, its provenance decoded: an integer attempt >= 1, a
-    start time and a start step where known (NULL for an attempt recorded by the migration), a
+    start time and a start step where known (NULL for an attempt recorded by the migration to schema 4), a
     provenance object, and the dirty diff as text or NULL."""
     check = _Checker(store, d.get("run_key"))
     check.integer(d, "attempt", least=1)
@@ -267,12 +267,12 @@ class Attempt:
     attempt: int
     """1 for the run's first attempt, then one more for each start or resume."""
     started_at: float | None
-    """Seconds since the epoch; None for an attempt a store migration recorded (not known)."""
+    """Seconds since the epoch; None for an attempt the migration to schema 4 recorded (not known)."""
     from_step: int | None
-    """The env step it started from (0: from scratch); None where the migration recorded it."""
+    """The env step it started from (0: from scratch); None where that migration recorded it."""
     provenance: dict[str, Any]
-    """What `viac_bench.run.provenance.provenance` recorded for it (`"recorded": "migrated"` where a
-    migration kept it, the last attempt of a run stored before attempts had rows)."""
+    """What `viac_bench.run.provenance.provenance` recorded for it (`"recorded": "migrated"` where that
+    migration kept it: the last attempt of a run stored before attempts had rows)."""
     dirty_diff: str | None = None
     """The checkout's local changes (`git diff HEAD`), where it had any and they were asked for."""
 

@@ -1,20 +1,27 @@
-"""The store's schema: its tables, its version, its forward migrations, and the check that refuses a file
-that is not a store this viac-bench reads.
+"""The store's schema: its tables, its version, and the check that refuses any file of another version.
 
-A store's `user_version` is its schema version. A newer one is refused (nothing is changed); an older one
-is migrated in place by a writer (`migrate`), and read by a reader through a migrated in-memory copy
-(`migrated_copy`: the file is never written). Tables:
+`SCHEMA` creates the tables of version `SCHEMA_VERSION` (4) in an empty file; the file's `user_version`
+says which schema it holds. Stores of versions 1 to 3 (from before per-attempt provenance) are refused in
+one line naming their version, untouched: every store this repository holds is at version 4, and
+viac-bench up to commit 2189505, which still has the migrations, reads such a store and migrates it in
+place when it writes it. A later change of the schema bumps `SCHEMA_VERSION` and adds the migration from
+the version before, applied by a writer in one transaction.
+
+Version 4's tables, in the column order the released migrations left them in (so a store created here and
+one migrated there read alike, `SELECT *` included):
 
 - `runs`: one row per run key (task x agent x seed x budget): status, error, timings, the full resolved
   config and the provenance (package versions, git commit, host, CPU/GPU, torch threads) as JSON.
 - `evaluations`: one row per (run, env step): per-episode returns, lengths and successes as JSON lists,
-  their mean/std, the success rate where the task has success, the overestimation bias, and the policy that
-  ran where it was not the agent's current one (TD7's checkpoint, JSON); on multi-agent tasks, each
-  agent's return per episode beside the team's (JSON, NULL for single-agent tasks).
-  `(run_key, step)` is the primary key, so an evaluation can be replaced but never duplicated.
+  their mean/std, the success rate where the task has success, the overestimation bias; `policy`, the
+  policy that ran where it was not the agent's current one (TD7's checkpoint, JSON); `agent_returns`, on
+  multi-agent tasks each agent's return per episode in the task's agent order (JSON, NULL for single-agent
+  tasks). `(run_key, step)` is the primary key, so an evaluation can be replaced but never duplicated.
 - `train_metrics`: training metrics at a coarser interval, one JSON object per (run, step).
 - `attempts`: one row per (run, attempt): when it started, from which env step, its provenance (as
-  `runs.provenance` holds the last attempt's) and, where the checkout had local changes, their diff.
+  `runs.provenance` holds the last attempt's) and, where the checkout had local changes, their diff. Rows
+  with no start time or step, their provenance marked `"recorded": "migrated"`, are the last attempts of
+  runs stored before version 4, as its migration recorded them.
 """
 
 from __future__ import annotations
@@ -30,98 +37,76 @@ from viac_bench.results.files import file_uri
 #: Status values of a run. `interrupted` (Ctrl-C, a lost worker) and `failed` runs are resumable.
 STATUSES = ("pending", "running", "completed", "failed", "interrupted")
 
-# Each entry moves the schema from version i to i + 1. Never edit a released entry: append a new one.
-MIGRATIONS: tuple[str, ...] = (
-    """
-    CREATE TABLE runs (
-        key           TEXT PRIMARY KEY,
-        suite         TEXT NOT NULL,
-        task_id       TEXT NOT NULL,
-        task_version  INTEGER NOT NULL,
-        agent         TEXT NOT NULL,
-        config        TEXT NOT NULL,
-        seed          INTEGER NOT NULL,
-        budget        TEXT NOT NULL,
-        steps         INTEGER NOT NULL,
-        status        TEXT NOT NULL
-                      CHECK (status IN ('pending', 'running', 'completed', 'failed', 'interrupted')),
-        error         TEXT,
-        error_step    INTEGER,
-        progress_step INTEGER NOT NULL DEFAULT 0,
-        attempts      INTEGER NOT NULL DEFAULT 0,
-        created_at    REAL NOT NULL,
-        started_at    REAL,
-        finished_at   REAL,
-        wall_s        REAL NOT NULL DEFAULT 0,
-        node          TEXT,
-        provenance    TEXT NOT NULL DEFAULT '{}'
-    );
-    CREATE INDEX runs_by_task_agent ON runs (suite, task_id, agent);
-    CREATE TABLE evaluations (
-        run_key      TEXT NOT NULL REFERENCES runs (key) ON DELETE CASCADE,
-        step         INTEGER NOT NULL,
-        updates      INTEGER NOT NULL,
-        wall_s       REAL NOT NULL,
-        returns      TEXT NOT NULL,
-        lengths      TEXT NOT NULL,
-        successes    TEXT,
-        return_mean  REAL NOT NULL,
-        return_std   REAL NOT NULL,
-        success_rate REAL,
-        q_bias       REAL,
-        PRIMARY KEY (run_key, step)
-    ) WITHOUT ROWID;
-    CREATE TABLE train_metrics (
-        run_key TEXT NOT NULL REFERENCES runs (key) ON DELETE CASCADE,
-        step    INTEGER NOT NULL,
-        metrics TEXT NOT NULL,
-        PRIMARY KEY (run_key, step)
-    ) WITHOUT ROWID;
-    """,
-    # 2: which policy an evaluation ran, as JSON, from agents that evaluate another policy than the one they
-    # train (TD7's checkpoints: `viac_bench.run.loop.EvalRecord.policy`); NULL: the agent's current policy.
-    """
-    ALTER TABLE evaluations ADD COLUMN policy TEXT;
-    """,
-    # 3: multi-agent tasks' per-agent returns, as JSON: per episode, each agent's return in the task's agent
-    # order (`viac_bench.run.events.EvalRecord.agent_returns`); NULL for single-agent tasks.
-    """
-    ALTER TABLE evaluations ADD COLUMN agent_returns TEXT;
-    """,
-    # 4: every attempt's provenance, not only the last one's (a resumed run can move to another commit or
-    # machine): one row per (run, attempt), with the env step it started from and, for an attempt from a
-    # checkout with local changes, its diff. A run stored before keeps its last attempt's provenance (all
-    # that was kept), as that attempt's row, marked `"recorded": "migrated"`; `runs.provenance` is unchanged.
-    """
-    CREATE TABLE attempts (
-        run_key    TEXT NOT NULL REFERENCES runs (key) ON DELETE CASCADE,
-        attempt    INTEGER NOT NULL,
-        started_at REAL,
-        from_step  INTEGER,
-        provenance TEXT NOT NULL,
-        dirty_diff TEXT,
-        PRIMARY KEY (run_key, attempt)
-    ) WITHOUT ROWID;
-    INSERT INTO attempts (run_key, attempt, started_at, from_step, provenance)
-        SELECT key, attempts, NULL, NULL,
-               json_set(json_remove(provenance, '$.former_identities'), '$.recorded', 'migrated')
-        FROM runs
-        WHERE attempts > 0
-            AND CASE WHEN json_valid(provenance) THEN json_type(provenance) = 'object' ELSE 0 END
-            AND json_remove(provenance, '$.former_identities') != '{}';
-    """,
-)
-SCHEMA_VERSION = len(MIGRATIONS)
+SCHEMA_VERSION = 4
+
+#: The tables of `SCHEMA_VERSION`, created in an empty store.
+SCHEMA = """
+CREATE TABLE runs (
+    key           TEXT PRIMARY KEY,
+    suite         TEXT NOT NULL,
+    task_id       TEXT NOT NULL,
+    task_version  INTEGER NOT NULL,
+    agent         TEXT NOT NULL,
+    config        TEXT NOT NULL,
+    seed          INTEGER NOT NULL,
+    budget        TEXT NOT NULL,
+    steps         INTEGER NOT NULL,
+    status        TEXT NOT NULL
+                  CHECK (status IN ('pending', 'running', 'completed', 'failed', 'interrupted')),
+    error         TEXT,
+    error_step    INTEGER,
+    progress_step INTEGER NOT NULL DEFAULT 0,
+    attempts      INTEGER NOT NULL DEFAULT 0,
+    created_at    REAL NOT NULL,
+    started_at    REAL,
+    finished_at   REAL,
+    wall_s        REAL NOT NULL DEFAULT 0,
+    node          TEXT,
+    provenance    TEXT NOT NULL DEFAULT '{}'
+);
+CREATE INDEX runs_by_task_agent ON runs (suite, task_id, agent);
+CREATE TABLE evaluations (
+    run_key       TEXT NOT NULL REFERENCES runs (key) ON DELETE CASCADE,
+    step          INTEGER NOT NULL,
+    updates       INTEGER NOT NULL,
+    wall_s        REAL NOT NULL,
+    returns       TEXT NOT NULL,
+    lengths       TEXT NOT NULL,
+    successes     TEXT,
+    return_mean   REAL NOT NULL,
+    return_std    REAL NOT NULL,
+    success_rate  REAL,
+    q_bias        REAL,
+    policy        TEXT,
+    agent_returns TEXT,
+    PRIMARY KEY (run_key, step)
+) WITHOUT ROWID;
+CREATE TABLE train_metrics (
+    run_key TEXT NOT NULL REFERENCES runs (key) ON DELETE CASCADE,
+    step    INTEGER NOT NULL,
+    metrics TEXT NOT NULL,
+    PRIMARY KEY (run_key, step)
+) WITHOUT ROWID;
+CREATE TABLE attempts (
+    run_key    TEXT NOT NULL REFERENCES runs (key) ON DELETE CASCADE,
+    attempt    INTEGER NOT NULL,
+    started_at REAL,
+    from_step  INTEGER,
+    provenance TEXT NOT NULL,
+    dirty_diff TEXT,
+    PRIMARY KEY (run_key, attempt)
+) WITHOUT ROWID;
+"""
 
 #: The tables of a store, each read by `contents_without_timings`.
 TABLES = ("runs", "evaluations", "train_metrics", "attempts")
 
 
 def check_version(db: sqlite3.Connection, where: str, *, read_only: bool) -> int:
-    """The schema version of the open file `db` (the store `where`): at most `SCHEMA_VERSION`, 0 for an
-    empty file a writer fills. Anything else is refused in one `UsageError` line before anything is written:
-    a newer viac-bench store, another program's database, a negative version, and (for a reader) an empty
-    file."""
+    """The schema version of the open file `db` (the store `where`): `SCHEMA_VERSION`, or 0 for an empty
+    file a writer fills. Anything else is refused in one `UsageError` line before anything is written: a
+    newer or an older viac-bench store, another program's database, a negative version, and (for a reader)
+    an empty file."""
     version = int(db.execute("PRAGMA user_version").fetchone()[0])
     tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
     shown = repr(where)
@@ -135,6 +120,12 @@ def check_version(db: sqlite3.Connection, where: str, *, read_only: bool) -> int
             f"{shown} is not a viac-bench store (schema version {version}, tables: "
             f"{', '.join(sorted(tables)) or 'none'}); refusing to touch it"
         )
+    if 0 < version < SCHEMA_VERSION:
+        raise UsageError(
+            f"store {shown} has schema version {version}, older than the {SCHEMA_VERSION} this viac-bench "
+            f"reads (nothing was changed); viac-bench at commit 2189505 reads it, and migrates it to "
+            f"{SCHEMA_VERSION} in place when it writes it"
+        )
     if version == 0 and tables:
         raise UsageError(
             f"{shown} is a SQLite database of another program (tables: {', '.join(sorted(tables)[:5])}), "
@@ -145,30 +136,12 @@ def check_version(db: sqlite3.Connection, where: str, *, read_only: bool) -> int
     return version
 
 
-def migrate(db: sqlite3.Connection, version: int) -> None:
-    """Move `db` from schema `version` to this one, inside the caller's transaction."""
-    for i in range(version, SCHEMA_VERSION):
-        for statement in _statements(MIGRATIONS[i]):
+def create(db: sqlite3.Connection) -> None:
+    """Create the tables of `SCHEMA_VERSION` in the empty store `db`, inside the caller's transaction."""
+    for statement in (s.strip() for s in SCHEMA.split(";")):
+        if statement:
             db.execute(statement)
     db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-
-
-def migrated_copy(db: sqlite3.Connection) -> sqlite3.Connection:
-    """An in-memory copy of a read-only store of an older schema, migrated to this one, so read commands
-    see every store as the current schema without writing the file (stores are megabytes: the copy is
-    cheap). `db` is closed."""
-    memory = sqlite3.connect(":memory:", isolation_level=None)
-    db.backup(memory)
-    db.close()
-    memory.row_factory = sqlite3.Row
-    memory.execute("BEGIN")
-    migrate(memory, int(memory.execute("PRAGMA user_version").fetchone()[0]))
-    memory.execute("COMMIT")
-    return memory
-
-
-def _statements(script: str) -> list[str]:
-    return [s.strip() for s in script.split(";") if s.strip()]
 
 
 #: What records when or where a run ran rather than what it computed: two stores of the same runs (on two
@@ -187,7 +160,7 @@ def contents_without_timings(path: str | Path) -> dict[str, list[dict[str, Any]]
         out: dict[str, list[dict[str, Any]]] = {}
         present = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         for table in TABLES:
-            if table not in present:  # a store of an older schema, read as it is
+            if table not in present:  # an empty file, which no writer has filled yet
                 continue
             rows = []
             for row in con.execute(f"SELECT * FROM {table}"):

@@ -4,7 +4,7 @@ Only the driver process writes (workers, local or Ray, send records back). The s
 of its own job:
 
 - `viac_bench.results.schema`: the tables (`runs`, `evaluations`, `train_metrics`, `attempts`), the schema
-  version and its migrations, and the check that refuses a file of a newer version or another program;
+  version, and the check that refuses a file of another version or another program;
 - `viac_bench.results.files`: the path checks, the one-writer lock, opening the file read-only, and
   SQLite's errors as one line;
 - `viac_bench.results.rows`: a record as its row, and the checks a reader makes of a stored row;
@@ -21,9 +21,8 @@ Safety rules (each tested in tests/test_store.py and tests/test_reliability.py):
 - Readers never write: `Store(path, read_only=True)` opens `file:...?mode=ro` (no journal, no schema, no
   journal-mode switch; beside a WAL store SQLite may create the empty `-wal`/`-shm` any reader needs); a WAL
   store in a read-only folder whose WAL was checkpointed is read `immutable`.
-- A file that is not viac-bench's (another program's SQLite database, a device, a newer or a negative
-  schema version) is refused in one line, untouched; an older store is migrated in place by a writer, and
-  read by a reader through a migrated in-memory copy (the file is never written).
+- A file that is not a store of this schema (another program's SQLite database, a device, a store of a
+  newer, an older or a negative schema version) is refused in one line naming what it is, untouched.
 - A store is the main file *and* its `-wal`: a writer checkpoints the WAL into the main file when it closes,
   and `backup()` (`viac-bench backup`) copies a live store through SQLite's backup API.
 - Faults are one line (`viac_bench.errors.FaultError`, exit 1): a full disk, a write lock held elsewhere for
@@ -84,7 +83,6 @@ from viac_bench.results.rows import (
     run_row,
 )
 from viac_bench.results.schema import (
-    MIGRATIONS,
     SCHEMA_VERSION,
     STATUSES,
     TIMING_COLUMNS,
@@ -98,7 +96,6 @@ __all__ = [
     "DIRTY_DIFF",
     "FORMER_IDENTITIES",
     "LOCK_TIMEOUT",
-    "MIGRATIONS",
     "RESULT_COLUMNS",
     "SCHEMA_VERSION",
     "STATUSES",
@@ -177,15 +174,13 @@ class Store:
             with self._guard():
                 self._db.row_factory = sqlite3.Row
                 version = schema.check_version(self._db, str(self.path), read_only=read_only)
-                if read_only and 0 < version < SCHEMA_VERSION:
-                    self._db = schema.migrated_copy(self._db)
                 if not read_only:
                     self._db.execute("PRAGMA journal_mode=WAL")
                     self._db.execute("PRAGMA synchronous=NORMAL")
                 self._db.execute("PRAGMA foreign_keys=ON")
-                if not read_only and version < SCHEMA_VERSION:
+                if version == 0:  # an empty file (a writer's: a reader refuses it): the tables are made
                     with self.transaction():
-                        schema.migrate(self._db, version)
+                        schema.create(self._db)
         except BaseException:
             self.close(checkpoint=False)
             raise
