@@ -1,5 +1,6 @@
 """Agent spec strings: canonical names, aliases, one-line errors; the `agent` and `list` commands."""
 
+import copy
 import json
 
 import pytest
@@ -213,15 +214,19 @@ def test_build_normalizes_the_observations_of_every_registered_algorithm(name):
     assert agent.obs_stats.count.tolist() == restored.obs_stats.count.tolist() == [16.0]
 
 
-def test_relabel_names_stored_values_that_differ_from_todays_defaults():
+def test_restate_writes_out_stored_values_that_differ_from_todays_defaults():
     """A run stored when bon ranked in bf16 by default has the canonical name `td3+bon` and `rank: bf16` in
-    its config; today that name means the fp32 ranking, so the run is relabelled with what it really used."""
-    old = agentspec.parse("td3+bon:rank=bf16").identity()
-    assert agentspec.relabel("td3+bon", old) == "td3+bon:rank=bf16"
-    assert agentspec.relabel("td3+bon", agentspec.parse("td3+bon").identity()) == "td3+bon"
-    assert agentspec.relabel("td3+bon:n=16", {}) == "td3+bon:n=16"  # nothing stored to compare
-    legacy = agentspec.parse("td3+bon:n=16").identity()
+    its config; today that name means the fp32 ranking, so its identity today is `td3+bon:rank=bf16` (what
+    `Store.rekey` moves it to, once: readers take the stored name as it is). A field added since the run
+    enters the config at today's default; a run of today's definitions restates to itself."""
+    bf16 = agentspec.parse("td3+bon:rank=bf16").identity()
+    assert agentspec.restate("td3+bon", {**bf16, "spec": "td3+bon"}) == ("td3+bon:rank=bf16", bf16)
+    today = agentspec.parse("td3+bon").identity()
+    assert agentspec.restate("td3+bon", today) == ("td3+bon", today)
+    n16 = agentspec.parse("td3+bon:n=16").identity()
+    assert agentspec.restate("td3+bon:n=16", {}) == ("td3+bon:n=16", n16)  # nothing stored to compare
+    legacy = copy.deepcopy(n16)
     del legacy["operator_config"]["rank"]  # made before the field existed: today's default stands
-    assert agentspec.relabel("td3+bon:n=16", legacy) == "td3+bon:n=16"
-    assert agentspec.relabel("gone+bon", old) == "gone+bon"  # plugin not installed: as stored
-    assert agentspec.relabel("td3+bon", {"operator_config": {"rank": "int4"}}) == "td3+bon"  # invalid today
+    assert agentspec.restate("td3+bon:n=16", legacy) == ("td3+bon:n=16", n16)
+    with_her = {**agentspec.parse("td3").identity(), "her": "future"}
+    assert agentspec.restate("td3", with_her) == ("td3", with_her)  # the run's own entries stay

@@ -585,21 +585,24 @@ def test_two_different_runs_in_one_cell_are_refused_not_overwritten(tmp_path: Pa
         load(tmp_path / "s.db")
 
 
-def test_bon_runs_stored_under_the_old_bf16_default_keep_their_meaning(tmp_path: Path) -> None:
+def test_bon_runs_stored_under_the_old_bf16_default_read_as_their_meaning_once_moved(tmp_path: Path) -> None:
     """bon's default ranking went from bf16 to fp32. A run stored before (canonical name `td3+bon`, config
-    `rank: bf16`, as that code wrote it) keeps its key, is not taken for a run of today's `td3+bon` (whose key
-    differs), and reaches the leaderboard labelled `td3+bon:rank=bf16`, beside today's `td3+bon`."""
+    `rank: bf16`, as that code wrote it) is not taken for a run of today's `td3+bon` (whose key differs):
+    the leaderboard reads stored names as they are, so it refuses the two under one name in one line, and
+    once the store holds today's identities (`agentspec.restate`, `Store.rekey`, as the published stores
+    were moved) the old run reads `td3+bon:rank=bf16`, beside today's `td3+bon`."""
     from viac_bench.core import agentspec, registry
+    from viac_bench.results.store import RunIdentity
     from viac_bench.run.plan import grid
 
     task = registry.get_task(P, "classic")
     suite = registry.get_suite("classic")
     budget = suite.presets["smoke"]
-    old_identity = agentspec.parse("td3+bon:rank=bf16").identity()
+    old_identity = {**agentspec.parse("td3+bon:rank=bf16").identity(), "spec": "td3+bon"}  # as then stored
     (old,) = grid("classic", [task], [agentspec.parse("td3+bon:rank=bf16")], [0], lambda t: budget)
     (new,) = grid("classic", [task], [agentspec.parse("td3+bon")], [0], lambda t: budget)
     assert new.agent == "td3+bon" and new.config["operator_config"]["rank"] == "fp32"
-    assert old.config == old_identity and old.key != new.key
+    assert old.key != new.key
     with Store(tmp_path / "s.db") as store:
         for key, config, final in ((old.key, old_identity, -300.0), (new.key, new.config, -200.0)):
             store.upsert_run(
@@ -615,6 +618,14 @@ def test_bon_runs_stored_under_the_old_bf16_default_keep_their_meaning(tmp_path:
             store.mark_running(key)
             store.finish_run(key, "completed")
             evaluate_all(store, key, [final], [200])
+    with pytest.raises(UsageError, match=rf"runs {old.key} and {new.key} are both td3\+bon on .* in config"):
+        load(tmp_path / "s.db")
+    with Store(tmp_path / "s.db") as store:
+        stale = store.run(old.key)
+        assert stale is not None
+        agent, config = agentspec.restate(stale.agent, stale.config)
+        assert agent == "td3+bon:rank=bf16"
+        store.rekey({old.key: RunIdentity(old.key, agent, config)}, why="bon's default ranking is fp32")
     board = load(tmp_path / "s.db")
     assert sorted(r.agent for r in board.runs) == ["td3+bon", "td3+bon:rank=bf16"]
     final = table(build_tables(board), "final")

@@ -238,8 +238,8 @@ class BonConfig:
     n x B critic evaluations, which dominate the update). The bootstrap value is always the fp32 min-Q (soft
     value) of the chosen action, so bf16 can only change which of two near-tied candidates is taken (a few
     percent of a batch's rows), never the precision of the target. Runs stored when bf16 was the default
-    keep `rank: bf16` in their config and are labelled `bon:rank=bf16`
-    (`viac_bench.core.agentspec.relabel`)."""
+    keep `rank: bf16` in their config and are stored as `bon:rank=bf16` (`viac_bench.core.agentspec.restate`
+    names them so)."""
 
     def __post_init__(self) -> None:
         check_range("bon", "n", self.n, 1)

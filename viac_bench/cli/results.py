@@ -52,7 +52,6 @@ SHOW_RUNS_UP_TO = 40
 
 def _cmd_status(args: argparse.Namespace) -> int:
     from viac_bench.cli.table import render_table
-    from viac_bench.core.agentspec import relabel
     from viac_bench.her import label_suffix
 
     with Store(args.store, read_only=True) as store:
@@ -76,8 +75,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
                 "key": r.key,
                 "suite": r.suite,
                 "task": r.task_id,
-                # as the leaderboard's rows: today's canonical spec (td3+bon:rank=bf16 for old bon runs), /her
-                "agent": relabel(r.agent, r.config) + label_suffix(r.config.get("her")),
+                # as the leaderboard's rows: the stored canonical spec, then /her
+                "agent": r.agent + label_suffix(r.config.get("her")),
                 "seed": r.seed,
                 "status": status,
                 "progress": f"{r.progress_step}/{r.steps}",

@@ -243,43 +243,22 @@ def paper_code_alias(spec: str) -> str | None:
     return None
 
 
-def relabel(agent: str, config: dict[str, Any]) -> str:
-    """The canonical spec, under today's defaults, of a run stored as `agent` with the resolved `config`
-    (`AgentSpec.identity()` as the store keeps it).
-
-    A stored canonical string leaves out the values that were defaults when the run was made; if a default
-    changes later (bon's `rank` went from bf16 to fp32), the stored string alone would name the run as if it
-    used the new default. Here every stored value that differs from today's parse of `agent` is written out
-    (``td3+bon`` stored with ``rank: bf16`` -> ``td3+bon:rank=bf16``). A field missing from the stored config
-    (added after the run, or left out of keys at its default) keeps the parse's value. `agent` is returned
-    as stored when every stored value agrees with today's parse, when its plugins are not installed, or
-    when the stored values no longer validate."""
-    try:
-        spec = parse(agent)
-        algo_config = _replace(spec.config, config.get("algorithm_config"))
-        operator_config = _replace(spec.operator_config, config.get("operator_config"))
-    except (ViacError, TypeError, ValueError):
-        return agent
-    if (algo_config, operator_config) == (spec.config, spec.operator_config):
-        return agent
-    return AgentSpec(spec.algorithm, algo_config, spec.operator, operator_config).canonical
-
-
 def restate(agent: str, config: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
     """The canonical spec and the config (`AgentSpec.identity()`, plus what the run adds to it: ``her``)
     under which today's code stores the computation that a run stored as `agent` with `config` made.
 
-    For a run made under today's definitions that is what is stored. For an older one it is `relabel`'s
-    reading made exact: a default that changed since is written out in the spec (``td3+bon`` stored with
-    ``rank: bf16`` -> ``td3+bon:rank=bf16``), and a field added since enters the config at its default, which
-    by this project's rule for added fields is what the code did before the field existed (bon ranked in
-    fp32 before `rank`). `viac_bench.results.store.Store.rekey` moves a run to it, with the key that
-    `viac_bench.run.plan.run_key` gives it.
+    For a run made under today's definitions that is what is stored. For an older one, every stored value
+    that differs from today's parse of `agent` is written out in the spec (a default that changed since:
+    ``td3+bon`` stored with ``rank: bf16`` -> ``td3+bon:rank=bf16``), and a field added since enters the
+    config at its default, which by this project's rule for added fields is what the code did before the
+    field existed (bon ranked in fp32 before `rank`). `viac_bench.results.store.Store.rekey` moves a run to
+    it, with the key that `viac_bench.run.plan.run_key` gives it, once: readers take a stored agent spec as
+    it is stored.
 
     `UsageError` (one line, naming the value) unless every stored value survives: the plugins installed, the
     stored algorithm and operator the spec's, every stored field still a field with the stored value."""
     try:
-        spec = parse(relabel(agent, dict(config)))
+        spec = parse(_with_stored_values(agent, config))
     except ViacError as exc:
         raise UsageError(f"cannot restate the stored agent {agent!r}: {one_line(str(exc))}") from None
     resolved = spec.resolved()
@@ -303,6 +282,22 @@ def restate(agent: str, config: Mapping[str, Any]) -> tuple[str, dict[str, Any]]
                 )
     extra = {k: v for k, v in config.items() if k not in resolved}  # the run's own entries, such as "her"
     return spec.canonical, {**spec.identity(), **extra}
+
+
+def _with_stored_values(agent: str, config: Mapping[str, Any]) -> str:
+    """The canonical spec of `agent` with every value of the stored `config` that differs from today's
+    parse written out (a field the config lacks keeps the parse's value); `agent` as stored when the values
+    agree, its plugins are not installed or the stored values no longer validate (`restate` then names
+    what does not survive)."""
+    try:
+        spec = parse(agent)
+        algo_config = _replace(spec.config, config.get("algorithm_config"))
+        operator_config = _replace(spec.operator_config, config.get("operator_config"))
+    except (ViacError, TypeError, ValueError):
+        return agent
+    if (algo_config, operator_config) == (spec.config, spec.operator_config):
+        return agent
+    return AgentSpec(spec.algorithm, algo_config, spec.operator, operator_config).canonical
 
 
 def _replace(config: Any, stored: Any) -> Any:

@@ -56,10 +56,9 @@ def plain_agent(spec: str) -> str | None:
 
 
 def label(run: RunRow) -> str:
-    """The row label of a run: its agent spec under today's defaults
-    (`viac_bench.core.agentspec.relabel`: a run
-    stored when bon ranked in bf16 by default reads ``td3+bon:rank=bf16``), then ``/her`` when it used
-    hindsight relabeling with the standard setting (future, k=4) or ``/her:<spec>`` with another
+    """The row label of a run: its agent spec as stored (a store holds today's identities: a run of an
+    older definition is moved to them once, `viac_bench.results.store.Store.rekey`), then ``/her`` when it
+    used hindsight relabeling with the standard setting (future, k=4) or ``/her:<spec>`` with another
     (``td3+expectile/her:final``), so runs with and without HER are different rows
     (`viac_bench.her.label_suffix`); last ``' (paper code)'`` when the agent is the variant of the paper's
     public code that an alias names (`viac_bench.core.agentspec.paper_code_alias`:
@@ -67,7 +66,7 @@ def label(run: RunRow) -> str:
     the centralized controller, one policy for the whole team, its own row beside the team learners."""
     from viac_bench.her import label_suffix
 
-    spec = agentspec.relabel(run.agent, run.config)
+    spec = run.agent
     note = agentspec.PAPER_CODE_NOTE if agentspec.paper_code_alias(spec) else ""
     if _centralized(spec, run.task_id):
         note += CENTRALIZED_NOTE
