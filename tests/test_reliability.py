@@ -543,31 +543,55 @@ def test_a_checkpoint_that_drops_its_evaluations_is_set_aside(tmp_path: Path) ->
     assert any("carries 1 evaluation(s) (steps 400), but its step 400 needs the 2" in line for line in lines)
 
 
-@pytest.mark.parametrize("covered", [True, False], ids=["store-covers-it", "store-lags"])
+def _one_seed_layout(p: dict) -> None:
+    """A one-seed job's state in the layout before one- and many-seed jobs shared theirs (one buffer, RNG
+    and episode count, not lists of them), as format 2 wrote it for its first days."""
+    run = p["run"]
+    (buffer,), (rng,), (episodes,), (her,) = run["buffers"], run["rngs"], run["episodes"], run["her"]
+    p["run"] = {
+        "agent": run["agent"],
+        "buffer": buffer,
+        "rng": rng,
+        "step": run["step"],
+        "updates": run["updates"],
+        "episodes": episodes,
+        "her": her,
+    }
+
+
+def _as_format_1(p: dict) -> None:
+    """A checkpoint as format 1 wrote it: the one-seed layout, and no records (`history`)."""
+    _one_seed_layout(p)
+    p["format"] = 1
+    del p["history"]
+
+
+@pytest.mark.parametrize(
+    ("old", "reason"),
+    [
+        (_as_format_1, "it has format 1, from another viac-bench; this one reads format 2"),
+        (_one_seed_layout, "it does not fit this run (KeyError: 'seeds')"),
+    ],
+    ids=["format-1", "one-seed-layout"],
+)
 @pytest.mark.slow
-def test_a_checkpoint_of_an_earlier_viac_bench_resumes_only_where_the_store_covers_it(
-    tmp_path: Path, covered: bool
+def test_a_checkpoint_of_an_earlier_viac_bench_is_set_aside_in_one_line_and_the_run_restarts(
+    tmp_path: Path, old: Callable[[dict], None], reason: str
 ) -> None:
+    """Such a checkpoint is not resumed, even where the store holds every evaluation up to its step: it is
+    set aside (kept, byte for byte) with one line naming why, and the run restarts from step 0, each
+    evaluation stored once."""
     db, options, plan = _interrupted(tmp_path)
     path = checkpoint_path(options.checkpoint_dir, plan[0].key)
-
-    def legacy(p: dict) -> None:  # format 1 carried no records
-        p["format"] = 1
-        del p["history"], p["carried_from"]
-
-    _edit(path, legacy)
-    if not covered:
-        con = sqlite3.connect(db)
-        con.execute("DELETE FROM evaluations WHERE step = 200")
-        con.commit()
-        con.close()
+    _edit(path, old)
+    written = path.read_bytes()
     lines, steps = _resume(db, options, plan)
     assert steps == [200, 400, 600, 800]
-    resumed = any("resumed from the checkpoint at step 400" in line for line in lines)
-    aside = [line for line in lines if "set aside" in line]
-    assert resumed == covered and bool(aside) != covered, lines
-    if not covered:
-        assert "the store holds every evaluation only up to step 0" in aside[0]
+    assert not any("resumed from the checkpoint" in line for line in lines), lines
+    (note,) = [line for line in lines if "set aside" in line]
+    assert note.startswith(f"checkpoint {path} set aside as {path.name}.bad: {reason}"), note
+    assert "restarts from step 0" in note and "\n" not in note
+    assert path.with_name(path.name + ".bad").read_bytes() == written
 
 
 def _unsafe(path: Path, marker: Path) -> None:

@@ -15,7 +15,7 @@ from viac_bench.results.store import Store
 from viac_bench.run.driver import drive
 from viac_bench.run.events import Checkpointed, EvalRecord, TrainRecord
 from viac_bench.run.executors.local import LocalExecutor
-from viac_bench.run.loop import new_state, run_one, run_seeds
+from viac_bench.run.loop import run_one, run_seeds
 from viac_bench.run.plan import RunGroup, RunOptions, group_seeds
 
 #: 100 random steps, then 100 updates (one per env step); an evaluation of one episode at the end.
@@ -197,29 +197,3 @@ def test_auto_is_the_default_and_leaves_algorithms_without_a_seed_axis_alone(tmp
     assert batched == {(TD3, 0): 2, (TD3, 1): 2, (DDPG, 0): 1, (DDPG, 1): 1}
     refused = cli("run", *args[:-1], str(tmp_path / "x.db"), "--vectorize-seeds", "2")
     assert refused.returncode == 2 and "ddpg cannot batch seeds" in refused.stderr
-
-
-def test_a_one_seed_checkpoint_of_the_earlier_format_resumes_as_the_current_one_does() -> None:
-    """Checkpoints written before one- and many-seed jobs shared `RunState` held one seed's parts under
-    their own names (`buffer`, `rng`, an `episodes` count). Such a state still loads, and the run goes on
-    exactly as from the same state saved today."""
-    budget = Budget(steps=300, eval_every=150, eval_episodes=1, seeds=1, learning_starts=100)
-    state = new_state(PENDULUM, TD3, 0, budget)
-    next(r for r in run_one(PENDULUM, TD3, 0, budget, state=state) if isinstance(r, EvalRecord))
-    saved = state.state_dict()
-    earlier = {
-        "agent": saved["agent"],
-        "buffer": saved["buffers"][0],
-        "rng": saved["rngs"][0],
-        "step": saved["step"],
-        "updates": saved["updates"],
-        "episodes": saved["episodes"][0],
-    }
-    rests = []
-    for payload in (saved, earlier):
-        resumed = new_state(PENDULUM, TD3, 0, budget)
-        resumed.load_state_dict(payload)
-        assert (resumed.step, resumed.updates, resumed.episodes) == (150, 50, saved["episodes"])
-        run = run_one(PENDULUM, TD3, 0, budget, state=resumed)
-        rests.append([(r.step, r.returns, r.q_bias) for r in run if isinstance(r, EvalRecord)])
-    assert rests[0] == rests[1] and [step for step, _, _ in rests[0]] == [300]

@@ -15,15 +15,14 @@ A checkpoint is checked before it is resumed (`check_checkpoint`): its run key, 
 and that its records are every evaluation up to its step. One that cannot be loaded or fails a check is set
 aside (`<name>.bad`, kept for inspection) and the run restarts from step 0 (its stored evaluations are then
 replaced); a run keeps one checkpoint, replaced atomically, so there is no older one to fall back to.
-Checkpoints of an earlier viac-bench (format 1) carry no records: one is resumed only when the store already
-holds every evaluation up to its step (`RunOptions.store_covers`, looked up by the driver).
+A checkpoint of another format (format 1, from before checkpoints carried their records) is set aside alike.
 """
 
 from __future__ import annotations
 
 import os
 import random
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -33,7 +32,7 @@ from viac_bench.errors import one_line
 from viac_bench.results.coverage import evaluation_steps
 from viac_bench.results.rows import evaluation_row, metrics_row
 
-#: 2: the checkpoint carries the run's records (`history`). 1 (read, never written): it did not.
+#: 2: the checkpoint carries the run's records (`history`); the only format read (1 carried none).
 CHECKPOINT_FORMAT = 2
 
 
@@ -140,16 +139,16 @@ def _load_failure(exc: BaseException) -> str:
     return f"it cannot be loaded ({type(exc).__name__}: {first})"
 
 
-def check_checkpoint(
-    payload: dict[str, Any], ckpt_key: str, run_keys: Sequence[str], budget: Budget, covers: Mapping[str, int]
-) -> None:
+def check_checkpoint(payload: dict[str, Any], ckpt_key: str, run_keys: Sequence[str], budget: Budget) -> None:
     """Raise `BadCheckpoint` unless `payload` is a checkpoint of this job (`ckpt_key`, its runs `run_keys`)
-    that can be resumed within `budget`: its key, a step inside the budget, and records that, with the
-    store's coverage (`covers`), hold every evaluation up to that step."""
+    that can be resumed within `budget`: its format, its key, a step inside the budget, and records that
+    hold every evaluation up to that step."""
     try:
         fmt = payload.get("format")
-        if fmt not in (1, CHECKPOINT_FORMAT):
-            raise BadCheckpoint(f"it has format {fmt!r}; this viac-bench reads 1 and {CHECKPOINT_FORMAT}")
+        if fmt != CHECKPOINT_FORMAT:
+            raise BadCheckpoint(
+                f"it has format {fmt!r}, from another viac-bench; this one reads format {CHECKPOINT_FORMAT}"
+            )
         if payload.get("key") != ckpt_key:
             raise BadCheckpoint(
                 f"it belongs to {payload.get('key')!r}, not to {ckpt_key} (renamed or copied?)"
@@ -157,28 +156,18 @@ def check_checkpoint(
         step = payload.get("step")
         if not isinstance(step, int) or isinstance(step, bool) or not 0 < step <= budget.steps:
             raise BadCheckpoint(f"its step {step!r} is outside this run's budget (1 to {budget.steps})")
-        carried_from = step if fmt == 1 else payload.get("carried_from", 0)
-        if fmt != 1:
-            _check_history(payload.get("history"), run_keys, budget, step, carried_from)
-        for key in run_keys:
-            if covers.get(key, 0) < carried_from:
-                raise BadCheckpoint(
-                    f"it is at step {step} and carries the evaluations after step {carried_from} only, but "
-                    f"the store holds every evaluation only up to step {covers.get(key, 0)}"
-                )
+        _check_history(payload.get("history"), run_keys, budget, step)
     except BadCheckpoint:
         raise
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
         raise BadCheckpoint(f"it is malformed ({type(exc).__name__}: {one_line(str(exc))})") from exc
 
 
-def _check_history(
-    history: Any, run_keys: Sequence[str], budget: Budget, step: int, carried_from: int
-) -> None:
+def _check_history(history: Any, run_keys: Sequence[str], budget: Budget, step: int) -> None:
     if not isinstance(history, dict) or sorted(history) != sorted(run_keys):
         have = sorted(history) if isinstance(history, dict) else type(history).__name__
         raise BadCheckpoint(f"it carries the records of {have}, not of the runs {sorted(run_keys)}")
-    want = [s for s in evaluation_steps(budget.steps, budget.eval_every, step) if s > carried_from]
+    want = evaluation_steps(budget.steps, budget.eval_every, step)
     for key in run_keys:
         for e in history[key]["evaluations"]:
             evaluation_row(key, e)  # each one as the store will take it
@@ -213,34 +202,28 @@ def set_aside(path: Path) -> Path:
 
 @dataclass
 class History:
-    """What a job's checkpoint carries: per run key, its evaluations (`evaluation_fields`) and training
-    records (step, `train_fields`) so far, and the step after which they start (`carried_from`, 0 unless the
-    job resumed from a format-1 checkpoint, whose earlier evaluations only the store holds)."""
+    """What a job's checkpoint carries: per run key, every evaluation (`evaluation_fields`) and training
+    record (step, `train_fields`) so far."""
 
     evaluations: dict[str, list[dict[str, Any]]]
     train: dict[str, list[tuple[int, dict[str, Any]]]]
-    carried_from: int = 0
 
     @classmethod
-    def empty(cls, keys: Sequence[str], carried_from: int = 0) -> History:
-        return cls({k: [] for k in keys}, {k: [] for k in keys}, carried_from)
+    def empty(cls, keys: Sequence[str]) -> History:
+        return cls({k: [] for k in keys}, {k: [] for k in keys})
 
     @classmethod
     def of(cls, payload: dict[str, Any], keys: Sequence[str]) -> History:
-        if payload["format"] == 1:
-            return cls.empty(keys, carried_from=int(payload["step"]))
         hist = payload["history"]
         train = {k: [(int(s), dict(m)) for s, m in hist[k]["train"]] for k in keys}
-        return cls(
-            {k: list(hist[k]["evaluations"]) for k in keys}, train, int(payload.get("carried_from", 0))
-        )
+        return cls({k: list(hist[k]["evaluations"]) for k in keys}, train)
 
     def payload(self) -> dict[str, Any]:
         history = {
             k: {"evaluations": self.evaluations[k], "train": [[s, m] for s, m in self.train[k]]}
             for k in self.evaluations
         }
-        return {"history": history, "carried_from": self.carried_from}
+        return {"history": history}
 
 
 def global_rng_state() -> dict[str, Any]:

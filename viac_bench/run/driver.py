@@ -14,7 +14,6 @@ Torch-free: it imports the plan, the events and the checkpoint paths, never the 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import signal
 import threading
 from collections.abc import Iterator, Sequence
@@ -138,8 +137,6 @@ def drive(
     if force:  # a group's checkpoint, like a run's, is not resumed by a rerun
         for job in jobs:
             checkpoint_path(options.checkpoint_dir, job.key).unlink(missing_ok=True)
-    covers = store.coverage(list(pending)) if force else coverage
-    options = dataclasses.replace(options, store_covers={k: covers[k].covered_step for k in pending})
 
     def on_stop(signum: int, frame: Any) -> None:
         if summary.stop_requested:  # a second Ctrl-C: abort now

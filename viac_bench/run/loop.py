@@ -221,17 +221,6 @@ class RunState:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if "buffer" in state:  # a one-seed checkpoint of the format before one- and many-seed jobs shared it
-            state = {
-                "agent": state["agent"],
-                "seeds": list(self.seeds),
-                "buffers": [state["buffer"]],
-                "rngs": [state["rng"]],
-                "step": state["step"],
-                "updates": state["updates"],
-                "episodes": [state["episodes"]],
-                "her": [state.get("her")],
-            }
         if list(state["seeds"]) != self.seeds:
             raise ValueError(f"checkpoint is for seeds {state['seeds']}, these runs are seeds {self.seeds}")
         for h, s in zip(self.samplers, state["her"], strict=True):

@@ -199,9 +199,6 @@ class RunOptions:
     """Step a job's envs in worker processes, one per env, at most this many at once
     (`viac_bench.run.vector_envs.make_envs`); 0: in the job's own process. The records are the same either
     way."""
-    store_covers: Mapping[str, int] = field(default_factory=dict)
-    """Per run key, the env step up to which the store held every evaluation when the driver started
-    (`Store.coverage`): what a checkpoint that does not carry its records (format 1) is checked against."""
 
 
 def default_checkpoint_every(budget: Budget) -> int:

@@ -171,9 +171,7 @@ def _execute(
         torch.set_num_threads(max(1, options.torch_threads))
         allocator.tune()  # before provenance is taken: Started records what the run trained under
         device = devices.resolve(options.device)
-        state, ckpt, history, notes = _resume(
-            path, ckpt_key, run_keys, budget, options, lambda: start(device)
-        )
+        state, ckpt, history, notes = _resume(path, ckpt_key, run_keys, budget, lambda: start(device))
         if ckpt is None:
             seed_globals(next(iter(keys)))
         wall0 = float(ckpt["wall_s"]) if ckpt is not None else 0.0
@@ -284,7 +282,6 @@ def _resume(
     ckpt_key: str,
     run_keys: Sequence[str],
     budget: Budget,
-    options: RunOptions,
     fresh: Callable[[], Any],
 ) -> tuple[Any, dict[str, Any] | None, History, list[str]]:
     """The job's state: loaded from its checkpoint when there is one that passes `check_checkpoint` and
@@ -297,7 +294,7 @@ def _resume(
         ckpt = load_checkpoint(path)
         if ckpt is None:
             return state, None, History.empty(run_keys), notes
-        check_checkpoint(ckpt, ckpt_key, run_keys, budget, options.store_covers)
+        check_checkpoint(ckpt, ckpt_key, run_keys, budget)
         try:
             state.load_state_dict(ckpt["run"])
             set_global_rng_state(ckpt["globals"])
