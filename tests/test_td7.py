@@ -4,13 +4,17 @@ formulas, its policy checkpoints, and its runs through the env loop, the store a
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from conftest import cli
+from viac_bench_agents.config import TD7_NOT_USED, TD7Config
 from viac_bench_agents.td7 import (
     ACCEPTED,
     ASSESSING,
@@ -26,14 +30,18 @@ from viac_bench_agents.td7 import (
 
 from viac_bench.api import Budget, UsageError
 from viac_bench.core import agentspec, registry
+from viac_bench.hyperparameters import OffPolicyConfig
 from viac_bench.prioritized import PrioritizedReplayBuffer
+from viac_bench.results.store import Store
 from viac_bench.run.events import EvalRecord
 from viac_bench.run.loop import new_state, run_one
+from viac_bench.run.plan import run_key
 from viac_bench.testing import random_batch
 
 OBS, ACT, B = 4, 2, 16
 SMALL = "td7:zs_dim=16,encoder_hidden=16,critic_hidden=16,actor_hidden=16"
 PENDULUM = registry.get_task("classic/Pendulum-v1")
+STORED = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "td7_learning.db"
 
 
 def _agent(spec: str = SMALL, seed: int = 0):
@@ -314,6 +322,52 @@ def test_other_checkpoint_modes_evaluate_the_current_policy(mode):
         )
     assert agent.evaluation_policy() == {"policy": "current", "updates": 3}
     assert agent.defers_updates == (mode == "schedule")
+
+
+def test_td7_config_extends_the_shared_one_declaring_each_shared_field_once():
+    """TD7Config is the shared OffPolicyConfig without the three fields TD7 has no use for; of the shared
+    fields it declares only `learning_starts` again (TD7's default), and the shared range checks name td7."""
+    shared = {f.name for f in dataclasses.fields(OffPolicyConfig)}
+    assert issubclass(TD7Config, OffPolicyConfig)
+    not_used = shared - {f.name for f in dataclasses.fields(TD7Config)}
+    assert not_used == set(TD7_NOT_USED) == {"lr", "hidden", "polyak"}
+    assert shared & set(vars(TD7Config)["__annotations__"]) == {"learning_starts", *TD7_NOT_USED}
+    assert (TD7Config().learning_starts, OffPolicyConfig().learning_starts) == (25_000, 10_000)
+    with pytest.raises(UsageError, match="td7: replay_ratio=0.0 is out of range"):
+        agentspec.parse("td7:replay_ratio=0")
+
+
+@pytest.mark.parametrize(("name", "value"), [("lr", 1e-3), ("hidden", (64, 64)), ("polyak", 0.01)])
+def test_a_shared_option_td7_does_not_use_is_refused_by_name(name: str, value: object):
+    """Set in a spec or in code, `lr`, `hidden` or `polyak` is one line naming it and td7's options, never
+    silently ignored."""
+    valid = ", ".join(sorted(f.name for f in dataclasses.fields(TD7Config)))
+    spelled = "x".join(map(str, value)) if isinstance(value, tuple) else str(value)
+    with pytest.raises(UsageError) as parsed:
+        agentspec.parse(f"td7:{name}={spelled}")
+    assert str(parsed.value).startswith(f"unknown td7 option {name!r}; valid: {valid}")
+    with pytest.raises(UsageError) as built:
+        TD7Config(**{name: value})
+    message = str(built.value)
+    assert "\n" not in message and message.startswith(f"td7: {name} is not a td7 option (")
+    assert message.endswith(f"; valid: {valid}") and TD7_NOT_USED[name] in message
+
+
+def test_td7_runs_stored_in_the_repository_keep_their_keys(tmp_path):
+    """Every td7 (and td3) run of benchmarks/results/td7_learning.db is keyed as today's code keys its
+    spec: the config a run key hashes (`AgentSpec.identity`) is exactly the stored one, so a plan finds it."""
+    for suffix in ("", "-wal", "-shm"):  # a copy: a reader beside the store would touch its -shm
+        source = STORED.with_name(STORED.name + suffix)
+        if source.exists():
+            shutil.copyfile(source, tmp_path / (STORED.name + suffix))
+    with Store(tmp_path / STORED.name, read_only=True) as store:
+        runs = store.runs()
+    assert {r.agent for r in runs} >= {"td7"}
+    for r in runs:
+        spec = agentspec.parse(r.agent)
+        task = registry.get_suite(r.suite).task(r.task_id)
+        assert spec.identity() == r.config, r.agent
+        assert run_key(task, spec.canonical, spec.identity(), r.seed, Budget(seeds=1, **r.budget)) == r.key
 
 
 def test_bad_settings_are_one_line_errors():

@@ -8,12 +8,11 @@ Defaults are the VIAC paper's (arXiv 2406.01423) and Fujimoto et al.'s TD3 and T
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Literal, Self
 
 from viac_bench.api import KEY_OMITS_DEFAULT, UsageError, check_range
 from viac_bench.hyperparameters import OffPolicyConfig as BaseConfig
-from viac_bench.hyperparameters import check_flag
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -85,19 +84,33 @@ TD7_SEED_AXIS_NOTE = (
 )
 
 
+#: The shared hyperparameters (`viac_bench.hyperparameters.OffPolicyConfig`) TD7 has no use for, and what
+#: it has in their place. They are no fields of `TD7Config`: a spec that sets one is refused as an unknown td7
+#: option, and `TD7Config(...)` refuses it with this reason.
+TD7_NOT_USED = {
+    "lr": "each network has its own learning rate: actor_lr, critic_lr, encoder_lr",
+    "hidden": "each network has its own width: actor_hidden, critic_hidden, encoder_hidden, zs_dim",
+    "polyak": "its target networks are hard copies every target_update_every updates",
+}
+
+
 @dataclass(frozen=True)
-class TD7Config:
-    batch_size: int = 256
-    """Transitions per gradient update (sfujim/TD7 `batch_size`)."""
-    buffer_size: int = 1_000_000
-    """Replay capacity in transitions (TD7 `buffer_size` 1e6; the loop allocates at most the run's steps)."""
-    gamma: float = 0.99
-    """Discount factor (TD7 `discount`)."""
+class TD7Config(BaseConfig):
+    """TD7's hyperparameters: sfujim/TD7's (TD7.py's `Hyperparameters`, main.py's arguments), each own field
+    naming its source. The shared fields and their range checks are `viac_bench.hyperparameters.
+    OffPolicyConfig`'s, whose defaults are TD7's as well (`batch_size` 256, `buffer_size` 1e6, `discount` as
+    `gamma` 0.99, one update per env step) but for `learning_starts`; the three TD7 has no use for
+    (`TD7_NOT_USED`) are taken out."""
+
+    # A ClassVar annotation takes an inherited field out of the dataclass: no argument, no spec option, no
+    # entry in `viac-bench agent td7` or in run keys. (mypy sees the inherited instance field: ignored.)
+    lr: ClassVar[float]  # type: ignore[misc]
+    hidden: ClassVar[tuple[int, ...]]  # type: ignore[misc]
+    polyak: ClassVar[float]  # type: ignore[misc]
+
     learning_starts: int = 25_000
     """Env steps of uniform random actions before learning (TD7 main.py `timesteps_before_training` 25e3;
     the VIAC code's TD7 1e4 as its README runs it, 5e3 its script's default)."""
-    replay_ratio: float = 1.0
-    """Gradient updates per env step (TD7: one per env step, made at episode ends under checkpoints)."""
     target_update_every: int = 250
     """Updates between hard target updates of actor, critic and encoders (TD7 `target_update_rate`)."""
     policy_delay: int = 2
@@ -141,16 +154,16 @@ class TD7Config:
     """Adam learning rate of the critics (TD7 `critic_lr`)."""
     actor_lr: float = 3e-4
     """Adam learning rate of the actor (TD7 `actor_lr`)."""
-    normalize_obs: bool = field(default=False, metadata={KEY_OMITS_DEFAULT: True})  # added after runs
-    """Normalize observations (and goals) by running per-entry mean and std, clipped (OffPolicyConfig's
-    option, which TD7's config does not inherit; `viac_bench.normalization`)."""
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Self:
+        # The generated __init__ would refuse these with a bare TypeError; say why and what is valid instead.
+        for name in kwargs.keys() & TD7_NOT_USED.keys():
+            valid = ", ".join(sorted(f.name for f in fields(cls)))
+            raise UsageError(f"td7: {name} is not a td7 option ({TD7_NOT_USED[name]}); valid: {valid}")
+        return super().__new__(cls)
 
     def __post_init__(self) -> None:
-        check_range("td7", "batch_size", self.batch_size, 1)
-        check_range("td7", "buffer_size", self.buffer_size, 1)
-        check_range("td7", "gamma", self.gamma, 0.0, 1.0, high_open=True)
-        check_range("td7", "learning_starts", self.learning_starts, 0)
-        check_range("td7", "replay_ratio", self.replay_ratio, 0.0, low_open=True)
+        super().__post_init__()  # the shared fields' checks
         check_range("td7", "target_update_every", self.target_update_every, 1)
         check_range("td7", "policy_delay", self.policy_delay, 1)
         check_range("td7", "exploration_noise", self.exploration_noise, 0.0)
@@ -165,7 +178,6 @@ class TD7Config:
             check_range("td7", name, getattr(self, name), 1)
         for name in ("encoder_lr", "critic_lr", "actor_lr"):
             check_range("td7", name, getattr(self, name), 0.0, low_open=True)
-        check_flag("td7", "normalize_obs", self.normalize_obs)
         if self.checkpoints not in CHECKPOINT_MODES:
             raise UsageError(
                 f"td7: checkpoints={self.checkpoints!r} is not a mode; valid: {', '.join(CHECKPOINT_MODES)}"
