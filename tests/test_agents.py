@@ -152,7 +152,7 @@ def test_sac_temperature_gradient_is_autograds_bitwise(batch):
     with torch.no_grad():
         agent.log_alpha.copy_(torch.tensor([-0.3, 0.1, -2.0]))
     logp = torch.randn(3, batch, generator=torch.Generator().manual_seed(batch)) * 3.0
-    loss = agent._temperature_grad(logp)
+    loss = agent._temperature_grad(logp, None)  # sac reads no batch (isac: its agents in play)
     mine = agent.log_alpha.grad.clone()
     agent.log_alpha.grad = None
     theirs = -(agent.log_alpha.reshape(3, 1) * (logp + agent.target_entropy)).mean(dim=-1)

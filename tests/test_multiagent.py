@@ -560,6 +560,30 @@ def test_an_agent_out_of_play_feeds_no_loss(algo: str) -> None:
         assert not torch.equal(agents[:, 0], old[:, 0]) and not torch.equal(agents[:, 1], old[:, 1])
 
 
+@pytest.mark.parametrize("algo", ["itd3", "isac"])
+def test_an_independent_learner_keeps_nothing_of_an_update_on_itself(algo: str) -> None:
+    """What an update's losses read of its batch (the agents in play) travels with the batch: updating sets
+    no attribute of the learner beyond its update count."""
+    agent = agentspec.parse(f"{algo}+pg").build(15, 6, 0, team=HOMOGENEOUS)
+    before = dict(vars(agent))
+    agent.update(_team_batch([1.0, 0.0, 1.0], [1.0, 1.0, 1.0]))
+    changed = {k for k, v in vars(agent).items() if k not in before or before[k] is not v}
+    assert changed <= {"updates", "alpha"}, changed  # sac's temperature of the update, not of its batch
+
+
+def test_pg_improves_each_agents_copy_on_its_rows_in_play_only() -> None:
+    """The operator's improvement loss, through the value model of an update's batch, leaves out the rows
+    of agents out of play at the batch's states (agent c here): whatever they hold moves nothing. The
+    agent itself, asked without a batch, counts every row."""
+    agent = agentspec.parse("itd3:share=false+pg").build(15, 6, 0, team=HOMOGENEOUS)
+    batch = agent.value_batch(_team_batch([1.0, 1.0, 0.0], [1.0, 1.0, 1.0]))
+    model, policy = agent._value_model(batch), agent.improvement_params()
+    moved = batch.obs.clone()
+    moved[:, 2] += 5.0  # agent c's rows
+    assert torch.equal(model.improvement_loss(policy, moved), model.improvement_loss(policy, batch.obs))
+    assert agent.improvement_loss(policy, moved) != agent.improvement_loss(policy, batch.obs)
+
+
 def test_an_agent_leaving_at_the_next_state_bootstraps_nothing() -> None:
     """With no team termination, the agent whose row is out of play at s' has target = reward: what the
     critic step's target is made of, agent by agent."""

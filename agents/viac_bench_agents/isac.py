@@ -14,6 +14,7 @@ import functools
 
 import torch
 
+from viac_bench.buffer import Batch
 from viac_bench_agents import nets
 from viac_bench_agents.sac import SAC
 from viac_bench_agents.team import IndependentLearner, masked_mean
@@ -47,10 +48,11 @@ class ISAC(IndependentLearner, SAC):
             return x.sum(-1)
         return (x * nets.per_agent(self._own_entries, x)).sum(-1)
 
-    def _temperature_grad(self, logp: torch.Tensor) -> torch.Tensor:
+    def _temperature_grad(self, logp: torch.Tensor, batch: Batch | None) -> torch.Tensor:
         """SAC's temperature loss -(log_alpha * (logp + H_i)) averaged over each seed's rows of agents in
-        play (logp [S, n, B]); sets log_alpha's gradient and returns the loss [S]."""
+        play at `batch`'s states (logp [S, n, B]); sets log_alpha's gradient and returns the loss [S]."""
+        in_play = self._in_play(batch)
         with torch.no_grad():
-            gap = masked_mean(logp + self._agent_entropy, self._in_play, dim=(-2, -1))  # [S]: mean logp + H_i
+            gap = masked_mean(logp + self._agent_entropy, in_play, dim=(-2, -1))  # [S]: mean logp + H_i
             self.log_alpha.grad = -gap
         return -(self.log_alpha.detach() * gap)

@@ -7,8 +7,11 @@ and both Adam optimizers, in that order (the order of the initial weights' rando
 critics (`q_value`, `target_q`), runs the critic step through the ground floor's `critic_target` (the operator
 hook and the one marked `td_target` call) and checkpoints the networks and optimizers named in `_NETS` and
 `_OPTS` with the seed generators. It is one level deep on purpose: an agent subclasses it directly and
-overrides nothing it shares. TD7 shares `critic_target` and `training.learner_state`, not this base: its
-networks, seeds and update order differ.
+overrides nothing it shares. The team learners (team.py) go through the hooks made for them, each a
+function of what it is given: `_make_actor` and `_make_critic` lay the networks over a team, and for itd3
+and isac `value_batch` lays the batch out agent-leading with the agents in play, which `_value_model`,
+`_td_in_play` and `_batch_mean` then read from the batch they are passed. TD7 shares `critic_target` and
+`training.learner_state`, not this base: its networks, seeds and update order differ.
 """
 
 from __future__ import annotations
@@ -97,11 +100,11 @@ class OffPolicyLearner(Generic[ConfigT]):
 
     def _critic_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One Adam step of both critics towards the operator's target; returns the critic metrics [S]."""
-        cfg, model = self.config, cast(ValueModel, self)  # the subclass completes the ValueModel
+        cfg, model = self.config, self._value_model(batch)
         with autocast(cfg.precision, self.device):  # forward passes only (fp32: a no-op)
             target, next_value = critic_target(model, self.operator, batch, cfg.gamma)  # the hook, THE target
             q = self.critic(batch.obs, batch.action)  # [2, S, B]
-            td_error = self._td_in_play(target.unsqueeze(0) - q)
+            td_error = self._td_in_play(target.unsqueeze(0) - q, batch)
             critic_loss = self.operator.critic_loss(td_error)  # summed over critics, seeds
         clear_grads(self.critic_opt)
         critic_loss.backward()
@@ -113,13 +116,19 @@ class OffPolicyLearner(Generic[ConfigT]):
             "q_mean": mean_per_seed(q.detach().transpose(0, 1)),
         }
 
-    def _td_in_play(self, td_error: torch.Tensor) -> torch.Tensor:
+    # The hooks below take the update's value batch (`value_batch`): what an update on it reads is in it.
+    def _value_model(self, batch: Batch) -> ValueModel:
+        """The `ValueModel` the operator builds `batch`'s target with: the agent itself, which the subclass
+        completes (itd3, isac: the agent bound to the batch's agents in play, team.InPlayModel)."""
+        return cast(ValueModel, self)
+
+    def _td_in_play(self, td_error: torch.Tensor, batch: Batch) -> torch.Tensor:
         """The TD errors the critic loss reads: every row (itd3, isac: zero for an agent out of play)."""
         return td_error
 
-    def _batch_mean(self, x: torch.Tensor) -> torch.Tensor:
-        """A per-row loss [S, B] as each seed's mean over the batch [S] (itd3, isac: each agent's mean over
-        its rows in play, summed over the agents)."""
+    def _batch_mean(self, x: torch.Tensor, batch: Batch | None) -> torch.Tensor:
+        """A per-row loss [S, B] of `batch` as each seed's mean over the batch [S] (itd3, isac: each agent's
+        mean over its rows in play, summed over the agents)."""
         return x.mean(dim=-1)
 
     # --- checkpointing ---------------------------------------------------------------------------

@@ -123,10 +123,14 @@ class SAC(OffPolicyLearner[SACConfig]):
     def improvement_params(self) -> list[torch.Tensor]:
         return self.actor.params()  # SAC has no target actor
 
-    def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
+    def improvement_loss(
+        self, policy: list[torch.Tensor], obs: torch.Tensor, batch: Batch | None = None
+    ) -> torch.Tensor:
+        """alpha log pi(a|s) - Q1'(s, a), a ~ pi(s), averaged over `obs`, the states of `batch` (isac: the
+        rows of its agents in play)."""
         a, logp = self._sample(policy, obs)
         alpha = self.seed_axis.per_seed(self.alpha, logp)
-        return self._batch_mean(alpha * logp - self.critic_target.q1(obs, a)).sum()
+        return self._batch_mean(alpha * logp - self.critic_target.q1(obs, a), batch).sum()
 
     # --- learning ----------------------------------------------------------------------------------
     def update(self, batch: Batch) -> dict[str, Any]:
@@ -140,14 +144,14 @@ class SAC(OffPolicyLearner[SACConfig]):
             a_pi, logp_pi = self._sample(self.actor.params(), batch.obs)
         metrics = {"alpha": self.alpha}
         if cfg.autotune:
-            metrics["alpha_loss"] = self._temperature_grad(logp_pi.detach())  # stepped with the actor below
+            metrics["alpha_loss"] = self._temperature_grad(logp_pi.detach(), batch)  # stepped with the actor
 
         metrics.update(self._critic_step(batch))  # operator hook, THE critic target: offpolicy.critic_target
 
         # The updated critics, read through detached weights: no gradient for critic weights here.
         with autocast(cfg.precision, self.device):
             q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
-            actor_loss = self._batch_mean(alpha * logp_pi - q_pi)
+            actor_loss = self._batch_mean(alpha * logp_pi - q_pi, batch)
         clear_grads(self.actor_opt)
         actor_loss.sum().backward()
         # The temperature's step, here rather than before the critics' (nothing in between reads log_alpha:
@@ -158,11 +162,11 @@ class SAC(OffPolicyLearner[SACConfig]):
         metrics.update(actor_loss=actor_loss, entropy=-mean_per_seed(logp_pi.detach()))
         return self.seed_axis.metrics(metrics)
 
-    def _temperature_grad(self, logp: torch.Tensor) -> torch.Tensor:
+    def _temperature_grad(self, logp: torch.Tensor, batch: Batch | None) -> torch.Tensor:
         """Set log_alpha's gradient for the temperature loss -(log_alpha * (logp + H)).mean() (per seed,
-        summed over seeds) and return that loss [S]. The gradient, -(logp + H).mean(), is written out with the
-        ops autograd's backward would run (each term times the float32 -1/B, summed over the batch), so it is
-        the same to the last bit without a backward pass for one scalar per seed."""
+        summed over seeds) on `batch`'s states and return that loss [S]. The gradient, -(logp + H).mean(), is
+        written out with the ops autograd's backward would run (each term times the float32 -1/B, summed over
+        the batch), so it is the same to the last bit without a backward pass for one scalar per seed."""
         with torch.no_grad():
             x = logp + self.target_entropy  # [S, B]
             log_alpha = self.seed_axis.per_seed(self.log_alpha, x)  # [S, 1]

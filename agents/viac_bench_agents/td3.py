@@ -82,8 +82,12 @@ class TD3(OffPolicyLearner[TD3Config]):
     def improvement_params(self) -> list[torch.Tensor]:
         return self.actor_target.params()
 
-    def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
-        return -self._batch_mean(self.critic_target.q1(obs, self._pi(policy, obs))).sum()
+    def improvement_loss(
+        self, policy: list[torch.Tensor], obs: torch.Tensor, batch: Batch | None = None
+    ) -> torch.Tensor:
+        """-Q1'(s, pi(s)) averaged over `obs`, the states of `batch` (itd3: the rows of its agents in
+        play)."""
+        return -self._batch_mean(self.critic_target.q1(obs, self._pi(policy, obs)), batch).sum()
 
     # --- learning ----------------------------------------------------------------------------------
     def update(self, batch: Batch) -> dict[str, Any]:
@@ -95,7 +99,7 @@ class TD3(OffPolicyLearner[TD3Config]):
             # Critic weights are read detached: the actor loss builds no gradient for them.
             with autocast(cfg.precision, self.device):
                 q_pi = self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs))  # [S, B]
-                actor_loss = -self._batch_mean(q_pi)
+                actor_loss = -self._batch_mean(q_pi, batch)
             clear_grads(self.actor_opt)
             actor_loss.sum().backward()
             adam_step(self.actor_opt)

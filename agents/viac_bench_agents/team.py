@@ -17,18 +17,20 @@ agent axis is one more leading axis to an operator, which reads every axis from 
 ranks n target actions of each agent by that agent's critic and `pg(k)` improves a copy of every agent's
 actor against its own critic, under today's operator contract. An agent out of play at s has its TD errors
 and policy rows left out of the losses; one that leaves at s' (its row out of play there) bootstraps
-nothing.
+nothing. Which agents are in play at s travels with the batch (`AgentBatch.in_play`) into every loss that
+reads it, and into the operator's improvement loss through the value model of that batch (`InPlayModel`):
+nothing of one update is kept on the learner.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
-from viac_bench.api import Operator, UsageError
+from viac_bench.api import Operator, UsageError, ValueModel
 from viac_bench.buffer import Batch
 from viac_bench.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
 from viac_bench_agents.nets import AgentCritic, JointCritic, TeamActor, TwinCritic, own_action_entries
@@ -83,13 +85,20 @@ class TeamLearner:
         return JointCritic(self.team, self.config.hidden, gens)
 
 
+@dataclass(frozen=True)
+class AgentBatch(Batch):
+    """A team batch laid out agent-leading (`IndependentLearner.value_batch`): every field [S, n, B, ...]."""
+
+    in_play: torch.Tensor
+    """[S, n, B]: 1.0 for the agents in play at the batch's states, 0.0 for those out of play (their rows feed
+    no loss)."""
+
+
 class IndependentLearner(TeamLearner):
     """Each agent's actor and its own twin critics, learning on the team reward (the module docstring)."""
 
     seed_axis: SeedAxis
     critic: TwinCritic
-    _in_play: torch.Tensor
-    """[S, n_agents, B]: the agents in play at the states of the update's batch (1.0) and not (0.0)."""
 
     def _make_critic(self, gens: list[torch.Generator]) -> TwinCritic:
         return AgentCritic(self.team, self.share, self.config.hidden, gens)
@@ -110,30 +119,45 @@ class IndependentLearner(TeamLearner):
         [S, *lead, n * width]; for agent rows (the update) unchanged, [S, n, *lead, width]."""
         return rows.flatten(-2) if obs.shape[-1] == team_obs_dim(self.team) else rows
 
-    def value_batch(self, batch: Batch) -> Batch:
+    def value_batch(self, batch: Batch) -> AgentBatch:
         """The batch agent-leading: obs, next_obs [S, n, B, obs_dim], actions [S, n, B, act_dim], the team
-        reward [S, n, B] and each agent's termination [S, n, B] (the team's, or the agent leaving at s').
-        Keeps the in-play mask at s for the losses of the update this batch is for."""
+        reward [S, n, B], each agent's termination [S, n, B] (the team's, or the agent leaving at s') and the
+        agents in play at s (`AgentBatch.in_play`)."""
         b: Batch = super().value_batch(batch)  # type: ignore[misc]
-        obs, self._in_play = self._agent_rows(b.obs)
+        obs, in_play = self._agent_rows(b.obs)
         next_obs, next_in_play = self._agent_rows(b.next_obs)
         # An agent that leaves at s' ends its own episode there, whatever the rest of the team does.
         terminated = torch.maximum(b.terminated.unsqueeze(1), 1.0 - next_in_play)
-        return replace(
-            b,
+        return AgentBatch(
             obs=obs,
             action=self._action_rows(b.action),
             reward=b.reward.unsqueeze(1).expand_as(terminated),  # every agent learns the team reward
             next_obs=next_obs,
             terminated=terminated,
             truncated=b.truncated.unsqueeze(1),
+            in_play=in_play,
         )
 
-    def _td_in_play(self, td_error: torch.Tensor) -> torch.Tensor:
-        return td_error * self._in_play  # [2, S, n, B]: an agent out of play at s contributes no error
+    def _in_play(self, batch: Batch | None) -> torch.Tensor:
+        """[S, n, B]: the agents in play at the states of `batch`, an update's `value_batch`."""
+        if not isinstance(batch, AgentBatch):
+            raise TypeError(
+                f"an independent learner updates on its value_batch's AgentBatch, got {type(batch)}"
+            )
+        return batch.in_play
 
-    def _batch_mean(self, x: torch.Tensor) -> torch.Tensor:
-        return masked_mean(x, self._in_play, dim=-1).sum(-1)  # [S, n, B] -> [S]
+    def _value_model(self, batch: Batch) -> ValueModel:
+        return InPlayModel(self, batch)
+
+    def _td_in_play(self, td_error: torch.Tensor, batch: Batch) -> torch.Tensor:
+        return td_error * self._in_play(batch)  # [2, S, n, B]: an agent out of play at s contributes no error
+
+    def _batch_mean(self, x: torch.Tensor, batch: Batch | None) -> torch.Tensor:
+        """Each agent's mean over its rows in play, summed over the agents: [S, n, B] -> [S]. Without a batch
+        (the agent itself asked for its improvement loss, as `viac_bench.testing` asks) every row counts."""
+        if batch is None:
+            return x.mean(dim=-1).sum(-1)
+        return masked_mean(x, self._in_play(batch), dim=-1).sum(-1)
 
     @torch.no_grad()
     def q_value(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
@@ -144,3 +168,36 @@ class IndependentLearner(TeamLearner):
         q = self.critic(rows, self._action_rows(axis.lead(a))).min(dim=0).values  # [S, n, M]
         q = masked_mean(q, in_play, dim=1)
         return axis.numpy(q.reshape(o.shape[:-1]))
+
+
+class InPlayModel:
+    """An independent learner as the `viac_bench.api.ValueModel` of one update's batch (`_value_model`): the
+    learner's own pieces of the target, and its improvement loss (`pg`'s) averaged over the rows of the agents
+    in play at the batch's states, which an operator, handing that loss the states alone, cannot pass."""
+
+    def __init__(self, learner: Any, batch: Batch) -> None:
+        self.learner = learner  # an IndependentLearner mixed into TD3 or SAC (their improvement_loss)
+        self.batch = batch
+
+    def target_actions(
+        self, next_obs: torch.Tensor, n: int, policy: list[torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        return self.learner.target_actions(next_obs, n, policy)
+
+    def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.learner.target_q(obs, action)
+
+    def soft_value(self, q: torch.Tensor, logp: torch.Tensor | None) -> torch.Tensor:
+        return self.learner.soft_value(q, logp)
+
+    def renoise(self, action: torch.Tensor) -> torch.Tensor:
+        return self.learner.renoise(action)
+
+    def improvement_params(self) -> list[torch.Tensor]:
+        return self.learner.improvement_params()
+
+    def improvement_optimizer(self) -> torch.optim.Optimizer:
+        return self.learner.improvement_optimizer()
+
+    def improvement_loss(self, policy: list[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
+        return self.learner.improvement_loss(policy, obs, self.batch)
