@@ -181,6 +181,6 @@ class SAC(OffPolicyLearner[SACConfig]):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"].reshape(self.log_alpha.shape))  # older: a scalar
+            self.log_alpha.copy_(state["log_alpha"])
         super().load_state_dict(state)
         self.alpha = self.log_alpha.detach().exp()

@@ -90,10 +90,12 @@ class SeedAxis:
         return [g.get_state() for g in self.gens]
 
     def load_state_dict(self, state: Any) -> None:
-        states = [state] if isinstance(state, torch.Tensor) else list(state)  # one tensor: older checkpoints
-        if len(states) != self.size:
-            raise ValueError(f"checkpoint has RNG state for {len(states)} seeds, this agent has {self.size}")
-        for g, st in zip(self.gens, states, strict=True):
+        """The generators' states from `state_dict`: a list of one state per seed."""
+        if not isinstance(state, list | tuple):
+            raise ValueError(f"checkpoint's RNG state is a {type(state).__name__}, not one state per seed")
+        if len(state) != self.size:
+            raise ValueError(f"checkpoint has RNG state for {len(state)} seeds, this agent has {self.size}")
+        for g, st in zip(self.gens, state, strict=True):
             if st.numel() != g.get_state().numel():
                 raise ValueError(
                     f"checkpoint's RNG state was saved on another kind of device than this agent's "
