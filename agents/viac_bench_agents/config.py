@@ -19,11 +19,15 @@ PRECISIONS = ("fp32", "bf16")
 
 @dataclass(frozen=True)
 class OffPolicyConfig(BaseConfig):
-    precision: str = field(default="fp32", metadata={KEY_OMITS_DEFAULT: True})  # added after runs were stored
+    # Left out of run keys at its default: a run keyed without `precision` ran in fp32, and every stored
+    # run's config is one (leaderboard/*/results.db).
+    precision: str = field(default="fp32", metadata={KEY_OMITS_DEFAULT: True})
     """Matmul precision of the update's forward passes: `fp32`, or `bf16` (autocast: hidden layers in bfloat16
-    on fp32 weights, the output layer, losses, gradients and Adam in fp32). bf16 about halves the update of
-    several batched seeds on CPUs with AMX (benchmarks/results/throughput.md) and is checked against SB3 by
-    benchmarks/fidelity.py --impls oursbf16-td3,oursbf16-sac; acting and evaluation stay fp32."""
+    on fp32 weights, the output layer, losses, gradients and Adam in fp32). bf16 pays where the matmuls are
+    large and the CPU has bf16 units (several batched seeds on CPUs with AMX), and costs time at one seed,
+    where the casts outweigh the smaller matmuls (measured in benchmarks/results/throughput.md). Its learning
+    is checked against SB3 by benchmarks/fidelity.py --impls oursbf16-td3,oursbf16-sac; acting and
+    evaluation stay fp32."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -246,12 +250,12 @@ class BonConfig:
     from that action instead of from the best candidate's value (the paper's definition)."""
     rank: str = "fp32"
     """Precision in which the n candidates are ranked: `fp32` (the definition: the exact argmax) or `bf16`,
-    an opt-in approximation (autocast; on CPUs with AMX/AVX512-BF16 and on GPUs several times faster for the
-    n x B critic evaluations, which dominate the update). The bootstrap value is always the fp32 min-Q (soft
-    value) of the chosen action, so bf16 can only change which of two near-tied candidates is taken (a few
-    percent of a batch's rows), never the precision of the target. Runs stored when bf16 was the default
-    keep `rank: bf16` in their config and are labelled `bon:rank=bf16`
-    (`viac_bench.core.agentspec.relabel`)."""
+    an opt-in approximation (autocast), faster where bf16 matmuls are (CPUs with AMX or AVX512-BF16, GPUs):
+    the n x B critic evaluations of the ranking dominate the update (benchmarks/results/throughput.md). The
+    bootstrap value is always the fp32 min-Q (soft value) of the chosen action, so bf16 can only change which
+    of two candidates whose values agree to bf16's rounding is taken, never the precision of the target. A
+    run whose stored config says `rank: bf16` is named `bon:rank=bf16` wherever it is shown, whatever the
+    default was when it ran (`viac_bench.core.agentspec.relabel`)."""
 
     def __post_init__(self) -> None:
         check_range("bon", "n", self.n, 1)
