@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any, Literal
 
-from viac_bench.contracts import AgentPlugin, OperatorPlugin, Suite
+from viac_bench.contracts import AgentPlugin, Batch, OperatorPlugin, Suite
 from viac_bench.core import agentspec, registry
 from viac_bench.envs.multiagent import Team, split_team_obs, team_act_dim, team_obs_dim
 
@@ -96,15 +96,11 @@ def team_kwargs(team: Team | None) -> dict[str, Any]:
 def random_batch(
     obs_dim: int, act_dim: int, size: int, generator: Any, team: Team | None = None, out_of_play: float = 0.1
 ) -> Any:
-    """A `viac_bench.learning.buffer.Batch` of random transitions (about 10% terminated, 10% truncated). With
-    `team`,
-    observations are `TeamEnv`'s: each agent's row (zeros past its own size) and the in-play mask, an agent
+    """A `viac_bench.contracts.Batch` of random transitions (about 10% terminated, 10% truncated). With
+    `team`, observations are `TeamEnv`'s: each agent's row (zeros past its own size) and the in-play mask, an agent
     out of play (its row zeros, mask 0.0) with probability `out_of_play` at each state."""
     # lazy: torch, which the driver and the commands that never train do not import
     import torch
-
-    # lazy: replay (torch) only for the checks that train
-    from viac_bench.learning.buffer import Batch
 
     g = generator
     batch = Batch(
