@@ -173,7 +173,8 @@ class IndependentLearner(TeamLearner):
 class InPlayModel:
     """An independent learner as the `viac_bench.contracts.ValueModel` of one update's batch (`_value_model`):
     the learner's own pieces of the target, and its improvement loss (`pg`'s) averaged over the rows of the
-    agents in play at the batch's states, which an operator, handing that loss the states alone, cannot pass."""
+    agents in play at the batch's states, which an operator, handing that loss the states alone, cannot
+    pass."""
 
     def __init__(self, learner: Any, batch: Batch) -> None:
         self.learner = learner  # an IndependentLearner mixed into TD3 or SAC (their improvement_loss)

@@ -97,8 +97,8 @@ def random_batch(
     obs_dim: int, act_dim: int, size: int, generator: Any, team: Team | None = None, out_of_play: float = 0.1
 ) -> Any:
     """A `viac_bench.contracts.Batch` of random transitions (about 10% terminated, 10% truncated). With
-    `team`, observations are `TeamEnv`'s: each agent's row (zeros past its own size) and the in-play mask, an agent
-    out of play (its row zeros, mask 0.0) with probability `out_of_play` at each state."""
+    `team`, observations are `TeamEnv`'s: each agent's row (zeros past its own size) and the in-play mask,
+    an agent out of play (its row zeros, mask 0.0) with probability `out_of_play` at each state."""
     # lazy: torch, which the driver and the commands that never train do not import
     import torch
 
