@@ -12,13 +12,16 @@ from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal, Self
 
 from viac_bench.contracts import KEY_OMITS_DEFAULT, UsageError, check_range
-from viac_bench.learning.hyperparameters import OffPolicyConfig as BaseConfig
+from viac_bench.learning.hyperparameters import OffPolicyConfig
 
 PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass(frozen=True)
-class OffPolicyConfig(BaseConfig):
+class LearnerConfig(OffPolicyConfig):
+    """The shared hyperparameters and the precision of `OffPolicyLearner`'s update: what td3, sac and the
+    team learners extend."""
+
     # Left out of run keys at its default: a run keyed without `precision` ran in fp32, and every stored
     # run's config is one (leaderboard/*/results.db).
     precision: str = field(default="fp32", metadata={KEY_OMITS_DEFAULT: True})
@@ -41,7 +44,7 @@ class OffPolicyConfig(BaseConfig):
 
 
 @dataclass(frozen=True)
-class TD3Config(OffPolicyConfig):
+class TD3Config(LearnerConfig):
     policy_delay: int = 2
     """Critic updates per actor (and target network) update."""
     target_noise: float = 0.2
@@ -63,7 +66,7 @@ class TD3Config(OffPolicyConfig):
 
 
 @dataclass(frozen=True)
-class SACConfig(OffPolicyConfig):
+class SACConfig(LearnerConfig):
     alpha_init: float = 1.0
     """Initial entropy temperature (SB3's and CleanRL's 1.0)."""
     autotune: bool = True
@@ -100,7 +103,7 @@ TD7_NOT_USED = {
 
 
 @dataclass(frozen=True)
-class TD7Config(BaseConfig):
+class TD7Config(OffPolicyConfig):
     """TD7's hyperparameters: sfujim/TD7's (TD7.py's `Hyperparameters`, main.py's arguments), each own field
     naming its source. The shared fields and their range checks are `viac_bench.learning.hyperparameters.
     OffPolicyConfig`'s, whose defaults are TD7's as well (`batch_size` 256, `buffer_size` 1e6, `discount` as

@@ -24,13 +24,13 @@ import torch
 from viac_bench.contracts import Batch, Operator, ValueModel
 from viac_bench.learning.offpolicy import critic_target
 from viac_bench.learning.targets import frozen_copy
-from viac_bench_agents.config import OffPolicyConfig
+from viac_bench_agents.config import LearnerConfig
 from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.nets import EnsembleMLP, TwinCritic
 from viac_bench_agents.seeds import SeedAxis, mean_per_seed
 from viac_bench_agents.training import adam, autocast, learner_state, load_learner_state
 
-ConfigT = TypeVar("ConfigT", bound=OffPolicyConfig)
+ConfigT = TypeVar("ConfigT", bound=LearnerConfig)
 
 
 class OffPolicyLearner(Generic[ConfigT]):

@@ -14,7 +14,7 @@ import torch
 def autocast(
     precision: str, device: torch.device | str = "cpu"
 ) -> torch.autocast | contextlib.nullcontext[None]:
-    """The forward-pass context of an update in `precision` (OffPolicyConfig.precision): bf16 autocast, or
+    """The forward-pass context of an update in `precision` (LearnerConfig.precision): bf16 autocast, or
     nothing for fp32 (no disabled torch.autocast to enter and leave)."""
     if precision != "bf16":
         return contextlib.nullcontext()

@@ -1,8 +1,8 @@
 """What off-policy actor-critic plugins share beyond the contracts of `viac_bench.contracts`.
 
-Ground floor for plugins: `OffPolicyConfig`, the hyperparameters every such algorithm has, with their range
-checks (an algorithm's config extends it), `critic_target`, the operator hook and the one marked TD target
-every agent's critic step goes through, and `StatelessOperator`, the base of value-improvement operators
+Ground floor for plugins (beside `viac_bench.learning.hyperparameters.OffPolicyConfig`, the hyperparameters
+every such algorithm has): `critic_target`, the operator hook and the one marked TD target every agent's
+critic step goes through, and `StatelessOperator`, the base of value-improvement operators
 that keep no state between updates and keep the algorithm's own critic loss (`own_critic_loss`).
 """
 
@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from viac_bench.contracts import Operator, ValueModel
-from viac_bench.learning.hyperparameters import OffPolicyConfig as OffPolicyConfig  # re-exported for plugins
 from viac_bench.learning.targets import mse_loss, td_target
 
 if TYPE_CHECKING:

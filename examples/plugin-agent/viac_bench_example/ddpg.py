@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from viac_bench.contracts import AgentPlugin, Batch, Operator, check_range
-from viac_bench.learning.offpolicy import OffPolicyConfig
+from viac_bench.learning.hyperparameters import OffPolicyConfig
 from viac_bench.learning.targets import frozen_copy, polyak_update, td_target
 
 
