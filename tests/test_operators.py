@@ -166,7 +166,8 @@ def _captured(spec: str):
     with torch.enable_grad():
         for i in range(4):
             agent.update(_batch(100 + i, (obs_dim, act_dim)))
-    assert capture.model is agent
+    # the agent itself, or (an independent team learner) its view for the batch's agents in play
+    assert capture.model is agent or getattr(capture.model, "learner", None) is agent
     return agent, op, capture.batch
 
 

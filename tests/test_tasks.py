@@ -202,11 +202,12 @@ def test_the_dense_adroit_notice_shows_only_for_a_task_it_concerns() -> None:
     """gymnasium-robotics 1.4.2 prints, on import, that the Dense Adroit envs' rewards changed without a
     version bump; the sparse suite (FetchReach, the Sparse Adroit variants) is not concerned."""
     notice = "AdroitHandDoorDense-v1 environment's reward functions were updated"
-    made = "from viac_bench.core import registry; make_env(registry.get_task({!r}), 0)"
+    made = "from viac_bench.core import registry; from viac_bench.envs import make_env; "
+    made += "make_env(registry.get_task({!r}), 0)"
     assert notice not in _stderr_of(made.format("robotics/FetchReach-v1"))
     assert notice not in _stderr_of(made.format("robotics/AdroitHandDoor-v1"))
     dense = (
-        "import dataclasses; from viac_bench.core import registry;"
+        "import dataclasses; from viac_bench.core import registry; from viac_bench.envs import make_env;"
         "t = registry.get_task('robotics/AdroitHandDoor-v1');"
         "make_env(dataclasses.replace(t, upstream_id='AdroitHandDoor-v1'), 0)"
     )

@@ -152,18 +152,18 @@ class PolicyGradient:
                 f"pg: the algorithm {type(model).__name__} does not offer policy improvement "
                 f"(missing {', '.join(missing)}); pg needs {', '.join(IMPROVEMENT_METHODS)}"
             )
-        self._model = cast(PolicyImprovementModel, model)
+        improver = cast(PolicyImprovementModel, model)
         self._loss = own_critic_loss(model)
         # The acting optimizer's parameters must be listed in the order of `improvement_params()`: the i-th
         # state entry belongs to the i-th policy parameter.
-        src = self._model.improvement_params()
+        src = improver.improvement_params()
         self._copy = [p.detach().clone().requires_grad_(True) for p in src]
-        group = self._model.improvement_optimizer().param_groups[0]
+        group = improver.improvement_optimizer().param_groups[0]
         self._opt = torch.optim.Adam(
             self._copy, lr=group["lr"], betas=group["betas"], eps=group["eps"], fused=bool(group.get("fused"))
         )
         self._src = src
-        self._acting = self._model.improvement_optimizer()
+        self._acting = improver.improvement_optimizer()
         acting = self._acting.param_groups[0]["params"]
         if [tuple(p.shape) for p in acting] != [tuple(p.shape) for p in src]:
             raise TypeError("pg: the actor optimizer's parameters do not line up with improvement_params()")
@@ -198,7 +198,7 @@ class PolicyGradient:
         self._reseed()
         with torch.enable_grad():
             for _ in range(self.config.k):
-                loss = self._model.improvement_loss(self._copy, batch.obs)
+                loss = cast(PolicyImprovementModel, model).improvement_loss(self._copy, batch.obs)
                 kernels.clear_grads(self._opt)
                 loss.backward()
                 kernels.adam_step(self._opt)
