@@ -1,14 +1,17 @@
 """What each fast path of the kernels modules buys: an update with it against the same update with its eager
 reference swapped in, in one process.
 
-    python benchmarks/kernels_ab.py [--blocks 16] [--reps 40] [SPEC ...]
+    python benchmarks/kernels_ab.py [--rounds 5] [--blocks 8] [--reps 20] [SPEC ...]
 
-For each spec one agent is built and warmed; then, in alternating blocks of `reps` updates, the agent runs
-with every fast path (`fast`) and with one fast path replaced by its eager reference (`viac_bench.kernels`
-and `viac_bench_agents.kernels` name them). Blocks run in order and then in reverse, so drifting background
-load hits every variant alike. Prints the median ms per update of `fast` and, per fast path, the median of
-the paired ratios eager / fast (above 1: the fast path pays). A swap a spec never calls (copy_ outside pg)
-shows the noise of the machine.
+For each spec one agent is built and warmed. A round runs, in alternating blocks of `reps` updates, the agent
+with every fast path (`fast`), then with one fast path replaced by its eager reference (`viac_bench.kernels`
+and `viac_bench_agents.kernels` name them), and once more with nothing replaced (`null`: the machine's own
+noise, the ratio two identical variants show). Blocks run in order and then in reverse, and each round visits
+every spec in turn, so drifting background load hits every variant alike. A round's ratio per swap is the
+median over its blocks of eager / fast (above 1: the fast path pays). Printed per spec: the median ms per
+update of `fast`, and per swap the median ratio over the rounds, its min-max spread, and the decision: `pays`
+when the median gain is at least 5% (`GAIN`) and the lowest round stays above the highest round of `null`,
+else `noise`. A swap a spec never calls (copy_ outside pg, fused_mlp outside a large best-of-n) is noise too.
 """
 
 from __future__ import annotations
@@ -28,25 +31,39 @@ from viac_bench.core import agentspec
 from viac_bench.run import allocator
 from viac_bench.testing import random_batch
 
-#: fast path -> (module, name, eager reference) for every place it is looked up by name
+#: The least median gain (eager / fast - 1) for which a fast path is worth a private torch call.
+GAIN = 0.05
+
+
+def _never_fused(h: torch.Tensor) -> bool:
+    """`kernels.fused_cpu_inference` declining every input: `nets.batched_mlp` takes its own layers."""
+    return False
+
+
+#: fast path -> (module, name, eager reference) for every place it is looked up by name; `null` swaps nothing
 SWAPS: dict[str, list[tuple[ModuleType, str, Callable[..., Any]]]] = {
+    "null": [],
     "adam_step": [(m, "adam_step", kernels.adam_step_eager) for m in (td3, sac, td7, kernels)],
     "clear_grads": [(m, "clear_grads", kernels.clear_grads_eager) for m in (td3, sac, td7, kernels)],
     "parameters": [(kernels, "parameters", kernels.parameters_eager)],
     "lerp_": [(framework_kernels, "lerp_", framework_kernels.lerp_eager)],
     "copy_": [(kernels, "copy_", kernels.copy_eager)],
+    "fused_mlp": [(kernels, "fused_cpu_inference", _never_fused)],
 }
 
 
-def time_swaps(
-    spec: str, blocks: int, reps: int, obs_dim: int = 17, act_dim: int = 6
-) -> dict[str, list[float]]:
-    """ms per update of `spec` in each block, per variant ("fast" and each key of SWAPS)."""
+def build(spec: str, obs_dim: int = 17, act_dim: int = 6) -> tuple[Any, list[Any]]:
+    """The agent of `spec`, warmed by 8 updates, and the 16 batches (256 rows) it is timed on."""
     gen = torch.Generator().manual_seed(0)
     batches = [random_batch(obs_dim, act_dim, 256, gen) for _ in range(16)]
     agent = agentspec.parse(spec).build(obs_dim, act_dim, 0, None)
     for b in batches[:8]:
         agent.update(b)
+    return agent, batches
+
+
+def time_round(agent: Any, batches: list[Any], blocks: int, reps: int) -> dict[str, list[float]]:
+    """ms per update in each of `blocks` blocks, per variant ("fast" and each key of SWAPS)."""
     variants = ["fast", *SWAPS]
     times: dict[str, list[float]] = {v: [] for v in variants}
     for block in range(blocks):
@@ -57,7 +74,7 @@ def time_swaps(
                     setattr(m, name, eager)
                 t0 = time.perf_counter()
                 for i in range(reps):
-                    agent.update(batches[i % 16])
+                    agent.update(batches[i % len(batches)])
                 times[v].append((time.perf_counter() - t0) / reps * 1e3)
             finally:
                 for m, name, fast in saved:
@@ -65,21 +82,42 @@ def time_swaps(
     return times
 
 
+def decide(ratios: list[float], null: list[float]) -> str:
+    """`pays` where the median gain reaches GAIN and every round clears the noise of `null`, else `noise`."""
+    return "pays" if statistics.median(ratios) >= 1 + GAIN and min(ratios) > max(null) else "noise"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("specs", nargs="*", default=["td3", "sac", "td3+pg"])
-    parser.add_argument("--blocks", type=int, default=16)
-    parser.add_argument("--reps", type=int, default=40)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--blocks", type=int, default=8)
+    parser.add_argument("--reps", type=int, default=20)
     args = parser.parse_args()
+    for name, value in (("rounds", args.rounds), ("blocks", args.blocks), ("reps", args.reps)):
+        if value < 1:
+            parser.error(f"--{name}={value}: must be a positive number of {name}")
     torch.set_num_threads(1)
     allocator.tune()  # as every training run does (viac_bench.run.loop)
-    print(f"one update, batch 256, 1 thread; {args.blocks} blocks x {args.reps}; eager / fast per swap")
+    print(
+        f"one update, batch 256, 1 thread; {args.rounds} rounds x {args.blocks} blocks x {args.reps} updates;"
+        " eager / fast per swap: median over rounds [min-max]"
+    )
+    agents = {spec: build(spec) for spec in args.specs}
+    fast_ms: dict[str, list[float]] = {spec: [] for spec in args.specs}
+    ratios: dict[str, dict[str, list[float]]] = {spec: {v: [] for v in SWAPS} for spec in args.specs}
+    for r in range(args.rounds):
+        for spec in args.specs if r % 2 == 0 else args.specs[::-1]:
+            times = time_round(*agents[spec], args.blocks, args.reps)
+            fast_ms[spec].append(statistics.median(times["fast"]))
+            for v in SWAPS:
+                paired = (e / f for e, f in zip(times[v], times["fast"], strict=True))
+                ratios[spec][v].append(statistics.median(paired))
     for spec in args.specs:
-        times = time_swaps(spec, args.blocks, args.reps)
-        fast = times["fast"]
-        ratios = {v: statistics.median(e / f for e, f in zip(times[v], fast, strict=True)) for v in SWAPS}
-        cells = "  ".join(f"{v} x{r:.3f}" for v, r in ratios.items())
-        print(f"  {spec:10s} fast {statistics.median(fast):7.3f} ms  {cells}", flush=True)
+        print(f"  {spec:10s} fast {statistics.median(fast_ms[spec]):7.3f} ms", flush=True)
+        for v, rs in ratios[spec].items():
+            verdict = "" if v == "null" else decide(rs, ratios[spec]["null"])
+            print(f"    {v:12s} x{statistics.median(rs):.3f} [{min(rs):.3f}-{max(rs):.3f}] {verdict}")
 
 
 if __name__ == "__main__":
