@@ -1,17 +1,19 @@
 """What each fast path of the kernels modules buys: an update with it against the same update with its eager
 reference swapped in, in one process.
 
-    python benchmarks/kernels_ab.py [--rounds 5] [--blocks 8] [--reps 20] [SPEC ...]
+    python benchmarks/kernels_ab.py [--rounds 5] [--blocks 8] [--reps 20] [--only SWAP,...] [SPEC ...]
 
 For each spec one agent is built and warmed. A round runs, in alternating blocks of `reps` updates, the agent
-with every fast path (`fast`), then with one fast path replaced by its eager reference (`viac_bench.kernels`
-and `viac_bench_agents.kernels` name them), and once more with nothing replaced (`null`: the machine's own
+with every fast path (`fast`), then with one fast path replaced by its eager reference
+(`viac_bench_agents.kernels` names them), and once more with nothing replaced (`null`: the machine's own
 noise, the ratio two identical variants show). Blocks run in order and then in reverse, and each round visits
 every spec in turn, so drifting background load hits every variant alike. A round's ratio per swap is the
 median over its blocks of eager / fast (above 1: the fast path pays). Printed per spec: the median ms per
 update of `fast`, and per swap the median ratio over the rounds, its min-max spread, and the decision: `pays`
 when the median gain is at least 5% (`GAIN`) and the lowest round stays above the highest round of `null`,
-else `noise`. A swap a spec never calls (copy_ outside pg, fused_mlp outside a large best-of-n) is noise too.
+else `noise`. A swap a spec never calls (fused_mlp outside a large best-of-n, linear_cat outside td7) is noise
+too.
+`--only` times the named swaps alone (and `null`), for a spec whose update is too slow to time them all.
 """
 
 from __future__ import annotations
@@ -24,9 +26,8 @@ from types import ModuleType
 from typing import Any
 
 import torch
-from viac_bench_agents import kernels, sac, td3, td7
+from viac_bench_agents import kernels, td7
 
-from viac_bench import kernels as framework_kernels
 from viac_bench.core import agentspec
 from viac_bench.run import allocator
 from viac_bench.testing import random_batch
@@ -43,12 +44,8 @@ def _never_fused(h: torch.Tensor) -> bool:
 #: fast path -> (module, name, eager reference) for every place it is looked up by name; `null` swaps nothing
 SWAPS: dict[str, list[tuple[ModuleType, str, Callable[..., Any]]]] = {
     "null": [],
-    "adam_step": [(m, "adam_step", kernels.adam_step_eager) for m in (td3, sac, td7, kernels)],
-    "clear_grads": [(m, "clear_grads", kernels.clear_grads_eager) for m in (td3, sac, td7, kernels)],
-    "parameters": [(kernels, "parameters", kernels.parameters_eager)],
-    "lerp_": [(framework_kernels, "lerp_", framework_kernels.lerp_eager)],
-    "copy_": [(kernels, "copy_", kernels.copy_eager)],
     "fused_mlp": [(kernels, "fused_cpu_inference", _never_fused)],
+    "linear_cat": [(td7, "linear_cat", kernels.linear_cat_eager)],
 }
 
 
@@ -62,9 +59,11 @@ def build(spec: str, obs_dim: int = 17, act_dim: int = 6) -> tuple[Any, list[Any
     return agent, batches
 
 
-def time_round(agent: Any, batches: list[Any], blocks: int, reps: int) -> dict[str, list[float]]:
-    """ms per update in each of `blocks` blocks, per variant ("fast" and each key of SWAPS)."""
-    variants = ["fast", *SWAPS]
+def time_round(
+    agent: Any, batches: list[Any], blocks: int, reps: int, swaps: list[str]
+) -> dict[str, list[float]]:
+    """ms per update in each of `blocks` blocks, per variant ("fast" and each of `swaps`, keys of SWAPS)."""
+    variants = ["fast", *swaps]
     times: dict[str, list[float]] = {v: [] for v in variants}
     for block in range(blocks):
         for v in variants if block % 2 == 0 else variants[::-1]:
@@ -89,11 +88,18 @@ def decide(ratios: list[float], null: list[float]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("specs", nargs="*", default=["td3", "sac", "td3+pg"])
+    parser.add_argument("specs", nargs="*", default=["td3+bon:n=64", "td7"])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--blocks", type=int, default=8)
     parser.add_argument("--reps", type=int, default=20)
+    parser.add_argument(
+        "--only", metavar="SWAP,...", help="time only these swaps (and null), comma-separated"
+    )
     args = parser.parse_args()
+    swaps = list(SWAPS) if args.only is None else ["null", *(s for s in args.only.split(",") if s != "null")]
+    unknown = [s for s in swaps if s not in SWAPS]
+    if unknown:
+        parser.error(f"--only: {', '.join(unknown)} not a swap; valid: {', '.join(SWAPS)}")
     for name, value in (("rounds", args.rounds), ("blocks", args.blocks), ("reps", args.reps)):
         if value < 1:
             parser.error(f"--{name}={value}: must be a positive number of {name}")
@@ -105,12 +111,12 @@ def main() -> None:
     )
     agents = {spec: build(spec) for spec in args.specs}
     fast_ms: dict[str, list[float]] = {spec: [] for spec in args.specs}
-    ratios: dict[str, dict[str, list[float]]] = {spec: {v: [] for v in SWAPS} for spec in args.specs}
+    ratios: dict[str, dict[str, list[float]]] = {spec: {v: [] for v in swaps} for spec in args.specs}
     for r in range(args.rounds):
         for spec in args.specs if r % 2 == 0 else args.specs[::-1]:
-            times = time_round(*agents[spec], args.blocks, args.reps)
+            times = time_round(*agents[spec], args.blocks, args.reps, swaps)
             fast_ms[spec].append(statistics.median(times["fast"]))
-            for v in SWAPS:
+            for v in swaps:
                 paired = (e / f for e, f in zip(times[v], times["fast"], strict=True))
                 ratios[spec][v].append(statistics.median(paired))
     for spec in args.specs:

@@ -227,12 +227,29 @@ def test_fidelity_script_stores_curves_for_both_libraries_and_reports_them(tmp_p
 
 @pytest.mark.slow
 def test_kernels_ab_times_every_fast_path_against_its_eager_reference():
-    proc = _run_benchmark("kernels_ab.py", "--blocks", "2", "--reps", "2", "td3+pg")
-    row = proc.stdout.strip().splitlines()[-1].split()
-    assert row[:2] == ["td3+pg", "fast"] and float(row[2]) > 0, proc.stdout
-    swaps = dict(cell.split(" x") for cell in re.findall(r"\S+ x\d+\.\d{3}", proc.stdout.splitlines()[-1]))
-    assert list(swaps) == ["adam_step", "clear_grads", "parameters", "lerp_", "copy_"], proc.stdout
-    assert all(float(r) > 0 for r in swaps.values())
+    proc = _run_benchmark("kernels_ab.py", "--rounds", "2", "--blocks", "2", "--reps", "1", "td7")
+    lines = proc.stdout.strip().splitlines()
+    assert lines[1].split()[:2] == ["td7", "fast"] and float(lines[1].split()[2]) > 0, proc.stdout
+    rows = [
+        re.fullmatch(r"\s+(\S+)\s+x(\d+\.\d{3}) \[(\d+\.\d{3})-(\d+\.\d{3})\]\s*(\w*)", line)
+        for line in lines[2:]
+    ]
+    assert all(rows), proc.stdout
+    cells = {m[1]: (float(m[2]), float(m[3]), float(m[4]), m[5]) for m in rows if m}
+    assert list(cells) == ["null", "fused_mlp", "linear_cat"], proc.stdout
+    for swap, (median, low, high, verdict) in cells.items():
+        assert 0 < low <= median <= high, proc.stdout
+        assert verdict == (
+            "" if swap == "null" else "pays" if median >= 1.05 and low > cells["null"][2] else "noise"
+        )
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "kernels_ab.py"), "--only", "fused_mlp,adam_step"],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].endswith(
+        "--only: adam_step not a swap; valid: null, fused_mlp, linear_cat"
+    ), bad.stderr
 
 
 def test_fidelity_claims_a_run_once_and_takes_over_a_claim_whose_process_is_gone(tmp_path: Path):

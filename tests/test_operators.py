@@ -353,8 +353,6 @@ def test_pg_steps_under_bf16_autocast_see_the_copy_they_just_moved(algo):
     casts of leaf weights that need grad for the whole region: without clearing that cache, steps 2..k
     of the copy would be computed at the weights of step 1. Each step must equal a step taken in its own
     autocast region."""
-    from viac_bench_agents.kernels import adam_step, clear_grads
-
     agent, batch = _trained(f"{algo}:precision=bf16+pg:k=3"), _batch()
     batch, op = _lead(agent, batch), agent.operator
     state = _gen(agent).get_state()
@@ -366,7 +364,7 @@ def test_pg_steps_under_bf16_autocast_see_the_copy_they_just_moved(algo):
     for _ in range(3):  # as next_value takes them (backward too under the update's autocast), one region each
         with torch.autocast("cpu", dtype=torch.bfloat16):
             loss = agent.improvement_loss(op._copy, batch.obs)
-            clear_grads(op._opt)
+            op._opt.zero_grad()
             loss.backward()
-            adam_step(op._opt)
+            op._opt.step()
     assert all(torch.equal(a, b) for a, b in zip(in_one_region, op._copy, strict=True))

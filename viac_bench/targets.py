@@ -1,8 +1,8 @@
 """The critic-target math every agent shares: one TD target, target networks (a frozen copy moved by one
 Polyak update), and the two critic losses (mean squared and expectile).
 
-Ground floor for plugins (imports torch and `viac_bench.kernels`, nothing else of viac-bench). Each function
-is small on purpose: the critic target of any agent can be read off one call of `td_target`.
+Ground floor for plugins (imports torch, nothing else of viac-bench). Each function is small on purpose: the
+critic target of any agent can be read off one call of `td_target`.
 """
 
 from __future__ import annotations
@@ -13,8 +13,6 @@ from typing import TypeVar
 
 import torch
 from torch import nn
-
-from viac_bench import kernels
 
 
 def td_target(
@@ -41,8 +39,12 @@ def frozen_copy(module: ModuleT) -> ModuleT:
 
 @torch.no_grad()
 def polyak_update(target: Sequence[torch.Tensor], source: Sequence[torch.Tensor], rate: float) -> None:
-    """In place, ``target <- (1 - rate) * target + rate * source`` for every pair (`kernels.lerp_`)."""
-    kernels.lerp_(target, source, rate)
+    """In place, ``target <- (1 - rate) * target + rate * source`` for every pair.
+
+    One `lerp_` per pair: torch's private foreach lerp (one call for the list) measured no faster per update
+    (benchmarks/results/kernels_ab.md)."""
+    for t, s in zip(target, source, strict=True):
+        t.lerp_(s, rate)
 
 
 def mse_loss(td_error: torch.Tensor) -> torch.Tensor:

@@ -2,19 +2,16 @@
 private torch API or a compiled kernel.
 
 Every fast path computes what its reference computes, in plain public torch: bitwise where its docstring
-says so, else within the tolerance tests/test_kernels.py states (which checks each pair). Each says in one
-line what it buys; the measurements are in benchmarks/results/throughput.md. The networks (`nets`), the
-agents and the operators call the fast names; the references are what those calls mean.
+says so, else within the tolerance tests/test_kernels.py states (which checks each pair), and says in one
+line what it buys. The networks (`nets`) and the agents call the fast names; the references are what those
+calls mean. A private torch call stays only while `benchmarks/kernels_ab.py` measures its fast path at least
+5% faster per update, clear of the machine's noise (benchmarks/results/kernels_ab.md, which also lists the
+ones replaced by public torch).
 
-- `parameters`: a ParameterList's entries (reference `parameters_eager`), bitwise (the same tensors).
 - `fused_cpu_inference` / `fused_mlp`: a large no-grad CPU evaluation of `nets.batched_mlp` as fused oneDNN
   layers, with a compiled output layer for one output on bf16 activations (reference: `nets.batched_mlp`'s
   own layers, which grad mode and every other device take), to float (bf16 under autocast) tolerance; the
   compiled `output_layer` against `output_layer_eager` to float tolerance.
-- `adam_step`: `opt.step()` of `torch.optim.Adam(fused=True)` as the one fused kernel call (reference
-  `adam_step_eager`), bitwise.
-- `clear_grads`: `opt.zero_grad(set_to_none=True)` (reference `clear_grads_eager`), the same effect.
-- `copy_`: in-place copies of tensor lists as one foreach call (reference `copy_eager`), bitwise.
 - `linear_cat`: a linear layer on a concatenation whose input gradient is computed only for the parts that
   take one (reference `linear_cat_eager`): the output and the weight and bias gradients bitwise, the parts'
   gradients the same sums (bitwise on the CPU measured for parts 256 wide, to float tolerance in the test:
@@ -31,23 +28,7 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
-import torch.optim.optimizer as _optim
 from torch import nn
-
-# --- parameter lists -------------------------------------------------------------------------------
-
-
-def parameters(plist: nn.ParameterList) -> list[nn.Parameter]:
-    """A ParameterList's Parameters in order, read from its own (insertion-ordered, always live) dict.
-
-    Buys: no `Module.__getattr__` per entry, which iterating a ParameterList costs (an update reads four or
-    five of them)."""
-    return list(plist._parameters.values())  # type: ignore[arg-type]  # a ParameterList holds no None
-
-
-def parameters_eager(plist: nn.ParameterList) -> list[nn.Parameter]:
-    return list(plist)
-
 
 # --- no-grad CPU evaluation of an ensemble MLP ----------------------------------------------------
 
@@ -159,126 +140,6 @@ def _give_up(exc: Exception) -> None:
         RuntimeWarning,
         stacklevel=4,
     )
-
-
-# --- Adam -------------------------------------------------------------------------------------------
-
-
-def adam_step(*opts: torch.optim.Optimizer) -> None:
-    """`opt.step()` for each optimizer (reference `adam_step_eager`), bitwise.
-
-    Buys: for a `torch.optim.Adam(fused=True)` of one group on one device, the one fused kernel call torch's
-    step makes, without the Python around it (step hooks, profiler scope, regrouping by device and dtype);
-    TD3 steps 1.5 times per update, SAC twice. Optimizers given together with the same hyperparameters and
-    no parameter in common share one kernel call (the kernel treats every tensor on its own, so the numbers
-    are those of separate steps; SAC steps its temperature with its actor). Anything this fast path does not
-    cover (another optimizer, several groups, devices or dtypes, a parameter without gradient or state yet,
-    hooks, a grad scaler, amsgrad, maximize) takes `opt.step()` itself."""
-    fast: list[tuple[torch.optim.Optimizer, list[torch.Tensor]]] = []
-    for opt in opts:
-        params = _fast_adam_params(opt)
-        if params is None:
-            opt.step()
-        else:
-            fast.append((opt, params))
-    if len(fast) > 1 and not _can_share_kernel(fast):
-        for opt, params in fast:
-            _fused_adam(params, [opt.state[p] for p in params], opt.param_groups[0])
-    elif fast:
-        params = [p for _, ps in fast for p in ps]
-        states = [opt.state[p] for opt, ps in fast for p in ps]
-        _fused_adam(params, states, fast[0][0].param_groups[0])
-
-
-def adam_step_eager(*opts: torch.optim.Optimizer) -> None:
-    for opt in opts:
-        opt.step()
-
-
-def _can_share_kernel(fast: Sequence[tuple[torch.optim.Optimizer, list[torch.Tensor]]]) -> bool:
-    first = fast[0][0].param_groups[0]
-    same = all(
-        all(opt.param_groups[0][k] == first[k] for k in ("lr", "betas", "eps", "weight_decay"))
-        for opt, _ in fast[1:]
-    )
-    params = [p for _, ps in fast for p in ps]
-    device, dtype = params[0].device, params[0].dtype
-    uniform = all(p.device == device and p.dtype == dtype for p in params)
-    return same and uniform and len({id(p) for p in params}) == len(params)
-
-
-def _fused_adam(params: list[torch.Tensor], states: list[dict[str, Any]], group: dict[str, Any]) -> None:
-    steps = [s["step"] for s in states]
-    beta1, beta2 = group["betas"]
-    with torch.no_grad():
-        torch._foreach_add_(steps, 1)
-        torch._fused_adam_(
-            params,
-            [p.grad for p in params],  # type: ignore[misc]  # never None: `_fast_adam_params` checked
-            [s["exp_avg"] for s in states],
-            [s["exp_avg_sq"] for s in states],
-            [],
-            steps,
-            amsgrad=False,
-            lr=group["lr"],
-            beta1=beta1,
-            beta2=beta2,
-            weight_decay=group["weight_decay"],
-            eps=group["eps"],
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
-        )
-
-
-def _fast_adam_params(opt: torch.optim.Optimizer) -> list[torch.Tensor] | None:
-    """The parameters `adam_step` may step directly, or None where only `opt.step()` is right."""
-    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
-        return None
-    group = opt.param_groups[0]
-    flags = ("amsgrad", "maximize", "capturable", "differentiable", "decoupled_weight_decay")
-    if not group.get("fused") or any(group.get(f) for f in flags):
-        return None
-    if opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks:
-        return None
-    if _optim._global_optimizer_pre_hooks or _optim._global_optimizer_post_hooks:
-        return None
-    if getattr(opt, "grad_scale", None) is not None or getattr(opt, "found_inf", None) is not None:
-        return None
-    if isinstance(group["lr"], torch.Tensor) or any(isinstance(b, torch.Tensor) for b in group["betas"]):
-        return None
-    params: list[torch.Tensor] = group["params"]
-    first = params[0]
-    for p in params:
-        if p.grad is None or p not in opt.state or p.device != first.device or p.dtype != first.dtype:
-            return None
-        if p.grad.is_sparse or torch.is_complex(p):
-            return None
-    return params
-
-
-def clear_grads(opt: torch.optim.Optimizer) -> None:
-    """Every grad of `opt`'s parameters None (reference `clear_grads_eager`). Buys: no profiler scope."""
-    for group in opt.param_groups:
-        for p in group["params"]:
-            p.grad = None
-
-
-def clear_grads_eager(opt: torch.optim.Optimizer) -> None:
-    opt.zero_grad(set_to_none=True)
-
-
-# --- copies of tensor lists ------------------------------------------------------------------------
-
-
-def copy_(dst: Sequence[torch.Tensor], src: Sequence[torch.Tensor]) -> None:
-    """In place, dst[i] <- src[i] for every pair (reference `copy_eager`). Buys: one call for the list."""
-    torch._foreach_copy_(list(dst), list(src))
-
-
-def copy_eager(dst: Sequence[torch.Tensor], src: Sequence[torch.Tensor]) -> None:
-    for d, s in zip(dst, src, strict=True):
-        d.copy_(s)
 
 
 # --- a linear layer on a concatenation -----------------------------------------------------------------

@@ -26,7 +26,6 @@ from viac_bench.buffer import Batch
 from viac_bench.offpolicy import critic_target
 from viac_bench.targets import frozen_copy
 from viac_bench_agents.config import OffPolicyConfig
-from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.nets import EnsembleMLP, TwinCritic
 from viac_bench_agents.seeds import SeedAxis, mean_per_seed
 from viac_bench_agents.training import adam, autocast, learner_state, load_learner_state
@@ -106,9 +105,9 @@ class OffPolicyLearner(Generic[ConfigT]):
             q = self.critic(batch.obs, batch.action)  # [2, S, B]
             td_error = self._td_in_play(target.unsqueeze(0) - q, batch)
             critic_loss = self.operator.critic_loss(td_error)  # summed over critics, seeds
-        clear_grads(self.critic_opt)
+        self.critic_opt.zero_grad()
         critic_loss.backward()
-        adam_step(self.critic_opt)
+        self.critic_opt.step()
         return {
             "critic_loss": self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, td_error),
             "target_mean": mean_per_seed(target),

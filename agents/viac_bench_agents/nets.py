@@ -66,7 +66,7 @@ class EnsembleMLP(nn.Module):
 
     def params(self) -> list[torch.Tensor]:
         """Weights and biases interleaved, the order `forward_with` takes (the live Parameters)."""
-        weights, biases = kernels.parameters(self.weights), kernels.parameters(self.biases)
+        weights, biases = list(self.weights), list(self.biases)
         return [p for pair in zip(weights, biases, strict=True) for p in pair]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -29,7 +29,6 @@ from viac_bench.api import UsageError, ValueModel
 from viac_bench.buffer import Batch
 from viac_bench.offpolicy import StatelessOperator, own_critic_loss
 from viac_bench.targets import expectile_loss, mse_loss
-from viac_bench_agents import kernels
 from viac_bench_agents.config import BonConfig, ExpectileConfig, NoneConfig, PgConfig
 
 
@@ -161,14 +160,16 @@ class PolicyGradient:
         """Copy the policy's weights and the acting optimizer's per-parameter state into the copy."""
         assert self._opt is not None
         with torch.no_grad():
-            kernels.copy_(self._copy, [p.detach() for p in self._src])
+            for mine, theirs in zip(self._copy, self._src, strict=True):
+                mine.copy_(theirs)
         acting_params = self._acting.param_groups[0]["params"]
         theirs_states = [s for s in (self._acting.state.get(p) for p in acting_params) if s]
         mine_states = [s for s in (self._opt.state.get(p) for p in self._copy) if s]
         every = len(theirs_states) == len(acting_params) and len(mine_states) == len(self._copy)
-        if every:  # the usual case, every parameter with its state: one foreach copy per state field
-            for key in theirs_states[0]:
-                kernels.copy_([m[key] for m in mine_states], [t[key] for t in theirs_states])
+        if every:  # the usual case, every parameter with its state
+            for m, t in zip(mine_states, theirs_states, strict=True):
+                for key, v in t.items():
+                    m[key].copy_(v)
             return
         for mine, theirs in zip(self._copy, acting_params, strict=True):
             st = self._acting.state.get(theirs)
@@ -188,9 +189,9 @@ class PolicyGradient:
         with torch.enable_grad():
             for _ in range(self.config.k):
                 loss = model.improvement_loss(self._copy, batch.obs)
-                kernels.clear_grads(self._opt)
+                self._opt.zero_grad()
                 loss.backward()
-                kernels.adam_step(self._opt)
+                self._opt.step()
                 # The copy's weights changed in place: under autocast (precision=bf16) the next step would
                 # reuse their casts from before this step (autocast caches the casts of leaf tensors that
                 # need grad until its outermost region ends, whatever happens to them in between).
@@ -210,7 +211,8 @@ class PolicyGradient:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         assert self._opt is not None
         with torch.no_grad():
-            kernels.copy_(self._copy, state["copy"])
+            for mine, saved in zip(self._copy, state["copy"], strict=True):
+                mine.copy_(saved)
         self._opt.load_state_dict(_clone(state["optimizer"]))
 
 

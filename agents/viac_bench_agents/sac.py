@@ -25,7 +25,6 @@ from viac_bench.api import Operator
 from viac_bench.buffer import Batch
 from viac_bench.targets import polyak_update
 from viac_bench_agents.config import SACConfig
-from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.learner import OffPolicyLearner
 from viac_bench_agents.nets import batched_mlp
 from viac_bench_agents.seeds import mean_per_seed
@@ -152,11 +151,13 @@ class SAC(OffPolicyLearner[SACConfig]):
         with autocast(cfg.precision, self.device):
             q_pi = self.critic.both_detached(batch.obs, a_pi).min(dim=0).values
             actor_loss = self._batch_mean(alpha * logp_pi - q_pi, batch)
-        clear_grads(self.actor_opt)
+        self.actor_opt.zero_grad()
         actor_loss.sum().backward()
         # The temperature's step, here rather than before the critics' (nothing in between reads log_alpha:
-        # this update uses `self.alpha`), shares the actor's Adam kernel call.
-        adam_step(self.actor_opt, *([self.alpha_opt] if cfg.autotune else []))
+        # this update uses `self.alpha`), follows the actor's.
+        self.actor_opt.step()
+        if cfg.autotune:
+            self.alpha_opt.step()
         polyak_update(self.critic_target.net.params(), self.critic.net.params(), cfg.polyak)
 
         metrics.update(actor_loss=actor_loss, entropy=-mean_per_seed(logp_pi.detach()))

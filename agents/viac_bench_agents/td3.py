@@ -22,7 +22,6 @@ from viac_bench.api import Operator
 from viac_bench.buffer import Batch
 from viac_bench.targets import frozen_copy, polyak_update
 from viac_bench_agents.config import TD3Config
-from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.learner import OffPolicyLearner
 from viac_bench_agents.nets import batched_mlp
 from viac_bench_agents.training import autocast
@@ -100,9 +99,9 @@ class TD3(OffPolicyLearner[TD3Config]):
             with autocast(cfg.precision, self.device):
                 q_pi = self.critic.q1(batch.obs, self._pi(self.actor.params(), batch.obs))  # [S, B]
                 actor_loss = -self._batch_mean(q_pi, batch)
-            clear_grads(self.actor_opt)
+            self.actor_opt.zero_grad()
             actor_loss.sum().backward()
-            adam_step(self.actor_opt)
+            self.actor_opt.step()
             polyak_update(self.critic_target.net.params(), self.critic.net.params(), cfg.polyak)
             polyak_update(self.actor_target.params(), self.actor.params(), cfg.polyak)
             metrics["actor_loss"] = actor_loss

@@ -103,7 +103,7 @@ from viac_bench.offpolicy import critic_target
 from viac_bench.prioritized import IndexedBatch, PrioritizedReplayBuffer
 from viac_bench.targets import frozen_copy
 from viac_bench_agents.config import TD7_SEED_AXIS_NOTE, TD7Config
-from viac_bench_agents.kernels import adam_step, clear_grads, linear_cat
+from viac_bench_agents.kernels import linear_cat
 from viac_bench_agents.training import adam, learner_state, load_learner_state
 
 # --- TD7's pieces ----------------------------------------------------------------------------------
@@ -471,9 +471,9 @@ class TD7:
         batch = batch.to(self.device)
 
         encoder_loss = sale_loss(self.encoder, batch.obs, batch.action, batch.next_obs)
-        clear_grads(self.encoder_opt)
+        self.encoder_opt.zero_grad()
         encoder_loss.backward()
-        adam_step(self.encoder_opt)
+        self.encoder_opt.step()
 
         with torch.no_grad():
             self._next_zs = (batch.next_obs, self.fixed_encoder_target.zs(batch.next_obs))
@@ -488,9 +488,9 @@ class TD7:
         q = self.critic(batch.obs, batch.action, zsa, zs)  # [2, B]
         td_error = target.unsqueeze(0) - q
         critic_loss = self.operator.critic_loss(td_error)  # LAP's Huber unless the operator brings its own
-        clear_grads(self.critic_opt)
+        self.critic_opt.zero_grad()
         critic_loss.backward()
-        adam_step(self.critic_opt)
+        self.critic_opt.step()
         if isinstance(self.replay, PrioritizedReplayBuffer) and isinstance(batch, IndexedBatch):
             self.replay.update_priority(
                 batch.index, lap_priority(td_error.detach(), cfg.min_priority, cfg.priority_alpha)
@@ -507,9 +507,9 @@ class TD7:
             a = self.actor(batch.obs, zs)
             q_pi = self._critic_detached(batch.obs, a, self.fixed_encoder.zsa(zs, a), zs)
             actor_loss = -q_pi.mean()  # TD7: the mean over both critics (TD3: the first alone)
-            clear_grads(self.actor_opt)
+            self.actor_opt.zero_grad()
             actor_loss.backward()
-            adam_step(self.actor_opt)
+            self.actor_opt.step()
             metrics["actor_loss"] = actor_loss.detach()
 
         if self.updates % cfg.target_update_every == 0:
