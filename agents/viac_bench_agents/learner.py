@@ -25,7 +25,6 @@ from viac_bench.contracts import Batch, Operator, ValueModel
 from viac_bench.learning.offpolicy import critic_target
 from viac_bench.learning.targets import frozen_copy
 from viac_bench_agents.config import LearnerConfig
-from viac_bench_agents.kernels import adam_step, clear_grads
 from viac_bench_agents.nets import EnsembleMLP, TwinCritic
 from viac_bench_agents.seeds import SeedAxis, mean_per_seed
 from viac_bench_agents.training import adam, autocast, learner_state, load_learner_state
@@ -107,9 +106,9 @@ class OffPolicyLearner(Generic[ConfigT]):
             q = self.critic(batch.obs, batch.action)  # [2, S, B]
             td_error = self._td_in_play(target.unsqueeze(0) - q, batch)
             critic_loss = self.operator.critic_loss(td_error)  # summed over critics, seeds
-        clear_grads(self.critic_opt)
+        self.critic_opt.zero_grad()
         critic_loss.backward()
-        adam_step(self.critic_opt)
+        self.critic_opt.step()
         return {
             "critic_loss": self.seed_axis.loss_per_seed(self.operator.critic_loss, critic_loss, td_error),
             "target_mean": mean_per_seed(target),
