@@ -10,7 +10,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
 
-from viac_bench.api import Budget  # noqa: E402
+from viac_bench.contracts import Budget  # noqa: E402
 from viac_bench.core import registry  # noqa: E402
 from viac_bench.run.events import EvalRecord  # noqa: E402
 from viac_bench.run.loop import run_one  # noqa: E402
