@@ -88,12 +88,13 @@ def test_the_plugin_guide_names_the_ground_floor_of_the_contract():
     assert {m for m in named if m in allowed or m.rpartition(".")[0] not in allowed} == allowed
 
 
-# Strongly connected components of the import graph of `package` (Tarjan), every import statement counted
-# except those under `if TYPE_CHECKING:`; printed as JSON, one list of modules per cycle.
+# Strongly connected components of the import graph of `package` (Tarjan), every import statement counted,
+# function-level ones and those under `if TYPE_CHECKING:` too (an annotation that needs a loop is a layer
+# in the wrong place); printed as JSON, one list of modules per cycle.
 _CYCLES = """
 import json, sys
 import grimp
-graph = grimp.build_graph(sys.argv[1], exclude_type_checking_imports=True)
+graph = grimp.build_graph(sys.argv[1], exclude_type_checking_imports=False)
 index, low, on, stack, cycles = {}, {}, set(), [], []
 sys.setrecursionlimit(10_000)
 def visit(v):
@@ -144,7 +145,7 @@ def _cycles(env_path: Path, package: str) -> list[list[str]]:
 )
 def test_no_package_has_an_import_cycle(package):
     """Within each package too (the layers contract sees only imports across layers): no module reaches
-    itself through imports, function-level ones included."""
+    itself through imports, function-level and type-checking ones included."""
     root = ROOT / Path(package).parent
     assert _cycles(root, Path(package).name) == []
 
