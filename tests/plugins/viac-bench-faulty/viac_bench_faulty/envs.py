@@ -72,8 +72,11 @@ class Faulty:
                 if self.mode == "interrupt":
                     raise KeyboardInterrupt
                 if self.mode == "out-of-memory":
+                    # built first: once the address space is full, making its message could itself fail,
+                    # and Python would raise its bare, message-less MemoryError instead
+                    error = MemoryError("the simulator could not allocate its contact buffer")
                     self.held = _fill_address_space()
-                    raise MemoryError("the simulator could not allocate its contact buffer")
+                    raise error
                 if self.mode == "hang":
                     time.sleep(3600)
                 if self.mode == "nan-obs":
