@@ -116,12 +116,9 @@ def _task_id(name: str, board: Board) -> tuple[str | None, str]:
 def score_at(board: Board, run: Run, steps: int) -> float:
     """`run`'s final performance as the board defines it (the mean of its last `last_k` evaluations), taken
     at `steps` instead of at the run's end; NaN where the run has no evaluation at `steps`."""
-    curve = run.curve
-    if not np.any(curve.steps == steps):
+    if not np.any(run.curve.steps == steps):
         return math.nan
-    upto = curve.score(board.info[run.task].metric)[curve.steps <= steps][-board.last_k :]
-    upto = upto[np.isfinite(upto)]
-    return float(upto.mean()) if upto.size else math.nan
+    return board.final(run, upto=steps)
 
 
 def _std(x: Array) -> float:
