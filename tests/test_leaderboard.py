@@ -1217,7 +1217,7 @@ def test_naming_a_suite_with_no_completed_run_is_one_line_naming_those_that_have
 
 def test_the_planned_tasks_are_the_files_tasks_or_else_its_suites() -> None:
     """What the confirmatory table names as planned: `tasks` resolved in the suite, else the suite's own."""
-    from viac_bench.cli.leaderboard import planned_tasks
+    from viac_bench.report.data import suite_task_order as planned_tasks
 
     assert planned_tasks("classic", ["Pendulum", "InvertedPendulum"]) == [P, "classic/InvertedPendulum-v1"]
     assert planned_tasks("classic", None) == [t.id for t in registry.get_suite("classic").tasks]

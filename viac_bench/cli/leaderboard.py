@@ -13,8 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from viac_bench.cli.run import add_arguments
-from viac_bench.contracts.errors import UsageError, ViacError
-from viac_bench.core import registry
+from viac_bench.contracts.errors import UsageError
 from viac_bench.results.store import DEFAULT_STORE
 from viac_bench.run import experiment
 
@@ -26,6 +25,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     # lazy: the leaderboard pulls in numpy, scipy and matplotlib, which no other command needs
     from viac_bench.report import Section, build_tables, load_suites, metadata, render, render_suites
     from viac_bench.report.confirmatory import with_analysis
+    from viac_bench.report.data import suite_task_order
     from viac_bench.report.plots import make_plots
     from viac_bench.report.published import published_table, read_published
 
@@ -59,7 +59,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         if published is not None:
             tables.append(published_table(board, published, args.published))
         if analysis is not None:
-            planned = planned_tasks(board.suite, file_tasks)
+            planned = suite_task_order(board.suite, file_tasks)
             tables, meta = with_analysis(board, tables, meta, analysis, args.config, planned)
         # several suites' plots go to a folder each: their file names are the same
         folder = plots_dir / board.suite if plots_dir is not None and several else plots_dir
@@ -100,18 +100,6 @@ def read_config(path: str) -> tuple[Analysis, str | None, str | None, list[str] 
             f'[analysis] with comparisons = [["td3+expectile", "td3"]] (keys: {keys})'
         )
     return analysis, values.get("store"), values.get("suite"), values.get("tasks")
-
-
-def planned_tasks(suite: str, names: list[str] | None) -> list[str]:
-    """The ids of the tasks an experiment file plans on `suite`: its `tasks` key resolved in the suite, or
-    every task of the suite where it narrows none (empty where the suite or a task is not installed here:
-    then only the store's own tasks can be named)."""
-    try:
-        if not names:
-            return [t.id for t in registry.get_suite(suite).tasks]
-        return [registry.get_task(name, suite).id for name in names]
-    except ViacError:
-        return []
 
 
 # viac_bench.results.stats' ALPHA, CORRECTIONS and CORRECTION, spelled out: importing stats loads scipy, which

@@ -114,10 +114,14 @@ def task_info(task_id: str, suite: str) -> TaskInfo:
     return TaskInfo(spec.id, spec.metric, spec.has_success, stats.Affine(norm.low, norm.high, norm.source))
 
 
-def suite_task_order(suite: str) -> list[str]:
-
+def suite_task_order(suite: str, names: Sequence[str] | None = None) -> list[str]:
+    """The ids of `suite`'s tasks in the suite's order, or of `names` (resolved in the suite) where given:
+    the tasks a board or an experiment file plans. Empty where the suite or a named task is not installed
+    here (then only a store's own tasks can be named, in sorted order)."""
     try:
-        return [t.id for t in registry.get_suite(suite).tasks]
+        if not names:
+            return [t.id for t in registry.get_suite(suite).tasks]
+        return [registry.get_task(name, suite).id for name in names]
     except ViacError:
         return []
 
