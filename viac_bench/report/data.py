@@ -569,7 +569,7 @@ def metadata(board: Board) -> dict[str, Any]:
         },
         "last_k": board.last_k,
         "baselines": {a: b for a, b in board.baselines.items()},
-        "significance": f"alpha {board.alpha}, p-values adjusted by {_CORRECTION_NAMES[board.correction]}",
+        "significance": f"alpha {board.alpha}, p-values {_CORRECTION_NAMES[board.correction]}",
         "statistics": (
             f"scipy {_version('scipy')}: intervals by statistic "
             + ", ".join(f"{k} {m}" for k, m in stats.DEFAULT_INTERVALS.items())
@@ -581,9 +581,9 @@ def metadata(board: Board) -> dict[str, Any]:
 
 #: How the provenance and the captions name each of `stats.CORRECTIONS`.
 _CORRECTION_NAMES = {
-    "holm": "Holm-Bonferroni over each table's tests",
-    "bh": "Benjamini-Hochberg over each table's tests",
-    "none": "nothing (uncorrected)",
+    "holm": "adjusted by Holm-Bonferroni over each table's tests",
+    "bh": "adjusted by Benjamini-Hochberg over each table's tests",
+    "none": "not adjusted (uncorrected)",
 }
 
 
