@@ -985,6 +985,37 @@ def test_the_files_store_and_suite_stand_in_for_missing_flags(
     assert json.loads(capsys.readouterr().out)["meta"]["store"] == str(classic_store)
 
 
+def test_the_declared_settings_are_the_other_tables_defaults(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Without a flag, every table takes the file's last-k, normalizer, alpha and correction, so table 2's
+    final performance is the confirmatory table's; a flag given wins for the exploratory tables."""
+    from viac_bench.cli.main import main
+
+    fill_classic(tmp_path / "results.db")
+    declared_text = EXPERIMENT + 'normalize = "paper"\nalpha = 0.2\ncorrection = "none"\n'
+    (tmp_path / "experiment.toml").write_text(declared_text)
+    monkeypatch.chdir(tmp_path)
+
+    def board(*flags: str) -> tuple[dict, float]:
+        assert main(["leaderboard", "--config", "experiment.toml", "--format", "json", *flags]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        final = next(t for t in doc["tables"] if t["key"] == "final")
+        td3 = record(Table("final", "", "", [], records=final["records"]), agent="td3", task=P)["mean"]
+        return doc["meta"], td3
+
+    meta, td3 = board()
+    assert (meta["last_k"], meta["normalize"]) == (2, "paper") and td3 == pytest.approx(
+        last_two("td3", P).mean()
+    )
+    assert meta["significance"].startswith("alpha 0.2, p-values not adjusted"), meta["significance"]
+    meta, td3 = board("--last-k", "1", "--normalize", "reference", "--alpha", "0.05", "--correction", "holm")
+    assert (meta["last_k"], meta["normalize"]) == (1, "reference") and td3 == pytest.approx(
+        np.mean(FINALS["td3", P])
+    )
+    assert meta["significance"].startswith("alpha 0.05, p-values adjusted by Holm"), meta["significance"]
+
+
 @pytest.mark.slow
 def test_cli_config_end_to_end_in_every_format(tmp_path: Path) -> None:
     """`leaderboard --config experiment.toml` in the board's folder: the file's relative store, its suite

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar, cast
 
 from viac_bench.cli.run import add_arguments
 from viac_bench.contracts.errors import UsageError
@@ -18,7 +18,10 @@ from viac_bench.results.store import DEFAULT_STORE
 from viac_bench.run import experiment
 
 if TYPE_CHECKING:
+    from viac_bench.report.data import Normalize
     from viac_bench.run.experiment import Analysis
+
+_T = TypeVar("_T")
 
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
@@ -37,15 +40,20 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     if out is not None:
         refuse_store_as_output(out, Path(store))
     published = read_published(args.published) if args.published else None
+    # The declared analysis defines the board's final performance, normalizer and tests: the other tables
+    # follow it too unless a flag says otherwise, so table 2's "final" is the confirmatory table's.
     found = load_suites(
         store,
         suite=args.suite or file_suite,
-        normalize=args.normalize,
+        # read_analysis checked the file's value against the same choices as the flag's
+        normalize=cast(
+            "Normalize", _flag_or(args.normalize, analysis.normalize if analysis else None, "reference")
+        ),
         baseline=args.baseline,
-        last_k=args.last_k,
+        last_k=_flag_or(args.last_k, analysis.last_k if analysis else None, 1),
         all_runs=args.all_runs,
-        alpha=args.alpha,
-        correction=args.correction,
+        alpha=_flag_or(args.alpha, analysis.alpha if analysis else None, ALPHA),
+        correction=_flag_or(args.correction, analysis.correction if analysis else None, CORRECTION),
     )
     plots_dir = Path(args.plots) if args.plots else None
     if plots_dir is not None and plots_dir.exists() and not plots_dir.is_dir():
@@ -84,6 +92,14 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UsageError(f"cannot write --out {str(out)!r}: {exc}") from exc
     return 0
+
+
+def _flag_or(flag: _T | None, declared: _T | None, default: _T) -> _T:
+    """A leaderboard setting: the flag where given, else the experiment file's `[analysis]` value, else the
+    built-in default."""
+    if flag is not None:
+        return flag
+    return declared if declared is not None else default
 
 
 def read_config(path: str) -> tuple[Analysis, str | None, str | None, list[str] | None]:
@@ -173,8 +189,8 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--normalize",
         choices=("reference", "paper"),
-        default="reference",
-        help="reference: each task's fixed normalizer (default); paper: min-max over the final scores",
+        help="reference: each task's fixed normalizer (the default); paper: min-max over the final scores "
+        "(default: the --config file's [analysis] normalize, else reference)",
     )
     p.add_argument(
         "--baseline",
@@ -185,23 +201,22 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--last-k",
         type=int,
-        default=1,
         metavar="K",
-        help="final performance = the mean of each seed's last K evaluations (default 1: the last)",
+        help="final performance = the mean of each seed's last K evaluations (default: the --config file's "
+        "[analysis] last-k, else 1: the last)",
     )
     p.add_argument(
         "--alpha",
         type=_alpha,
-        default=ALPHA,
         metavar="A",
-        help=f"significance level of the tests against the baseline, in (0, 1) (default {ALPHA})",
+        help="significance level of the tests against the baseline, in (0, 1) (default: the --config file's "
+        f"[analysis] alpha, else {ALPHA})",
     )
     p.add_argument(
         "--correction",
         choices=CORRECTIONS,
-        default=CORRECTION,
-        help="adjust each table's p-values over its tests: holm (Holm-Bonferroni, the default), bh "
-        "(Benjamini-Hochberg) or none",
+        help="adjust each table's p-values over its tests: holm (Holm-Bonferroni), bh (Benjamini-Hochberg) "
+        f"or none (default: the --config file's [analysis] correction, else {CORRECTION})",
     )
     p.add_argument(
         "--published",
