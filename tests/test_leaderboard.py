@@ -479,6 +479,7 @@ def test_cli_end_to_end(classic_store: Path, tmp_path: Path) -> None:
         (["--store", "{store}", "--suite", "dmc"], "no runs of suite 'dmc'"),
         (["--store", "{store}", "--baseline", "sac"], "baseline 'sac' has no runs"),
         (["--store", "{store}", "--last-k", "0"], "--last-k must be >= 1"),
+        (["--store", "{store}", "--format", "csv", "--out", "{tmp}/b.json"], "is named as a json file"),
     ],
 )
 def test_cli_errors_are_one_line_exit_2(
@@ -489,6 +490,40 @@ def test_cli_errors_are_one_line_exit_2(
     filled = [a.format(tmp=tmp_path, empty=empty, store=classic_store) for a in args]
     proc = cli("leaderboard", *filled)
     assert proc.returncode == 2 and message in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+
+
+def test_the_export_format_is_the_one_outs_name_says(
+    classic_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Without --format, --out's suffix picks the export (an unknown one: Markdown); a --format that the
+    suffix contradicts writes nothing."""
+    from viac_bench.cli.main import main
+
+    def export(name: str, *flags: str) -> str:
+        assert (
+            main(["leaderboard", "--store", str(classic_store), "--out", str(tmp_path / name), *flags]) == 0
+        )
+        return (tmp_path / name).read_text()
+
+    assert json.loads(export("b.json"))["tables"][0]["key"] == "normalized"
+    assert export("b.CSV").startswith("table,") and "<section id='final'>" in export("b.htm")
+    assert export("b.txt").startswith("# Leaderboard") and export("b.md") == export("b.txt")
+    assert export("board.json", "--format", "json") == export("b.json")
+    assert (
+        main(
+            [
+                "leaderboard",
+                "--store",
+                str(classic_store),
+                "--format",
+                "html",
+                "--out",
+                str(tmp_path / "x.csv"),
+            ]
+        )
+        == 2
+    )
+    assert "--format html but --out" in capsys.readouterr().err and not (tmp_path / "x.csv").exists()
 
 
 def test_her_rows_success_levels_and_success_curves(tmp_path: Path) -> None:

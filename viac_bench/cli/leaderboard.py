@@ -39,6 +39,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     if out is not None:
         refuse_store_as_output(out, Path(store))
+    fmt = export_format(args.format, out)
     published = read_published(args.published) if args.published else None
     # The declared analysis defines the board's final performance, normalizer and tests: the other tables
     # follow it too unless a flag says otherwise, so table 2's "final" is the confirmatory table's.
@@ -59,7 +60,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     if plots_dir is not None and plots_dir.exists() and not plots_dir.is_dir():
         raise UsageError(f"--plots {str(plots_dir)!r} is a file; give a folder")
     # HTML embeds the plots, so it draws them even without --plots; Markdown links only written files.
-    want_plots = plots_dir is not None or args.format == "html"
+    want_plots = plots_dir is not None or fmt == "html"
     several = len(found.boards) > 1
     sections = []
     for board in found.boards:
@@ -77,12 +78,12 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         print(f"viac-bench leaderboard: suite {suite} left out: {why}", file=sys.stderr)
     link_base = out.parent if out else Path.cwd()
     if several:
-        text = render_suites(args.format, sections, found.skipped, link_base=link_base)
+        text = render_suites(fmt, sections, found.skipped, link_base=link_base)
     else:
         (one,) = sections
         # a one-suite board is the export it always was; suites left out are named in its provenance
         shown = {**one.meta, "skipped_suites": found.skipped} if found.skipped else one.meta
-        text = render(args.format, one.tables, shown, one.plots, link_base=link_base)
+        text = render(fmt, one.tables, shown, one.plots, link_base=link_base)
     if out is None:
         sys.stdout.write(text)
     else:
@@ -92,6 +93,24 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UsageError(f"cannot write --out {str(out)!r}: {exc}") from exc
     return 0
+
+
+#: The exports' formats by the file name suffixes that say them.
+FORMAT_OF_SUFFIX = {".md": "markdown", ".markdown": "markdown", ".csv": "csv", ".json": "json"}
+FORMAT_OF_SUFFIX |= {".html": "html", ".htm": "html"}
+
+
+def export_format(flag: str | None, out: Path | None) -> str:
+    """The export's format: `--format` where given, else the one `--out`'s suffix says, else Markdown. A
+    `--format` that another known suffix of `--out` contradicts is a one-line UsageError (`--format csv --out
+    board.json` would write CSV into a .json file)."""
+    said = FORMAT_OF_SUFFIX.get(out.suffix.lower()) if out is not None else None
+    if flag is not None and said is not None and said != flag:
+        raise UsageError(
+            f"--format {flag} but --out {str(out)!r} is named as a {said} file; leave out --format, or name "
+            f"--out for {flag}"
+        )
+    return flag or said or "markdown"
 
 
 def _flag_or(flag: _T | None, declared: _T | None, default: _T) -> _T:
@@ -184,7 +203,11 @@ def configure(sub: argparse._SubParsersAction) -> None:
         help="the suite to rank (default: the --config file's suite, else every suite of the store with "
         "completed runs, one section each; the others are named as left out)",
     )
-    p.add_argument("--format", choices=("markdown", "csv", "json", "html"), default="markdown")
+    p.add_argument(
+        "--format",
+        choices=("markdown", "csv", "json", "html"),
+        help="the export (default: the one --out's name ends in, .md .csv .json .html, else markdown)",
+    )
     p.add_argument("--out", help="write to this file instead of stdout")
     p.add_argument(
         "--normalize",
