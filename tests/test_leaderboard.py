@@ -443,6 +443,41 @@ def test_plots_are_valid_pngs_linked_by_markdown_and_embedded_by_html(
     assert page.count("data:image/png;base64,") == 4
 
 
+def test_an_agent_keeps_its_color_in_every_panel_and_plot(tmp_path: Path) -> None:
+    """A panel without the first agent's runs does not shift the others' colors away from the legend, which
+    names every agent with a curve though the first panel lacks one."""
+    from viac_bench.report.plots import agent_styles, aggregate_curve, learning_curves, performance_profiles
+
+    with Store(tmp_path / "s.db") as store:
+        for agent, task in (("sac", MC), ("td3", P), ("td3", MC), ("td3+expectile", P)):
+            for seed in (0, 1):
+                evaluate_all(store, declare(store, "classic", task, agent, seed), [-100.0 - seed], [200])
+    board = load(tmp_path / "s.db")
+    on = {P: ["td3", "td3+expectile"], MC: ["sac", "td3"]}
+    assert board.tasks == [P, MC] and sorted(board.agents) == ["sac", "td3", "td3+expectile"]
+    # a panel lacks an agent ranked before one it has: there the color cycle alone would shift the colors
+    rank = board.agents.index
+    assert any(rank(a) < rank(b) for have in on.values() for a in board.agents if a not in have for b in have)
+    styles = agent_styles(board.agents)
+    assert (
+        len({(s["color"], s["linestyle"]) for s in agent_styles([f"a{i}" for i in range(40)]).values()}) == 40
+    )
+
+    def colors(ax) -> dict[str, str]:
+        return {ln.get_label(): ln.get_color() for ln in ax.get_lines() if not ln.get_label().startswith("_")}
+
+    curves = learning_curves(board)
+    pendulum, mountaincar = curves.axes[:2]
+    assert colors(pendulum) == {a: styles[a]["color"] for a in on[P]}
+    assert colors(mountaincar) == {a: styles[a]["color"] for a in on[MC]}
+    assert [t.get_text() for t in pendulum.get_legend().get_texts()] == board.agents
+    for fig in (aggregate_curve(board), performance_profiles(board)):
+        (ax,) = fig.axes
+        assert {label.split(" ")[0]: c for label, c in colors(ax).items()} == {
+            a: s["color"] for a, s in styles.items()
+        }
+
+
 @pytest.mark.slow
 def test_cli_end_to_end(classic_store: Path, tmp_path: Path) -> None:
     out = tmp_path / "out" / "board.md"

@@ -1,14 +1,17 @@
 """The leaderboard's plots, PNG through matplotlib's Agg backend (no display needed, safe in workers).
 
-Each function draws one figure from a `Board` and returns its PNG bytes; `make_plots` writes them to a
-folder (for Markdown to link) or keeps them in memory (for HTML to embed).
+Each function draws one figure from a `Board` and returns it; `make_plots` renders them as PNG and writes
+them to a folder (for Markdown to link) or keeps them in memory (for HTML to embed). An agent has one color
+and line style in every figure (`agent_styles`).
 """
 
 from __future__ import annotations
 
 import io
 import math
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +19,9 @@ from viac_bench.report.data import Board
 from viac_bench.report.render import Plot
 from viac_bench.report.tables import REACH_LEVELS
 from viac_bench.results import stats
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: Points of the common x axis (fraction of each task's training budget) for the aggregate curve.
 GRID = np.linspace(0.0, 1.0, 21)
@@ -30,6 +36,14 @@ def _pyplot():  # imported here: `viac-bench` without `leaderboard` never pays f
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def agent_styles(agents: Sequence[str]) -> dict[str, dict[str, str]]:
+    """One color and line style per agent, the same in every plot and every panel (matplotlib's color cycle
+    restarts on each axis and skips nothing, so a panel without some agent's runs would shift the others'
+    colors away from the legend): its ten colors, then again dashed, dotted and dash-dotted."""
+    dashes = ("-", "--", ":", "-.")
+    return {a: {"color": f"C{i % 10}", "linestyle": dashes[(i // 10) % 4]} for i, a in enumerate(agents)}
 
 
 def _png(fig) -> bytes:
@@ -61,17 +75,19 @@ def _label(board: Board, agent: str) -> str:
     return plain(agent) + (f" ({len(board.tasks) - missing}/{len(board.tasks)} tasks)" if missing else "")
 
 
-def _band(ax, x: np.ndarray, rows: np.ndarray, label: str) -> None:
+def _band(ax, x: np.ndarray, rows: np.ndarray, label: str, style: dict[str, str]) -> None:
     """Mean +- SEM over the rows (runs) of `rows` at each x, ignoring NaN."""
     ms = [stats.mean_sem(rows[:, i]) for i in range(rows.shape[1])]
     mean = np.array([m.mean for m in ms])
     sem = np.nan_to_num(np.array([m.sem for m in ms]))
-    (line,) = ax.plot(x, mean, label=label)
-    ax.fill_between(x, mean - sem, mean + sem, color=line.get_color(), alpha=0.2)
+    ax.plot(x, mean, label=label, **style)
+    ax.fill_between(x, mean - sem, mean + sem, color=style["color"], alpha=0.2)
 
 
-def learning_curves(board: Board) -> bytes:
+def learning_curves(board: Board) -> Figure:
+    """One panel per task: each agent's mean +- SEM over seeds at every evaluation; one legend for all."""
     plt = _pyplot()
+    styles = agent_styles(board.agents)
     n = len(board.tasks)
     cols = min(n, 3)
     fig, axes = plt.subplots(
@@ -82,7 +98,7 @@ def learning_curves(board: Board) -> bytes:
         for a in board.agents:
             steps, rows = board.curves(a, task, metric)
             if len(rows):
-                _band(ax, steps, rows, plain(a))
+                _band(ax, steps, rows, plain(a), styles[a])
         if metric == "success":  # the levels whose first-reach times table 4 reports
             for level in REACH_LEVELS:
                 ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
@@ -92,14 +108,20 @@ def learning_curves(board: Board) -> bytes:
         ax.set_ylabel("success rate" if metric == "success" else "return")
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
-    axes.flat[0].legend(fontsize=7)
+    # every agent that has a curve on some task, in the board's order, though the first panel may lack it
+    handles = {
+        h.get_label(): h for ax in axes.flat for h in ax.get_lines() if not h.get_label().startswith("_")
+    }
+    shown = [plain(a) for a in board.agents if plain(a) in handles]
+    axes.flat[0].legend([handles[x] for x in shown], shown, fontsize=7)
     fig.suptitle("Learning curves (mean \u00b1 SEM over seeds)")
-    return _png(fig)
+    return fig
 
 
-def aggregate_curve(board: Board) -> bytes:
+def aggregate_curve(board: Board) -> Figure:
     """Normalized score against the fraction of each task's budget, averaged over tasks per seed."""
     plt = _pyplot()
+    styles = agent_styles(board.agents)
     fig, ax = plt.subplots(figsize=(6, 4))
     for a in board.agents:
         seeds = board.seeds(a)
@@ -117,30 +139,31 @@ def aggregate_curve(board: Board) -> bytes:
                 cube[seeds.index(r.seed), j] = np.where(inside, np.interp(GRID, x, score[ok]), np.nan)
         have = [j for j in range(len(board.tasks)) if np.isfinite(cube[:, j]).any()]
         per_seed = cube[:, have].mean(axis=1)  # NaN unless the seed has every task at that point
-        _band(ax, GRID, per_seed, _label(board, a))
+        _band(ax, GRID, per_seed, _label(board, a), styles[a])
     ax.set_xlabel("fraction of the training budget")
     ax.set_ylabel(f"normalized score ({board.normalize})")
     ax.set_title("Aggregate normalized score (mean over tasks; \u00b1 SEM over seeds)", fontsize=9)
     ax.legend(fontsize=7)
-    return _png(fig)
+    return fig
 
 
-def performance_profiles(board: Board) -> bytes:
+def performance_profiles(board: Board) -> Figure:
     plt = _pyplot()
+    styles = agent_styles(board.agents)
     mats = {a: board.normalized_finals(a) for a in board.agents}
     finite = np.concatenate([m[np.isfinite(m)] for m in mats.values()] or [np.zeros(1)])
     taus = np.linspace(min(0.0, finite.min()), max(1.0, finite.max()), 101)
     fig, ax = plt.subplots(figsize=(6, 4))
     for a, m in mats.items():
-        ax.plot(taus, stats.performance_profile(m, taus), label=_label(board, a))
+        ax.plot(taus, stats.performance_profile(m, taus), label=_label(board, a), **styles[a])
     ax.set_xlabel("normalized score \u03c4")
     ax.set_ylabel("fraction of runs with score > \u03c4")
     ax.set_title("Performance profiles (final scores)", fontsize=9)
     ax.legend(fontsize=7)
-    return _png(fig)
+    return fig
 
 
-def improvement_bars(board: Board) -> bytes | None:
+def improvement_bars(board: Board) -> Figure | None:
     pairs = [(a, b) for a, b in board.baselines.items() if b is not None]
     if not pairs:
         return None
@@ -158,7 +181,7 @@ def improvement_bars(board: Board) -> bytes | None:
     ax.set_yticks(y, [plain(f"P({a} > {b})") for a, b in pairs], fontsize=7)
     ax.set_xlim(0, 1)
     ax.set_xlabel("probability of improvement (95% interval where the seeds allow one, table 3)")
-    return _png(fig)
+    return fig
 
 
 def make_plots(board: Board, folder: Path | None) -> list[Plot]:
@@ -176,9 +199,10 @@ def make_plots(board: Board, folder: Path | None) -> list[Plot]:
     out: list[Plot] = []
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
-    for name, caption, png in made:
-        if png is None:
+    for name, caption, fig in made:
+        if fig is None:
             continue
+        png = _png(fig)
         path = None
         if folder is not None:
             path = folder / f"{name}.png"
