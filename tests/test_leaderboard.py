@@ -478,6 +478,31 @@ def test_an_agent_keeps_its_color_in_every_panel_and_plot(tmp_path: Path) -> Non
         }
 
 
+def test_the_improvement_bars_draw_a_whisker_only_where_table_3_has_an_interval(tmp_path: Path) -> None:
+    from viac_bench.report.plots import improvement_bars
+
+    tasks = (P, MC, "classic/InvertedPendulum-v1")
+    for seeds in (2, 10):  # too few seeds for an interval at 2 x 3 tasks; enough at 10 (coverage.md)
+        with Store(tmp_path / f"{seeds}.db") as store:
+            for agent in ("td3", "td3+expectile"):
+                for task in tasks:
+                    for seed in range(seeds):
+                        key = declare(store, "classic", task, agent, seed)
+                        evaluate_all(store, key, [-100.0 * (seed + 1) - len(agent)], [200])
+        board = load(tmp_path / f"{seeds}.db")
+        estimate = stats.probability_of_improvement(
+            board.normalized_finals("td3+expectile"), board.normalized_finals("td3")
+        )
+        has = bool(np.isfinite(estimate.low))
+        assert has == stats.interval_supported("poi", seeds, len(tasks)) == (seeds == 10)
+        fig = improvement_bars(board)
+        assert fig is not None
+        (ax,) = fig.axes
+        (label,) = [t.get_text() for t in ax.get_yticklabels()]
+        assert label.startswith("P(td3+expectile > td3)") and ("no interval" in label) == (not has)
+        assert bool(ax.collections) == has  # the whiskers: a LineCollection, drawn only with an interval
+
+
 @pytest.mark.slow
 def test_cli_end_to_end(classic_store: Path, tmp_path: Path) -> None:
     out = tmp_path / "out" / "board.md"

@@ -176,9 +176,17 @@ def improvement_bars(board: Board) -> Figure | None:
     y = np.arange(len(pairs))
     val = np.array([e.value for e in ests])
     err = np.array([[e.value - e.low, e.high - e.value] for e in ests]).T
-    ax.barh(y, val, xerr=np.nan_to_num(err), color="tab:blue", alpha=0.7, capsize=3)
+    ax.barh(y, val, color="tab:blue", alpha=0.7)
+    # no whisker where table 3 prints no interval (too few seeds): a zero-width one would read as certainty
+    has = np.isfinite(err).all(axis=0)
+    if has.any():
+        ax.errorbar(val[has], y[has], xerr=err[:, has], fmt="none", ecolor="black", capsize=3)
+    labels = [
+        plain(f"P({a} > {b})") + ("" if ok else "\n(no interval: too few seeds)")
+        for (a, b), ok in zip(pairs, has, strict=True)
+    ]
     ax.axvline(0.5, color="gray", linestyle="--")
-    ax.set_yticks(y, [plain(f"P({a} > {b})") for a, b in pairs], fontsize=7)
+    ax.set_yticks(y, labels, fontsize=7)
     ax.set_xlim(0, 1)
     ax.set_xlabel("probability of improvement (95% interval where the seeds allow one, table 3)")
     return fig
