@@ -243,8 +243,13 @@ def test_reference_normalization_and_last_k(classic_store: Path) -> None:
     want = (ref(-900, -1233.66, 0) + ref(60, -33.25, 90)) / 2  # 0.2705 and 0.7566 -> 0.5135
     assert record(t, agent="td3")["mean"] == pytest.approx(want)
     # last 2 evaluations: each seed's mean of (final - 100, final) = final - 50
-    t2 = table(build_tables(load(classic_store, last_k=2)), "final")
-    assert record(t2, agent="td3", task=P)["mean"] == pytest.approx(-950.0)
+    two = build_tables(load(classic_store, last_k=2))
+    assert record(table(two, "final"), agent="td3", task=P)["mean"] == pytest.approx(-950.0)
+    assert "the mean of the last 2 evaluations of each seed" in table(two, "final").caption
+    assert (
+        "Final: each seed's success rate averaged over its last 2 evaluations."
+        in table(two, "success").caption
+    )
 
 
 def test_aggregates_bias_compute_and_sweeps(classic_store: Path) -> None:

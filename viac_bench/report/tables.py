@@ -371,10 +371,15 @@ def reach_text(reach: stats.Reach) -> str:
 def success(board: Board) -> Table:
     full = board.max_seeds()
     levels = [f"{level:.0%}" for level in REACH_LEVELS]
+    final_success = (
+        "the success rate of the last evaluation of each seed"
+        if board.last_k == 1
+        else f"each seed's success rate averaged over its last {board.last_k} evaluations"
+    )
     t = Table(
         "success",
         "4. Success rate",
-        f"Tasks that define success. Final: the success rate of {_final_which(board)} of each seed. Area: "
+        f"Tasks that define success. Final: {final_success}. Area: "
         "the trapezoidal area under the success-rate curve over the evaluated steps, divided by their "
         "span (in [0, 1]). Mean \u00b1 SEM over seeds. Steps to X%: the env steps of each seed's first "
         "evaluation with a success rate of at least X%, mean \u00b1 SEM over the seeds that reached it; "
