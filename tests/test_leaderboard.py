@@ -1332,7 +1332,9 @@ def test_naming_a_suite_with_no_completed_run_is_one_line_naming_those_that_have
     interrupted_sparse(only_sparse)
     proc = cli("leaderboard", "--store", str(only_sparse))
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
-    assert "has no completed runs with evaluations for suite 'sparse'" in proc.stderr
+    assert proc.stderr.strip().endswith(
+        "has no completed runs with evaluations for suite 'sparse' (1 interrupted, 2 pending)"
+    )
     with Store(only_sparse) as s:
         declare(s, "classic", P, "td3", 0, status="failed")
     proc = cli("leaderboard", "--store", str(only_sparse), "--all-runs")

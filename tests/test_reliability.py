@@ -1075,19 +1075,24 @@ def test_sigterm_checkpoints_marks_interrupted_and_resumes(
 
 
 @pytest.mark.slow
-def test_status_shows_the_runs_of_a_killed_driver_as_interrupted(tmp_path: Path) -> None:
+def test_status_and_the_leaderboard_show_the_runs_of_a_killed_driver_as_interrupted(tmp_path: Path) -> None:
     store = tmp_path / "r.db"
     p = _popen(store, 50000)  # still running when killed
     try:
         _wait(lambda: len(eval_steps(store)) >= 1, what="an evaluation")
         live = json.loads(cli("status", "--store", str(store), "--format", "json").stdout)
         assert [r["status"] for r in live["runs"]] == ["running"]
+        # the leaderboard counts the runs it leaves out as status does
+        board = cli("leaderboard", "--store", str(store))
+        assert board.returncode == 2 and "for suite 'classic' (1 running)" in board.stderr, board.stderr
     finally:
         _kill_group(p)
     gone = json.loads(cli("status", "--store", str(store), "--format", "json").stdout)
     assert [r["status"] for r in gone["runs"]] == ["interrupted"] and "driver is gone" in gone["runs"][0][
         "error"
     ]
+    board = cli("leaderboard", "--store", str(store))
+    assert board.returncode == 2 and "for suite 'classic' (1 interrupted)" in board.stderr, board.stderr
 
 
 # --- 12. exports ------------------------------------------------------------------------------------------

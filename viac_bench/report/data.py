@@ -26,6 +26,7 @@ from viac_bench.contracts.errors import UsageError, ViacError
 from viac_bench.core import agentspec, registry
 from viac_bench.learning.her import VARIANT_SEP, label_suffix
 from viac_bench.results import stats
+from viac_bench.results.files import writer_active
 from viac_bench.results.store import Attempt, RunRow, Store
 
 Array = stats.Array
@@ -306,12 +307,13 @@ def check_alpha(alpha: float) -> float:
     return alpha
 
 
-def _left_out(run: Any, evaluated: bool, coverage: Any, all_runs: bool) -> str | None:
-    """Why a stored run does not count on the board (None: it counts). By default only completed runs count,
-    and only with every evaluation of their budget (a store written before that rule may lack some)."""
-    incomplete = run.status == "completed" and not all_runs and not coverage[run.key].complete
-    if (run.status != "completed" and not all_runs) or not evaluated or incomplete:
-        why = run.status if run.status != "completed" or all_runs else "completed, no evaluations"
+def _left_out(run: Any, status: str, evaluated: bool, coverage: Any, all_runs: bool) -> str | None:
+    """Why a stored run of `status` does not count on the board (None: it counts). By default only completed
+    runs count, and only with every evaluation of their budget (a store written before that rule may lack
+    some)."""
+    incomplete = status == "completed" and not all_runs and not coverage[run.key].complete
+    if (status != "completed" and not all_runs) or not evaluated or incomplete:
+        why = status if status != "completed" or all_runs else "completed, no evaluations"
         return "completed, missing evaluations" if incomplete and evaluated else why
     return None
 
@@ -386,6 +388,7 @@ def load_suites(
         evals = store.evaluations()
         coverage = store.coverage()
         attempts = store.attempts()
+    driver = writer_active(path)  # after the connection closed (see `writer_active`)
     if not rows:
         raise UsageError(f"the store {str(path)!r} holds no runs; `viac-bench run` fills it")
     suites = sorted({r.suite for r in rows})
@@ -397,7 +400,9 @@ def load_suites(
     counted: dict[str, list[Run]] = {s: [] for s in suites}
     excluded: dict[str, dict[str, int]] = {s: {} for s in suites}
     for r in rows:
-        why = _left_out(r, r.key in by_run, coverage, all_runs)
+        # as `viac-bench status` counts it: a run stored as running whose driver is gone was interrupted
+        status = "interrupted" if r.status == "running" and not driver else r.status
+        why = _left_out(r, status, r.key in by_run, coverage, all_runs)
         if why is not None:
             excluded[r.suite][why] = excluded[r.suite].get(why, 0) + 1
             continue
@@ -415,7 +420,8 @@ def load_suites(
         )
     if not ranked:
         if len(suites) == 1:
-            raise UsageError(f"the store {str(path)!r} has no {what} for suite {suites[0]!r}")
+            counts = _counts_text(excluded[suites[0]])
+            raise UsageError(f"the store {str(path)!r} has no {what} for suite {suites[0]!r} ({counts})")
         each = "; ".join(f"{s}: {_counts_text(excluded[s])}" for s in suites)
         raise UsageError(f"the store {str(path)!r} has no {what} in any of its suites ({each})")
     names = [suite] if suite is not None else ranked
