@@ -427,18 +427,16 @@ def test_exports_name_every_attempts_commit_and_host(tmp_path: Path) -> None:
     assert meta["attempts"] == "2 attempts recorded over 1 runs"
 
 
+PLOTS = ["learning_curves", "aggregate_curve", "performance_profiles", "probability_of_improvement"]
+
+
 def test_plots_are_valid_pngs_linked_by_markdown_and_embedded_by_html(
     classic_store: Path, tmp_path: Path
 ) -> None:
     board = load(classic_store)
     plots = make_plots(board, tmp_path / "plots")
     names = [p[0] for p in plots]
-    assert names == [
-        "learning_curves",
-        "aggregate_curve",
-        "performance_profiles",
-        "probability_of_improvement",
-    ]
+    assert names == PLOTS
     for _, _, png, path in plots:
         assert path is not None and path.read_bytes() == png and png.startswith(b"\x89PNG\r\n\x1a\n")
     tables, meta = build_tables(board), metadata(board)
@@ -589,6 +587,32 @@ def test_the_export_format_is_the_one_outs_name_says(
         == 2
     )
     assert "--format html but --out" in capsys.readouterr().err and not (tmp_path / "x.csv").exists()
+
+
+def test_out_dir_writes_every_export_as_the_single_exports_would(
+    classic_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from viac_bench.cli.main import main
+
+    assert main(["leaderboard", "--store", str(classic_store), "--out-dir", str(tmp_path / "board")]) == 0
+    board = tmp_path / "board"
+    names = {"leaderboard.md", "leaderboard.html", "leaderboard.csv", "leaderboard.json", "plots"}
+    assert {p.name for p in board.iterdir()} == names
+    assert {p.name for p in (board / "plots").iterdir()} == {f"{n}.png" for n in PLOTS}
+    one = tmp_path / "one"
+    for fmt, name in (("markdown", "md"), ("html", "html"), ("csv", "csv"), ("json", "json")):
+        args = ["--format", fmt, "--out", str(one / f"leaderboard.{name}"), "--plots", str(one / "plots")]
+        assert main(["leaderboard", "--store", str(classic_store), *args]) == 0
+        assert (board / f"leaderboard.{name}").read_text() == (one / f"leaderboard.{name}").read_text(), fmt
+    assert "](plots/learning_curves.png)" in (board / "leaderboard.md").read_text()
+    for flags, named in ((["--out", "x.md"], "--out"), (["--format", "csv"], "--format")):
+        assert (
+            main(["leaderboard", "--store", str(classic_store), "--out-dir", str(tmp_path / "n"), *flags])
+            == 2
+        )
+        err = capsys.readouterr().err
+        assert f"--out-dir writes every format, each to its own file; give it without {named}" in err
+    assert not (tmp_path / "n").exists()
 
 
 def test_her_rows_success_levels_and_success_curves(tmp_path: Path) -> None:

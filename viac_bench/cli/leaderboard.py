@@ -36,10 +36,10 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         read_config(args.config) if args.config else (None, None, None, None)
     )
     store = args.store or file_store or str(DEFAULT_STORE)
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        refuse_store_as_output(out, Path(store))
-    fmt = export_format(args.format, out)
+    targets = export_targets(args.out, args.format, args.out_dir)  # format -> file (None: stdout)
+    for target in targets.values():
+        if target is not None:
+            refuse_store_as_output(target, Path(store))
     published = read_published(args.published) if args.published else None
     # The declared analysis defines the board's final performance, normalizer and tests: the other tables
     # follow it too unless a flag says otherwise, so table 2's "final" is the confirmatory table's.
@@ -56,11 +56,11 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         alpha=_flag_or(args.alpha, analysis.alpha if analysis else None, ALPHA),
         correction=_flag_or(args.correction, analysis.correction if analysis else None, CORRECTION),
     )
-    plots_dir = Path(args.plots) if args.plots else None
+    plots_dir = Path(args.plots) if args.plots else Path(args.out_dir) / "plots" if args.out_dir else None
     if plots_dir is not None and plots_dir.exists() and not plots_dir.is_dir():
         raise UsageError(f"--plots {str(plots_dir)!r} is a file; give a folder")
     # HTML embeds the plots, so it draws them even without --plots; Markdown links only written files.
-    want_plots = plots_dir is not None or fmt == "html"
+    want_plots = plots_dir is not None or "html" in targets
     several = len(found.boards) > 1
     sections = []
     for board in found.boards:
@@ -76,23 +76,49 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         sections.append(Section(board.suite, tables, meta, plots))
     for suite, why in found.skipped.items():
         print(f"viac-bench leaderboard: suite {suite} left out: {why}", file=sys.stderr)
-    link_base = out.parent if out else Path.cwd()
-    if several:
-        text = render_suites(fmt, sections, found.skipped, link_base=link_base)
-    else:
-        (one,) = sections
-        # a one-suite board is the export it always was; suites left out are named in its provenance
-        shown = {**one.meta, "skipped_suites": found.skipped} if found.skipped else one.meta
-        text = render(fmt, one.tables, shown, one.plots, link_base=link_base)
-    if out is None:
-        sys.stdout.write(text)
-    else:
+    for fmt, out in targets.items():
+        link_base = out.parent if out else Path.cwd()
+        if several:
+            text = render_suites(fmt, sections, found.skipped, link_base=link_base)
+        else:
+            (one,) = sections
+            # a one-suite board is the export it always was; suites left out are named in its provenance
+            shown = {**one.meta, "skipped_suites": found.skipped} if found.skipped else one.meta
+            text = render(fmt, one.tables, shown, one.plots, link_base=link_base)
+        if out is None:
+            sys.stdout.write(text)
+            continue
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(text, encoding="utf-8")
         except OSError as exc:
-            raise UsageError(f"cannot write --out {str(out)!r}: {exc}") from exc
+            flag = "--out-dir" if args.out_dir else "--out"
+            raise UsageError(f"cannot write {flag} {str(out)!r}: {exc}") from exc
     return 0
+
+
+#: The files `--out-dir` writes, one per export format.
+OUT_DIR_FILES = {
+    "markdown": "leaderboard.md",
+    "html": "leaderboard.html",
+    "csv": "leaderboard.csv",
+    "json": "leaderboard.json",
+}
+
+
+def export_targets(out: str | None, fmt: str | None, out_dir: str | None) -> dict[str, Path | None]:
+    """Each export to write and its file (None: standard output): `--out-dir`'s four files, or the one
+    export `--format` and `--out` name (`export_format`). `--out-dir` with either is a one-line UsageError."""
+    if out_dir is None:
+        path = Path(out) if out else None
+        return {export_format(fmt, path): path}
+    if out is not None or fmt is not None:
+        given = " and ".join(f for f, v in (("--out", out), ("--format", fmt)) if v is not None)
+        raise UsageError(f"--out-dir writes every format, each to its own file; give it without {given}")
+    folder = Path(out_dir)
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"--out-dir {out_dir!r} is a file; give a folder")
+    return {f: folder / name for f, name in OUT_DIR_FILES.items()}
 
 
 #: The exports' formats by the file name suffixes that say them.
@@ -209,6 +235,12 @@ def configure(sub: argparse._SubParsersAction) -> None:
         help="the export (default: the one --out's name ends in, .md .csv .json .html, else markdown)",
     )
     p.add_argument("--out", help="write to this file instead of stdout")
+    p.add_argument(
+        "--out-dir",
+        metavar="DIR",
+        help="write every export, DIR/leaderboard.md, .html, .csv and .json, with the plots in DIR/plots "
+        "(or --plots): a published board's files in one command",
+    )
     p.add_argument(
         "--normalize",
         choices=("reference", "paper"),
