@@ -613,6 +613,8 @@ def test_out_dir_writes_every_export_as_the_single_exports_would(
         err = capsys.readouterr().err
         assert f"--out-dir writes every format, each to its own file; give it without {named}" in err
     assert not (tmp_path / "n").exists()
+    assert main(["leaderboard", "--store", str(classic_store), "--out-dir", str(classic_store)]) == 2
+    assert f"--out-dir {str(classic_store)!r} is a file; give a folder" in capsys.readouterr().err
 
 
 def test_her_rows_success_levels_and_success_curves(tmp_path: Path) -> None:
