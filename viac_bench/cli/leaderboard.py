@@ -244,8 +244,8 @@ def configure(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--normalize",
         choices=("reference", "paper"),
-        help="reference: each task's fixed normalizer (the default); paper: min-max over the final scores "
-        "(default: the --config file's [analysis] normalize, else reference)",
+        help="reference: each task's fixed normalizer; paper: min-max over the final scores (default: the "
+        "--config file's [analysis] normalize, else reference)",
     )
     p.add_argument(
         "--baseline",
