@@ -78,6 +78,17 @@ def test_rows_that_do_not_match_are_named_with_why(store: Path, tmp_path: Path) 
     assert "(no evaluation of td3 at those steps): Their TD3 at 3000 steps on Pendulum" in notes
 
 
+def test_a_row_meets_the_boards_agent_by_canonical_spec(store: Path, tmp_path: Path) -> None:
+    """`compare` is matched as an experiment file's comparison is: an alias or another spelling of the spec
+    stands beside the board's row, which the table names."""
+    rows = [row(task="Pendulum", steps=2000, mean=-550, std=60, compare="vi-td3")]
+    t = published_table(load(store, suite="classic"), read_published(write(tmp_path / "p.csv", rows)), "p")
+    (rec,) = t.records
+    assert rec["agent"] == "td3+expectile" and rec["n"] == 2
+    assert rec["mean"] == pytest.approx(np.mean(FINALS["td3+expectile", P]))
+    assert t.rows[0][3].text.startswith("td3+expectile: ")
+
+
 def test_the_cli_appends_the_table_to_every_format(store: Path, tmp_path: Path) -> None:
     path = write(tmp_path / "p.csv", [row(task="Pendulum", steps=2000, mean=-900, std=10)])
     md = cli("leaderboard", "--store", str(store), "--published", str(path))

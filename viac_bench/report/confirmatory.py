@@ -26,10 +26,8 @@ from typing import Any, cast
 
 import numpy as np
 
-from viac_bench.contracts.errors import UsageError, ViacError
-from viac_bench.core import agentspec
-from viac_bench.learning.her import VARIANT_SEP
-from viac_bench.report.data import Array, Board, Normalize, Run
+from viac_bench.contracts.errors import UsageError
+from viac_bench.report.data import Array, Board, Normalize, Run, row_key, spec_key
 from viac_bench.report.tables import (
     CORRECTION_CAPTIONS,
     DASH,
@@ -76,37 +74,21 @@ class Comparison:
         return f"{self.agent.label} vs {self.baseline.label}"
 
 
-def _spec_key(spec: str) -> str:
-    """A spec's canonical string; the spec as written where it does not parse here (its plugin is not
-    installed), so a stored row of such an agent still meets the same spelling in the file."""
-    try:
-        return agentspec.canonical(spec)
-    except ViacError:
-        return spec
-
-
-def _row_key(label: str) -> tuple[str, str]:
-    """A row label's canonical spec and variant: ``'td3+bon:resample=true/her (paper code)'`` ->
-    ``('td3+bon:resample=true', '/her')``."""
-    spec, bar, variant = label.partition(" ")[0].partition(VARIANT_SEP)
-    return _spec_key(spec), bar + variant
-
-
 def comparisons(board: Board, analysis: Analysis) -> list[Comparison]:
     """Each declared pair as the board's runs meet it: one `Comparison` per variant either side ran (a pair
     neither ran: one, both sides without runs)."""
     rows: dict[tuple[str, str], list[Run]] = {}
     for r in board.runs:
-        rows.setdefault(_row_key(r.agent), []).append(r)
+        rows.setdefault(row_key(r.agent), []).append(r)
 
     def side(spec: str, variant: str) -> Side:
-        runs = rows.get((_spec_key(spec), variant), [])
+        runs = rows.get((spec_key(spec), variant), [])
         labels = sorted({r.agent for r in runs})
         return Side(spec, ", ".join(labels) if labels else spec + variant, tuple(runs))
 
     out = []
     for index, (agent, baseline) in enumerate(analysis.comparisons, 1):
-        keys = {_spec_key(agent), _spec_key(baseline)}
+        keys = {spec_key(agent), spec_key(baseline)}
         variants = sorted({variant for spec, variant in rows if spec in keys}) or [""]
         out += [Comparison(index, side(agent, v), side(baseline, v)) for v in variants]
     return out

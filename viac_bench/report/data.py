@@ -115,6 +115,24 @@ def task_info(task_id: str, suite: str) -> TaskInfo:
     return TaskInfo(spec.id, spec.metric, spec.has_success, stats.Affine(norm.low, norm.high, norm.source))
 
 
+def spec_key(spec: str) -> str:
+    """A spec's canonical string (`agentspec.canonical`: `vi-td3` is `td3+expectile`); the spec as written
+    where it does not parse here (its plugin is not installed), so a stored row of such an agent still meets
+    the same spelling elsewhere."""
+    try:
+        return agentspec.canonical(spec)
+    except ViacError:
+        return spec
+
+
+def row_key(label: str) -> tuple[str, str]:
+    """A row label's (or a spec with a variant's) canonical spec and variant: ``'td3+bon:resample=true/her
+    (paper code)'`` -> ``('td3+bon:resample=true', '/her')``: how a spec named elsewhere (an experiment
+    file's comparison, a published row's agent) meets the board's rows."""
+    spec, bar, variant = label.partition(" ")[0].partition(VARIANT_SEP)
+    return spec_key(spec), bar + variant
+
+
 def suite_task_order(suite: str, names: Sequence[str] | None = None) -> list[str]:
     """The ids of `suite`'s tasks in the suite's order, or of `names` (resolved in the suite) where given:
     the tasks a board or an experiment file plans. Empty where the suite or a named task is not installed

@@ -23,7 +23,7 @@ import numpy as np
 
 from viac_bench.contracts.errors import UsageError, ViacError
 from viac_bench.core import registry
-from viac_bench.report.data import Array, Board, Run
+from viac_bench.report.data import Array, Board, Run, row_key
 from viac_bench.report.tables import DASH, Cell, Table, num
 
 #: The columns of a published file, in the order the docs list them; ``seeds`` may be empty.
@@ -146,10 +146,12 @@ def published_table(board: Board, rows: list[Published], source: str) -> Table:
     for p in rows:
         task, why = _task_id(p.task, board)
         ours = np.array([], dtype=float)
-        if task is not None and p.compare not in board.agents:
+        # the board's row of `compare` as an experiment file's spec meets it: by canonical spec and variant
+        agents = [a for a in board.agents if row_key(a) == row_key(p.compare)]
+        if task is not None and not agents:
             why = f"no {p.compare} on this board"
         elif task is not None:
-            runs = [r for r in board.runs if r.agent == p.compare and r.task == task]
+            runs = [r for r in board.runs if r.agent in agents and r.task == task]
             ours = np.array([score_at(board, r, p.steps) for r in runs], dtype=float)
             why = "" if np.isfinite(ours).any() else f"no evaluation of {p.compare} at those steps"
         if why or task is None:
@@ -166,7 +168,7 @@ def published_table(board: Board, rows: list[Published], source: str) -> Table:
                 Cell(task),
                 Cell(str(p.steps)),
                 Cell(f"{p.method}: {num(p.mean, digits)} \u00b1 {num(p.std, digits)} (n={seeds})"),
-                Cell(f"{p.compare}: {num(mean, digits)} \u00b1 {num(std, digits)} (n={n})"),
+                Cell(f"{', '.join(agents)}: {num(mean, digits)} \u00b1 {num(std, digits)} (n={n})"),
                 Cell(f"{diff:+.1f}{in_std}"),
                 Cell("yes" if inside else "no"),
             ]
@@ -180,7 +182,7 @@ def published_table(board: Board, rows: list[Published], source: str) -> Table:
                 "published_mean": p.mean,
                 "published_std": p.std,
                 "published_seeds": p.seeds,
-                "agent": p.compare,
+                "agent": ", ".join(agents),
                 "mean": mean,
                 "std": None if math.isnan(std) else std,
                 "n": n,
