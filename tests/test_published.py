@@ -46,17 +46,16 @@ def test_each_row_stands_beside_its_agent_at_its_steps(store: Path, tmp_path: Pa
     ]
     published = read_published(write(tmp_path / "p.csv", rows))
     td3 = np.array(FINALS["td3", P])
-    for last_k in (1, 2):
+    for last_k in (1, 2):  # the evaluation at the published steps, whatever table 2's final averages
         t = published_table(load(store, suite="classic", last_k=last_k), published, "p.csv")
         at_2000, at_1000 = t.records
-        # the mean of each seed's last k evaluations up to the published steps; std with ddof 1
-        ours_2000 = td3 - (50 if last_k == 2 else 0)
-        assert at_2000["mean"] == pytest.approx(ours_2000.mean())
-        assert at_2000["std"] == pytest.approx(ours_2000.std(ddof=1))
+        # each seed's evaluation at the published steps; std with ddof 1
+        assert at_2000["mean"] == pytest.approx(td3.mean())
+        assert at_2000["std"] == pytest.approx(td3.std(ddof=1))
         assert at_2000["n"] == 3 and at_2000["published_seeds"] == 10
-        assert at_2000["difference"] == pytest.approx(ours_2000.mean() + 950)
-        assert at_2000["inside"] is True  # -900 or -950 against -950 +- 100
-        assert at_1000["mean"] == pytest.approx((td3 - 100).mean())  # one evaluation up to step 1000
+        assert at_2000["difference"] == pytest.approx(td3.mean() + 950)
+        assert at_2000["inside"] is True  # -900 against -950 +- 100
+        assert at_1000["mean"] == pytest.approx((td3 - 100).mean())  # the evaluation at step 1000
         assert at_1000["inside"] is False and at_1000["published_seeds"] is None  # -1000 against -800 +- 150
     cells = [c.text for c in t.rows[0]]
     assert cells[:2] == [P, "2000"] and cells[-1] == "yes" and "(n=10)" in cells[2] and "(n=3)" in cells[3]

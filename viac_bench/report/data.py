@@ -245,14 +245,9 @@ class Board:
             out[row_of[r.seed], col_of[r.task]] = value(r)
         return out
 
-    def final(
-        self, run: Run, series: Callable[[Curve], Array] | None = None, upto: int | None = None
-    ) -> float:
-        """The mean of the last `last_k` evaluations of `series` (default: the task's score) of one run, or
-        of its last `last_k` up to env step `upto` where given."""
+    def final(self, run: Run, series: Callable[[Curve], Array] | None = None) -> float:
+        """The mean of the last `last_k` evaluations of `series` (default: the task's score) of one run."""
         values = series(run.curve) if series else run.curve.score(self.info[run.task].metric)
-        if upto is not None:
-            values = values[run.curve.steps <= upto]
         tail = values[-self.last_k :]
         tail = tail[np.isfinite(tail)]
         return float(tail.mean()) if tail.size else float("nan")

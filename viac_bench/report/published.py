@@ -114,11 +114,10 @@ def _task_id(name: str, board: Board) -> tuple[str | None, str]:
 
 
 def score_at(board: Board, run: Run, steps: int) -> float:
-    """`run`'s final performance as the board defines it (the mean of its last `last_k` evaluations), taken
-    at `steps` instead of at the run's end; NaN where the run has no evaluation at `steps`."""
-    if not np.any(run.curve.steps == steps):
-        return math.nan
-    return board.final(run, upto=steps)
+    """`run`'s score (the task's metric) at its evaluation at `steps`, as a paper reports a score at a
+    number of steps; NaN where the run has no evaluation there."""
+    at = run.curve.score(board.info[run.task].metric)[run.curve.steps == steps]
+    return float(at[0]) if at.size else math.nan
 
 
 def _std(x: Array) -> float:
@@ -129,15 +128,15 @@ def _std(x: Array) -> float:
 def published_table(board: Board, rows: list[Published], source: str) -> Table:
     """The table of the published rows that match the board (their task on it, their `compare` agent among
     its rows, an evaluation of ours at their steps), each beside that agent's score there."""
-    last = f"last {board.last_k} evaluations" if board.last_k > 1 else "last evaluation"
     t = Table(
         "published",
         "8. Published scores beside ours",
         f"Scores published elsewhere ({source}), each beside the agent of this board its row names, at the "
-        f"same env steps: ours is the mean of each seed's {last} up to those steps (table 2's final "
-        "performance, taken there). Both sides: mean \u00b1 standard deviation over seeds (not SEM: the "
-        "spread papers publish). Inside: our mean lies within the published mean \u00b1 one standard "
-        "deviation. Their protocols differ from ours as the notes say, so no test is made.",
+        "same env steps: ours is each seed's evaluation at those steps, the score a paper reports at a "
+        "number of steps (not table 2's final performance where that averages several evaluations). Both "
+        "sides: mean \u00b1 standard deviation over seeds (not SEM: the spread papers publish). Inside: our "
+        "mean lies within the published mean \u00b1 one standard deviation. Their protocols differ from ours "
+        "as the notes say, so no test is made.",
         ["task", "env steps", "published", "ours", "ours \u2212 published", "inside"],
     )
     # why a row is not shown -> (method, steps) -> its tasks, so the note names each group once
