@@ -12,6 +12,7 @@ from typing import Any
 from viac_bench.cli.table import render_table
 from viac_bench.learning.her import VARIANT_SEP, label_suffix
 from viac_bench.results.csvsafe import write_rows
+from viac_bench.results.files import status_now
 from viac_bench.results.store import DEFAULT_STORE, RESULT_COLUMNS, STATUSES, Store, writer_active
 
 
@@ -60,10 +61,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
     for r in runs:
         cov = coverage[r.key]
-        status = r.status
+        status = status_now(r.status, driver)
         error = (f"step {r.error_step}: " if r.error_step is not None else "") + (r.error or "")
-        if status == "running" and not driver:  # its driver was killed: the run resumes at the next run
-            status = "interrupted"
+        if status != r.status:  # its driver was killed: the run resumes at the next run
             error = "its driver is gone (killed?); resumes at the next `viac-bench run`"
         if status == "completed" and not cov.complete:
             missing = ", ".join(map(str, cov.missing))

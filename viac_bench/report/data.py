@@ -26,7 +26,7 @@ from viac_bench.contracts.errors import UsageError, ViacError
 from viac_bench.core import agentspec, registry
 from viac_bench.learning.her import VARIANT_SEP, label_suffix
 from viac_bench.results import stats
-from viac_bench.results.files import writer_active
+from viac_bench.results.files import status_now, writer_active
 from viac_bench.results.store import Attempt, RunRow, Store
 
 Array = stats.Array
@@ -414,8 +414,7 @@ def load_suites(
     excluded: dict[str, dict[str, int]] = {s: {} for s in suites}
     for r in rows:
         # as `viac-bench status` counts it: a run stored as running whose driver is gone was interrupted
-        status = "interrupted" if r.status == "running" and not driver else r.status
-        why = _left_out(r, status, r.key in by_run, coverage, all_runs)
+        why = _left_out(r, status_now(r.status, driver), r.key in by_run, coverage, all_runs)
         if why is not None:
             excluded[r.suite][why] = excluded[r.suite].get(why, 0) + 1
             continue

@@ -133,6 +133,12 @@ def lock_holder(st: os.stat_result) -> int | None:
     return None
 
 
+def status_now(status: str, writer: bool) -> str:
+    """A stored run's status as it stands now: a run stored as running whose driver is gone (no `writer`
+    holds the store, `writer_active`) was interrupted, and resumes at the next `viac-bench run`."""
+    return "interrupted" if status == "running" and not writer else status
+
+
 def writer_active(path: str | Path) -> bool:
     """Whether a writer (a `viac-bench run`) holds the store at `path` now: read from /proc/locks, which
     takes no lock; elsewhere a shared `flock` is tried and released, so call it with no SQLite connection to
