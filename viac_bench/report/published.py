@@ -142,11 +142,12 @@ def published_table(board: Board, rows: list[Published], source: str) -> Table:
     # why a row is not shown -> (method, steps) -> its tasks, so the note names each group once
     left_out: dict[str, dict[tuple[str, int], list[str]]] = {}
     cited: dict[str, str] = {}
+    # the board's row of `compare` as an experiment file's spec meets it: by canonical spec and variant
+    keys = {a: row_key(a) for a in board.agents}
     for p in rows:
         task, why = _task_id(p.task, board)
         ours = np.array([], dtype=float)
-        # the board's row of `compare` as an experiment file's spec meets it: by canonical spec and variant
-        agents = [a for a in board.agents if row_key(a) == row_key(p.compare)]
+        agents = [a for a, key in keys.items() if key == row_key(p.compare)]
         if task is not None and not agents:
             why = f"no {p.compare} on this board"
         elif task is not None:
