@@ -58,7 +58,8 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     )
     plots_dir = Path(args.plots) if args.plots else Path(args.out_dir) / "plots" if args.out_dir else None
     if plots_dir is not None and plots_dir.exists() and not plots_dir.is_dir():
-        raise UsageError(f"--plots {str(plots_dir)!r} is a file; give a folder")
+        flag = "--plots" if args.plots else "--out-dir's plots folder"
+        raise UsageError(f"{flag} {str(plots_dir)!r} is a file; give a folder")
     # HTML embeds the plots, so it draws them even without --plots; Markdown links only written files.
     want_plots = plots_dir is not None or "html" in targets
     several = len(found.boards) > 1
