@@ -75,3 +75,34 @@ def test_filters_choose_the_runs_in_the_table_and_in_json(
     assert {r["status"] for r in doc["runs"]} == {"completed"}
     assert cli_module.main(["status", "--store", str(big), "--agent", "ddpg"]) == 0
     assert "no run of the 45 in the store matches the filters" in capsys.readouterr().err
+
+
+def test_a_run_an_older_driver_stored_as_interrupted_before_starting_it_reads_as_pending(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Drivers before 37882ca stored every run of their plan as interrupted when they stopped, runs they had
+    not started too: status and the leaderboard count such a run (no start time) as pending, and a run that
+    did start and was stopped as interrupted."""
+    path = tmp_path / "r.db"
+    budget = {"steps": 10, "eval_every": 10, "eval_episodes": 1}
+    with Store(path) as store:
+        for seed, key in enumerate(("done", "stopped", "never")):
+            declare_run(
+                store, key, seed=seed, task_id="classic/Pendulum-v1", agent="td3", config={}, budget=budget
+            )
+        store.mark_running("done")
+        store.add_evaluation("done", step=10, updates=1, wall_s=1.0, returns=[-1.0], lengths=[10])
+        store.set_progress("done", 10, 1.0)
+        store.finish_run("done", "completed")
+        store.mark_running("stopped")
+        for key in ("stopped", "never"):  # what such a driver stored for each run it had not finished
+            store.finish_run(key, "interrupted", error="the driver stopped before the run finished")
+    doc = json.loads(_status(capsys, "--store", str(path), "--format", "json"))
+    assert {r["key"]: (r["status"], r["error"]) for r in doc["runs"]} == {
+        "done": ("completed", ""),
+        "stopped": ("interrupted", "the driver stopped before the run finished"),
+        "never": ("pending", ""),
+    }
+    assert cli_module.main(["leaderboard", "--store", str(path), "--format", "json"]) == 0
+    meta = json.loads(capsys.readouterr().out)["meta"]
+    assert meta["excluded_runs"] == {"interrupted": 1, "pending": 1}

@@ -61,9 +61,11 @@ def _cmd_status(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
     for r in runs:
         cov = coverage[r.key]
-        status = status_now(r.status, driver)
+        status = status_now(r.status, driver, started=r.started_at is not None)
         error = (f"step {r.error_step}: " if r.error_step is not None else "") + (r.error or "")
-        if status != r.status:  # its driver was killed: the run resumes at the next run
+        if status == "pending":  # never started; an older driver's "stopped before it finished" says nothing
+            error = ""
+        elif status != r.status:  # its driver was killed: the run resumes at the next run
             error = "its driver is gone (killed?); resumes at the next `viac-bench run`"
         if status == "completed" and not cov.complete:
             missing = ", ".join(map(str, cov.missing))

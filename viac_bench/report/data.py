@@ -414,7 +414,8 @@ def load_suites(
     excluded: dict[str, dict[str, int]] = {s: {} for s in suites}
     for r in rows:
         # as `viac-bench status` counts it: a run stored as running whose driver is gone was interrupted
-        why = _left_out(r, status_now(r.status, driver), r.key in by_run, coverage, all_runs)
+        now = status_now(r.status, driver, started=r.started_at is not None)
+        why = _left_out(r, now, r.key in by_run, coverage, all_runs)
         if why is not None:
             excluded[r.suite][why] = excluded[r.suite].get(why, 0) + 1
             continue

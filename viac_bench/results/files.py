@@ -133,9 +133,13 @@ def lock_holder(st: os.stat_result) -> int | None:
     return None
 
 
-def status_now(status: str, writer: bool) -> str:
+def status_now(status: str, writer: bool, started: bool = True) -> str:
     """A stored run's status as it stands now: a run stored as running whose driver is gone (no `writer`
-    holds the store, `writer_active`) was interrupted, and resumes at the next `viac-bench run`."""
+    holds the store, `writer_active`) was interrupted, and resumes at the next `viac-bench run`. A run
+    stored as interrupted that never `started` (no start time) is pending: drivers before commit 37882ca
+    stored every run of their plan as interrupted when they stopped, those they had not started too."""
+    if status == "interrupted" and not started:
+        return "pending"
     return "interrupted" if status == "running" and not writer else status
 
 
