@@ -8,6 +8,7 @@ import argparse
 import dataclasses
 import json
 import re
+import shlex
 import shutil
 import sqlite3
 import textwrap
@@ -395,17 +396,32 @@ def test_every_published_store_is_at_todays_schema_with_an_attempt_for_every_sta
     assert all(a.provenance.get("git_commit") for found in attempts.values() for a in found)
 
 
+def _readme_leaderboard_args(board: str) -> list[str]:
+    """The arguments of the one `viac-bench leaderboard` command that the board's section of
+    leaderboard/README.md gives, run in the board's folder."""
+    readme = (REPO / "leaderboard" / "README.md").read_text()
+    section = readme.split(f"\n## {board}:", 1)[1].split("\n## ", 1)[0]
+    (line,) = [line for line in section.splitlines() if line.startswith("viac-bench leaderboard ")]
+    return shlex.split(line, comments=True)[2:]
+
+
 @pytest.mark.parametrize("board", BOARDS)
 def test_a_published_boards_exports_are_todays_rendering_of_its_store(
     board: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """What a reader recomputes from the board's store, with the README's commands, is what is published:
-    its Markdown (less the plot links, drawn by `--plots`) and its JSON."""
-    folder = REPO / "leaderboard" / board
-    shutil.copyfile(folder / "results.db", tmp_path / "results.db")
-    monkeypatch.chdir(tmp_path)  # the exports name the store as the commands gave it: results.db
+    """What a reader recomputes from the board's store with the README's command is what is published: its
+    Markdown (less the plot links, drawn by `--out-dir`'s plots) and its JSON. The command runs in a copy of
+    the board's folder, beside a copy of docs/published, which a board's `--published` names."""
+    args = _readme_leaderboard_args(board)
+    assert args[-2:] == ["--out-dir", "."], args  # the published files are the folder's exports
+    folder, copy = REPO / "leaderboard" / board, tmp_path / "leaderboard" / board
+    copy.mkdir(parents=True)
+    for name in ("results.db", "experiment.toml"):
+        shutil.copyfile(folder / name, copy / name)
+    shutil.copytree(REPO / "docs" / "published", tmp_path / "docs" / "published")
+    monkeypatch.chdir(copy)  # the exports name the files as the command gave them: results.db
     for fmt in ("markdown", "json"):
-        assert cli_module.main(["leaderboard", "--store", "results.db", "--format", fmt]) == 0
+        assert cli_module.main(["leaderboard", *args[:-2], "--format", fmt]) == 0
         out = capsys.readouterr().out
         published = (folder / f"leaderboard.{'md' if fmt == 'markdown' else fmt}").read_text()
         if fmt == "json":
