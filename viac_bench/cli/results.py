@@ -61,7 +61,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
     for r in runs:
         cov = coverage[r.key]
-        status = status_now(r.status, driver, started=r.started_at is not None)
+        status = status_now(r, driver)
         error = (f"step {r.error_step}: " if r.error_step is not None else "") + (r.error or "")
         if status == "pending":  # never started; an older driver's "stopped before it finished" says nothing
             error = ""

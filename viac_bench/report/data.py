@@ -413,9 +413,8 @@ def load_suites(
     counted: dict[str, list[Run]] = {s: [] for s in suites}
     excluded: dict[str, dict[str, int]] = {s: {} for s in suites}
     for r in rows:
-        # as `viac-bench status` counts it: a run stored as running whose driver is gone was interrupted
-        now = status_now(r.status, driver, started=r.started_at is not None)
-        why = _left_out(r, now, r.key in by_run, coverage, all_runs)
+        # as `viac-bench status` counts it (`status_now`)
+        why = _left_out(r, status_now(r, driver), r.key in by_run, coverage, all_runs)
         if why is not None:
             excluded[r.suite][why] = excluded[r.suite].get(why, 0) + 1
             continue

@@ -147,7 +147,8 @@ def published_table(board: Board, rows: list[Published], source: str) -> Table:
     for p in rows:
         task, why = _task_id(p.task, board)
         ours = np.array([], dtype=float)
-        agents = [a for a, key in keys.items() if key == row_key(p.compare)]
+        want = row_key(p.compare)
+        agents = [a for a, key in keys.items() if key == want]
         if task is not None and not agents:
             why = f"no {p.compare} on this board"
         elif task is not None:

@@ -19,8 +19,12 @@ import os
 import sqlite3
 import stat
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from viac_bench.contracts.errors import FaultError, UsageError, one_line
+
+if TYPE_CHECKING:
+    from viac_bench.results.rows import RunRow
 
 #: Seconds a write waits for a write lock that another process holds (retrying with backoff) before the
 #: store reports a fault; `VIAC_BENCH_STORE_TIMEOUT` overrides it.
@@ -133,14 +137,14 @@ def lock_holder(st: os.stat_result) -> int | None:
     return None
 
 
-def status_now(status: str, writer: bool, started: bool = True) -> str:
+def status_now(run: RunRow, writer: bool) -> str:
     """A stored run's status as it stands now: a run stored as running whose driver is gone (no `writer`
     holds the store, `writer_active`) was interrupted, and resumes at the next `viac-bench run`. A run
-    stored as interrupted that never `started` (no start time) is pending: drivers before commit 37882ca
+    stored as interrupted that never started (no start time) is pending: drivers before commit 37882ca
     stored every run of their plan as interrupted when they stopped, those they had not started too."""
-    if status == "interrupted" and not started:
+    if run.status == "interrupted" and run.started_at is None:
         return "pending"
-    return "interrupted" if status == "running" and not writer else status
+    return "interrupted" if run.status == "running" and not writer else run.status
 
 
 def writer_active(path: str | Path) -> bool:
