@@ -90,8 +90,13 @@ def learning_curves(board: Board) -> Figure:
     styles = agent_styles(board.agents)
     n = len(board.tasks)
     cols = min(n, 3)
+    # constrained layout keeps a row's x labels clear of the titles of the row below
     fig, axes = plt.subplots(
-        math.ceil(n / cols), cols, figsize=(5 * cols, 3.6 * math.ceil(n / cols)), squeeze=False
+        math.ceil(n / cols),
+        cols,
+        figsize=(5 * cols, 3.6 * math.ceil(n / cols)),
+        squeeze=False,
+        layout="constrained",
     )
     for ax, task in zip(axes.flat, board.tasks, strict=False):
         metric = board.info[task].metric
