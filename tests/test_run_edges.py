@@ -415,6 +415,41 @@ def test_a_run_stopped_between_records_resumes_as_if_it_had_gone_on(
     assert resumed.step == STOP_BUDGET.steps and resumed.updates == whole[-1][1].updates
 
 
+def test_batched_seeds_stopped_at_different_points_of_their_episodes_resume_on_fresh_ones(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Two seeds of a task whose episodes terminate (Hopper falls at a step its seed decides), stopped with
+    their episodes in progress at different lengths and resumed from the checkpoint: the run says why it
+    starts fresh episodes and goes on to store every evaluation of its budget."""
+    import torch
+
+    from viac_bench.run import loop
+
+    monkeypatch.setattr(loop, "STOP_POLL_S", 0.0)
+    task = registry.get_task("mujoco/Hopper-v1")
+    seeds = [0, 1]
+    st = loop.new_seeds_state(task, SMALL_TD3, seeds, STOP_BUDGET)
+    first = list(loop.train(task, SMALL_TD3, seeds, STOP_BUDGET, train_every=100, state=st,
+                            should_stop=lambda: st.step >= 150))  # fmt: skip
+    assert isinstance(first[-1][1], StopPoint) and st.step == 150
+    lengths = [b.episode_step for b in st.buffers]
+    assert len(set(lengths)) == 2 and 0 not in lengths  # the case under test: both mid-episode, apart
+    buf = io.BytesIO()
+    torch.save(st.state_dict(), buf)
+    buf.seek(0)
+    resumed = loop.new_seeds_state(task, SMALL_TD3, seeds, STOP_BUDGET)
+    resumed.load_state_dict(torch.load(buf, weights_only=True))
+    rest = list(loop.train(task, SMALL_TD3, seeds, STOP_BUDGET, train_every=100, state=resumed))
+    notes = {r.message for _, r in rest if isinstance(r, Note)}
+    assert notes == {
+        "the training env starts a fresh episode at step 150 (the seeds' episodes began at different steps)"
+    }
+    assert [b.episode_step for b in resumed.buffers] != lengths  # the cut episodes did not go on
+    evals = sorted((seed, r.step) for seed, r in first + rest if isinstance(r, EvalRecord))
+    assert evals == [(s, step) for s in seeds for step in (200, 400)]
+    assert resumed.step == STOP_BUDGET.steps
+
+
 def test_a_stop_request_waits_for_the_evaluation_of_its_step_and_never_ends_a_finished_run(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -529,7 +529,9 @@ def continue_episodes(envs: VectorEnvs, st: RunState) -> tuple[np.ndarray, np.nd
     if st.step == 0 or lengths == {0}:
         obs, _ = envs.reset(seed=fresh)
         return obs, np.zeros(n), None
-    replayed = _replay_episodes(envs, st)
+    # a replay needs one episode start for every seed: batched seeds whose episodes ended at different steps
+    # (a task with terminations) are at different points of theirs
+    replayed = _replay_episodes(envs, st) if len(lengths) == 1 else None
     if replayed is not None:
         length = lengths.pop()
         note = f"the training episode in progress goes on (its {length} steps replayed and matched)"
