@@ -190,6 +190,13 @@ def envs(ran: dict[str, Ran]) -> Ran:
     return Ran(run.returncode, run.stdout, run.stderr, {k.split()[0]: v for k, v in run.runs.items()})
 
 
+def _line_of(module: str, text: str) -> int:
+    """The line of the faulty plugin's `module` that holds `text` (once)."""
+    source = (Path(__file__).parent / "plugins/viac-bench-faulty/viac_bench_faulty" / module).read_text()
+    (line,) = [i for i, code in enumerate(source.splitlines(), 1) if text in code]
+    return line
+
+
 def test_env_faults_each_fail_their_run_in_one_line_and_the_rest_of_the_plan_runs(envs: Ran) -> None:
     envs.no_traceback()
     expected = {
@@ -204,6 +211,12 @@ def test_env_faults_each_fail_their_run_in_one_line_and_the_rest_of_the_plan_run
         assert status == "failed" and needle in (error or ""), (task, envs.runs[task])
         assert len((error or "").splitlines()) == 1
         assert f"failed faulty/{task}-v1" in envs.stdout
+    # a plugin's own exception names the line that raised it; the runner's checks are their own message
+    line = _line_of("envs.py", 'raise RuntimeError(f"PhysicsError')
+    assert envs.runs["StepRaises"][1].endswith(f"(raised at envs.py:{line}, in step)"), envs.runs[
+        "StepRaises"
+    ]
+    assert "raised at" not in (envs.runs["NanReward"][1] or "")
     assert envs.runs["Endless"][0] == "completed", envs.runs["Endless"]  # the horizon ends its episodes
 
 
@@ -253,10 +266,10 @@ def test_faulty_agents_fail_alone_and_a_clashing_name_keeps_the_builtin(ran: dic
     assert runs["td3"][0] == "completed", runs  # the built-in td3, not the clashing one (its actions are NaN)
     assert runs["nan-actions"][:2] == ("failed", "DivergedError: evaluation return is nan (step 200)")
     assert runs["viac-bench-faulty/td3"][:2] == runs["nan-actions"][:2]
-    assert runs["raising-update"] == (
-        "failed",
-        "RuntimeError: CUBLAS_STATUS_EXECUTION_FAILED when calling cublasSgemm",
-        301,  # its first update
+    status, error, step = runs["raising-update"]
+    assert (status, step) == ("failed", 301)  # at its first update
+    assert error == "RuntimeError: CUBLAS_STATUS_EXECUTION_FAILED when calling cublasSgemm" + (
+        f" (raised at learners.py:{_line_of('learners.py', 'raise RuntimeError')}, in update)"
     )
 
 

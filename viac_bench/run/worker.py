@@ -19,13 +19,14 @@ from __future__ import annotations
 import gc
 import math
 import platform
+import traceback
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from viac_bench.contracts import Budget
-from viac_bench.contracts.errors import machine_limit, one_line
+from viac_bench.contracts.errors import ViacError, machine_limit, one_line
 from viac_bench.core import registry
 from viac_bench.run import allocator, devices
 from viac_bench.run.checkpoint import (
@@ -314,8 +315,16 @@ def _resume(
 
 
 def error_line(exc: BaseException) -> str:
-    """A run's failure as the one line the store keeps; the machine's limits said as such."""
+    """A run's failure as the one line the store keeps; the machine's limits said as such. An exception of
+    no error of the project's own (a bug, here or in a library) names the line that raised it, since the
+    store's line is often all that is left of it when someone reads it."""
     limit = machine_limit(exc)
     message = one_line(str(exc))
     text = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
-    return f"the machine's limit: {limit} ({text})" if limit else text
+    if limit:
+        return f"the machine's limit: {limit} ({text})"
+    frames = traceback.extract_tb(exc.__traceback__)
+    if isinstance(exc, (ViacError, DivergedError)) or not frames:
+        return text
+    last = frames[-1]
+    return f"{text} (raised at {Path(last.filename).name}:{last.lineno}, in {last.name})"
