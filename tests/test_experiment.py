@@ -23,6 +23,7 @@ from viac_bench.cli.run import resolve_args
 from viac_bench.contracts import Budget
 from viac_bench.contracts.errors import UsageError
 from viac_bench.core import agentspec, registry
+from viac_bench.results.files import status_now
 from viac_bench.results.store import (
     FORMER_IDENTITIES,
     SCHEMA_VERSION,
@@ -354,12 +355,19 @@ def _identity(row: RunRow) -> RunIdentity:
 def test_a_boards_experiment_file_plans_exactly_its_stores_completed_run_keys(board: str, tmp_path) -> None:
     """Keys, not names: a run key hashes all that decides a run (task, agent and its whole config, seed,
     budget, HER), and `viac-bench run --config` skips exactly the keys the store completed; so the board's
-    file, run in its folder, trains nothing again (a second run of a cell, which the leaderboard refuses)."""
+    file, run in its folder, trains nothing again (a second run of a cell, which the leaderboard refuses).
+    A board cut short (dmc-100k) plans runs it never started: its store declares them, pending, with no
+    evaluation, so the file makes them and its leaderboard names them as planned and not counted."""
     planned = _planned(REPO / "leaderboard" / board / "experiment.toml")
     with Store(_store_copy(board, tmp_path), read_only=True) as store:
         runs = {r.key: r for r in store.runs()}
         done = store.completed(list(runs))
-    missing = sorted(f"{k} ({planned[k]})" for k in planned.keys() - done)
+        never_started = {
+            k
+            for k, r in runs.items()
+            if status_now(r, writer=False) == "pending" and not store.evaluations(k)
+        }
+    missing = sorted(f"{k} ({planned[k]})" for k in planned.keys() - done - never_started)
     extra = sorted(
         f"{k} ({runs[k].task_id} {runs[k].agent} seed {runs[k].seed})" for k in done - planned.keys()
     )
