@@ -356,18 +356,22 @@ def test_a_boards_experiment_file_plans_exactly_its_stores_completed_run_keys(bo
     """Keys, not names: a run key hashes all that decides a run (task, agent and its whole config, seed,
     budget, HER), and `viac-bench run --config` skips exactly the keys the store completed; so the board's
     file, run in its folder, trains nothing again (a second run of a cell, which the leaderboard refuses).
-    A board cut short (dmc-100k) plans runs it never started: its store declares them, pending, with no
-    evaluation, so the file makes them and its leaderboard names them as planned and not counted."""
+    A board published for part of its plan holds the rest as runs not completed: never started (dmc-100k's
+    two tasks: pending, with no evaluation) or stopped part-way (sparse-hard's FetchPush: interrupted, its
+    evaluations so far kept); the file resumes them, and the leaderboard names their tasks as planned and
+    not counted."""
     planned = _planned(REPO / "leaderboard" / board / "experiment.toml")
     with Store(_store_copy(board, tmp_path), read_only=True) as store:
         runs = {r.key: r for r in store.runs()}
         done = store.completed(list(runs))
-        never_started = {
+        unfinished = {
             k
             for k, r in runs.items()
-            if status_now(r, writer=False) == "pending" and not store.evaluations(k)
+            if k not in done
+            and (status_now(r, writer=False), bool(store.evaluations(k)))
+            in {("pending", False), ("interrupted", True)}
         }
-    missing = sorted(f"{k} ({planned[k]})" for k in planned.keys() - done - never_started)
+    missing = sorted(f"{k} ({planned[k]})" for k in planned.keys() - done - unfinished)
     extra = sorted(
         f"{k} ({runs[k].task_id} {runs[k].agent} seed {runs[k].seed})" for k in done - planned.keys()
     )
@@ -506,12 +510,16 @@ def test_a_bad_analysis_table_is_one_line_exit_2_before_anything_runs(
     assert not (tmp_path / "r.db").exists()
 
 
-@pytest.mark.parametrize(
-    "path",
-    sorted((REPO / "leaderboard" / "in-progress").glob("*/experiment.toml")),
-    ids=lambda p: p.parent.name,
+#: Every board under way, and every published one that declared its analysis (the others predate it).
+DECLARING = sorted(
+    p
+    for p in (REPO / "leaderboard").glob("**/experiment.toml")
+    if "in-progress" in p.parts or "\n[analysis]\n" in p.read_text()
 )
-def test_an_in_progress_boards_experiment_file_plans_and_declares_its_analysis(path: Path) -> None:
+
+
+@pytest.mark.parametrize("path", DECLARING, ids=lambda p: p.parent.name)
+def test_a_boards_experiment_file_plans_and_declares_its_analysis(path: Path) -> None:
     from viac_bench.run.experiment import read_analysis
 
     plan = build_plan(_request("--config", str(path)))
