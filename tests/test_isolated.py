@@ -35,7 +35,10 @@ def test_the_process_sees_the_drivers_environment_as_it_is_when_it_starts(monkey
 
 
 def test_a_failure_there_is_one_line_here() -> None:
-    with pytest.raises(RuntimeError, match=r"^ValueError: a bad value$"):
+    # the first line of its message, and where it was raised (an exception of no error of viac-bench's own)
+    with pytest.raises(
+        RuntimeError, match=r"^ValueError: a bad value \(raised at test_isolated\.py:\d+, in _raise\)$"
+    ):
         run_isolated(_raise)
     with pytest.raises(RuntimeError, match=r"its process died \(exit code 3\)"):
         run_isolated(os._exit, 3)
