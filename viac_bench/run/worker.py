@@ -315,9 +315,9 @@ def _resume(
 
 
 def error_line(exc: BaseException) -> str:
-    """A run's failure as the one line the store keeps; the machine's limits said as such. An exception of
-    no error of the project's own (a bug, here or in a library) names the line that raised it, since the
-    store's line is often all that is left of it when someone reads it."""
+    """A run's failure as the one line the store keeps; the machine's limits said as such. An exception that
+    is not one of the project's own errors (a bug, here, in a plugin or in a library) also names the line
+    that raised it: the store's line is often all that is left of a failure when someone reads it."""
     limit = machine_limit(exc)
     message = one_line(str(exc))
     text = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
