@@ -369,6 +369,18 @@ def _results(records: list) -> list[tuple]:
     return out
 
 
+def _checkpointed(st: Any, fresh: Any) -> Any:
+    """`fresh` (a new state of the same run) loaded with `st`'s state as `torch.save` writes it and the safe
+    loader reads it back, as a checkpoint does."""
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(st.state_dict(), buf)
+    buf.seek(0)
+    fresh.load_state_dict(torch.load(buf, weights_only=True))
+    return fresh
+
+
 @pytest.mark.parametrize(
     ("task", "stop_at", "continued"),
     [
@@ -385,7 +397,6 @@ def test_a_run_stopped_between_records_resumes_as_if_it_had_gone_on(
     resumed: where the episode in progress replays, every later record equals the uninterrupted run's
     bitwise; where it cannot (an unseeded autoreset of a task whose reset draws from the seed), the run
     says so and goes on from a fresh episode."""
-    import torch
 
     from viac_bench.run import loop
 
@@ -395,11 +406,7 @@ def test_a_run_stopped_between_records_resumes_as_if_it_had_gone_on(
     first = list(loop.train(task, SMALL_TD3, [0], STOP_BUDGET, train_every=100, state=st,
                             should_stop=lambda: st.step >= stop_at))  # fmt: skip
     assert isinstance(first[-1][1], StopPoint) and first[-1][1].step == stop_at == st.step
-    buf = io.BytesIO()
-    torch.save(st.state_dict(), buf)
-    buf.seek(0)
-    resumed = loop.new_state(task, SMALL_TD3, 0, STOP_BUDGET)
-    resumed.load_state_dict(torch.load(buf, weights_only=True))
+    resumed = _checkpointed(st, loop.new_state(task, SMALL_TD3, 0, STOP_BUDGET))
     rest = list(loop.train(task, SMALL_TD3, [0], STOP_BUDGET, train_every=100, state=resumed))
     [note] = [r.message for _, r in rest if isinstance(r, Note)]
     if continued:
@@ -421,7 +428,6 @@ def test_batched_seeds_stopped_at_different_points_of_their_episodes_resume_on_f
     """Two seeds of a task whose episodes terminate (Hopper falls at a step its seed decides), stopped with
     their episodes in progress at different lengths and resumed from the checkpoint: the run says why it
     starts fresh episodes and goes on to store every evaluation of its budget."""
-    import torch
 
     from viac_bench.run import loop
 
@@ -434,11 +440,7 @@ def test_batched_seeds_stopped_at_different_points_of_their_episodes_resume_on_f
     assert isinstance(first[-1][1], StopPoint) and st.step == 150
     lengths = [b.episode_step for b in st.buffers]
     assert len(set(lengths)) == 2 and 0 not in lengths  # the case under test: both mid-episode, apart
-    buf = io.BytesIO()
-    torch.save(st.state_dict(), buf)
-    buf.seek(0)
-    resumed = loop.new_seeds_state(task, SMALL_TD3, seeds, STOP_BUDGET)
-    resumed.load_state_dict(torch.load(buf, weights_only=True))
+    resumed = _checkpointed(st, loop.new_seeds_state(task, SMALL_TD3, seeds, STOP_BUDGET))
     rest = list(loop.train(task, SMALL_TD3, seeds, STOP_BUDGET, train_every=100, state=resumed))
     notes = {r.message for _, r in rest if isinstance(r, Note)}
     assert notes == {

@@ -531,9 +531,9 @@ def continue_episodes(envs: VectorEnvs, st: RunState) -> tuple[np.ndarray, np.nd
         return obs, np.zeros(n), None
     # a replay needs one episode start for every seed: batched seeds whose episodes ended at different steps
     # (a task with terminations) are at different points of theirs
-    replayed = _replay_episodes(envs, st) if len(lengths) == 1 else None
+    length = next(iter(lengths))
+    replayed = _replay_episodes(envs, st, length) if len(lengths) == 1 else None
     if replayed is not None:
-        length = lengths.pop()
         note = f"the training episode in progress goes on (its {length} steps replayed and matched)"
         return *replayed, note
     obs, _ = envs.reset(seed=fresh)
@@ -547,13 +547,13 @@ def continue_episodes(envs: VectorEnvs, st: RunState) -> tuple[np.ndarray, np.nd
     return obs, np.zeros(n), f"the training env starts a fresh episode at step {st.step} ({why})"
 
 
-def _replay_episodes(envs: VectorEnvs, st: RunState) -> tuple[np.ndarray, np.ndarray] | None:
-    """Replay the episode in progress of every seed (of one length m, begun at step `st.step - m`) on the
-    envs: the last observations and the episodes' returns, or None where a step differs from the buffer."""
+def _replay_episodes(envs: VectorEnvs, st: RunState, length: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Replay the episode in progress of every seed (all of `length` steps, begun at step `st.step -
+    length`) on the envs: the last observations and the episodes' returns, or None where a step differs
+    from the buffer."""
     # lazy: torch, which the driver and the commands that never train do not import
     import torch
 
-    (length,) = {b.episode_step for b in st.buffers}
     if any(length > b.size for b in st.buffers):  # its first rows were overwritten
         return None
     start = st.step - length

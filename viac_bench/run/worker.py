@@ -323,8 +323,7 @@ def error_line(exc: BaseException) -> str:
     text = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
     if limit:
         return f"the machine's limit: {limit} ({text})"
-    frames = traceback.extract_tb(exc.__traceback__)
-    if isinstance(exc, (ViacError, DivergedError)) or not frames:
+    if isinstance(exc, (ViacError, DivergedError)) or exc.__traceback__ is None:
         return text
-    last = frames[-1]
+    (last,) = traceback.extract_tb(exc.__traceback__, limit=-1)  # the innermost frame alone
     return f"{text} (raised at {Path(last.filename).name}:{last.lineno}, in {last.name})"
